@@ -1,0 +1,192 @@
+"""Command line: the only place that names MPI.COMM_WORLD, installs logging handlers, sets
+thread variables, and turns errors into exit statuses.
+
+Exit statuses: 0 success; 2 bad input or configuration (the message says which file or flag);
+3 a chunk failed; 1 an unexpected internal error (with a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+
+from .errors import ConfigError, MpireconError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises instead of exiting, so every rank reports through one path."""
+
+    def error(self, message):
+        raise ConfigError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mpirecon", description="Distributed surface reconstruction of very "
+                     "large point clouds with MPI.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    ing = sub.add_parser("ingest", help="build a point store from LAS/LAZ/PLY/XYZ/NPY files")
+    ing.add_argument("inputs", nargs="+", help="input point files")
+    ing.add_argument("-o", "--output", required=True, help="store to write (HDF5)")
+    ing.add_argument("--cell-size", type=_number, default=None,
+                     help="x-y cell width of the store's index (default: extent / 512)")
+
+    rec = sub.add_parser("reconstruct", help="mesh a point store on all MPI ranks")
+    rec.add_argument("store", help="point store made by 'mpirecon ingest'")
+    rec.add_argument("-o", "--output", required=True, help="mesh to write (binary PLY)")
+    rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
+    rec.add_argument("--overlap", type=_number, default=0.05,
+                     help="fraction of a chunk's width read beyond each side (default 0.05)")
+    rec.add_argument("--method", default="poisson", help="surface method (default poisson)")
+    size = rec.add_mutually_exclusive_group()
+    size.add_argument("--depth", type=_positive_int, default=None,
+                      help="Poisson octree depth per chunk, 1..16 (default 9)")
+    size.add_argument("--resolution", type=_number, default=None,
+                      help="finest Poisson cell width in store units (overrides depth)")
+    rec.add_argument("--samples-per-node", type=_number, default=1.5)
+    rec.add_argument("--point-weight", type=_number, default=2.0)
+    rec.add_argument("--full-depth", type=_positive_int, default=5)
+    rec.add_argument("--scale", type=_number, default=1.1)
+    rec.add_argument("--linear-fit", action="store_true")
+    rec.add_argument("--trim-quantile", type=_number, default=0.02,
+                     help="trim vertices below this quantile of Poisson density (default 0.02)")
+    rec.add_argument("--support-radius", type=_number, default=None,
+                     help="trim vertices farther than this (x-y) from any input point "
+                          "(default: 4 x the median point spacing of the chunk)")
+    rec.add_argument("--knn", type=_positive_int, default=16,
+                     help="neighbours for normal estimation (default 16)")
+    rec.add_argument("--reestimate-normals", action="store_true",
+                     help="estimate normals even when the store carries them")
+    rec.add_argument("--threads", type=_positive_int, default=None,
+                     help="threads per rank (default: node cores / ranks on the node)")
+    rec.add_argument("--report", default=None, help="write the JSON report here")
+
+    ev = sub.add_parser("evaluate", help="distances from a store's points to a mesh, and edges")
+    ev.add_argument("mesh", help="mesh PLY")
+    ev.add_argument("store", help="point store the mesh was made from")
+    ev.add_argument("--sample", type=_positive_int, default=200_000,
+                    help="points sampled for distances (default 200000)")
+    return parser
+
+
+def config_from_args(args):
+    from .config import NormalsConfig, PoissonConfig, ReconstructionConfig
+    from .grid import parse_grid
+
+    return ReconstructionConfig(
+        grid=parse_grid(args.grid), overlap=args.overlap, method=args.method,
+        threads=args.threads,
+        normals=NormalsConfig(k=args.knn, reestimate=args.reestimate_normals),
+        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
+                              samples_per_node=args.samples_per_node,
+                              point_weight=args.point_weight, full_depth=args.full_depth,
+                              linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
+                              support_radius=args.support_radius),
+    ).validate()
+
+
+def launched_ranks() -> int:
+    """World size as the launcher announces it, without initialising MPI."""
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
+        if var in os.environ:
+            try:
+                return int(os.environ[var])
+            except ValueError:
+                pass
+    return 1
+
+
+def _setup_logging(rank: int, size: int, verbose: bool, quiet: bool) -> None:
+    level = logging.DEBUG if verbose else logging.INFO
+    if quiet or rank != 0:
+        level = logging.WARNING if not verbose else level
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"[{rank}/{size}] %(levelname)s %(name)s: "
+                                           "%(message)s"))
+    root = logging.getLogger("mpirecon")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    rank, size = 0, launched_ranks()
+    try:
+        args = build_parser().parse_args(argv)
+    except ConfigError as exc:
+        _print_error(exc, rank_hint=os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
+        return exc.exit_status
+    if args.command == "reconstruct":
+        return _run_reconstruct(args)
+    _setup_logging(0, 1, args.verbose, args.quiet)
+    try:
+        if size > 1:
+            raise ConfigError(f"'mpirecon {args.command}' runs in one process; it was "
+                              f"started on {size} ranks (parallel ingest is not built yet)")
+        if args.command == "ingest":
+            from .store import ingest
+
+            meta = ingest(args.inputs, args.output, cell_size=args.cell_size)
+            print(f"wrote {args.output}: {meta.point_count} points, cell grid "
+                  f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3f}, "
+                  f"attributes: {', '.join(meta.attributes) or 'none'}")
+        elif args.command == "evaluate":
+            from .quality import evaluate_cli
+
+            evaluate_cli(args.mesh, args.store, args.sample)
+        return 0
+    except MpireconError as exc:
+        _print_error(exc)
+        return exc.exit_status
+
+
+def _print_error(exc: BaseException, rank_hint="0") -> None:
+    if str(rank_hint) == "0":
+        print(f"mpirecon: error: {exc}", file=sys.stderr)
+
+
+def _run_reconstruct(args) -> int:
+    try:
+        config = config_from_args(args)
+    except MpireconError as exc:  # same arguments on every rank: all fail here, no MPI yet
+        _print_error(exc, rank_hint=os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
+        return exc.exit_status
+    # Thread counts are set, not inherited, before Open3D (OpenMP) is first imported.
+    threads = config.threads or max(1, (os.cpu_count() or 1) // launched_ranks())
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    _setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
+    from .pipeline import reconstruct
+
+    try:
+        reconstruct(args.store, args.output, config, comm, report_path=args.report)
+        return 0
+    except MpireconError as exc:  # raised on every rank by the collective agreement
+        _print_error(exc, rank_hint=comm.Get_rank())
+        return exc.exit_status
+    except Exception:  # a bug: ranks may disagree, so only Abort is safe from hanging
+        logging.getLogger("mpirecon").exception("internal error")
+        comm.Abort(1)
+        return 1

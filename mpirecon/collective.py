@@ -1,0 +1,60 @@
+"""Helpers that keep every rank on the same branch around collectives.
+
+A failure that only one rank sees (its file, its chunk) is turned into the same exception on
+every rank, so no rank is left waiting in a collective that the others never join.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import MpireconError
+
+MAX_MESSAGE_BYTES = 256 * 1024 * 1024  # arrays travel in pieces: no 2 GiB count limit
+
+
+def _portable(exc: BaseException) -> MpireconError:
+    """An exception that pickles and keeps its message; unexpected ones are wrapped."""
+    if isinstance(exc, MpireconError):
+        return exc
+    return MpireconError(f"{type(exc).__name__}: {exc}")
+
+
+def on_root(comm, fn, root: int = 0):
+    """Run ``fn`` on the root only and broadcast its result, or raise its error on every rank."""
+    result, error = None, None
+    if comm.Get_rank() == root:
+        try:
+            result = fn()
+        except Exception as exc:  # noqa: BLE001 - re-raised on every rank below
+            error = _portable(exc)
+    result, error = comm.bcast((result, error), root=root)
+    if error is not None:
+        raise error
+    return result
+
+
+def raise_if_any(comm, error: BaseException | None) -> None:
+    """Collective: if any rank has an error, every rank raises the lowest rank's error."""
+    errors = comm.allgather(None if error is None else _portable(error))
+    for err in errors:
+        if err is not None:
+            raise err
+
+
+def send_array(comm, array: np.ndarray, dest: int, tag: int) -> None:
+    """Send a contiguous array in pieces of at most MAX_MESSAGE_BYTES (shape sent first)."""
+    array = np.ascontiguousarray(array)
+    comm.send((array.shape, array.dtype.str), dest=dest, tag=tag)
+    flat = array.reshape(-1).view(np.uint8) if array.size else np.zeros(0, np.uint8)
+    for start in range(0, len(flat), MAX_MESSAGE_BYTES):
+        comm.Send(flat[start:start + MAX_MESSAGE_BYTES], dest=dest, tag=tag)
+
+
+def recv_array(comm, source: int, tag: int) -> np.ndarray:
+    shape, dtype = comm.recv(source=source, tag=tag)
+    out = np.empty(shape, dtype=np.dtype(dtype))
+    flat = out.reshape(-1).view(np.uint8) if out.size else np.zeros(0, np.uint8)
+    for start in range(0, len(flat), MAX_MESSAGE_BYTES):
+        comm.Recv(flat[start:start + MAX_MESSAGE_BYTES], source=source, tag=tag)
+    return out

@@ -1,0 +1,112 @@
+"""Every parameter of a run, in frozen dataclasses, validated once before any collective call.
+
+Validation raises ConfigError with a message that names the parameter; since every rank parses
+the same arguments, every rank raises the same error before it communicates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from .errors import ConfigError
+
+METHODS = ("poisson",)  # ball pivoting and alpha shapes: not implemented yet (see README)
+ORIENTATIONS = ("+z",)
+
+
+@dataclass(frozen=True)
+class NormalsConfig:
+    k: int = 16                    # neighbours for the PCA plane fit
+    orient: str = "+z"             # aerial scans: normals point up, towards the sensor
+    reestimate: bool = False       # re-estimate even when the store carries normals
+
+    def validate(self) -> None:
+        if not (3 <= self.k <= 1000):
+            raise ConfigError(f"--knn must be between 3 and 1000, got {self.k}")
+        if self.orient not in ORIENTATIONS:
+            raise ConfigError(f"--orient must be one of {', '.join(ORIENTATIONS)}, got "
+                              f"{self.orient!r}")
+
+
+@dataclass(frozen=True)
+class PoissonConfig:
+    depth: int | None = None          # octree depth per chunk ...
+    resolution: float | None = None   # ... or the finest cell width in store units (metres)
+    scale: float = 1.1
+    samples_per_node: float = 1.5
+    point_weight: float = 2.0
+    full_depth: int = 5
+    linear_fit: bool = False
+    density_quantile: float = 0.02    # trim vertices below this quantile of Poisson density
+    support_radius: float | None = None  # trim vertices farther (x-y) from the data; None: auto
+    support_spacings: float = 4.0     # auto support radius = this x median point spacing
+
+    def validate(self) -> None:
+        if self.depth is not None and self.resolution is not None:
+            raise ConfigError("--depth and --resolution are mutually exclusive; give one")
+        if self.depth is not None and not (1 <= self.depth <= 16):
+            raise ConfigError(f"--depth must be between 1 and 16, got {self.depth}")
+        if self.resolution is not None and not (self.resolution > 0
+                                                and math.isfinite(self.resolution)):
+            raise ConfigError(f"--resolution must be a positive number, got {self.resolution}")
+        if not (1.0 <= self.scale <= 4.0):
+            raise ConfigError(f"--scale must be between 1 and 4, got {self.scale}")
+        if not (self.samples_per_node >= 1.0 and math.isfinite(self.samples_per_node)):
+            raise ConfigError(f"--samples-per-node must be at least 1, got "
+                              f"{self.samples_per_node}")
+        if not (self.point_weight >= 0 and math.isfinite(self.point_weight)):
+            raise ConfigError(f"--point-weight must be 0 or more, got {self.point_weight}")
+        if not (0 <= self.full_depth <= 16):
+            raise ConfigError(f"--full-depth must be between 0 and 16, got {self.full_depth}")
+        if not (0.0 <= self.density_quantile < 1.0):
+            raise ConfigError(f"--trim-quantile must be in [0, 1), got {self.density_quantile}")
+        if self.support_radius is not None and not (self.support_radius > 0
+                                                    and math.isfinite(self.support_radius)):
+            raise ConfigError(f"--support-radius must be positive, got {self.support_radius}")
+        if not (self.support_spacings > 0):
+            raise ConfigError("support spacings must be positive")
+
+    @property
+    def effective_depth_rule(self) -> str:
+        if self.resolution is not None:
+            return f"resolution {self.resolution}"
+        return f"depth {self.depth if self.depth is not None else DEFAULT_DEPTH}"
+
+
+DEFAULT_DEPTH = 9
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    grid: tuple[int, int] = (1, 1)
+    overlap: float = 0.05           # fraction of a chunk's width added on each side
+    method: str = "poisson"
+    threads: int | None = None      # threads per rank; None: node cores / ranks on the node
+    min_points: int = 50            # a chunk with fewer points is reported empty, not meshed
+    normals: NormalsConfig = field(default_factory=NormalsConfig)
+    poisson: PoissonConfig = field(default_factory=PoissonConfig)
+
+    def validate(self) -> "ReconstructionConfig":
+        nx, ny = self.grid
+        if nx < 1 or ny < 1:
+            raise ConfigError(f"--grid counts must be at least 1, got {nx}x{ny}")
+        if nx * ny > 1_000_000:
+            raise ConfigError(f"--grid {nx}x{ny} has more than a million chunks")
+        if not (0.0 <= self.overlap <= 0.5) or not math.isfinite(self.overlap):
+            raise ConfigError(f"--overlap must be between 0 and 0.5, got {self.overlap}")
+        if self.method not in METHODS:
+            raise ConfigError(f"--method {self.method!r} is not available; available: "
+                              f"{', '.join(METHODS)}")
+        if self.threads is not None and not (1 <= self.threads <= 1024):
+            raise ConfigError(f"--threads must be between 1 and 1024, got {self.threads}")
+        if self.min_points < 3:
+            raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
+        self.normals.validate()
+        self.poisson.validate()
+        return self
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["grid"] = f"{self.grid[0]}x{self.grid[1]}"
+        return d

@@ -1,0 +1,138 @@
+"""Bounding boxes, the x-y grid of chunks, padded extents and the assignment of chunks to ranks.
+
+Pure functions on numbers: everything here is tested without MPI.
+Boxes are half-open on the max side ([xmin, xmax) x [ymin, ymax)) so that adjacent core boxes
+never share a point; the last row and column of a grid are closed on the max side so that the
+points on the bounding box's max face still belong to a chunk.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Box:
+    """An x-y rectangle. ``closed_x`` / ``closed_y`` make the max side inclusive (grid border)."""
+
+    xmin: float
+    ymin: float
+    xmax: float
+    ymax: float
+    closed_x: bool = False
+    closed_y: bool = False
+
+    def __post_init__(self):
+        if not (self.xmax >= self.xmin and self.ymax >= self.ymin):
+            raise ConfigError(f"box has max below min: {self.as_list()}")
+
+    def as_list(self) -> list[float]:
+        return [self.xmin, self.ymin, self.xmax, self.ymax]
+
+    @property
+    def width(self) -> float:
+        return self.xmax - self.xmin
+
+    @property
+    def height(self) -> float:
+        return self.ymax - self.ymin
+
+    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Boolean mask of the points inside the box (half-open unless closed on that axis)."""
+        in_x = (x >= self.xmin) & ((x <= self.xmax) if self.closed_x else (x < self.xmax))
+        in_y = (y >= self.ymin) & ((y <= self.ymax) if self.closed_y else (y < self.ymax))
+        return in_x & in_y
+
+    def overlaps(self, other: "Box") -> bool:
+        return (self.xmin < other.xmax and other.xmin < self.xmax
+                and self.ymin < other.ymax and other.ymin < self.ymax)
+
+    def padded(self, dx: float, dy: float) -> "Box":
+        """The box grown by dx on both x sides and dy on both y sides, closed on every side."""
+        return Box(self.xmin - dx, self.ymin - dy, self.xmax + dx, self.ymax + dy,
+                   closed_x=True, closed_y=True)
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One cell of the chunk grid: the core box it owns and the padded box it reads."""
+
+    id: int
+    ix: int
+    iy: int
+    core: Box
+    padded: Box
+
+
+GRID_PATTERN = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    """'3x2' -> (3, 2); both counts must be positive."""
+    match = GRID_PATTERN.match(text)
+    if not match:
+        raise ConfigError(f"grid must look like NXxNY (for example 3x2), got {text!r}")
+    nx, ny = int(match.group(1)), int(match.group(2))
+    if nx < 1 or ny < 1:
+        raise ConfigError(f"grid counts must be at least 1, got {text!r}")
+    return nx, ny
+
+
+def bounding_box(xyz: np.ndarray) -> np.ndarray:
+    """[xmin, ymin, zmin, xmax, ymax, zmax] of finite points; +inf/-inf when there are none
+    (so that an empty rank's box is neutral in a MIN/MAX reduction)."""
+    if len(xyz) == 0:
+        return np.array([np.inf] * 3 + [-np.inf] * 3)
+    return np.concatenate([xyz.min(axis=0), xyz.max(axis=0)])
+
+
+def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
+              overlap: float) -> list[Chunk]:
+    """Split the x-y bounding box into nx * ny chunks, row-major (id = iy * nx + ix).
+
+    ``overlap`` is the fraction of a chunk's width (height) added on each side of its core box
+    to form the padded box that the chunk reads, so that the surface near the core box's edges
+    sees the data beyond them.
+    """
+    xmin, ymin, xmax, ymax = map(float, bbox_xy)
+    if nx < 1 or ny < 1:
+        raise ConfigError(f"grid counts must be at least 1, got {nx}x{ny}")
+    if not (0.0 <= overlap <= 0.5):
+        raise ConfigError(f"overlap must be between 0 and 0.5, got {overlap}")
+    if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)) or xmax < xmin or ymax < ymin:
+        raise ConfigError(f"bounding box is not finite and ordered: {[xmin, ymin, xmax, ymax]}")
+    xs = np.linspace(xmin, xmax, nx + 1)
+    ys = np.linspace(ymin, ymax, ny + 1)
+    xs[-1], ys[-1] = xmax, ymax  # exact borders despite rounding
+    chunks = []
+    for iy in range(ny):
+        for ix in range(nx):
+            core = Box(float(xs[ix]), float(ys[iy]), float(xs[ix + 1]), float(ys[iy + 1]),
+                       closed_x=(ix == nx - 1), closed_y=(iy == ny - 1))
+            padded = core.padded(overlap * core.width, overlap * core.height)
+            chunks.append(Chunk(id=iy * nx + ix, ix=ix, iy=iy, core=core, padded=padded))
+    return chunks
+
+
+def assign_chunks(costs: list[float] | np.ndarray, n_ranks: int) -> list[int]:
+    """Owner rank of every chunk: longest-processing-time first onto the least loaded rank.
+
+    Ties are broken by chunk id and rank number, so the result depends only on the inputs.
+    """
+    if n_ranks < 1:
+        raise ConfigError(f"need at least one rank, got {n_ranks}")
+    costs = np.asarray(costs, dtype=float)
+    order = sorted(range(len(costs)), key=lambda i: (-costs[i], i))
+    load = [0.0] * n_ranks
+    owner = [0] * len(costs)
+    for i in order:
+        rank = min(range(n_ranks), key=lambda r: (load[r], r))
+        owner[i] = rank
+        load[rank] += costs[i]
+    return owner

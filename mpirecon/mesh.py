@@ -1,0 +1,144 @@
+"""Triangle-mesh operations on numpy arrays: masking, cropping to a box, merging, PLY output."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Box
+
+
+@dataclass
+class Mesh:
+    vertices: np.ndarray              # (V, 3) float64
+    triangles: np.ndarray             # (F, 3) int64
+    colors: np.ndarray | None = None  # (V, 3) uint8
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.triangles)
+
+    @staticmethod
+    def empty(with_colors: bool = False) -> "Mesh":
+        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64),
+                    np.zeros((0, 3), dtype=np.uint8) if with_colors else None)
+
+
+def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
+    """The mesh with only the triangles where ``keep`` is true, and only the vertices they use
+    (renumbered, in their original order)."""
+    triangles = mesh.triangles[keep]
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[triangles.ravel()] = True
+    new_index = np.cumsum(used) - 1
+    colors = mesh.colors[used] if mesh.colors is not None else None
+    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors)
+
+
+def drop_vertices(mesh: Mesh, keep_vertex: np.ndarray) -> Mesh:
+    """Remove the vertices where ``keep_vertex`` is false and every triangle that uses one."""
+    keep = keep_vertex[mesh.triangles].all(axis=1) if mesh.n_triangles else np.zeros(0, bool)
+    return keep_triangles(mesh, keep)
+
+
+def crop_to_box(mesh: Mesh, box: Box) -> Mesh:
+    """Keep the triangles whose centroid lies in the box (half-open like the box itself), so
+    that the core boxes of a grid give every triangle of a shared surface to exactly one chunk."""
+    if mesh.n_triangles == 0:
+        return keep_triangles(mesh, np.zeros(0, dtype=bool))
+    centroid = mesh.vertices[mesh.triangles].mean(axis=1)
+    return keep_triangles(mesh, box.contains(centroid[:, 0], centroid[:, 1]))
+
+
+def concatenate(meshes: list[Mesh]) -> Mesh:
+    """One mesh from many: vertex indices of each part are shifted past the earlier parts."""
+    if not meshes:
+        return Mesh.empty()
+    with_colors = all(m.colors is not None for m in meshes)
+    shifts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return Mesh(np.concatenate([m.vertices for m in meshes]).reshape(-1, 3),
+                np.concatenate([m.triangles + s for m, s in zip(meshes, shifts)])
+                .reshape(-1, 3).astype(np.int64),
+                np.concatenate([m.colors for m in meshes]).reshape(-1, 3)
+                if with_colors else None)
+
+
+# ---- binary PLY --------------------------------------------------------------------------------
+
+def vertex_dtype(with_colors: bool) -> np.dtype:
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if with_colors:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    return np.dtype(fields)
+
+
+FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+
+
+def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=()) -> bytes:
+    """Header of a binary little-endian PLY with double-precision vertex coordinates: the
+    Montpellier coordinates (6.3e6) would lose centimetres in float32."""
+    lines = ["ply", "format binary_little_endian 1.0"]
+    lines += [f"comment {c}" for c in comments]
+    lines += [f"element vertex {n_vertices}",
+              "property double x", "property double y", "property double z"]
+    if with_colors:
+        lines += ["property uchar red", "property uchar green", "property uchar blue"]
+    lines += [f"element face {n_triangles}", "property list uchar int vertex_indices",
+              "end_header"]
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+def vertex_records(mesh: Mesh, with_colors: bool) -> np.ndarray:
+    rec = np.empty(mesh.n_vertices, dtype=vertex_dtype(with_colors))
+    rec["x"], rec["y"], rec["z"] = mesh.vertices.T
+    if with_colors:
+        colors = mesh.colors if mesh.colors is not None else np.full((mesh.n_vertices, 3), 200)
+        rec["red"], rec["green"], rec["blue"] = np.asarray(colors, dtype=np.uint8).T
+    return rec
+
+
+def face_records(triangles: np.ndarray, shift: int = 0) -> np.ndarray:
+    rec = np.empty(len(triangles), dtype=FACE_DTYPE)
+    rec["n"] = 3
+    if np.any(triangles + shift > np.iinfo(np.int32).max):
+        raise ValueError("more than 2^31 vertices: PLY int indices overflow")
+    rec["v"] = triangles + shift
+    return rec
+
+
+def write_ply(path: str, mesh: Mesh, comments=()) -> None:
+    """Write one mesh as binary PLY, through a temporary name renamed when complete."""
+    with_colors = mesh.colors is not None
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(ply_header(mesh.n_vertices, mesh.n_triangles, with_colors, comments))
+            fh.write(vertex_records(mesh, with_colors).tobytes())
+            fh.write(face_records(mesh.triangles).tobytes())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def read_mesh(path: str) -> Mesh:
+    """Read a triangle mesh PLY (this module's output, or any triangle PLY)."""
+    from .readers import read_ply
+
+    elements = read_ply(path)
+    v = elements.get("vertex")
+    if v is None:
+        v = np.zeros(0, dtype=vertex_dtype(False))
+    vertices = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64).reshape(-1, 3)
+    faces = elements.get("face", np.zeros((0, 3), dtype=np.int64))
+    colors = None
+    if v.dtype.names and {"red", "green", "blue"} <= set(v.dtype.names):
+        colors = np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8)
+    return Mesh(vertices, np.asarray(faces, dtype=np.int64).reshape(-1, 3), colors)

@@ -1,0 +1,159 @@
+"""The SPMD run: the only module that sequences collective calls.
+
+    rank 0: store attributes -> grid of chunks -> cost-balanced assignment -> scatter
+    every rank: for each chunk it owns, read core+overlap from the store and mesh it
+    all: agree on failures -> stream the chunk meshes to rank 0's PLY -> report
+
+Every collective below is reached by every rank of ``comm`` on every path: errors found on one
+rank are agreed on (collective.raise_if_any / on_root) before the next collective.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import traceback
+
+import numpy as np
+
+from .chunk import ChunkResult, mesh_chunk
+from .collective import on_root, raise_if_any
+from .config import ReconstructionConfig
+from .errors import ChunkError
+from .gather import check_writable, write_merged_ply
+from .grid import assign_chunks, make_grid
+from .report import build_report, peak_rss_bytes, write_report
+from .store import StoreReader, read_cell_offsets, read_meta, row_ranges
+
+log = logging.getLogger(__name__)
+_warned_no_mpi_h5py = False
+
+
+def threads_per_rank(comm, requested: int | None) -> int:
+    """Threads each rank gives Open3D and the kNN search: the user's number, or the node's
+    cores divided among the ranks of ``comm`` on this node (so ranks x threads <= cores)."""
+    if requested is not None:
+        return requested
+    from mpi4py import MPI
+
+    node = comm.Split_type(MPI.COMM_TYPE_SHARED)
+    try:
+        return max(1, (os.cpu_count() or 1) // node.Get_size())
+    finally:
+        node.Free()
+
+
+def _plan(meta, config: ReconstructionConfig, n_ranks: int):
+    """Rank 0: the chunks, and per rank the list of chunks it owns (cost = points under it)."""
+    chunks = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
+    owners = assign_chunks(chunk_point_counts(meta, chunks), n_ranks)
+    per_rank = [[c for c, o in zip(chunks, owners) if o == r] for r in range(n_ranks)]
+    return per_rank, owners
+
+
+def _warn_once_without_mpi_h5py() -> None:
+    import h5py
+
+    global _warned_no_mpi_h5py
+    if not h5py.get_config().mpi and not _warned_no_mpi_h5py:
+        _warned_no_mpi_h5py = True
+        log.warning("h5py was built without MPI: every rank opens the store read-only on its "
+                    "own (correct, but without MPI-IO); see README to build parallel h5py")
+
+
+def reconstruct(store: str, output: str, config: ReconstructionConfig, comm,
+                report_path: str | None = None) -> dict:
+    """Mesh ``store`` into ``output`` (binary PLY) on every rank of ``comm``; return the report
+    on every rank. Raises the same MpireconError on every rank when the run fails."""
+    config.validate()
+    comm = comm.Dup()  # library traffic stays off the caller's communicator
+    try:
+        return _reconstruct(store, output, config, comm, report_path)
+    finally:
+        comm.Free()
+
+
+def _reconstruct(store, output, config, comm, report_path):
+    t0 = time.perf_counter()
+    rank, size = comm.Get_rank(), comm.Get_size()
+
+    def check_inputs():
+        meta = read_meta(store)
+        check_writable(output)
+        if report_path:
+            check_writable(report_path)
+        return meta
+
+    meta = on_root(comm, check_inputs)
+    threads = threads_per_rank(comm, config.threads)
+    per_rank, owners = on_root(comm, lambda: _plan(meta, config, size))
+    my_chunks = comm.scatter(per_rank, root=0)
+    if rank == 0:
+        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s",
+                 meta.point_count, *config.grid, len(owners), size, threads,
+                 config.poisson.effective_depth_rule)
+
+    _warn_once_without_mpi_h5py()
+    results: list[ChunkResult] = []
+    error = None
+    bytes_read = 0
+    reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
+    try:
+        for chunk in my_chunks:
+            try:
+                cloud = reader.read_box(chunk.padded)
+                results.append(mesh_chunk(chunk, cloud, config, threads=threads,
+                                          rgb_max=meta.rgb_max))
+                del cloud
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
+                error = ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed "
+                                   f"on rank {rank}: {exc}")
+                break
+        bytes_read = reader.bytes_read
+    finally:
+        reader.close()  # collective close: reached on every rank, failed or not
+    raise_if_any(comm, error)
+
+    local = {r.chunk.id: r.mesh for r in results}
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    n_vertices, n_triangles = write_merged_ply(
+        comm, output, local, with_colours,
+        comments=[f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]}",
+                  f"crs_epsg_or_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"])
+    del local
+
+    seconds = time.perf_counter() - t0
+    rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(), "seconds": round(seconds, 3),
+                 "threads": threads, "chunks": [r.chunk.id for r in results],
+                 "bytes_read": int(bytes_read),
+                 "busy_seconds": round(sum(r.seconds for r in results), 3)}
+    summaries = comm.gather([r.summary(rank) for r in results], root=0)
+    ranks = comm.gather(rank_info, root=0)
+
+    def finish():
+        report = build_report(store=store, output=output, config=config.as_dict(),
+                              chunks=[c for part in summaries for c in part], ranks=ranks,
+                              mesh_vertices=n_vertices, mesh_triangles=n_triangles,
+                              seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta)
+        if report_path:
+            try:
+                write_report(report_path, report)
+            except OSError as exc:
+                os.remove(output)  # a mesh without its report would look like a complete run
+                raise ChunkError(f"{report_path}: cannot write the report: {exc}") from exc
+        t = report["totals"]
+        log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
+                 output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
+                 t["seconds"])
+        return report
+
+    return on_root(comm, finish)
+
+
+def chunk_point_counts(meta, chunks) -> np.ndarray:
+    """Points under each chunk's padded box, from the cell index alone (no point is read)."""
+    offsets = read_cell_offsets(meta)
+    return np.array([sum(b - a for a, b in row_ranges(c.padded, meta, offsets))
+                     for c in chunks], dtype=np.int64)

@@ -1,0 +1,77 @@
+"""Mesh quality figures: distances from input points to the mesh, open and non-manifold edges."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh import Mesh
+
+
+def edge_use_counts(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every undirected edge (sorted vertex pair, shape (E, 2)) and how many triangles use it."""
+    if len(triangles) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    edges = np.sort(edges, axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    return unique, counts
+
+
+def boundary_edges(mesh: Mesh) -> np.ndarray:
+    """Edges used by exactly one triangle (the borders of holes and of the mesh)."""
+    edges, counts = edge_use_counts(mesh.triangles)
+    return edges[counts == 1]
+
+
+def non_manifold_edge_count(mesh: Mesh) -> int:
+    _, counts = edge_use_counts(mesh.triangles)
+    return int((counts > 2).sum())
+
+
+def point_to_mesh_distances(mesh: Mesh, points: np.ndarray) -> np.ndarray:
+    """Exact distance from each point to the nearest triangle (Open3D's raycasting scene),
+    computed relative to the mesh's minimum corner so float32 keeps millimetres."""
+    import open3d as o3d
+
+    if mesh.n_triangles == 0:
+        return np.full(len(points), np.inf)
+    origin = mesh.vertices.min(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((mesh.vertices - origin).astype(np.float32)),
+                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    query = o3d.core.Tensor((points - origin).astype(np.float32))
+    return scene.compute_distance(query).numpy().astype(np.float64)
+
+
+def sample_rows(n: int, sample: int) -> np.ndarray:
+    """A deterministic, evenly spread subsample of row indices."""
+    if n <= sample:
+        return np.arange(n)
+    return np.linspace(0, n - 1, sample).astype(np.int64)
+
+
+def evaluate(mesh: Mesh, points: np.ndarray, sample: int = 200_000) -> dict:
+    rows = sample_rows(len(points), sample)
+    dist = point_to_mesh_distances(mesh, points[rows])
+    return {"vertices": mesh.n_vertices, "triangles": mesh.n_triangles,
+            "points_sampled": int(len(rows)),
+            "distance_mean": float(np.mean(dist)), "distance_p50": float(np.median(dist)),
+            "distance_p95": float(np.quantile(dist, 0.95)), "distance_max": float(dist.max()),
+            "boundary_edges": int(len(boundary_edges(mesh))),
+            "non_manifold_edges": non_manifold_edge_count(mesh)}
+
+
+def evaluate_cli(mesh_path: str, store_path: str, sample: int) -> dict:
+    import json
+
+    from .mesh import read_mesh
+    from .store import StoreReader, read_meta
+    from .grid import Box
+
+    meta = read_meta(store_path)
+    xmin, ymin, _, xmax, ymax, _ = meta.bbox
+    with StoreReader(meta) as reader:
+        cloud = reader.read_box(Box(xmin, ymin, xmax, ymax, closed_x=True, closed_y=True))
+    figures = evaluate(read_mesh(mesh_path), cloud.xyz, sample)
+    print(json.dumps(figures, indent=2))
+    return figures

@@ -1,0 +1,53 @@
+"""The run report: per-chunk and per-rank figures, totals, and the configuration used."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import sys
+
+from . import __version__
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far (Linux reports kB, macOS bytes)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak if sys.platform == "darwin" else peak * 1024)
+
+
+def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
+                 mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
+                 store_meta) -> dict:
+    chunks = sorted(chunks, key=lambda c: c["id"])
+    return {
+        "mpirecon_version": __version__,
+        "store": os.path.abspath(store),
+        "output": os.path.abspath(output),
+        "ranks_used": n_ranks,
+        "configuration": config,
+        "store_summary": {"points": store_meta.point_count, "bbox": list(store_meta.bbox),
+                          "crs": store_meta.crs[:200]},
+        "chunks": chunks,
+        "ranks": sorted(ranks, key=lambda r: r["rank"]),
+        "totals": {"points": sum(c["points"] for c in chunks),
+                   "points_read": sum(c["points_read"] for c in chunks),
+                   "chunks": len(chunks),
+                   "chunks_done": sum(c["status"] == "done" for c in chunks),
+                   "chunks_empty": sum(c["status"] == "empty" for c in chunks),
+                   "vertices": mesh_vertices, "triangles": mesh_triangles,
+                   "seconds": round(seconds, 3)},
+    }
+
+
+def write_report(path: str, report: dict) -> None:
+    """Write the JSON report atomically (temporary name, then rename)."""
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(report, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)

@@ -1,0 +1,324 @@
+"""The HDF5 point store: layout, ingest, and reading the points inside a box.
+
+Layout (``format_version`` 1, documented in docs/store.md):
+
+    /points/xyz             (N, 3) float64   coordinates, cell-sorted
+    /points/rgb             (N, 3) uint16    optional, as stored in the input
+    /points/normal          (N, 3) float32   optional
+    /points/intensity       (N,)   uint16    optional
+    /points/classification  (N,)   uint8     optional
+    /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
+    root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
+                     cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs, sources (JSON), rgb_max
+
+Cells are numbered row-major, c = iy * NCX + ix, so the cells of one grid row under a box are one
+contiguous range of points: reading a box is one hyperslab per cell row it touches.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError, StoreError
+from .grid import Box
+from .readers import PointCloud, read_points
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+ATTRIBUTE_DTYPES = {"rgb": np.uint16, "normal": np.float32, "intensity": np.uint16,
+                    "classification": np.uint8}
+DEFAULT_CELLS_ACROSS = 512
+
+
+@dataclass(frozen=True)
+class StoreMeta:
+    """What a store's attributes say; small enough to broadcast."""
+
+    path: str
+    point_count: int
+    bbox: tuple[float, ...]           # xmin ymin zmin xmax ymax zmax
+    cell_origin: tuple[float, float]
+    cell_size: float
+    cell_shape: tuple[int, int]       # NCX, NCY
+    crs: str
+    attributes: tuple[str, ...]       # optional datasets present under /points
+    sources: tuple
+    rgb_max: int = 0                  # largest RGB value: 0 means blank colour fields
+
+    @property
+    def bbox_xy(self) -> tuple[float, float, float, float]:
+        return (self.bbox[0], self.bbox[1], self.bbox[3], self.bbox[4])
+
+
+# ---- cell arithmetic (pure) --------------------------------------------------------------------
+
+def cell_of(x: np.ndarray, y: np.ndarray, origin, cell_size: float, shape) -> np.ndarray:
+    """Row-major cell number of each point. floor() is monotonic in x, so a point inside a box
+    always falls in a cell between the cells of the box's corners: reads by cell are exact."""
+    ncx, ncy = shape
+    ix = np.clip(np.floor((x - origin[0]) / cell_size), 0, ncx - 1).astype(np.int64)
+    iy = np.clip(np.floor((y - origin[1]) / cell_size), 0, ncy - 1).astype(np.int64)
+    return iy * ncx + ix
+
+
+def choose_cell_grid(bbox: np.ndarray, cell_size: float | None = None):
+    """Origin, cell size and shape of the store's cell grid over the x-y bounding box."""
+    xmin, ymin, _, xmax, ymax, _ = bbox
+    extent = max(xmax - xmin, ymax - ymin)
+    if cell_size is None:
+        cell_size = extent / DEFAULT_CELLS_ACROSS if extent > 0 else 1.0
+    if not (cell_size > 0 and np.isfinite(cell_size)):
+        raise InputError(f"cell size must be positive, got {cell_size}")
+    ncx = max(1, int(np.ceil((xmax - xmin) / cell_size)))
+    ncy = max(1, int(np.ceil((ymax - ymin) / cell_size)))
+    return (float(xmin), float(ymin)), float(cell_size), (ncx, ncy)
+
+
+def row_ranges(box: Box, meta: StoreMeta, offsets: np.ndarray) -> list[tuple[int, int]]:
+    """Point index ranges [start, stop) that cover every cell under the box; adjacent ranges are
+    merged, so a box as wide as the store is a single range."""
+    ncx, ncy = meta.cell_shape
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    def index(v, o, n):
+        return int(np.clip(np.floor((v - o) / cs), 0, n - 1))
+    ix0, ix1 = index(box.xmin, x0, ncx), index(box.xmax, x0, ncx)
+    iy0, iy1 = index(box.ymin, y0, ncy), index(box.ymax, y0, ncy)
+    if box.xmax < x0 or box.ymax < y0 or box.xmin > x0 + ncx * cs or box.ymin > y0 + ncy * cs:
+        return []
+    ranges: list[tuple[int, int]] = []
+    for iy in range(iy0, iy1 + 1):
+        start, stop = int(offsets[iy * ncx + ix0]), int(offsets[iy * ncx + ix1 + 1])
+        if stop <= start:
+            continue
+        if ranges and ranges[-1][1] == start:
+            ranges[-1] = (ranges[-1][0], stop)
+        else:
+            ranges.append((start, stop))
+    return ranges
+
+
+# ---- ingest ------------------------------------------------------------------------------------
+
+def ingest(inputs: list[str], output: str, cell_size: float | None = None) -> StoreMeta:
+    """Read every input, drop non-finite points, sort by cell and write the store atomically."""
+    if not inputs:
+        raise InputError("no input files given")
+    clouds, sources, crs_seen = [], [], {}
+    for path in inputs:
+        cloud = read_points(path)
+        finite = np.isfinite(cloud.xyz).all(axis=1)
+        dropped = int((~finite).sum())
+        if dropped:
+            log.warning("%s: dropped %d points with NaN or infinite coordinates", path, dropped)
+            cloud = _subset(cloud, finite)
+        if cloud.crs:
+            crs_seen.setdefault(cloud.crs, []).append(path)
+        clouds.append(cloud)
+        sources.append({"path": os.path.abspath(path), "points": len(cloud),
+                        "dropped_non_finite": dropped, "crs": cloud.crs})
+        log.info("read %s: %d points", path, len(cloud))
+    if len(crs_seen) > 1:
+        raise InputError("inputs are in different coordinate systems: "
+                         + "; ".join(f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0]
+                                     for v in crs_seen.values()))
+    total = sum(len(c) for c in clouds)
+    if total == 0:
+        raise InputError("the inputs hold no points: " + ", ".join(inputs))
+    merged = _concatenate(clouds)
+    bbox = np.concatenate([merged.xyz.min(axis=0), merged.xyz.max(axis=0)])
+    origin, cs, shape = choose_cell_grid(bbox, cell_size)
+    cells = cell_of(merged.xyz[:, 0], merged.xyz[:, 1], origin, cs, shape)
+    order = np.argsort(cells, kind="stable")  # stable: equal cells keep input order
+    counts = np.bincount(cells, minlength=shape[0] * shape[1])
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    crs = next(iter(crs_seen), "")
+    meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
+                     cell_origin=origin, cell_size=cs, cell_shape=shape, crs=crs,
+                     attributes=tuple(sorted(merged.attributes())), sources=tuple(sources),
+                     rgb_max=int(merged.rgb.max()) if merged.rgb is not None else 0)
+    _write_store(output, merged, order, offsets, meta)
+    return meta
+
+
+def _subset(cloud: PointCloud, mask: np.ndarray) -> PointCloud:
+    kept = {name: arr[mask] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[mask], crs=cloud.crs, **kept)
+
+
+def _concatenate(clouds: list[PointCloud]) -> PointCloud:
+    """One cloud; an attribute survives only if every input has it (others would be invented)."""
+    names = set.intersection(*(set(c.attributes()) for c in clouds))
+    dropped = set.union(*(set(c.attributes()) for c in clouds)) - names
+    if dropped:
+        log.warning("attributes not present in every input are dropped: %s",
+                    ", ".join(sorted(dropped)))
+    merged = PointCloud(xyz=np.concatenate([c.xyz for c in clouds]))
+    for name in names:
+        setattr(merged, name, np.concatenate([getattr(c, name) for c in clouds])
+                .astype(ATTRIBUTE_DTYPES[name]))
+    return merged
+
+
+def _write_store(output: str, cloud: PointCloud, order: np.ndarray, offsets: np.ndarray,
+                 meta: StoreMeta) -> None:
+    import h5py
+
+    directory = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(directory):
+        raise InputError(f"{output}: output directory {directory} does not exist")
+    tmp = f"{output}.tmp-{os.getpid()}"
+    try:
+        with h5py.File(tmp, "w") as f:
+            points = f.create_group("points")
+            points.create_dataset("xyz", data=cloud.xyz[order])
+            for name, arr in cloud.attributes().items():
+                points.create_dataset(name, data=arr[order])
+            f.create_group("index").create_dataset("cell_offsets", data=offsets)
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["point_count"] = meta.point_count
+            f.attrs["bbox"] = np.asarray(meta.bbox)
+            f.attrs["cell_origin"] = np.asarray(meta.cell_origin)
+            f.attrs["cell_size"] = meta.cell_size
+            f.attrs["cell_shape"] = np.asarray(meta.cell_shape, dtype=np.int64)
+            f.attrs["crs"] = meta.crs
+            f.attrs["sources"] = json.dumps(list(meta.sources))
+            f.attrs["rgb_max"] = meta.rgb_max
+        os.replace(tmp, output)
+    except OSError as exc:
+        raise InputError(f"{output}: cannot write the store: {exc}") from exc
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+# ---- reading -----------------------------------------------------------------------------------
+
+REQUIRED_ATTRS = ("format_version", "point_count", "bbox", "cell_origin", "cell_size",
+                  "cell_shape")
+
+
+def read_meta(path: str) -> StoreMeta:
+    """Open the store on its own (no MPI), check its layout and return its attributes.
+
+    Every failure raises StoreError naming the file and what is wrong with it.
+    """
+    import h5py
+
+    if not os.path.exists(path):
+        raise InputError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise StoreError(f"{path}: not a readable HDF5 file ({exc})") from exc
+    with f:
+        missing = [a for a in REQUIRED_ATTRS if a not in f.attrs]
+        if missing:
+            raise StoreError(f"{path}: not an mpirecon point store (missing attributes "
+                             f"{', '.join(missing)})")
+        version = int(f.attrs["format_version"])
+        if version != FORMAT_VERSION:
+            raise StoreError(f"{path}: store format version {version} is not supported "
+                             f"(this mpirecon reads version {FORMAT_VERSION})")
+        if "points/xyz" not in f:
+            raise StoreError(f"{path}: store has no /points/xyz dataset")
+        if "index/cell_offsets" not in f:
+            raise StoreError(f"{path}: store has no cell index (/index/cell_offsets); "
+                             f"re-create it with 'mpirecon ingest'")
+        count = int(f.attrs["point_count"])
+        xyz = f["points/xyz"]
+        if xyz.shape != (count, 3) or xyz.dtype != np.float64:
+            raise StoreError(f"{path}: /points/xyz has shape {xyz.shape} and dtype {xyz.dtype}, "
+                             f"expected ({count}, 3) float64")
+        shape = tuple(int(v) for v in f.attrs["cell_shape"])
+        offsets = f["index/cell_offsets"]
+        if offsets.shape != (shape[0] * shape[1] + 1,):
+            raise StoreError(f"{path}: cell index has {offsets.shape} entries, expected "
+                             f"{shape[0] * shape[1] + 1}")
+        attributes = []
+        for name, dtype in ATTRIBUTE_DTYPES.items():
+            if f"points/{name}" in f:
+                ds = f[f"points/{name}"]
+                if ds.shape[0] != count or ds.dtype != dtype:
+                    raise StoreError(f"{path}: /points/{name} has shape {ds.shape} and dtype "
+                                     f"{ds.dtype}, expected {count} rows of {np.dtype(dtype)}")
+                attributes.append(name)
+        if count == 0:
+            raise StoreError(f"{path}: store holds no points")
+        crs = f.attrs.get("crs", "")
+        crs = crs.decode() if isinstance(crs, bytes) else str(crs)
+        sources = tuple(json.loads(f.attrs.get("sources", "[]")))
+        return StoreMeta(path=path, point_count=count,
+                         bbox=tuple(float(v) for v in f.attrs["bbox"]),
+                         cell_origin=tuple(float(v) for v in f.attrs["cell_origin"]),
+                         cell_size=float(f.attrs["cell_size"]), cell_shape=shape, crs=crs,
+                         attributes=tuple(attributes), sources=sources,
+                         rgb_max=int(f.attrs.get("rgb_max", 0)))
+
+
+class StoreReader:
+    """Reads boxes of points from an open store. ``comm`` opens it with the MPI-IO driver
+    (a collective open and close); without a communicator, or when h5py has no MPI, each
+    process opens the file read-only on its own."""
+
+    def __init__(self, meta: StoreMeta, comm=None):
+        import h5py
+
+        self.meta = meta
+        self.bytes_read = 0
+        if comm is not None and h5py.get_config().mpi:
+            self._file = h5py.File(meta.path, "r", driver="mpio", comm=comm)
+        else:
+            self._file = h5py.File(meta.path, "r")
+        self._offsets = self._file["index/cell_offsets"][...]
+        self.bytes_read += self._offsets.nbytes
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def count_in_cells(self, box: Box) -> int:
+        """Points in the cells under the box (an upper bound of the points in the box)."""
+        return sum(stop - start for start, stop in row_ranges(box, self.meta, self._offsets))
+
+    def read_box(self, box: Box) -> PointCloud:
+        """Exactly the points inside the box (``Box.contains``), reading only its cells."""
+        ranges = row_ranges(box, self.meta, self._offsets)
+        names = ("xyz",) + self.meta.attributes
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        for start, stop in ranges:
+            xyz = self._file["points/xyz"][start:stop]
+            mask = box.contains(xyz[:, 0], xyz[:, 1])
+            parts["xyz"].append(xyz[mask])
+            self.bytes_read += xyz.nbytes
+            for name in self.meta.attributes:
+                arr = self._file[f"points/{name}"][start:stop]
+                self.bytes_read += arr.nbytes
+                parts[name].append(arr[mask])
+        def joined(name, dtype, width):
+            if parts[name]:
+                return np.concatenate(parts[name])
+            return np.zeros((0, width) if width else (0,), dtype=dtype)
+        cloud = PointCloud(xyz=joined("xyz", np.float64, 3), crs=self.meta.crs)
+        for name in self.meta.attributes:
+            width = 3 if name in ("rgb", "normal") else 0
+            setattr(cloud, name, joined(name, ATTRIBUTE_DTYPES[name], width))
+        return cloud
+
+
+def read_cell_offsets(meta: StoreMeta) -> np.ndarray:
+    """The cell index alone, read without MPI (rank 0 plans with it before any point is read)."""
+    import h5py
+
+    with h5py.File(meta.path, "r") as f:
+        return f["index/cell_offsets"][...]

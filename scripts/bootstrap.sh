@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Installs everything mpirecon needs, once; later runs find it in place and return in seconds.
+#   1. system packages: Open MPI, parallel HDF5 (Debian/Ubuntu, when root; otherwise says what to install)
+#   2. a virtual environment in .venv
+#   3. mpi4py, parallel h5py (built from source against hdf5-openmpi), open3d, laspy, test tools
+# Environment: PYTHON (interpreter for the venv, default python3), VENV (default .venv),
+#              MPIRECON_SKIP_APT=1 to never touch system packages (cluster with modules).
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+VENV="${VENV:-.venv}"
+PYTHON="${PYTHON:-python3}"
+STAMP="$VENV/.mpirecon-bootstrap-v1"
+
+say() { echo "[bootstrap] $*"; }
+
+if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml ]]; then
+    exit 0  # everything installed by an earlier run
+fi
+
+# ---- 1. system packages ----------------------------------------------------------------------
+APT_PACKAGES=(openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config libusb-1.0-0 libgomp1 python3-venv)
+need_apt=()
+if command -v dpkg-query >/dev/null 2>&1; then
+    for p in "${APT_PACKAGES[@]}"; do
+        dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || need_apt+=("$p")
+    done
+fi
+if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
+    if [[ $(id -u) -eq 0 ]]; then
+        say "installing system packages: ${need_apt[*]}"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq
+        apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+    elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
+        say "installing system packages with sudo: ${need_apt[*]}"
+        sudo apt-get update -qq
+        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+    else
+        say "missing system packages: ${need_apt[*]}"
+        say "install them with:  sudo apt-get install ${need_apt[*]}"
+        say "or, on a cluster:    module load openmpi hdf5/parallel   and rerun with MPIRECON_SKIP_APT=1"
+        exit 1
+    fi
+fi
+command -v mpicc >/dev/null || { say "mpicc not found: install Open MPI (openmpi-bin libopenmpi-dev) or load its module"; exit 1; }
+
+# ---- 2. virtual environment -----------------------------------------------------------------
+if [[ ! -x "$VENV/bin/python" ]]; then
+    say "creating virtual environment $VENV"
+    "$PYTHON" -m venv "$VENV"
+fi
+PY="$VENV/bin/python"
+"$PY" -m pip install -q --upgrade "pip>=23" >/dev/null
+
+# ---- 3. Python packages ---------------------------------------------------------------------
+# Build prerequisites first, then mpi4py from its wheel, then h5py against parallel HDF5 with
+# --no-build-isolation: with isolation pip rebuilds mpi4py from source inside the build environment,
+# which has been seen to take over 20 GB of memory.
+"$PY" -m pip install -q "numpy>=1.26,<3" "Cython>=3" "pkgconfig>=1.5" "setuptools>=77" wheel "mpi4py>=4.0,<5"
+
+if ! "$PY" -c 'import h5py, sys; sys.exit(0 if h5py.get_config().mpi else 1)' 2>/dev/null; then
+    HDF5_PC="${HDF5_PKGCONFIG_NAME:-}"
+    if [[ -z "$HDF5_PC" ]]; then
+        if pkg-config --exists hdf5-openmpi 2>/dev/null; then HDF5_PC=hdf5-openmpi; fi
+    fi
+    say "building parallel h5py from source (about 4 minutes, once; pip caches the wheel)"
+    "$PY" -m pip uninstall -q -y h5py >/dev/null 2>&1 || true
+    if [[ -n "$HDF5_PC" ]]; then
+        CC=mpicc HDF5_MPI=ON HDF5_PKGCONFIG_NAME="$HDF5_PC" \
+            "$PY" -m pip install -q --no-build-isolation --no-binary=h5py "h5py>=3.10,<4"
+    else
+        # modules set HDF5_DIR (or HDF5_ROOT) instead of a pkg-config file
+        CC=mpicc HDF5_MPI=ON HDF5_DIR="${HDF5_DIR:-${HDF5_ROOT:-}}" \
+            "$PY" -m pip install -q --no-build-isolation --no-binary=h5py "h5py>=3.10,<4"
+    fi
+    "$PY" -c 'import h5py, sys; sys.exit(0 if h5py.get_config().mpi else 1)' \
+        || { say "h5py was built without MPI; check that parallel HDF5 is installed"; exit 1; }
+fi
+
+say "installing mpirecon and its dependencies"
+"$PY" -m pip install -q --no-build-isolation -e ".[test]"
+"$PY" -c 'import open3d, laspy, lazrs, mpi4py, h5py' \
+    || { say "an import failed after install"; exit 1; }
+touch "$STAMP"
+say "done: $("$PY" -c 'import mpi4py, h5py, open3d, numpy; print("mpi4py", mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi, "| open3d", open3d.__version__, "| numpy", numpy.__version__)')"
