@@ -129,7 +129,7 @@ def _setup_logging(rank: int, size: int, verbose: bool, quiet: bool) -> None:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    rank, size = 0, launched_ranks()
+    size = launched_ranks()
     try:
         args = build_parser().parse_args(argv)
     except ConfigError as exc:

@@ -12,11 +12,11 @@ class ConfigError(MpireconError, ValueError):
 
 
 class InputError(MpireconError):
-    """An input file is missing, unreadable, of an unsupported format or holds no usable points."""
+    """An input file is missing, unreadable or unsupported, or holds no usable point."""
 
 
 class StoreError(InputError):
-    """A point store is not a valid mpirecon store (missing dataset, attribute, or wrong version)."""
+    """Not a valid mpirecon point store (a missing dataset or attribute, a wrong version)."""
 
 
 class ChunkError(MpireconError):

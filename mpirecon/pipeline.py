@@ -20,28 +20,39 @@ import numpy as np
 from .chunk import ChunkResult, mesh_chunk
 from .collective import on_root, raise_if_any
 from .config import ReconstructionConfig
-from .errors import ChunkError
+from .errors import ChunkError, InputError
 from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, make_grid
 from .report import build_report, peak_rss_bytes, write_report
+from . import store as point_store
 from .store import StoreReader, read_cell_offsets, read_meta, row_ranges
 
 log = logging.getLogger(__name__)
 _warned_no_mpi_h5py = False
 
 
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity: a rank bound to one core gets 1)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS
+        return os.cpu_count() or 1
+
+
 def threads_per_rank(comm, requested: int | None) -> int:
     """Threads each rank gives Open3D and the kNN search: the user's number, or the node's
-    cores divided among the ranks of ``comm`` on this node (so ranks x threads <= cores)."""
-    if requested is not None:
-        return requested
+    cores divided among the ranks of ``comm`` on this node (so ranks x threads <= cores),
+    and never more than the cores this rank is bound to. Collective."""
     from mpi4py import MPI
 
-    node = comm.Split_type(MPI.COMM_TYPE_SHARED)
+    node = comm.Split_type(MPI.COMM_TYPE_SHARED)  # called on every rank, even when unused
     try:
-        return max(1, (os.cpu_count() or 1) // node.Get_size())
+        ranks_here = node.Get_size()
     finally:
         node.Free()
+    if requested is not None:
+        return requested
+    return max(1, min(usable_cores(), (os.cpu_count() or 1) // ranks_here))
 
 
 def _plan(meta, config: ReconstructionConfig, n_ranks: int):
@@ -52,11 +63,9 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     return per_rank, owners
 
 
-def _warn_once_without_mpi_h5py() -> None:
-    import h5py
-
+def _warn_once_without_mpi_h5py(rank: int) -> None:
     global _warned_no_mpi_h5py
-    if not h5py.get_config().mpi and not _warned_no_mpi_h5py:
+    if rank == 0 and not point_store.mpio_available() and not _warned_no_mpi_h5py:
         _warned_no_mpi_h5py = True
         log.warning("h5py was built without MPI: every rank opens the store read-only on its "
                     "own (correct, but without MPI-IO); see README to build parallel h5py")
@@ -94,7 +103,7 @@ def _reconstruct(store, output, config, comm, report_path):
                  meta.point_count, *config.grid, len(owners), size, threads,
                  config.poisson.effective_depth_rule)
 
-    _warn_once_without_mpi_h5py()
+    _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
     error = None
     bytes_read = 0
@@ -142,7 +151,7 @@ def _reconstruct(store, output, config, comm, report_path):
                 write_report(report_path, report)
             except OSError as exc:
                 os.remove(output)  # a mesh without its report would look like a complete run
-                raise ChunkError(f"{report_path}: cannot write the report: {exc}") from exc
+                raise InputError(f"{report_path}: cannot write the report: {exc}") from exc
         t = report["totals"]
         log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
                  output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],

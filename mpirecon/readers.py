@@ -248,7 +248,11 @@ def _from_columns(path: str, table: np.ndarray) -> PointCloud:
 
 
 def _read_xyz(path: str) -> PointCloud:
-    table = np.loadtxt(path, dtype=np.float64, comments="#", ndmin=2)
+    import warnings
+
+    with warnings.catch_warnings():  # an empty file is reported by ingest, not as a warning
+        warnings.simplefilter("ignore", UserWarning)
+        table = np.loadtxt(path, dtype=np.float64, comments="#", ndmin=2)
     return _from_columns(path, table)
 
 

@@ -9,7 +9,8 @@ Layout (``format_version`` 1, documented in docs/store.md):
     /points/classification  (N,)   uint8     optional
     /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
-                     cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs, sources (JSON), rgb_max
+                     cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
+                     sources (JSON), rgb_max
 
 Cells are numbered row-major, c = iy * NCX + ix, so the cells of one grid row under a box are one
 contiguous range of points: reading a box is one hyperslab per cell row it touches.
@@ -261,6 +262,13 @@ def read_meta(path: str) -> StoreMeta:
                          rgb_max=int(f.attrs.get("rgb_max", 0)))
 
 
+def mpio_available() -> bool:
+    """Whether h5py was built against parallel HDF5 (driver="mpio")."""
+    import h5py
+
+    return bool(h5py.get_config().mpi)
+
+
 class StoreReader:
     """Reads boxes of points from an open store. ``comm`` opens it with the MPI-IO driver
     (a collective open and close); without a communicator, or when h5py has no MPI, each
@@ -271,7 +279,8 @@ class StoreReader:
 
         self.meta = meta
         self.bytes_read = 0
-        if comm is not None and h5py.get_config().mpi:
+        self.parallel = comm is not None and mpio_available()
+        if self.parallel:
             self._file = h5py.File(meta.path, "r", driver="mpio", comm=comm)
         else:
             self._file = h5py.File(meta.path, "r")

@@ -14,28 +14,37 @@ STAMP="$VENV/.mpirecon-bootstrap-v1"
 
 say() { echo "[bootstrap] $*"; }
 
-if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml ]]; then
+if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstrap.sh ]] \
+        && command -v mpirun >/dev/null; then
     exit 0  # everything installed by an earlier run
 fi
+command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.9 or newer"; exit 1; }
 
 # ---- 1. system packages ----------------------------------------------------------------------
-APT_PACKAGES=(openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config libusb-1.0-0 libgomp1 python3-venv)
+# libusb and libgomp: open3d's shared library needs them to import.
+APT_PACKAGES=(openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config libusb-1.0-0 libgomp1)
 need_apt=()
 if command -v dpkg-query >/dev/null 2>&1; then
     for p in "${APT_PACKAGES[@]}"; do
         dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || need_apt+=("$p")
     done
+    # h5py compiles: a C compiler and the headers of the interpreter we build for
+    command -v gcc >/dev/null || need_apt+=(gcc)
+    include=$("$PYTHON" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
+    [[ -f "$include/Python.h" ]] || need_apt+=(python3-dev)
+    "$PYTHON" -c 'import ensurepip, venv' 2>/dev/null || need_apt+=(python3-venv)
 fi
 if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
     if [[ $(id -u) -eq 0 ]]; then
         say "installing system packages: ${need_apt[*]}"
         export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq
-        apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+        apt-get update -qq >/tmp/mpirecon-apt.log 2>&1 || { cat /tmp/mpirecon-apt.log; exit 1; }
+        apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >>/tmp/mpirecon-apt.log 2>&1 \
+            || { tail -n 40 /tmp/mpirecon-apt.log; exit 1; }
     elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
         say "installing system packages with sudo: ${need_apt[*]}"
         sudo apt-get update -qq
-        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+        sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >/dev/null
     else
         say "missing system packages: ${need_apt[*]}"
         say "install them with:  sudo apt-get install ${need_apt[*]}"

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The main job on the bundled example: the six Montpellier LiDAR tiles (405,937 points) into
+# one mesh on 2 MPI ranks. Outputs go to out/. Installs what is missing first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/bootstrap.sh
+source scripts/mpi_env.sh
+PY=.venv/bin/python
+RANKS=${RANKS:-2}
+GRID=${GRID:-2x2}
+DEPTH=${DEPTH:-9}
+mkdir -p out
+echo "== ingest: examples/data/montpellier/*.laz -> out/montpellier.h5"
+"$PY" -m mpirecon ingest examples/data/montpellier/*.laz -o out/montpellier.h5
+echo "== reconstruct on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellier.ply"
+"${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct out/montpellier.h5 \
+    -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json
+echo "== quality: distance from every input point to the mesh"
+"$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 \
+    | tee out/montpellier-quality.json
+echo "mesh: out/montpellier.ply   report: out/montpellier-report.json"

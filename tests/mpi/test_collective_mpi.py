@@ -1,0 +1,37 @@
+import numpy as np
+import pytest
+
+from mpirecon import collective
+from mpirecon.collective import on_root, raise_if_any, recv_array, send_array
+from mpirecon.errors import InputError, MpireconError
+
+
+@pytest.mark.mpi(min_size=2)
+def test_error_on_root_is_raised_on_every_rank(comm):
+    def fails():
+        raise InputError("store.h5: broken")
+    with pytest.raises(InputError, match="store.h5: broken"):
+        on_root(comm, fails)
+    assert on_root(comm, lambda: 41 + comm.rank) == 41  # the root's value, everywhere
+
+
+@pytest.mark.mpi(min_size=2)
+def test_error_on_one_rank_is_raised_on_every_rank(comm):
+    local = ValueError("chunk 3 exploded") if comm.rank == comm.size - 1 else None
+    with pytest.raises(MpireconError, match="chunk 3 exploded"):
+        raise_if_any(comm, local)
+    raise_if_any(comm, None)  # no error anywhere: returns on every rank
+
+
+@pytest.mark.mpi(min_size=2)
+def test_arrays_travel_in_pieces(comm, monkeypatch):
+    monkeypatch.setattr(collective, "MAX_MESSAGE_BYTES", 1000)  # force many pieces
+    data = np.arange(10_000, dtype=np.float64).reshape(-1, 4) * (comm.rank + 1)
+    if comm.rank == 1:
+        send_array(comm, data, 0, tag=5)
+        send_array(comm, np.zeros((0, 3), np.int64), 0, tag=5)
+    elif comm.rank == 0:
+        got = recv_array(comm, 1, tag=5)
+        np.testing.assert_array_equal(got, np.arange(10_000).reshape(-1, 4) * 2.0)
+        assert recv_array(comm, 1, tag=5).shape == (0, 3)
+    comm.Barrier()

@@ -1,0 +1,132 @@
+import os
+
+import numpy as np
+import pytest
+
+from mpirecon import pipeline
+from mpirecon.config import PoissonConfig, ReconstructionConfig
+from mpirecon.errors import ChunkError
+from mpirecon.grid import make_grid
+from mpirecon.mesh import read_mesh
+from mpirecon.store import StoreReader, ingest, read_meta
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def terrain_store(comm, folder, n=30_000):
+    """A bumpy 60 m x 40 m terrain with a box 'building', written by rank 0."""
+    path = os.path.join(folder, "terrain.h5")
+    if comm.rank == 0:
+        rng = np.random.default_rng(7)
+        x, y = rng.uniform(0, 60, n), rng.uniform(0, 40, n)
+        z = 0.5 * np.sin(x / 7) + 0.3 * np.cos(y / 5)
+        z[(np.abs(x - 30) < 6) & (np.abs(y - 20) < 5)] += 8.0
+        np.save(os.path.join(folder, "terrain.npy"), np.column_stack([x + 500000, y + 5e6, z]))
+        ingest([os.path.join(folder, "terrain.npy")], path)
+    comm.Barrier()
+    return path
+
+
+def config(grid=(3, 1), depth=7):
+    return ReconstructionConfig(grid=grid, threads=1, poisson=PoissonConfig(depth=depth))
+
+
+@pytest.mark.mpi(min_size=2)
+def test_reads_through_mpio_partition_the_store(comm, shared_dir):
+    path = terrain_store(comm, shared_dir)
+    meta = read_meta(path)
+    chunks = make_grid(meta.bbox_xy, 2, 2, 0.05)
+    with StoreReader(meta, comm) as reader:
+        mine = sum(len(reader.read_box(c.core)) for c in chunks if c.id % comm.size == comm.rank)
+    assert comm.allreduce(mine) == meta.point_count
+
+
+@pytest.mark.mpi(min_size=2)
+def test_world_run_equals_a_run_on_comm_self(comm, shared_dir):
+    from mpi4py import MPI
+
+    path = terrain_store(comm, shared_dir)
+    world_out = os.path.join(shared_dir, "world.ply")
+    report = pipeline.reconstruct(path, world_out, config(), comm,
+                                  report_path=os.path.join(shared_dir, "world.json"))
+    # the report comes back on every rank, the same everywhere
+    triangles = report["totals"]["triangles"]
+    assert comm.allgather(triangles) == [triangles] * comm.size
+    assert report["totals"]["chunks"] == 3 and report["ranks_used"] == comm.size
+    # every rank alone (COMM_SELF), its own output: the same bytes as the world's
+    self_out = os.path.join(shared_dir, f"self-{comm.rank}.ply")
+    pipeline.reconstruct(path, self_out, config(), MPI.COMM_SELF)
+    with open(world_out, "rb") as a, open(self_out, "rb") as b:
+        same = a.read() == b.read()
+    assert all(comm.allgather(same))
+    mesh = read_mesh(world_out)
+    assert mesh.n_triangles > 10_000 and mesh.triangles.max() < mesh.n_vertices
+
+
+@pytest.mark.mpi(min_size=2)
+def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, monkeypatch):
+    path = terrain_store(comm, shared_dir)
+    if comm.rank == comm.size - 1:
+        def broken(chunk, *a, **k):
+            raise RuntimeError("injected failure")
+        monkeypatch.setattr(pipeline, "mesh_chunk", broken)
+    out = os.path.join(shared_dir, "failed.ply")
+    with pytest.raises(ChunkError, match="injected failure"):
+        pipeline.reconstruct(path, out, config(), comm)
+    comm.Barrier()
+    assert not os.path.exists(out)
+    assert not [f for f in os.listdir(shared_dir) if ".tmp-" in f]
+
+
+@pytest.mark.mpi(min_size=2)
+def test_more_ranks_than_chunks(comm, shared_dir):
+    path = terrain_store(comm, shared_dir)
+    out = os.path.join(shared_dir, "one.ply")
+    report = pipeline.reconstruct(path, out, config(grid=(1, 1), depth=6), comm)
+    assert report["totals"]["chunks"] == 1 and report["totals"]["triangles"] > 1000
+    idle = [r for r in report["ranks"] if not r["chunks"]]
+    assert len(idle) == comm.size - 1
+
+
+@pytest.mark.mpi(min_size=2)
+def test_montpellier_on_the_world(comm, shared_dir):
+    """The example data in-process on every rank: a mesh close to the points."""
+    from mpirecon.quality import point_to_mesh_distances
+
+    tiles = sorted(os.path.join(REPO, "examples", "data", "montpellier", f)
+                   for f in os.listdir(os.path.join(REPO, "examples", "data", "montpellier"))
+                   if f.endswith(".laz"))
+    store = os.path.join(shared_dir, "montpellier.h5")
+    if comm.rank == 0:
+        ingest(tiles, store)
+    comm.Barrier()
+    out = os.path.join(shared_dir, "montpellier.ply")
+    report = pipeline.reconstruct(store, out, config(grid=(2, 1), depth=8), comm)
+    assert report["totals"]["points"] == 405_937
+    mesh = read_mesh(out)
+    meta = read_meta(store)
+    with StoreReader(meta, comm) as reader:  # each rank checks its own half of the points
+        chunk = make_grid(meta.bbox_xy, comm.size, 1, 0.0)[comm.rank]
+        points = reader.read_box(chunk.core).xyz[::10]
+    d = point_to_mesh_distances(mesh, points)
+    mean = comm.allreduce(d.sum()) / comm.allreduce(len(d))
+    assert mean < 0.25
+
+
+@pytest.mark.mpi(min_size=2)
+def test_without_mpi_h5py_each_rank_reads_on_its_own(comm, shared_dir, monkeypatch, caplog):
+    from mpirecon import store as point_store
+
+    path = terrain_store(comm, shared_dir)
+    with_mpio = os.path.join(shared_dir, "mpio.ply")
+    pipeline.reconstruct(path, with_mpio, config(), comm)
+    monkeypatch.setattr(point_store, "mpio_available", lambda: False)
+    monkeypatch.setattr(pipeline, "_warned_no_mpi_h5py", False)
+    serial = os.path.join(shared_dir, "serial.ply")
+    with caplog.at_level("WARNING", logger="mpirecon"):
+        pipeline.reconstruct(path, serial, config(), comm)
+        pipeline.reconstruct(path, serial, config(), comm)
+    warnings = [r for r in caplog.records if "without MPI" in r.getMessage()]
+    assert len(warnings) == (1 if comm.rank == 0 else 0)
+    with open(with_mpio, "rb") as a, open(serial, "rb") as b:
+        assert a.read() == b.read()

@@ -1,0 +1,22 @@
+import pytest
+
+from mpirecon.config import PoissonConfig, ReconstructionConfig
+from mpirecon.errors import ConfigError
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"grid": (0, 3)}, {"overlap": -0.1}, {"overlap": 0.6}, {"threads": 0},
+    {"poisson": PoissonConfig(depth=0)}, {"poisson": PoissonConfig(depth=17)},
+    {"poisson": PoissonConfig(depth=8, resolution=0.5)},
+    {"poisson": PoissonConfig(resolution=0.0)}, {"poisson": PoissonConfig(resolution=-1.0)},
+    {"poisson": PoissonConfig(density_quantile=1.0)}, {"method": "marching-cubes"},
+])
+def test_bad_values_raise_config_error(kwargs):
+    with pytest.raises(ConfigError):
+        ReconstructionConfig(**kwargs).validate()
+
+
+def test_defaults_validate_and_serialise():
+    config = ReconstructionConfig(grid=(3, 2)).validate()
+    d = config.as_dict()
+    assert d["grid"] == "3x2" and d["overlap"] == 0.05 and d["poisson"]["density_quantile"] > 0

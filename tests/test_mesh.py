@@ -1,0 +1,75 @@
+import numpy as np
+
+from mpirecon.grid import make_grid
+from mpirecon.mesh import (Mesh, concatenate, crop_to_box, drop_vertices, read_mesh, write_ply)
+from mpirecon.quality import boundary_edges, non_manifold_edge_count
+
+
+def grid_mesh(n=10, size=10.0, origin=(0.0, 0.0)):
+    """A flat n x n square grid of 2 n^2 triangles."""
+    xs = np.linspace(0, size, n + 1) + origin[0]
+    ys = np.linspace(0, size, n + 1) + origin[1]
+    gx, gy = np.meshgrid(xs, ys)
+    vertices = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    tris = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            tris += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
+    return Mesh(vertices, np.array(tris, dtype=np.int64))
+
+
+def test_crop_gives_each_triangle_to_exactly_one_core_box():
+    mesh = grid_mesh()
+    parts = [crop_to_box(mesh, c.core) for c in make_grid((0, 0, 10, 10), 3, 3, 0.05)]
+    assert sum(p.n_triangles for p in parts) == mesh.n_triangles
+    for p in parts:  # indices stay in range and no unused vertex is kept
+        assert p.triangles.min() >= 0 and p.triangles.max() < p.n_vertices
+        assert len(np.unique(p.triangles)) == p.n_vertices
+
+
+def test_drop_vertices_removes_the_triangles_that_use_them():
+    mesh = grid_mesh(2, 2.0)
+    keep = np.ones(mesh.n_vertices, bool)
+    keep[4] = False  # the centre vertex is used by six of the eight triangles
+    out = drop_vertices(mesh, keep)
+    assert out.n_triangles == 2 and out.n_vertices == 6
+
+
+def test_concatenate_shifts_indices():
+    a, b = grid_mesh(1, 1.0), grid_mesh(1, 1.0, origin=(5.0, 0.0))
+    m = concatenate([a, b])
+    assert m.n_vertices == 8 and m.n_triangles == 4
+    np.testing.assert_array_equal(m.vertices[m.triangles[2:]], b.vertices[b.triangles])
+
+
+def test_ply_round_trip_keeps_georeferenced_precision(tmp_path):
+    mesh = grid_mesh(4, 50.0, origin=(770500.123456, 6277500.654321))
+    mesh.vertices[:, 2] = 43.217
+    mesh.colors = np.arange(mesh.n_vertices * 3, dtype=np.uint8).reshape(-1, 3)
+    path = str(tmp_path / "m.ply")
+    write_ply(path, mesh)
+    back = read_mesh(path)
+    np.testing.assert_array_equal(back.vertices, mesh.vertices)  # float64, bit-exact
+    np.testing.assert_array_equal(back.triangles, mesh.triangles)
+    np.testing.assert_array_equal(back.colors, mesh.colors)
+    assert not list(tmp_path.glob("*.tmp-*"))
+
+
+def test_open3d_reads_our_ply(tmp_path):
+    import open3d as o3d
+
+    mesh = grid_mesh(3, 30.0, origin=(770500.0, 6277500.0))
+    write_ply(str(tmp_path / "m.ply"), mesh)
+    o3 = o3d.io.read_triangle_mesh(str(tmp_path / "m.ply"))
+    assert len(o3.triangles) == mesh.n_triangles
+    np.testing.assert_allclose(np.asarray(o3.vertices), mesh.vertices, rtol=0, atol=1e-6)
+
+
+def test_edge_figures_of_a_grid():
+    mesh = grid_mesh(4, 4.0)
+    assert len(boundary_edges(mesh)) == 16  # the square's perimeter
+    assert non_manifold_edge_count(mesh) == 0
+    three = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1.0]]),
+                 np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))
+    assert non_manifold_edge_count(three) == 1

@@ -1,0 +1,124 @@
+import h5py
+import numpy as np
+import pytest
+
+from mpirecon.errors import InputError, StoreError
+from mpirecon.grid import Box, make_grid
+from mpirecon.readers import read_points
+from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta
+
+
+def test_montpellier_store_attributes(montpellier_store, montpellier_files):
+    meta = read_meta(montpellier_store)
+    raw = np.concatenate([read_points(f).xyz for f in montpellier_files])
+    assert meta.point_count == len(raw) == 405_937
+    assert meta.bbox == pytest.approx(tuple(raw.min(0)) + tuple(raw.max(0)))
+    assert "Lambert-93" in meta.crs
+    assert {"classification", "intensity", "rgb"} <= set(meta.attributes)
+    assert len(meta.sources) == 6
+    with h5py.File(montpellier_store) as f:
+        assert f.attrs["format_version"] == FORMAT_VERSION
+        assert f["points/xyz"].dtype == np.float64
+        off = f["index/cell_offsets"][...]
+    assert off[0] == 0 and off[-1] == meta.point_count and np.all(np.diff(off) >= 0)
+
+
+def test_read_box_returns_exactly_the_points_inside(montpellier_store, montpellier_files):
+    raw = np.concatenate([read_points(f).xyz for f in montpellier_files])
+    meta = read_meta(montpellier_store)
+    box = Box(770523.3, 6277511.7, 770601.9, 6277580.05)
+    with StoreReader(meta) as reader:
+        got = reader.read_box(box).xyz
+        read_bytes = reader.bytes_read
+    expect = raw[box.contains(raw[:, 0], raw[:, 1])]
+    assert len(got) == len(expect) > 0
+    key = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+    np.testing.assert_array_equal(key(got), key(expect))  # bit-exact float64
+    # only the cells under the box were read (xyz + three attributes, 8*3+2+1+6 bytes a point)
+    assert read_bytes < 0.6 * meta.point_count * 33
+
+
+def test_adjacent_core_boxes_partition_the_store(montpellier_store):
+    meta = read_meta(montpellier_store)
+    with StoreReader(meta) as reader:
+        counts = [len(reader.read_box(c.core)) for c in make_grid(meta.bbox_xy, 3, 3, 0.05)]
+    assert sum(counts) == meta.point_count
+
+
+def test_attributes_and_precision_survive(tmp_path):
+    rng = np.random.default_rng(1)
+    xyz = np.column_stack([770500 + rng.uniform(0, 50, 500), 6277500 + rng.uniform(0, 50, 500),
+                           rng.uniform(20, 40, 500)])
+    rgb = rng.integers(0, 256, (500, 3))
+    normals = rng.normal(size=(500, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    np.save(tmp_path / "c.npy", np.column_stack([xyz, rgb, normals]))
+    meta = ingest([str(tmp_path / "c.npy")], str(tmp_path / "s.h5"))
+    assert set(meta.attributes) == {"rgb", "normal"} and meta.rgb_max <= 255
+    with StoreReader(read_meta(str(tmp_path / "s.h5"))) as reader:
+        b = meta.bbox
+        cloud = reader.read_box(Box(b[0], b[1], b[3], b[4], closed_x=True, closed_y=True))
+    order = np.lexsort(cloud.xyz.T[::-1])
+    ref = np.lexsort(xyz.T[::-1])
+    np.testing.assert_array_equal(cloud.xyz[order], xyz[ref])
+    np.testing.assert_array_equal(cloud.rgb[order], rgb[ref])
+    np.testing.assert_allclose(cloud.normal[order], normals[ref], atol=1e-6)
+
+
+def test_xyz_text_and_ply_inputs(tmp_path):
+    xyz = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.5], [0.0, 1.0, 2.0], [1.0, 1.0, 2.5]])
+    np.savetxt(tmp_path / "p.xyz", xyz)
+    ply = tmp_path / "p.ply"
+    ply.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\n"
+                   "property float y\nproperty float z\nend_header\n"
+                   + "".join(f"{a} {b} {c}\n" for a, b, c in xyz))
+    meta = ingest([str(tmp_path / "p.xyz"), str(ply)], str(tmp_path / "s.h5"))
+    assert meta.point_count == 8
+
+
+def test_non_finite_points_are_dropped(tmp_path):
+    xyz = np.array([[0.0, 0.0, 0.0], [np.nan, 1.0, 1.0], [1.0, np.inf, 0.0], [1.0, 1.0, 1.0]])
+    np.save(tmp_path / "c.npy", xyz)
+    meta = ingest([str(tmp_path / "c.npy")], str(tmp_path / "s.h5"))
+    assert meta.point_count == 2 and meta.sources[0]["dropped_non_finite"] == 2
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        ingest([str(tmp_path / "missing.laz")], str(tmp_path / "s.h5"))
+    (tmp_path / "a.foo").write_text("1 2 3\n")
+    with pytest.raises(InputError, match="unsupported format"):
+        ingest([str(tmp_path / "a.foo")], str(tmp_path / "s.h5"))
+    (tmp_path / "empty.xyz").write_text("")
+    with pytest.raises(InputError, match="no points"):
+        ingest([str(tmp_path / "empty.xyz")], str(tmp_path / "s.h5"))
+    (tmp_path / "bad.laz").write_bytes(b"LASF" + b"\0" * 50)
+    with pytest.raises(InputError, match="bad.laz"):
+        ingest([str(tmp_path / "bad.laz")], str(tmp_path / "s.h5"))
+    assert not (tmp_path / "s.h5").exists()
+
+
+def _store_copy(src, dst, mutate):
+    import shutil
+    shutil.copy(src, dst)
+    with h5py.File(dst, "a") as f:
+        mutate(f)
+    return str(dst)
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda f: f.__delitem__("index/cell_offsets"), "no cell index"),
+    (lambda f: f.__delitem__("points/xyz"), "no /points/xyz"),
+    (lambda f: f.attrs.__setitem__("format_version", 99), "version 99"),
+    (lambda f: f.attrs.__delitem__("bbox"), "missing attributes bbox"),
+])
+def test_broken_stores_are_refused(montpellier_store, tmp_path, mutate, match):
+    path = _store_copy(montpellier_store, tmp_path / "broken.h5", mutate)
+    with pytest.raises(StoreError, match=match):
+        read_meta(path)
+
+
+def test_not_hdf5_is_refused(tmp_path):
+    (tmp_path / "x.h5").write_bytes(b"not hdf5 at all")
+    with pytest.raises(StoreError, match="not a readable HDF5"):
+        read_meta(str(tmp_path / "x.h5"))
