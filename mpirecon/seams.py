@@ -1,0 +1,261 @@
+"""Closing the seams between neighbouring chunks: boundary polylines on the shared plane, and
+a strip of triangles that zips them together.
+
+Both chunks of a seam are clipped exactly at the shared plane (clip.py), so each one's border
+there is a set of polylines lying in that plane: the two Poisson surfaces cut by it. They are
+close (both fit the same points in the overlap) but not equal. The zipper walks each pair of
+matched polylines together, ordered by the position of each vertex along the first one, and
+adds one triangle per boundary edge of either side; consecutive strip triangles share their
+diagonals, so the seam leaves no open edge wherever both sides have surface.
+
+Everything here is pure numpy on one seam at a time; rank 0 runs it on the small polyline
+data gathered from the ranks (a chunk's seam polylines are O(perimeter / cell) vertices).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .mesh import Mesh
+
+SIDES = ("xmin", "xmax", "ymin", "ymax")
+SIDE_AXIS = {"xmin": 0, "xmax": 0, "ymin": 1, "ymax": 1}
+
+
+def directed_boundary_edges(triangles: np.ndarray) -> np.ndarray:
+    """Directed edges (as the triangles traverse them) of the edges used by one triangle."""
+    if len(triangles) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    key = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return directed[counts[inverse.reshape(-1)] == 1]
+
+
+def chains_from_edges(edges: np.ndarray) -> list[np.ndarray]:
+    """Ordered vertex chains from directed edges. A vertex with more than one edge out or in
+    (a non-manifold pinch) ends the chains through it; closed loops come back as one chain whose
+    last vertex repeats the first."""
+    if len(edges) == 0:
+        return []
+    out: dict[int, list[int]] = {}
+    indeg: dict[int, int] = {}
+    for u, v in edges.tolist():
+        out.setdefault(u, []).append(v)
+        indeg[v] = indeg.get(v, 0) + 1
+    def simple_next(u):
+        nxt = out.get(u)
+        if nxt is None or len(nxt) != 1:
+            return None
+        v = nxt[0]
+        return v if indeg.get(v, 0) == 1 else None
+    used: set[tuple[int, int]] = set()
+    chains = []
+    starts = [u for u in out if indeg.get(u, 0) != 1 or len(out[u]) != 1]
+    for u in sorted(starts) + sorted(out):  # open chains first, then what is left: loops
+        for v in out[u]:
+            if (u, v) in used:
+                continue
+            chain = [u, v]
+            used.add((u, v))
+            w = simple_next(v)
+            while w is not None and (chain[-1], w) not in used:
+                used.add((chain[-1], w))
+                chain.append(w)
+                w = simple_next(w)
+            chains.append(np.array(chain, dtype=np.int64))
+    return chains
+
+
+@dataclass
+class SeamCurves:
+    """One chunk's border on one side: polylines of local vertex indices and their (t, z)
+    coordinates in the plane (t: the horizontal coordinate along the seam)."""
+
+    chunk: int
+    side: str
+    chains: list[np.ndarray]
+    coords: list[np.ndarray]   # per chain, (len, 2) float64
+
+
+def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float) -> SeamCurves:
+    """The chunk's boundary polylines lying exactly on the plane of ``side`` (at ``value``)."""
+    axis = SIDE_AXIS[side]
+    along = 1 - axis
+    edges = directed_boundary_edges(mesh.triangles)
+    if len(edges):
+        on_plane = mesh.vertices[:, axis] == value
+        edges = edges[on_plane[edges[:, 0]] & on_plane[edges[:, 1]]]
+    chains = chains_from_edges(edges)
+    coords = [mesh.vertices[c][:, [along, 2]] for c in chains]
+    return SeamCurves(chunk_id, side, chains, coords)
+
+
+@dataclass
+class SeamResult:
+    """Strip triangles as (chunk, local vertex) pairs, and figures about the seam."""
+
+    triangles: list[tuple]                 # ((chunk, index), (chunk, index), (chunk, index))
+    largest_gap: float = 0.0               # before closing: largest distance between matched
+    median_gap: float = 0.0                # polyline vertices of the two sides
+    unmatched_vertices: int = 0            # border vertices with no partner within tolerance
+    matched_vertices: int = 0
+    pairs: list = field(default_factory=list)
+
+
+def _project(coords_a: np.ndarray, points: np.ndarray, nearest: np.ndarray):
+    """Fractional position along polyline A (vertex i at i) of each point, and its distance to
+    A, from its nearest vertex refined onto the two adjacent segments."""
+    n = len(coords_a)
+    best_s = nearest.astype(np.float64)
+    best_d = np.linalg.norm(coords_a[nearest] - points, axis=1)
+    for offset in (-1, 0):
+        i0 = np.clip(nearest + offset, 0, n - 2)
+        p0, p1 = coords_a[i0], coords_a[i0 + 1]
+        seg = p1 - p0
+        length2 = np.maximum((seg ** 2).sum(axis=1), 1e-30)
+        t = np.clip(((points - p0) * seg).sum(axis=1) / length2, 0.0, 1.0)
+        d = np.linalg.norm(p0 + t[:, None] * seg - points, axis=1)
+        better = d < best_d
+        best_s = np.where(better, i0 + t, best_s)
+        best_d = np.minimum(best_d, d)
+    return best_s, best_d
+
+
+def _is_loop(chain: np.ndarray) -> bool:
+    return len(chain) > 3 and chain[0] == chain[-1]
+
+
+def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
+    """Strip triangles joining side ``a`` (the chunk below in x or y) to side ``b``.
+
+    Each B polyline is split into runs of vertices that lie within ``tolerance`` of the same
+    A polyline; each run is zipped to the stretch of A it projects onto. A closed B loop around
+    a closed A loop (an object cut through) is zipped all the way round."""
+    result = SeamResult(triangles=[])
+    a_chains = [(c, xy) for c, xy in zip(a.chains, a.coords) if len(c) >= 2]
+    b_chains = [(c, xy) for c, xy in zip(b.chains, b.coords) if len(c) >= 2]
+    if not a_chains or not b_chains:
+        result.unmatched_vertices = sum(len(c) for c, _ in a_chains + b_chains)
+        return result
+    a_xy = np.concatenate([xy for _, xy in a_chains])
+    a_chain_of = np.concatenate([np.full(len(c), k) for k, (c, _) in enumerate(a_chains)])
+    a_pos_of = np.concatenate([np.arange(len(c)) for c, _ in a_chains])
+    a_first = np.concatenate([[0], np.cumsum([len(c) for c, _ in a_chains])])
+    tree = cKDTree(a_xy)
+    gaps = []
+    matched_a = np.zeros(len(a_xy), dtype=bool)
+    for b_idx, b_xy in b_chains:
+        _, nearest = tree.query(b_xy, k=1)
+        chain_id = a_chain_of[nearest]
+        s = np.empty(len(b_idx))
+        dist = np.empty(len(b_idx))
+        for k in np.unique(chain_id):
+            sel = chain_id == k
+            s[sel], dist[sel] = _project(a_chains[k][1], b_xy[sel], a_pos_of[nearest[sel]])
+        ok = dist <= tolerance
+        result.unmatched_vertices += int((~ok).sum())
+        chain_id = np.where(ok, chain_id, -1)
+        k0 = chain_id[0]
+        if _is_loop(b_idx) and k0 >= 0 and np.all(chain_id == k0) and _is_loop(a_chains[k0][0]):
+            runs = [(k0, *_unwrap_loop(s[:-1], b_idx[:-1], len(a_chains[k0][0]) - 1))]
+        else:
+            breaks = np.flatnonzero(np.diff(chain_id) != 0) + 1
+            runs = [(chain_id[r[0]], s[r], b_idx[r])
+                    for r in np.split(np.arange(len(b_idx)), breaks) if chain_id[r[0]] >= 0]
+        gaps.append(dist[ok])
+        for k, run_s, run_b in runs:
+            a_idx = a_chains[k][0]
+            result.triangles.extend(_zip_run(a.chunk, a_idx, run_s, b.chunk, run_b))
+            lo, hi = int(np.floor(run_s.min())), int(np.ceil(run_s.max()))
+            matched_a[a_first[k] + lo:a_first[k] + hi + 1] = True
+    g = np.concatenate(gaps) if gaps else np.zeros(0)
+    if len(g):
+        result.largest_gap = float(g.max())
+        result.median_gap = float(np.median(g))
+    result.matched_vertices = int(len(g))
+    result.unmatched_vertices += int((~matched_a).sum())
+    return result
+
+
+def _orient_along(s: np.ndarray, b_idx: np.ndarray):
+    """B's run in the order of increasing position along A (the direction most steps take)."""
+    if len(s) >= 2 and np.median(np.diff(s)) < 0:
+        return s[::-1], b_idx[::-1]
+    return s, b_idx
+
+
+def _unwrap_loop(s: np.ndarray, b_idx: np.ndarray, a_len: int):
+    """A B loop (without its repeated last vertex) placed along an A loop of ``a_len`` edges:
+    rotated to start nearest A's start, oriented, and closed at position ``a_len``."""
+    start = int(np.argmin(s))
+    s, b_idx = np.roll(s, -start), np.roll(b_idx, -start)
+    # direction: compare the positions of the neighbours of the start vertex
+    forward = len(s) > 2 and (s[1] - s[0]) % a_len < (s[-1] - s[0]) % a_len
+    if not forward:
+        s = np.concatenate([s[:1], s[1:][::-1]])
+        b_idx = np.concatenate([b_idx[:1], b_idx[1:][::-1]])
+    # positions that wrapped past A's end come back as small values: lift them
+    s = s.copy()
+    s[1:][s[1:] < s[0]] += a_len
+    s = np.minimum(np.maximum.accumulate(s), a_len)
+    return np.concatenate([s, [a_len]]), np.concatenate([b_idx, b_idx[:1]])
+
+
+def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx) -> list[tuple]:
+    """Merge-walk one A polyline and a run of B vertices placed at positions ``s`` along it.
+
+    Consistently oriented neighbours traverse their shared border in opposite directions, so B
+    is walked against its own order when its positions decrease along A. A-steps make
+    (A[i+1], A[i], B[j]), B-steps (B[j], B[j+1], A[i]): each uses its boundary edge against
+    the chunk's own direction, and consecutive triangles share their diagonal.
+    """
+    s, b_idx = _orient_along(s, b_idx)
+    s = np.maximum.accumulate(s)
+    i = int(np.floor(s[0]))
+    i_end = min(int(np.ceil(s[-1])), len(a_idx) - 1)
+    out = []
+    j, nb = 0, len(b_idx)
+    while i < i_end or j < nb - 1:
+        a_step = j == nb - 1 or (i < i_end and i + 1 <= s[j + 1])
+        if a_step:
+            out.append(((a_chunk, int(a_idx[i + 1])), (a_chunk, int(a_idx[i])),
+                        (b_chunk, int(b_idx[j]))))
+            i += 1
+        else:
+            out.append(((b_chunk, int(b_idx[j])), (b_chunk, int(b_idx[j + 1])),
+                        (a_chunk, int(a_idx[i]))))
+            j += 1
+    return out
+
+
+def fill_corner_holes(strips: list[tuple], corner_vertices: set) -> list[tuple]:
+    """Triangles closing the small polygon left where the strips of the four seams around an
+    interior grid corner end. ``corner_vertices`` are the (chunk, index) vertices lying exactly
+    on that corner's vertical line; the open strip edges between them form the hole."""
+    directed = set()
+    for tri in strips:
+        for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            if u in corner_vertices and v in corner_vertices:
+                directed.add((u, v))
+    open_edges = [(u, v) for u, v in directed if (v, u) not in directed]
+    nxt: dict = {}
+    for u, v in open_edges:
+        nxt.setdefault(u, []).append(v)
+    fills, seen = [], set()
+    for start in sorted(nxt):
+        if start in seen or len(nxt[start]) != 1:
+            continue
+        loop, u = [start], nxt[start][0]
+        while u != start and u in nxt and len(nxt[u]) == 1 and u not in seen and len(loop) < 16:
+            loop.append(u)
+            u = nxt[u][0]
+        if u != start or len(loop) < 3:
+            continue
+        seen.update(loop)
+        for k in range(1, len(loop) - 1):  # fan, against the strips' direction
+            fills.append((loop[0], loop[k + 1], loop[k]))
+    return fills
