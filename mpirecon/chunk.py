@@ -8,18 +8,21 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import DEFAULT_DEPTH, ReconstructionConfig
 from .errors import ChunkError
 from .grid import Chunk
+from .clip import clip_to_box
 from .mesh import Mesh, crop_to_box, drop_vertices
 from .normals import estimate_normals, orient_towards_direction
 from .readers import PointCloud
-from .surface import (density_threshold, depth_for_resolution, median_spacing_xy, poisson,
-                      support_mask)
+from .seams import seam_curves
+from .stitch import neighbour_sides
+from .surface import (Lattice, cell_for_depth, density_threshold, lattice_cube,
+                      median_spacing_xy, poisson, support_mask)
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +38,10 @@ class ChunkResult:
     depth: int | None = None
     support_radius: float | None = None
     density_threshold: float | None = None
+    cell_width: float | None = None
     message: str = ""
+    seams: dict = field(default_factory=dict)    # side -> SeamCurves (merge "zip")
+    corners: dict = field(default_factory=dict)  # interior grid corner -> {(chunk, vertex)}
 
     def summary(self, rank: int) -> dict:
         return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
@@ -44,7 +50,8 @@ class ChunkResult:
                 "vertices": self.mesh.n_vertices, "triangles": self.mesh.n_triangles,
                 "seconds": round(self.seconds, 3), "status": self.status, "depth": self.depth,
                 "support_radius": self.support_radius,
-                "density_threshold": self.density_threshold, "message": self.message}
+                "density_threshold": self.density_threshold, "cell_width": self.cell_width,
+                "message": self.message}
 
 
 def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
@@ -55,17 +62,29 @@ def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
     return cloud.rgb.astype(np.float64) / (255.0 if rgb_max <= 255 else 65535.0)
 
 
-def chunk_depth(cloud: PointCloud, config: ReconstructionConfig) -> int:
-    """Octree depth: given, or derived from --resolution and this chunk's extent."""
-    pc = config.poisson
-    if pc.resolution is None:
-        return pc.depth if pc.depth is not None else DEFAULT_DEPTH
+def chunk_lattice(cloud: PointCloud, config: ReconstructionConfig, cell: float,
+                  origin) -> Lattice:
+    """The chunk's Poisson cube on the global lattice of width ``cell``: a margin of 5% of the
+    chunk's extent (Poisson's own default) and at least 8 cells."""
     extent = float(np.max(cloud.xyz.max(axis=0) - cloud.xyz.min(axis=0)))
-    return depth_for_resolution(extent, pc.resolution, pc.scale)
+    margin = max(0.05 * extent, 8 * cell)
+    return lattice_cube(cloud.xyz, cell, origin, margin)
+
+
+def lattice_cell(extent: float, config: ReconstructionConfig) -> float:
+    """The finest Poisson cell width: --resolution, or what --depth gives a chunk of this
+    extent (the largest chunk's extent, when the pipeline plans the grid)."""
+    pc = config.poisson
+    if pc.resolution is not None:
+        return pc.resolution
+    return cell_for_depth(extent, pc.depth if pc.depth is not None else DEFAULT_DEPTH)
 
 
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
-               threads: int = 1, rgb_max: int = 0) -> ChunkResult:
+               threads: int = 1, rgb_max: int = 0, cell: float | None = None,
+               lattice_origin=None) -> ChunkResult:
+    """Mesh one chunk. With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson
+    runs on the global lattice of that cell width; otherwise its cube fits this chunk alone."""
     start = time.perf_counter()
     points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
     with_colours = cloud.rgb is not None and rgb_max > 0
@@ -79,12 +98,17 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
     else:
         normals = orient_towards_direction(
             estimate_normals(cloud.xyz, config.normals.k, workers=threads))
-    depth = chunk_depth(cloud, config)
+    if cell is None:  # called alone: this chunk's own extent decides
+        cell = lattice_cell(float(np.max(np.ptp(cloud.xyz, axis=0))), config)
+    if lattice_origin is None:
+        lattice_origin = cloud.xyz.min(axis=0)
+    lattice = chunk_lattice(cloud, config, cell, lattice_origin)
+    depth = lattice.depth
     pc = config.poisson
     surface = poisson(cloud.xyz, normals, colours_of(cloud, rgb_max), depth=depth,
-                      scale=pc.scale, samples_per_node=pc.samples_per_node,
+                      samples_per_node=pc.samples_per_node,
                       point_weight=pc.point_weight, full_depth=pc.full_depth,
-                      linear_fit=pc.linear_fit, threads=threads)
+                      linear_fit=pc.linear_fit, threads=threads, lattice=lattice)
     colours = (np.clip(np.rint(surface.colors * 255), 0, 255).astype(np.uint8)
                if with_colours and surface.colors is not None else None)
     mesh = Mesh(surface.vertices, surface.triangles, colours)
@@ -94,11 +118,33 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
         radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
     keep = (surface.densities >= threshold) & support_mask(mesh.vertices, cloud.xyz[:, :2],
                                                            radius)
-    mesh = crop_to_box(drop_vertices(mesh, keep), chunk.core)
+    mesh = drop_vertices(mesh, keep)
     if not np.all(np.isfinite(mesh.vertices)):
         raise ChunkError(f"chunk {chunk.id}: Poisson returned non-finite vertices")
+    seams, corners = {}, {}
+    if config.merge == "zip":
+        mesh = clip_to_box(mesh, chunk.core)
+        seams, corners = seam_borders(mesh, chunk, *config.grid)
+    else:
+        mesh = crop_to_box(mesh, chunk.core)
     seconds = time.perf_counter() - start
     log.info("chunk %d: %d points read, depth %d, %d triangles, %.1f s", chunk.id, len(cloud),
              depth, mesh.n_triangles, seconds)
     return ChunkResult(chunk, mesh, "done", points, len(cloud), seconds, depth=depth,
-                       support_radius=float(radius), density_threshold=float(threshold))
+                       support_radius=float(radius), density_threshold=float(threshold),
+                       cell_width=float(cell), seams=seams, corners=corners)
+
+
+def seam_borders(mesh: Mesh, chunk: Chunk, nx: int, ny: int):
+    """The chunk's boundary polylines on each side that faces a neighbour, and its vertices on
+    each interior grid corner (where four seams meet)."""
+    core = chunk.core
+    seams = {side: seam_curves(mesh, chunk.id, side, getattr(core, side))
+             for side in neighbour_sides(chunk.ix, chunk.iy, nx, ny)}
+    corners = {}
+    for gx, x in ((chunk.ix, core.xmin), (chunk.ix + 1, core.xmax)):
+        for gy, y in ((chunk.iy, core.ymin), (chunk.iy + 1, core.ymax)):
+            if 0 < gx < nx and 0 < gy < ny:
+                at = np.flatnonzero((mesh.vertices[:, 0] == x) & (mesh.vertices[:, 1] == y))
+                corners[(gx, gy)] = {(chunk.id, int(i)) for i in at}
+    return seams, corners

@@ -77,6 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="estimate normals even when the store carries them")
     rec.add_argument("--threads", type=_positive_int, default=None,
                      help="threads per rank (default: node cores / ranks on the node)")
+    rec.add_argument("--merge", default="zip",
+                     help="zip: clip chunks exactly at their boxes and stitch the seams "
+                          "(default); crop: keep triangles by centroid and concatenate")
+    rec.add_argument("--seam-tolerance", type=_number, default=None,
+                     help="largest gap between two chunks' surfaces that the seam stitcher "
+                          "closes (default: 4 finest cell widths)")
     rec.add_argument("--report", default=None, help="write the JSON report here")
 
     ev = sub.add_parser("evaluate", help="distances from a store's points to a mesh, and edges")
@@ -84,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("store", help="point store the mesh was made from")
     ev.add_argument("--sample", type=_positive_int, default=200_000,
                     help="points sampled for distances (default 200000)")
+    ev.add_argument("--grid", default=None,
+                    help="also count open edges within 0.5 of this grid's interior seam lines")
     return parser
 
 
@@ -93,7 +101,7 @@ def config_from_args(args):
 
     return ReconstructionConfig(
         grid=parse_grid(args.grid), overlap=args.overlap, method=args.method,
-        threads=args.threads,
+        threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
         normals=NormalsConfig(k=args.knn, reestimate=args.reestimate_normals),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
@@ -152,7 +160,7 @@ def main(argv=None) -> int:
         elif args.command == "evaluate":
             from .quality import evaluate_cli
 
-            evaluate_cli(args.mesh, args.store, args.sample)
+            evaluate_cli(args.mesh, args.store, args.sample, args.grid)
         return 0
     except MpireconError as exc:
         _print_error(exc)

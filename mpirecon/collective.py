@@ -20,15 +20,19 @@ def _portable(exc: BaseException) -> MpireconError:
     return MpireconError(f"{type(exc).__name__}: {exc}")
 
 
-def on_root(comm, fn, root: int = 0):
-    """Run ``fn`` on the root only and broadcast its result, or raise its error on every rank."""
+def on_root(comm, fn, root: int = 0, broadcast: bool = True):
+    """Run ``fn`` on the root only and return its result everywhere (or, with
+    ``broadcast=False``, on the root only, None elsewhere); its error is raised on every rank."""
     result, error = None, None
     if comm.Get_rank() == root:
         try:
             result = fn()
         except Exception as exc:  # noqa: BLE001 - re-raised on every rank below
             error = _portable(exc)
-    result, error = comm.bcast((result, error), root=root)
+    if broadcast:
+        result, error = comm.bcast((result, error), root=root)
+    else:
+        error = comm.bcast(error, root=root)
     if error is not None:
         raise error
     return result

@@ -11,7 +11,8 @@ from dataclasses import asdict, dataclass, field
 
 from .errors import ConfigError
 
-METHODS = ("poisson",)  # ball pivoting and alpha shapes: not implemented yet (see README)
+METHODS = ("poisson",)
+MERGES = ("zip", "crop")  # ball pivoting and alpha shapes: not implemented yet (see README)
 ORIENTATIONS = ("+z",)
 
 
@@ -84,6 +85,8 @@ class ReconstructionConfig:
     method: str = "poisson"
     threads: int | None = None      # threads per rank; None: node cores / ranks on the node
     min_points: int = 50            # a chunk with fewer points is reported empty, not meshed
+    merge: str = "zip"              # zip: clip exactly and stitch the seams; crop: the seed's
+    seam_tolerance: float | None = None  # farthest gap the zipper closes; None: 4 cell widths
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
 
@@ -100,6 +103,11 @@ class ReconstructionConfig:
                               f"{', '.join(METHODS)}")
         if self.threads is not None and not (1 <= self.threads <= 1024):
             raise ConfigError(f"--threads must be between 1 and 1024, got {self.threads}")
+        if self.merge not in MERGES:
+            raise ConfigError(f"--merge must be one of {', '.join(MERGES)}, got {self.merge!r}")
+        if self.seam_tolerance is not None and not (self.seam_tolerance > 0
+                                                    and math.isfinite(self.seam_tolerance)):
+            raise ConfigError(f"--seam-tolerance must be positive, got {self.seam_tolerance}")
         if self.min_points < 3:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from .collective import recv_array, send_array
 from .errors import InputError
 from .mesh import FACE_DTYPE, Mesh, face_records, ply_header, vertex_dtype, vertex_records
@@ -18,8 +20,10 @@ TAG_VERTICES, TAG_TRIANGLES, TAG_COLOURS = 11, 12, 13
 
 
 def write_merged_ply(comm, path: str, local: dict[int, Mesh], with_colours: bool,
-                     comments=()) -> tuple[int, int]:
-    """Collective. ``local`` maps chunk id -> mesh for the chunks this rank owns.
+                     comments=(), extra_faces=None) -> tuple[int, int]:
+    """Collective. ``local`` maps chunk id -> mesh for the chunks this rank owns;
+    ``extra_faces`` (rank 0 only) are triangles between chunks, as (chunk, local vertex)
+    triples (the seam strips), written after the chunks' own faces.
     Returns (vertices, triangles) of the merged mesh on every rank. The file appears under its
     name only when complete (temporary name, renamed); on error it does not appear at all."""
     counts = comm.gather({cid: (m.n_vertices, m.n_triangles) for cid, m in local.items()}, root=0)
@@ -38,12 +42,12 @@ def write_merged_ply(comm, path: str, local: dict[int, Mesh], with_colours: bool
         error = None
     else:
         error = _receive_and_write(comm, path, order, owner_of, sizes, local, with_colours,
-                                   comments)
-    error = comm.bcast(error, root=0)
+                                   comments, extra_faces or [])
+    error, n_extra = comm.bcast((error, len(extra_faces or [])), root=0)
     if error is not None:
         raise InputError(error)
     total_v = sum(sizes[c][0] for c in order)
-    total_f = sum(sizes[c][1] for c in order)
+    total_f = sum(sizes[c][1] for c in order) + n_extra
     return total_v, total_f
 
 
@@ -61,10 +65,15 @@ def _recv_mesh(comm, source: int, with_colours: bool) -> Mesh:
     return Mesh(vertices, triangles, colours)
 
 
-def _receive_and_write(comm, path, order, owner_of, sizes, local, with_colours, comments):
+def _receive_and_write(comm, path, order, owner_of, sizes, local, with_colours, comments,
+                       extra_faces):
     """Rank 0. Keeps receiving after a write error so that no sender is left blocked."""
     total_v = sum(sizes[c][0] for c in order)
-    total_f = sum(sizes[c][1] for c in order)
+    total_f = sum(sizes[c][1] for c in order) + len(extra_faces)
+    first_vertex, start = {}, 0
+    for cid in order:
+        first_vertex[cid] = start
+        start += sizes[cid][0]
     header = ply_header(total_v, total_f, with_colours, comments)
     vsize = vertex_dtype(with_colours).itemsize
     face_base = len(header) + total_v * vsize
@@ -91,6 +100,14 @@ def _receive_and_write(comm, path, order, owner_of, sizes, local, with_colours, 
         v_start += sizes[cid][0]
         f_start += sizes[cid][1]
         del mesh
+    if error is None and extra_faces:
+        try:
+            extra = np.array([[first_vertex[c] + i for c, i in tri] for tri in extra_faces],
+                             dtype=np.int64)
+            fh.seek(face_base + f_start * FACE_DTYPE.itemsize)
+            fh.write(face_records(extra).tobytes())
+        except (OSError, ValueError) as exc:
+            error = f"{path}: cannot write the mesh: {exc}"
     if fh is not None:
         try:
             fh.close()

@@ -17,13 +17,14 @@ import traceback
 
 import numpy as np
 
-from .chunk import ChunkResult, mesh_chunk
+from .chunk import ChunkResult, lattice_cell, mesh_chunk
 from .collective import on_root, raise_if_any
 from .config import ReconstructionConfig
 from .errors import ChunkError, InputError
 from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, make_grid
 from .report import build_report, peak_rss_bytes, write_report
+from .stitch import stitch_grid
 from . import store as point_store
 from .store import StoreReader, read_cell_offsets, read_meta, row_ranges
 
@@ -60,7 +61,12 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     chunks = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
     owners = assign_chunks(chunk_point_counts(meta, chunks), n_ranks)
     per_rank = [[c for c, o in zip(chunks, owners) if o == r] for r in range(n_ranks)]
-    return per_rank, owners
+    # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk
+    z_range = meta.bbox[5] - meta.bbox[2]
+    extent = max(max(c.padded.width, c.padded.height, z_range) for c in chunks)
+    cell = lattice_cell(extent, config)
+    origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
+    return per_rank, owners, cell, origin
 
 
 def _warn_once_without_mpi_h5py(rank: int) -> None:
@@ -96,12 +102,12 @@ def _reconstruct(store, output, config, comm, report_path):
 
     meta = on_root(comm, check_inputs)
     threads = threads_per_rank(comm, config.threads)
-    per_rank, owners = on_root(comm, lambda: _plan(meta, config, size))
+    per_rank, owners, cell, origin = on_root(comm, lambda: _plan(meta, config, size))
     my_chunks = comm.scatter(per_rank, root=0)
     if rank == 0:
-        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s",
-                 meta.point_count, *config.grid, len(owners), size, threads,
-                 config.poisson.effective_depth_rule)
+        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, "
+                 "Poisson cell %.4g (%s)", meta.point_count, *config.grid, len(owners), size,
+                 threads, cell, config.poisson.effective_depth_rule)
 
     _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
@@ -113,7 +119,8 @@ def _reconstruct(store, output, config, comm, report_path):
             try:
                 cloud = reader.read_box(chunk.padded)
                 results.append(mesh_chunk(chunk, cloud, config, threads=threads,
-                                          rgb_max=meta.rgb_max))
+                                          rgb_max=meta.rgb_max, cell=cell,
+                                          lattice_origin=origin))
                 del cloud
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
@@ -125,27 +132,41 @@ def _reconstruct(store, output, config, comm, report_path):
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
 
+    summaries = comm.gather([r.summary(rank) for r in results], root=0)
+    borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)
+    seam_rows: list = []
+
+    def plan_seams(borders=borders):
+        if config.merge != "zip":
+            return []
+        strips, rows = close_seams(borders, summaries, config)
+        seam_rows.extend(rows)
+        return strips
+
+    strips = on_root(comm, plan_seams, broadcast=False)
+    del borders
     local = {r.chunk.id: r.mesh for r in results}
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
     n_vertices, n_triangles = write_merged_ply(
-        comm, output, local, with_colours,
-        comments=[f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]}",
-                  f"crs_epsg_or_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"])
-    del local
+        comm, output, local, with_colours, extra_faces=strips,
+        comments=[f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
+                  f"merge {config.merge}",
+                  f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"])
+    del local, strips
 
     seconds = time.perf_counter() - t0
     rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(), "seconds": round(seconds, 3),
                  "threads": threads, "chunks": [r.chunk.id for r in results],
                  "bytes_read": int(bytes_read),
                  "busy_seconds": round(sum(r.seconds for r in results), 3)}
-    summaries = comm.gather([r.summary(rank) for r in results], root=0)
     ranks = comm.gather(rank_info, root=0)
 
     def finish():
         report = build_report(store=store, output=output, config=config.as_dict(),
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=n_vertices, mesh_triangles=n_triangles,
-                              seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta)
+                              seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta,
+                              seams=seam_rows)
         if report_path:
             try:
                 write_report(report_path, report)
@@ -159,6 +180,27 @@ def _reconstruct(store, output, config, comm, report_path):
         return report
 
     return on_root(comm, finish)
+
+
+def close_seams(borders, summaries, config):
+    """Rank 0: strip triangles for every interior seam, from the gathered seam polylines."""
+    nx, ny = config.grid
+    curves = {cid: seams for part in borders for cid, seams, _ in part}
+    corners: dict = {}
+    for part in borders:
+        for _, _, chunk_corners in part:
+            for key, vertices in chunk_corners.items():
+                corners.setdefault(key, set()).update(vertices)
+    cells = [c["cell_width"] for part in summaries for c in part if c.get("cell_width")]
+    tolerance = config.seam_tolerance or 4.0 * max(cells, default=1.0)
+    by_id = {c["id"]: c for part in summaries for c in part}
+    xs = [by_id[i]["core"][0] for i in range(nx)] + [by_id[nx - 1]["core"][2]] if by_id else []
+    ys = ([by_id[j * nx]["core"][1] for j in range(ny)] + [by_id[(ny - 1) * nx]["core"][3]]
+          if by_id else [])
+    strips, rows = stitch_grid(curves, corners, nx, ny, tolerance, (xs, ys))
+    for row in rows:
+        row["tolerance"] = tolerance
+    return strips, rows
 
 
 def chunk_point_counts(meta, chunks) -> np.ndarray:

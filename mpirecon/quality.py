@@ -61,17 +61,58 @@ def evaluate(mesh: Mesh, points: np.ndarray, sample: int = 200_000) -> dict:
             "non_manifold_edges": non_manifold_edge_count(mesh)}
 
 
-def evaluate_cli(mesh_path: str, store_path: str, sample: int) -> dict:
+def evaluate_cli(mesh_path: str, store_path: str, sample: int, grid: str | None = None) -> dict:
     import json
 
+    from .grid import Box
     from .mesh import read_mesh
     from .store import StoreReader, read_meta
-    from .grid import Box
 
     meta = read_meta(store_path)
     xmin, ymin, _, xmax, ymax, _ = meta.bbox
     with StoreReader(meta) as reader:
         cloud = reader.read_box(Box(xmin, ymin, xmax, ymax, closed_x=True, closed_y=True))
-    figures = evaluate(read_mesh(mesh_path), cloud.xyz, sample)
+    mesh = read_mesh(mesh_path)
+    figures = evaluate(mesh, cloud.xyz, sample)
+    if grid:
+        from .grid import parse_grid
+
+        xs, ys = seam_lines(meta.bbox_xy, *parse_grid(grid))
+        figures["boundary_edges_near_seams"] = seam_figures(mesh, xs, ys)[
+            "boundary_edges_near_seams"]
     print(json.dumps(figures, indent=2))
     return figures
+
+
+def seam_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """x positions of the interior vertical seam lines and y positions of the horizontal ones
+    (the same grid arithmetic as grid.make_grid)."""
+    xmin, ymin, xmax, ymax = bbox_xy
+    return np.linspace(xmin, xmax, nx + 1)[1:-1], np.linspace(ymin, ymax, ny + 1)[1:-1]
+
+
+def near_seams(points_xy: np.ndarray, xs: np.ndarray, ys: np.ndarray, distance: float):
+    """True for points within ``distance`` (x-y) of any interior seam line."""
+    near = np.zeros(len(points_xy), dtype=bool)
+    for x in xs:
+        near |= np.abs(points_xy[:, 0] - x) <= distance
+    for y in ys:
+        near |= np.abs(points_xy[:, 1] - y) <= distance
+    return near
+
+
+def seam_figures(mesh: Mesh, xs, ys, distance: float = 0.5) -> dict:
+    """Open boundary edges in all and near the seam lines, and non-manifold edges."""
+    edges, counts = edge_use_counts(mesh.triangles)
+    open_edges = edges[counts == 1]
+    mid = mesh.vertices[open_edges].mean(axis=1) if len(open_edges) else np.zeros((0, 3))
+    return {"triangles": mesh.n_triangles, "vertices": mesh.n_vertices,
+            "boundary_edges": int(len(open_edges)),
+            "boundary_edges_near_seams": int(near_seams(mid[:, :2], xs, ys, distance).sum()),
+            "non_manifold_edges": int((counts > 2).sum())}
+
+
+def mesh_to_mesh(a: Mesh, b: Mesh, sample: int = 200_000) -> np.ndarray:
+    """Distances from an even sample of a's vertices to mesh b."""
+    rows = sample_rows(a.n_vertices, sample)
+    return point_to_mesh_distances(b, a.vertices[rows])

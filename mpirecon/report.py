@@ -18,7 +18,7 @@ def peak_rss_bytes() -> int:
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
                  mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
-                 store_meta) -> dict:
+                 store_meta, seams=()) -> dict:
     chunks = sorted(chunks, key=lambda c: c["id"])
     return {
         "mpirecon_version": __version__,
@@ -29,6 +29,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         "store_summary": {"points": store_meta.point_count, "bbox": list(store_meta.bbox),
                           "crs": store_meta.crs[:200]},
         "chunks": chunks,
+        "seams": list(seams),
         "ranks": sorted(ranks, key=lambda r: r["rank"]),
         "totals": {"points": sum(c["points"] for c in chunks),
                    "points_read": sum(c["points_read"] for c in chunks),
@@ -36,6 +37,8 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
                    "chunks_done": sum(c["status"] == "done" for c in chunks),
                    "chunks_empty": sum(c["status"] == "empty" for c in chunks),
                    "vertices": mesh_vertices, "triangles": mesh_triangles,
+                   # the seam strips and corner fills: triangles between chunks
+                   "seam_triangles": mesh_triangles - sum(c["triangles"] for c in chunks),
                    "seconds": round(seconds, 3)},
     }
 

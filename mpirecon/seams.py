@@ -132,9 +132,57 @@ def _is_loop(chain: np.ndarray) -> bool:
 def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     """Strip triangles joining side ``a`` (the chunk below in x or y) to side ``b``.
 
-    Each B polyline is split into runs of vertices that lie within ``tolerance`` of the same
-    A polyline; each run is zipped to the stretch of A it projects onto. A closed B loop around
-    a closed A loop (an object cut through) is zipped all the way round."""
+    First pass: B's polylines are placed along A's and zipped (see _zip_pass). Stretches of A
+    left open (where B's vertices were nearer another piece of A) are then placed along B's
+    still-open stretches and zipped in a second pass, the roles swapped."""
+    first = _zip_pass(a, b, tolerance)
+    used = _strip_edges(first.triangles)
+    second = _zip_pass(_open_stretches(b, used), _open_stretches(a, used), tolerance)
+    triangles = first.triangles + second.triangles
+    used = _strip_edges(triangles)
+    in_strips = {v for tri in triangles for v in tri}
+    gaps = [g for g in (first.largest_gap, second.largest_gap)]
+    result = SeamResult(triangles=triangles, largest_gap=max(gaps),
+                        median_gap=first.median_gap,
+                        matched_vertices=first.matched_vertices + second.matched_vertices)
+    for side in (a, b):
+        for chain in side.chains:
+            result.unmatched_vertices += sum((side.chunk, int(v)) not in in_strips
+                                             for v in chain)
+    return result
+
+
+def _strip_edges(triangles) -> set:
+    edges = set()
+    for p, q, r in triangles:
+        edges.update({(p, q), (q, p), (q, r), (r, q), (r, p), (p, r)})
+    return edges
+
+
+def _open_stretches(side: SeamCurves, used: set) -> SeamCurves:
+    """The parts of a side's polylines whose edges no strip triangle uses yet."""
+    chains, coords = [], []
+    for chain, xy in zip(side.chains, side.coords):
+        open_edge = [((side.chunk, int(chain[i])), (side.chunk, int(chain[i + 1]))) not in used
+                     for i in range(len(chain) - 1)]
+        i = 0
+        while i < len(open_edge):
+            if not open_edge[i]:
+                i += 1
+                continue
+            j = i
+            while j < len(open_edge) and open_edge[j]:
+                j += 1
+            chains.append(chain[i:j + 1])
+            coords.append(xy[i:j + 1])
+            i = j
+    return SeamCurves(side.chunk, side.side, chains, coords)
+
+
+def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
+    """Each B polyline is split into runs of vertices that lie within ``tolerance`` of the
+    same A polyline; each run is zipped to the stretch of A it projects onto. Closed polylines
+    (an object cut through by the plane) are followed round their loop."""
     result = SeamResult(triangles=[])
     a_chains = [(c, xy) for c, xy in zip(a.chains, a.coords) if len(c) >= 2]
     b_chains = [(c, xy) for c, xy in zip(b.chains, b.coords) if len(c) >= 2]
@@ -147,7 +195,7 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     a_first = np.concatenate([[0], np.cumsum([len(c) for c, _ in a_chains])])
     tree = cKDTree(a_xy)
     gaps = []
-    matched_a = np.zeros(len(a_xy), dtype=bool)
+    covered = np.zeros(len(a_xy), dtype=bool)
     for b_idx, b_xy in b_chains:
         _, nearest = tree.query(b_xy, k=1)
         chain_id = a_chain_of[nearest]
@@ -158,27 +206,83 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
             s[sel], dist[sel] = _project(a_chains[k][1], b_xy[sel], a_pos_of[nearest[sel]])
         ok = dist <= tolerance
         result.unmatched_vertices += int((~ok).sum())
-        chain_id = np.where(ok, chain_id, -1)
-        k0 = chain_id[0]
-        if _is_loop(b_idx) and k0 >= 0 and np.all(chain_id == k0) and _is_loop(a_chains[k0][0]):
-            runs = [(k0, *_unwrap_loop(s[:-1], b_idx[:-1], len(a_chains[k0][0]) - 1))]
-        else:
-            breaks = np.flatnonzero(np.diff(chain_id) != 0) + 1
-            runs = [(chain_id[r[0]], s[r], b_idx[r])
-                    for r in np.split(np.arange(len(b_idx)), breaks) if chain_id[r[0]] >= 0]
         gaps.append(dist[ok])
-        for k, run_s, run_b in runs:
+        chain_id = np.where(ok, chain_id, -1)
+        order = np.arange(len(b_idx))
+        if _is_loop(b_idx):  # start the loop at a change of partner, so no run is cut in two
+            changes = np.flatnonzero(np.diff(chain_id[:-1]) != 0)
+            if len(changes):
+                order = np.concatenate([np.arange(changes[0] + 1, len(b_idx) - 1),
+                                        np.arange(0, changes[0] + 1)])
+        breaks = np.flatnonzero(np.diff(chain_id[order]) != 0) + 1
+        for run in np.split(order, breaks):
+            k = chain_id[run[0]]
+            if k < 0:
+                continue
             a_idx = a_chains[k][0]
-            result.triangles.extend(_zip_run(a.chunk, a_idx, run_s, b.chunk, run_b))
-            lo, hi = int(np.floor(run_s.min())), int(np.ceil(run_s.max()))
-            matched_a[a_first[k] + lo:a_first[k] + hi + 1] = True
+            loop_len = len(a_idx) - 1 if _is_loop(a_idx) else 0
+            run_s = _unwrap(s[run], loop_len)
+            triangles, lo, hi = _zip_run(a.chunk, a_idx, run_s, b.chunk, b_idx[run], loop_len)
+            result.triangles.extend(triangles)
+            span = np.arange(lo, hi + 1)
+            covered[a_first[k] + (span % loop_len if loop_len else span)] = True
     g = np.concatenate(gaps) if gaps else np.zeros(0)
     if len(g):
         result.largest_gap = float(g.max())
         result.median_gap = float(np.median(g))
     result.matched_vertices = int(len(g))
-    result.unmatched_vertices += int((~matched_a).sum())
+    result.unmatched_vertices += int((~covered).sum())
     return result
+
+
+def _unwrap(s: np.ndarray, loop_len: int) -> np.ndarray:
+    """Positions along a closed A loop made continuous (no jump where the loop starts)."""
+    if not loop_len or len(s) < 2:
+        return s
+    steps = np.diff(s)
+    steps -= loop_len * np.round(steps / loop_len)
+    return np.concatenate([[s[0]], s[0] + np.cumsum(steps)])
+
+
+def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
+    """Merge-walk one A polyline and a run of B vertices placed at positions ``s`` along it.
+
+    Consistently oriented neighbours traverse their shared border in opposite directions, so B
+    is walked against its own order when its positions decrease along A. A-steps make
+    (A[i+1], A[i], B[j]), B-steps (B[j], B[j+1], A[i]): each uses its boundary edge against
+    the chunk's own direction, and consecutive triangles share their diagonal. On a closed A
+    loop, positions run past its end and wrap (``loop_len`` edges). Returns the triangles and
+    the first and last A positions used.
+    """
+    s, b_idx = _orient_along(s, b_idx)
+    s = np.maximum.accumulate(s)
+    if loop_len:
+        s = np.minimum(s, s[0] + loop_len)
+        def at(i):
+            return int(a_idx[i % loop_len])
+        i = int(np.floor(s[0]))
+        i_end = min(int(np.ceil(s[-1])), i + loop_len)  # once round at most
+        if b_idx[0] == b_idx[-1] and len(b_idx) > 3:    # B closes too: so must A
+            i_end = i + loop_len
+            s = s.copy()
+            s[-1] = i_end
+    else:
+        def at(i):
+            return int(a_idx[i])
+        i, i_end = int(np.floor(s[0])), min(int(np.ceil(s[-1])), len(a_idx) - 1)
+    lo = i
+    out = []
+    j, nb = 0, len(b_idx)
+    while i < i_end or j < nb - 1:
+        a_step = j == nb - 1 or (i < i_end and i + 1 <= s[j + 1])
+        if a_step:
+            out.append(((a_chunk, at(i + 1)), (a_chunk, at(i)), (b_chunk, int(b_idx[j]))))
+            i += 1
+        else:
+            out.append(((b_chunk, int(b_idx[j])), (b_chunk, int(b_idx[j + 1])),
+                        (a_chunk, at(i))))
+            j += 1
+    return out, lo, i_end
 
 
 def _orient_along(s: np.ndarray, b_idx: np.ndarray):
@@ -186,50 +290,6 @@ def _orient_along(s: np.ndarray, b_idx: np.ndarray):
     if len(s) >= 2 and np.median(np.diff(s)) < 0:
         return s[::-1], b_idx[::-1]
     return s, b_idx
-
-
-def _unwrap_loop(s: np.ndarray, b_idx: np.ndarray, a_len: int):
-    """A B loop (without its repeated last vertex) placed along an A loop of ``a_len`` edges:
-    rotated to start nearest A's start, oriented, and closed at position ``a_len``."""
-    start = int(np.argmin(s))
-    s, b_idx = np.roll(s, -start), np.roll(b_idx, -start)
-    # direction: compare the positions of the neighbours of the start vertex
-    forward = len(s) > 2 and (s[1] - s[0]) % a_len < (s[-1] - s[0]) % a_len
-    if not forward:
-        s = np.concatenate([s[:1], s[1:][::-1]])
-        b_idx = np.concatenate([b_idx[:1], b_idx[1:][::-1]])
-    # positions that wrapped past A's end come back as small values: lift them
-    s = s.copy()
-    s[1:][s[1:] < s[0]] += a_len
-    s = np.minimum(np.maximum.accumulate(s), a_len)
-    return np.concatenate([s, [a_len]]), np.concatenate([b_idx, b_idx[:1]])
-
-
-def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx) -> list[tuple]:
-    """Merge-walk one A polyline and a run of B vertices placed at positions ``s`` along it.
-
-    Consistently oriented neighbours traverse their shared border in opposite directions, so B
-    is walked against its own order when its positions decrease along A. A-steps make
-    (A[i+1], A[i], B[j]), B-steps (B[j], B[j+1], A[i]): each uses its boundary edge against
-    the chunk's own direction, and consecutive triangles share their diagonal.
-    """
-    s, b_idx = _orient_along(s, b_idx)
-    s = np.maximum.accumulate(s)
-    i = int(np.floor(s[0]))
-    i_end = min(int(np.ceil(s[-1])), len(a_idx) - 1)
-    out = []
-    j, nb = 0, len(b_idx)
-    while i < i_end or j < nb - 1:
-        a_step = j == nb - 1 or (i < i_end and i + 1 <= s[j + 1])
-        if a_step:
-            out.append(((a_chunk, int(a_idx[i + 1])), (a_chunk, int(a_idx[i])),
-                        (b_chunk, int(b_idx[j]))))
-            i += 1
-        else:
-            out.append(((b_chunk, int(b_idx[j])), (b_chunk, int(b_idx[j + 1])),
-                        (a_chunk, int(a_idx[i]))))
-            j += 1
-    return out
 
 
 def fill_corner_holes(strips: list[tuple], corner_vertices: set) -> list[tuple]:

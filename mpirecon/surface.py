@@ -27,29 +27,76 @@ class SurfaceMesh:
         return len(self.triangles)
 
 
-def depth_for_resolution(extent: float, resolution: float, scale: float = 1.1) -> int:
-    """Octree depth whose finest cell is at most ``resolution`` wide for a cube of side
-    extent * scale (how Poisson sizes its octree)."""
-    if resolution <= 0:
-        raise ValueError("resolution must be positive")
-    return max(1, int(math.ceil(math.log2(max(extent * scale / resolution, 1.0)))))
+@dataclass(frozen=True)
+class Lattice:
+    """A Poisson octree cube placed on a global lattice: its corner ``corner`` is a lattice
+    point and its side is 2^depth cells of ``cell``. Two chunks with cubes on the same lattice
+    solve on the same finest cells where they overlap, so their surfaces agree far better at
+    the seam than with cubes fitted to each chunk's points."""
+
+    corner: tuple[float, float, float]
+    cell: float
+    depth: int
+
+    @property
+    def side(self) -> float:
+        return self.cell * 2 ** self.depth
+
+
+def cell_for_depth(extent: float, depth: int) -> float:
+    """Lattice cell width at which a chunk of the given extent, with lattice_cube's margin
+    (5% a side, at least 8 cells) and one cell of alignment slack, fits 2^depth cells: the
+    meaning of --depth when all chunks share one lattice."""
+    n = 2 ** depth
+    candidates = [1.1 * extent / max(n - 2, 1)]
+    if n > 18:
+        candidates.append(extent / (n - 18))
+    return max(candidates)
+
+
+def lattice_cube(xyz: np.ndarray, cell: float, origin, margin: float) -> Lattice:
+    """The smallest lattice cube (lattice through ``origin`` with spacing ``cell``) holding
+    the points with ``margin`` to spare on every side (Poisson's own default is 5%)."""
+    lo = xyz.min(axis=0) - margin
+    hi = xyz.max(axis=0) + margin
+    origin = np.asarray(origin, dtype=np.float64)
+    corner = origin + np.floor((lo - origin) / cell) * cell
+    need = float(np.max(hi - corner))
+    depth = max(1, int(math.ceil(math.log2(max(need / cell, 1.0)))))
+    return Lattice(tuple(float(v) for v in corner), float(cell), depth)
 
 
 def poisson(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, *, depth: int,
             scale: float = 1.1, samples_per_node: float = 1.5, point_weight: float = 2.0,
-            full_depth: int = 5, linear_fit: bool = False, threads: int = 1) -> SurfaceMesh:
-    """Open3D's screened Poisson. Runs in coordinates relative to the cloud's minimum corner so
-    that georeferenced values (10^6) keep their precision; results are shifted back in float64."""
+            full_depth: int = 5, linear_fit: bool = False, threads: int = 1,
+            lattice: Lattice | None = None) -> SurfaceMesh:
+    """Open3D's screened Poisson. Runs in coordinates relative to a local corner so that
+    georeferenced values (10^6) keep their precision; results are shifted back in float64.
+
+    With a ``lattice``, two extra samples at opposite corners of its cube make Open3D's
+    bounding cube exactly that cube (scale 1), and ``depth``/``scale`` are ignored. The two
+    samples lie outside the data by the lattice margin; the support trim removes the little
+    surface they make."""
     import open3d as o3d
 
     if len(xyz) < 3:
         raise ChunkError(f"Poisson needs at least 3 points, got {len(xyz)}")
-    origin = xyz.min(axis=0)
+    points, point_normals, point_colors = xyz, normals, colors
+    if lattice is not None:
+        origin = np.asarray(lattice.corner)
+        depth, scale = lattice.depth, 1.0
+        anchors = np.array([[0.0, 0.0, 0.0], [lattice.side] * 3]) + origin
+        points = np.vstack([xyz, anchors])
+        point_normals = np.vstack([normals, [[0.0, 0.0, 1.0]] * 2])
+        if colors is not None:
+            point_colors = np.vstack([colors, np.zeros((2, 3))])
+    else:
+        origin = xyz.min(axis=0)
     pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(xyz - origin)
-    pcd.normals = o3d.utility.Vector3dVector(normals)
-    if colors is not None:
-        pcd.colors = o3d.utility.Vector3dVector(colors)
+    pcd.points = o3d.utility.Vector3dVector(points - origin)
+    pcd.normals = o3d.utility.Vector3dVector(point_normals)
+    if point_colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(point_colors)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
             pcd, depth=int(depth), width=0.0, scale=float(scale), linear_fit=bool(linear_fit),

@@ -42,6 +42,8 @@ def no_index_store(montpellier_store, tmp_path):
     (["--depth", "nine"], "depth"),
     (["--depth", "8", "--resolution", "0.5"], "not allowed with"),
     (["--method", "nope"], "method"),
+    (["--merge", "glue"], "merge"),
+    (["--seam-tolerance", "-1"], "seam-tolerance"),
 ])
 def test_bad_flags(montpellier_store, tmp_path, extra, pattern):
     out = str(tmp_path / "mesh.ply")

@@ -62,6 +62,25 @@ def test_one_and_two_ranks_give_the_same_mesh(runs):
 
 
 @pytest.mark.slow
+def test_seams_are_stitched(runs, montpellier_store, tmp_path):
+    """The default merge closes most of the cracks that cropping leaves along the seams."""
+    from mpirecon.quality import seam_figures, seam_lines
+
+    crop = str(tmp_path / "crop.ply")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", crop, "--grid", GRID,
+                         "--depth", DEPTH, "--threads", "1", "--merge", "crop"], n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    xs, ys = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
+    stitched = seam_figures(read_mesh(runs[2][0]), xs, ys)
+    cropped = seam_figures(read_mesh(crop), xs, ys)
+    assert stitched["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
+    assert stitched["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
+    seams = runs[2][1]["seams"]
+    assert len(seams) == 4 and all(s["strip_triangles"] > 100 for s in seams)
+    assert all(0 < s["largest_gap"] <= s["tolerance"] for s in seams)
+
+
+@pytest.mark.slow
 def test_report_follows_the_contract(runs):
     report = runs[2][1]
     assert report["ranks_used"] == 2
@@ -72,7 +91,9 @@ def test_report_follows_the_contract(runs):
     assert sum(c["points"] for c in report["chunks"]) == 405_937
     assert [r["rank"] for r in report["ranks"]] == [0, 1]
     assert all(r["peak_rss_bytes"] > 0 and r["seconds"] > 0 for r in report["ranks"])
-    assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"])
+    seam = report["totals"]["seam_triangles"]
+    assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"]) + seam
+    assert seam >= sum(s["strip_triangles"] for s in report["seams"]) > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)
     assert os.path.getsize(runs[2][0]) > 0

@@ -5,7 +5,8 @@ from mpirecon.errors import ChunkError
 from mpirecon.normals import estimate_normals, orient_towards_direction
 from mpirecon.quality import point_to_mesh_distances
 from mpirecon.mesh import Mesh
-from mpirecon.surface import depth_for_resolution, median_spacing_xy, poisson, support_mask
+from mpirecon.surface import (cell_for_depth, lattice_cube, median_spacing_xy, poisson,
+                              support_mask)
 
 from conftest import plane_cloud
 
@@ -29,10 +30,34 @@ def test_too_few_points_for_normals():
         estimate_normals(np.zeros((2, 3)), 16)
 
 
-def test_depth_for_resolution():
-    assert depth_for_resolution(100.0, 0.2, 1.1) == 10  # 110 / 0.2 = 550 -> 2^10
-    assert depth_for_resolution(50.0, 0.2, 1.1) == 9
-    assert depth_for_resolution(1.0, 10.0) == 1
+def test_lattice_cube_is_aligned_and_holds_the_points():
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(0, 1, (1000, 3)) * [55.0, 52.0, 23.0] + [770497.5, 6277497.5, 20.2]
+    origin = (770500.0, 6277500.0, 20.21)
+    lat = lattice_cube(xyz, 0.2, origin, margin=2.75)
+    steps = (np.asarray(lat.corner) - origin) / 0.2
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # a lattice point
+    assert np.all(np.asarray(lat.corner) <= xyz.min(axis=0) - 2.75)
+    assert np.all(np.asarray(lat.corner) + lat.side >= xyz.max(axis=0) + 2.75)
+    assert lat.depth == 9  # 55 + 5.5 m needs 303 cells: 512
+
+
+def test_cell_for_depth_fits_the_chunk_in_that_depth():
+    for extent, depth in ((82.5, 9), (165.0, 10), (10.0, 6)):
+        cell = cell_for_depth(extent, depth)
+        xyz = np.array([[0.0, 0.0, 0.0], [extent, extent, 1.0]])
+        margin = max(0.05 * extent, 8 * cell)
+        assert lattice_cube(xyz, cell, (0.3, 0.7, 0.1), margin).depth == depth
+
+
+def test_poisson_on_a_lattice_puts_vertices_on_lattice_edges():
+    xyz = plane_cloud(8000, 10.0, z=lambda x, y: 0.2 * np.sin(x), noise=0.005) + [100.0, 200.0, 5.0]
+    normals = orient_towards_direction(estimate_normals(xyz, 16))
+    lat = lattice_cube(xyz, 0.25, (0.0, 0.0, 0.0), margin=2.0)
+    surface = poisson(xyz, normals, None, depth=1, lattice=lat)
+    on = [np.abs(((surface.vertices[:, a] - lat.corner[a]) / 0.25 + 0.5) % 1 - 0.5) < 1e-3
+          for a in range(3)]
+    assert np.mean(np.sum(on, axis=0) >= 2) > 0.95  # marching-cubes vertices: 2 of 3 on it
 
 
 def test_support_mask_keeps_only_vertices_near_data():

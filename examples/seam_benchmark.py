@@ -1,0 +1,112 @@
+"""Seam benchmark: chunked meshes against one single-chunk mesh at the same finest cell size.
+
+For each grid and each merge method (the default stitching "zip" and the seed's "crop"), runs
+``mpirecon reconstruct`` under mpirun, then measures on the merged PLY:
+  - open boundary edges whose midpoint lies within 0.5 m of an interior seam line, against
+    the single-chunk mesh's count near the same lines (target: at most 1.1x),
+  - non-manifold edges (target: no more than the single-chunk mesh's plus 1%),
+  - the distance between the two meshes, in cell widths (targets: mean < 1, p95 < 3).
+Prints a table and writes JSON.
+
+    python examples/seam_benchmark.py [--store S.h5] [--resolution 0.2] [--ranks 2]
+        [--grids 2x2,3x3,4x1] [--json out/seams.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from mpirecon.grid import parse_grid  # noqa: E402
+from mpirecon.mesh import read_mesh  # noqa: E402
+from mpirecon.quality import mesh_to_mesh, seam_figures, seam_lines  # noqa: E402
+from mpirecon.store import ingest, read_meta  # noqa: E402
+
+
+def run(store, out, grid, merge, resolution, ranks, threads=1):
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    report = out.replace(".ply", ".json")
+    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
+           "-q", "reconstruct", store, "-o", out, "--grid", grid, "--merge", merge,
+           "--resolution", str(resolution), "--threads", str(threads), "--report", report]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env)
+    return time.perf_counter() - t0, json.load(open(report))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--store", default=None, help="point store (default: ingest the example)")
+    p.add_argument("--resolution", type=float, default=0.2)
+    p.add_argument("--ranks", type=int, default=2)
+    p.add_argument("--grids", default="2x2,3x3,4x1")
+    p.add_argument("--merges", default="zip,crop")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    work = tempfile.mkdtemp(prefix="mpirecon-seams-")
+    store = args.store
+    if store is None:
+        store = os.path.join(work, "montpellier.h5")
+        tiles = os.path.join(REPO, "examples", "data", "montpellier")
+        ingest(sorted(os.path.join(tiles, f) for f in os.listdir(tiles) if f.endswith(".laz")),
+               store)
+    meta = read_meta(store)
+    cell = args.resolution
+    single_path = os.path.join(work, "single.ply")
+    t_single, _ = run(store, single_path, "1x1", "zip", cell, args.ranks)
+    single = read_mesh(single_path)
+    rows = []
+    for grid in args.grids.split(","):
+        nx, ny = parse_grid(grid)
+        xs, ys = seam_lines(meta.bbox_xy, nx, ny)
+        ref = seam_figures(single, xs, ys)
+        for merge in args.merges.split(","):
+            path = os.path.join(work, f"{grid}-{merge}.ply")
+            seconds, report = run(store, path, grid, merge, cell, args.ranks)
+            mesh = read_mesh(path)
+            fig = seam_figures(mesh, xs, ys)
+            d_ab = mesh_to_mesh(mesh, single) / cell
+            d_ba = mesh_to_mesh(single, mesh) / cell
+            rows.append({
+                "grid": grid, "merge": merge, "ranks": args.ranks, "seconds": round(seconds, 1),
+                "single_seconds": round(t_single, 1), "cell": cell, **fig,
+                "single_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
+                "single_non_manifold_edges": ref["non_manifold_edges"],
+                "near_seam_ratio": round(fig["boundary_edges_near_seams"]
+                                         / max(ref["boundary_edges_near_seams"], 1), 3),
+                "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
+                "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
+                                                      np.quantile(d_ba, 0.95))), 3),
+                "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
+            })
+    head = ["grid", "merge", "near_seams", "single", "ratio", "nonmanif", "single_nm",
+            "dist_mean", "dist_p95", "max_gap_m", "seconds"]
+    print(f"single chunk: {single.n_triangles} triangles, {t_single:.1f} s, cell {cell} m, "
+          f"{args.ranks} ranks")
+    print(" ".join(f"{h:>10}" for h in head))
+    for r in rows:
+        vals = [r["grid"], r["merge"], r["boundary_edges_near_seams"],
+                r["single_boundary_edges_near_seams"], r["near_seam_ratio"],
+                r["non_manifold_edges"], r["single_non_manifold_edges"],
+                r["distance_mean_cells"], r["distance_p95_cells"], r["largest_seam_gap"],
+                r["seconds"]]
+        print(" ".join(f"{v:>10}" for v in vals))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=2)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""Clipping, seam zipping and corner filling on synthetic meshes."""
+
+import numpy as np
+import pytest
+
+from mpirecon.clip import clip_half_space, clip_to_box
+from mpirecon.grid import Box, make_grid
+from mpirecon.mesh import Mesh, concatenate
+from mpirecon.quality import boundary_edges, non_manifold_edge_count
+from mpirecon.seams import chains_from_edges, fill_corner_holes, seam_curves, zip_seam
+
+from test_mesh import grid_mesh
+
+
+def area(mesh):
+    e1 = mesh.vertices[mesh.triangles[:, 1]] - mesh.vertices[mesh.triangles[:, 0]]
+    e2 = mesh.vertices[mesh.triangles[:, 2]] - mesh.vertices[mesh.triangles[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum()
+
+
+def merged(parts, strips):
+    offsets = np.cumsum([0] + [p.n_vertices for p in parts])
+    m = concatenate(parts)
+    extra = np.array([[offsets[c] + i for c, i in t] for t in strips],
+                     dtype=np.int64).reshape(-1, 3)
+    return Mesh(m.vertices, np.concatenate([m.triangles, extra]))
+
+
+def orientation_flips(mesh):
+    """Directed edges used twice: where two neighbouring triangles disagree on orientation."""
+    t = mesh.triangles
+    directed = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    _, counts = np.unique(directed, axis=0, return_counts=True)
+    return int((counts > 1).sum())
+
+
+def sphere(resolution, radius=1.0):
+    import open3d as o3d
+    s = o3d.geometry.TriangleMesh.create_sphere(radius, resolution)
+    return Mesh(np.asarray(s.vertices), np.asarray(s.triangles, dtype=np.int64))
+
+
+def test_clip_is_exact_and_keeps_the_mesh_connected():
+    mesh = grid_mesh(10, 10.0)
+    box = Box(2.35, 1.5, 7.77, 8.01)
+    clipped = clip_to_box(mesh, box)
+    assert area(clipped) == pytest.approx(box.width * box.height, rel=1e-12)
+    assert non_manifold_edge_count(clipped) == 0
+    assert orientation_flips(clipped) == 0
+    # the new border lies exactly on the box's sides
+    border = np.unique(boundary_edges(clipped))
+    x, y = clipped.vertices[border, 0], clipped.vertices[border, 1]
+    on_side = (x == box.xmin) | (x == box.xmax) | (y == box.ymin) | (y == box.ymax)
+    assert on_side.all()
+
+
+def test_clip_handles_vertices_on_the_plane_without_degenerate_triangles():
+    mesh = grid_mesh(4, 4.0)
+    clipped = clip_half_space(mesh, 0, 2.0, keep_below=True)  # a grid line: no triangle cut
+    assert clipped.n_triangles == mesh.n_triangles // 2
+    t = clipped.triangles
+    assert not ((t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])).any()
+
+
+def test_chains_follow_directed_edges_and_close_loops():
+    chains = chains_from_edges(np.array([[0, 1], [1, 2], [2, 3], [10, 11], [11, 12], [12, 10]]))
+    as_lists = sorted(c.tolist() for c in chains)
+    assert as_lists == [[0, 1, 2, 3], [10, 11, 12, 10]]
+
+
+def test_plane_cut_in_four_is_stitched_without_inner_holes():
+    chunks = make_grid((0.0, 0.0, 10.0, 10.0), 2, 2, 0.1)
+    parts = []
+    for c, n in zip(chunks, [10, 7, 13, 9]):  # every chunk its own tessellation and offset
+        m = grid_mesh(n, 12.0, origin=(-1.0, -1.0))
+        m.vertices[:, 2] = 0.01 * c.id
+        parts.append(clip_to_box(m, c.core))
+    strips = []
+    for a, b, side, other in [(0, 1, "xmax", "xmin"), (2, 3, "xmax", "xmin"),
+                              (0, 2, "ymax", "ymin"), (1, 3, "ymax", "ymin")]:
+        value = getattr(chunks[a].core, side)
+        result = zip_seam(seam_curves(parts[a], a, side, value),
+                          seam_curves(parts[b], b, other, value), 0.5)
+        assert result.unmatched_vertices == 0 and result.largest_gap <= 0.02 + 1e-12
+        strips += result.triangles
+    corner = {(cid, int(i)) for cid, p in enumerate(parts)
+              for i in np.flatnonzero((p.vertices[:, 0] == 5.0) & (p.vertices[:, 1] == 5.0))}
+    strips += fill_corner_holes(strips, corner)
+    mesh = merged(parts, strips)
+    mid = mesh.vertices[boundary_edges(mesh)].mean(axis=1)
+    outer = ((mid[:, 0] == 0) | (mid[:, 0] == 10) | (mid[:, 1] == 0) | (mid[:, 1] == 10))
+    assert outer.all()  # the only open edges are the square's outer border
+    assert non_manifold_edge_count(mesh) == 0
+    assert orientation_flips(mesh) == 0
+
+
+def test_sphere_cut_in_two_is_watertight_after_stitching():
+    left = clip_to_box(sphere(20), Box(-5.0, -5.0, 0.0, 5.0))
+    right = clip_to_box(sphere(31), Box(0.0, -5.0, 5.0, 5.0))
+    assert len(boundary_edges(left)) > 0 and len(boundary_edges(right)) > 0
+    result = zip_seam(seam_curves(left, 0, "xmax", 0.0), seam_curves(right, 1, "xmin", 0.0), 0.2)
+    mesh = merged([left, right], result.triangles)
+    assert len(boundary_edges(mesh)) == 0
+    assert non_manifold_edge_count(mesh) == 0
+    assert orientation_flips(mesh) == 0
+    assert 0 < result.largest_gap < 0.1
+
+
+def test_gaps_beyond_tolerance_stay_open():
+    a = clip_to_box(grid_mesh(10, 10.0), Box(0.0, 0.0, 5.0, 10.0))
+    b = grid_mesh(10, 10.0)
+    b.vertices[:, 2] = 2.0  # a 2 m step: not the same surface
+    b = clip_to_box(b, Box(5.0, 0.0, 10.0, 10.0))
+    result = zip_seam(seam_curves(a, 0, "xmax", 5.0), seam_curves(b, 1, "xmin", 5.0), 0.5)
+    assert result.triangles == [] and result.unmatched_vertices > 0
