@@ -138,7 +138,7 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     first = _zip_pass(a, b, tolerance)
     used = _strip_edges(first.triangles)
     second = _zip_pass(_open_stretches(b, used), _open_stretches(a, used), tolerance)
-    triangles = first.triangles + second.triangles
+    triangles = manifold_subset(first.triangles + second.triangles)
     used = _strip_edges(triangles)
     in_strips = {v for tri in triangles for v in tri}
     gaps = [g for g in (first.largest_gap, second.largest_gap)]
@@ -150,6 +150,23 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
             result.unmatched_vertices += sum((side.chunk, int(v)) not in in_strips
                                              for v in chain)
     return result
+
+
+def manifold_subset(triangles: list[tuple], taken: dict | None = None) -> list[tuple]:
+    """The strip triangles, in order, less any that would make an edge non-manifold: a chunk's
+    border edge (both ends in one chunk) is already used by one chunk triangle, so it takes at
+    most one strip triangle; an edge between two chunks takes at most two. Runs that overlap
+    (two pieces of B placed on the same stretch of A) would otherwise fold over each other."""
+    uses = {} if taken is None else taken
+    kept = []
+    for tri in triangles:
+        edges = [tuple(sorted(e)) for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
+        limits = [1 if e[0][0] == e[1][0] else 2 for e in edges]
+        if all(uses.get(e, 0) < lim for e, lim in zip(edges, limits)):
+            kept.append(tri)
+            for e in edges:
+                uses[e] = uses.get(e, 0) + 1
+    return kept
 
 
 def _strip_edges(triangles) -> set:

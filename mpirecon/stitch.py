@@ -6,7 +6,7 @@ then the small polygon where four seams meet at an interior grid corner is fille
 
 from __future__ import annotations
 
-from .seams import SeamCurves, fill_corner_holes, zip_seam
+from .seams import SeamCurves, fill_corner_holes, manifold_subset, zip_seam
 
 
 def neighbour_sides(ix: int, iy: int, nx: int, ny: int) -> dict[str, tuple[int, int]]:
@@ -49,9 +49,19 @@ def stitch_grid(curves: dict[int, dict[str, SeamCurves]], corners: dict[tuple, s
                              "median_gap": round(result.median_gap, 6),
                              "matched_vertices": result.matched_vertices,
                              "unmatched_vertices": result.unmatched_vertices})
-    corner_fills = 0
     for corner in sorted(corners):
         fills = fill_corner_holes(triangles, corners[corner])
-        corner_fills += len(fills)
-        triangles.extend(fills)
+        # a corner fill must not fold onto edges the strips already use twice
+        triangles = triangles + manifold_subset(fills, _edge_uses(triangles))
     return triangles, rows
+
+
+def _edge_uses(triangles) -> dict:
+    """How many strip triangles use each edge, counting a chunk's border edge as used once
+    already by the chunk (the convention of seams.manifold_subset)."""
+    uses: dict = {}
+    for tri in triangles:
+        for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            key = tuple(sorted(e))
+            uses[key] = uses.get(key, 0) + 1
+    return uses
