@@ -16,6 +16,6 @@ echo "== reconstruct on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellie
 "${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct out/montpellier.h5 \
     -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json
 echo "== quality: distance from every input point to the mesh"
-"$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 \
+"$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 --grid "$GRID" \
     | tee out/montpellier-quality.json
 echo "mesh: out/montpellier.ply   report: out/montpellier-report.json"

@@ -20,3 +20,15 @@ def test_defaults_validate_and_serialise():
     config = ReconstructionConfig(grid=(3, 2)).validate()
     d = config.as_dict()
     assert d["grid"] == "3x2" and d["overlap"] == 0.05 and d["poisson"]["density_quantile"] > 0
+
+
+def test_package_exports_the_embedding_api_without_starting_mpi():
+    import subprocess
+    import sys
+
+    code = ("import sys, mpirecon\n"
+            "from mpirecon import ReconstructionConfig, MpireconError\n"
+            "assert 'mpi4py.MPI' not in sys.modules and 'open3d' not in sys.modules\n"
+            "from mpirecon import reconstruct\n"
+            "assert callable(reconstruct)\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
