@@ -82,7 +82,7 @@ def lattice_cell(extent: float, config: ReconstructionConfig) -> float:
 
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                threads: int = 1, rgb_max: int = 0, cell: float | None = None,
-               lattice_origin=None) -> ChunkResult:
+               lattice_origin=None, support_radius: float | None = None) -> ChunkResult:
     """Mesh one chunk. With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson
     runs on the global lattice of that cell width; otherwise its cube fits this chunk alone."""
     start = time.perf_counter()
@@ -113,8 +113,8 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                if with_colours and surface.colors is not None else None)
     mesh = Mesh(surface.vertices, surface.triangles, colours)
     threshold = density_threshold(surface.densities, pc.density_quantile)
-    radius = pc.support_radius
-    if radius is None:
+    radius = support_radius or pc.support_radius
+    if radius is None:  # called alone: this chunk's own spacing decides
         radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
     keep = (surface.densities >= threshold) & support_mask(mesh.vertices, cloud.xyz[:, :2],
                                                            radius)

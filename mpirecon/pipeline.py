@@ -26,7 +26,7 @@ from .grid import assign_chunks, make_grid
 from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
 from . import store as point_store
-from .store import StoreReader, read_cell_offsets, read_meta, row_ranges
+from .store import StoreReader, read_cell_offsets, read_meta, row_ranges, sample_spacing_xy
 
 log = logging.getLogger(__name__)
 _warned_no_mpi_h5py = False
@@ -66,7 +66,12 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     extent = max(max(c.padded.width, c.padded.height, z_range) for c in chunks)
     cell = lattice_cell(extent, config)
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
-    return per_rank, owners, cell, origin
+    # one support radius for all chunks, so that neighbours trim alike at their seam
+    support = config.poisson.support_radius
+    if support is None:
+        spacing = sample_spacing_xy(meta)
+        support = config.poisson.support_spacings * spacing if spacing > 0 else 2.0 * cell
+    return per_rank, owners, cell, origin, support
 
 
 def _warn_once_without_mpi_h5py(rank: int) -> None:
@@ -102,12 +107,12 @@ def _reconstruct(store, output, config, comm, report_path):
 
     meta = on_root(comm, check_inputs)
     threads = threads_per_rank(comm, config.threads)
-    per_rank, owners, cell, origin = on_root(comm, lambda: _plan(meta, config, size))
+    per_rank, owners, cell, origin, support = on_root(comm, lambda: _plan(meta, config, size))
     my_chunks = comm.scatter(per_rank, root=0)
     if rank == 0:
         log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, "
-                 "Poisson cell %.4g (%s)", meta.point_count, *config.grid, len(owners), size,
-                 threads, cell, config.poisson.effective_depth_rule)
+                 "Poisson cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
+                 len(owners), size, threads, cell, config.poisson.effective_depth_rule, support)
 
     _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
@@ -120,7 +125,7 @@ def _reconstruct(store, output, config, comm, report_path):
                 cloud = reader.read_box(chunk.padded)
                 results.append(mesh_chunk(chunk, cloud, config, threads=threads,
                                           rgb_max=meta.rgb_max, cell=cell,
-                                          lattice_origin=origin))
+                                          lattice_origin=origin, support_radius=support))
                 del cloud
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())

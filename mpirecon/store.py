@@ -331,3 +331,26 @@ def read_cell_offsets(meta: StoreMeta) -> np.ndarray:
 
     with h5py.File(meta.path, "r") as f:
         return f["index/cell_offsets"][...]
+
+
+def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096) -> float:
+    """Median horizontal nearest-neighbour spacing of the store's points, from ``slices``
+    evenly spaced runs of consecutive (so cell-sorted, neighbouring) points: a few hundred
+    kilobytes read, the same figure whichever rank or grid asks."""
+    import h5py
+    from scipy.spatial import cKDTree
+
+    n = meta.point_count
+    starts = np.unique(np.linspace(0, max(n - slice_len, 0), slices).astype(np.int64))
+    medians = []
+    with h5py.File(meta.path, "r") as f:
+        xyz = f["points/xyz"]
+        for start in starts:
+            xy = xyz[start:start + slice_len, :2]
+            if len(xy) < 3:
+                continue
+            dist, _ = cKDTree(xy).query(xy, k=2)
+            positive = dist[:, 1][dist[:, 1] > 0]
+            if len(positive):
+                medians.append(np.median(positive))
+    return float(np.median(medians)) if medians else 0.0

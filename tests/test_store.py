@@ -5,7 +5,7 @@ import pytest
 from mpirecon.errors import InputError, StoreError
 from mpirecon.grid import Box, make_grid
 from mpirecon.readers import read_points
-from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta
+from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta, sample_spacing_xy
 
 
 def test_montpellier_store_attributes(montpellier_store, montpellier_files):
@@ -122,3 +122,11 @@ def test_not_hdf5_is_refused(tmp_path):
     (tmp_path / "x.h5").write_bytes(b"not hdf5 at all")
     with pytest.raises(StoreError, match="not a readable HDF5"):
         read_meta(str(tmp_path / "x.h5"))
+
+
+def test_sampled_spacing_of_a_regular_grid(tmp_path):
+    gx, gy = np.meshgrid(np.arange(0, 100, 0.5), np.arange(0, 80, 0.5))
+    xyz = np.column_stack([gx.ravel() + 770000, gy.ravel() + 6e6, np.zeros(gx.size)])
+    np.save(tmp_path / "g.npy", xyz)
+    meta = ingest([str(tmp_path / "g.npy")], str(tmp_path / "s.h5"))
+    assert sample_spacing_xy(meta) == pytest.approx(0.5, rel=1e-6)
