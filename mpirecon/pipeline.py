@@ -107,12 +107,15 @@ def _reconstruct(store, output, config, comm, report_path):
 
     meta = on_root(comm, check_inputs)
     threads = threads_per_rank(comm, config.threads)
-    per_rank, owners, cell, origin, support = on_root(comm, lambda: _plan(meta, config, size))
-    my_chunks = comm.scatter(per_rank, root=0)
+    plan = on_root(comm, lambda: _plan(meta, config, size), broadcast=False)
+    my_chunks = comm.scatter(plan[0] if rank == 0 else None, root=0)
+    cell, origin, support = comm.bcast(plan[2:] if rank == 0 else None, root=0)
+    resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
+                "threads_per_rank": threads}
     if rank == 0:
         log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, "
                  "Poisson cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
-                 len(owners), size, threads, cell, config.poisson.effective_depth_rule, support)
+                 len(plan[1]), size, threads, cell, config.poisson.effective_depth_rule, support)
 
     _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
@@ -171,7 +174,7 @@ def _reconstruct(store, output, config, comm, report_path):
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=n_vertices, mesh_triangles=n_triangles,
                               seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta,
-                              seams=seam_rows)
+                              seams=seam_rows, resolved=resolved)
         if report_path:
             try:
                 write_report(report_path, report)

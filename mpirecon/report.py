@@ -18,7 +18,7 @@ def peak_rss_bytes() -> int:
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
                  mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
-                 store_meta, seams=()) -> dict:
+                 store_meta, seams=(), resolved=None) -> dict:
     chunks = sorted(chunks, key=lambda c: c["id"])
     return {
         "mpirecon_version": __version__,
@@ -26,6 +26,8 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         "output": os.path.abspath(output),
         "ranks_used": n_ranks,
         "configuration": config,
+        # what the configuration resolved to for this store and grid
+        "resolved": resolved or {},
         "store_summary": {"points": store_meta.point_count, "bbox": list(store_meta.bbox),
                           "crs": store_meta.crs[:200]},
         "chunks": chunks,

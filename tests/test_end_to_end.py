@@ -96,4 +96,6 @@ def test_report_follows_the_contract(runs):
     assert seam >= sum(s["strip_triangles"] for s in report["seams"]) > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)
+    assert 0.1 < report["resolved"]["cell"] < 0.2  # depth 9 for an 82.5 m chunk
+    assert 0.2 < report["resolved"]["support_radius"] < 0.5
     assert os.path.getsize(runs[2][0]) > 0
