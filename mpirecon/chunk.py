@@ -1,4 +1,6 @@
-"""Meshing one chunk from its points: normals, surface, trimming, crop to the core box.
+"""Meshing one chunk from its points: normals, Poisson on the shared lattice, trimming, then
+exact clipping at the core box with the seam polylines (merge "zip") or a centroid crop
+(merge "crop").
 
 No MPI here: a chunk is processed the same way whichever rank owns it, which is why the merged
 mesh does not depend on the number of ranks.

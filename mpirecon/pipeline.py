@@ -1,8 +1,10 @@
 """The SPMD run: the only module that sequences collective calls.
 
-    rank 0: store attributes -> grid of chunks -> cost-balanced assignment -> scatter
+    rank 0: store attributes -> grid of chunks -> cost-balanced assignment, one Poisson
+            lattice and support radius -> scatter
     every rank: for each chunk it owns, read core+overlap from the store and mesh it
-    all: agree on failures -> stream the chunk meshes to rank 0's PLY -> report
+    all: agree on failures -> seam polylines to rank 0, which plans the seam strips
+         -> stream the chunk meshes (and the strips) to rank 0's PLY -> report
 
 Every collective below is reached by every rank of ``comm`` on every path: errors found on one
 rank are agreed on (collective.raise_if_any / on_root) before the next collective.
