@@ -95,3 +95,20 @@ def test_ingest_refuses_to_run_on_several_ranks(tmp_path):
     t0 = time.monotonic()
     proc = run_mpirecon(["ingest", str(tmp_path / "p.npy"), "-o", out], n=2, timeout=60)
     assert_clean_failure(proc, out, t0, "runs in one process")
+
+
+def test_evaluate_prints_the_figures(tmp_path):
+    import json
+
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(0, 20, 6000), rng.uniform(0, 10, 6000)
+    np.save(tmp_path / "t.npy", np.column_stack([x, y, 0.3 * np.sin(x / 3)]))
+    store, mesh = str(tmp_path / "t.h5"), str(tmp_path / "t.ply")
+    assert run_mpirecon(["ingest", str(tmp_path / "t.npy"), "-o", store]).returncode == 0
+    proc = run_mpirecon(["reconstruct", store, "-o", mesh, "--grid", "2x1", "--depth", "6"], n=1)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = run_mpirecon(["evaluate", mesh, store, "--grid", "2x1"])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    figures = json.loads(proc.stdout)
+    assert figures["triangles"] > 1000 and figures["distance_mean"] < 0.05
+    assert {"boundary_edges", "non_manifold_edges", "boundary_edges_near_seams"} <= set(figures)
