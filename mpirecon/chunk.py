@@ -21,9 +21,9 @@ from .clip import clip_to_box
 from .mesh import Mesh, crop_to_box, drop_vertices
 from .normals import estimate_normals, orient_towards_direction
 from .readers import PointCloud
-from .seams import seam_curves
+from .seams import directed_boundary_edges, seam_curves
 from .stitch import neighbour_sides
-from .surface import (Lattice, cell_for_depth, density_threshold, lattice_cube,
+from .surface import (cell_for_depth, density_threshold, lattice_cube, lattice_margin,
                       median_spacing_xy, poisson, support_mask)
 
 log = logging.getLogger(__name__)
@@ -64,15 +64,6 @@ def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
     return cloud.rgb.astype(np.float64) / (255.0 if rgb_max <= 255 else 65535.0)
 
 
-def chunk_lattice(cloud: PointCloud, config: ReconstructionConfig, cell: float,
-                  origin) -> Lattice:
-    """The chunk's Poisson cube on the global lattice of width ``cell``: a margin of 5% of the
-    chunk's extent (Poisson's own default) and at least 8 cells."""
-    extent = float(np.max(cloud.xyz.max(axis=0) - cloud.xyz.min(axis=0)))
-    margin = max(0.05 * extent, 8 * cell)
-    return lattice_cube(cloud.xyz, cell, origin, margin)
-
-
 def lattice_cell(extent: float, config: ReconstructionConfig) -> float:
     """The finest Poisson cell width: --resolution, or what --depth gives a chunk of this
     extent (the largest chunk's extent, when the pipeline plans the grid)."""
@@ -100,11 +91,12 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
     else:
         normals = orient_towards_direction(
             estimate_normals(cloud.xyz, config.normals.k, workers=threads))
+    extent = float(np.max(np.ptp(cloud.xyz, axis=0)))
     if cell is None:  # called alone: this chunk's own extent decides
-        cell = lattice_cell(float(np.max(np.ptp(cloud.xyz, axis=0))), config)
+        cell = lattice_cell(extent, config)
     if lattice_origin is None:
         lattice_origin = cloud.xyz.min(axis=0)
-    lattice = chunk_lattice(cloud, config, cell, lattice_origin)
+    lattice = lattice_cube(cloud.xyz, cell, lattice_origin, lattice_margin(extent, cell))
     depth = lattice.depth
     pc = config.poisson
     surface = poisson(cloud.xyz, normals, colours_of(cloud, rgb_max), depth=depth,
@@ -141,7 +133,8 @@ def seam_borders(mesh: Mesh, chunk: Chunk, nx: int, ny: int):
     """The chunk's boundary polylines on each side that faces a neighbour, and its vertices on
     each interior grid corner (where four seams meet)."""
     core = chunk.core
-    seams = {side: seam_curves(mesh, chunk.id, side, getattr(core, side))
+    border = directed_boundary_edges(mesh.triangles)  # one pass over the mesh for all sides
+    seams = {side: seam_curves(mesh, chunk.id, side, getattr(core, side), border)
              for side in neighbour_sides(chunk.ix, chunk.iy, nx, ny)}
     corners = {}
     for gx, x in ((chunk.ix, core.xmin), (chunk.ix + 1, core.xmax)):

@@ -92,6 +92,16 @@ def bounding_box(xyz: np.ndarray) -> np.ndarray:
     return np.concatenate([xyz.min(axis=0), xyz.max(axis=0)])
 
 
+def grid_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """The x positions of the grid's nx + 1 vertical lines and the y positions of its ny + 1
+    horizontal ones, borders included and exact."""
+    xmin, ymin, xmax, ymax = map(float, bbox_xy)
+    xs = np.linspace(xmin, xmax, nx + 1)
+    ys = np.linspace(ymin, ymax, ny + 1)
+    xs[-1], ys[-1] = xmax, ymax  # exact borders despite rounding
+    return xs, ys
+
+
 def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
               overlap: float) -> list[Chunk]:
     """Split the x-y bounding box into nx * ny chunks, row-major (id = iy * nx + ix).
@@ -107,9 +117,7 @@ def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
         raise ConfigError(f"overlap must be between 0 and 0.5, got {overlap}")
     if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)) or xmax < xmin or ymax < ymin:
         raise ConfigError(f"bounding box is not finite and ordered: {[xmin, ymin, xmax, ymax]}")
-    xs = np.linspace(xmin, xmax, nx + 1)
-    ys = np.linspace(ymin, ymax, ny + 1)
-    xs[-1], ys[-1] = xmax, ymax  # exact borders despite rounding
+    xs, ys = grid_lines((xmin, ymin, xmax, ymax), nx, ny)
     chunks = []
     for iy in range(ny):
         for ix in range(nx):

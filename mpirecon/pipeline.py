@@ -24,7 +24,7 @@ from .collective import on_root, raise_if_any
 from .config import ReconstructionConfig
 from .errors import ChunkError, InputError
 from .gather import check_writable, write_merged_ply
-from .grid import assign_chunks, make_grid
+from .grid import assign_chunks, grid_lines, make_grid
 from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
 from . import store as point_store
@@ -149,7 +149,7 @@ def _reconstruct(store, output, config, comm, report_path):
     def plan_seams(borders=borders):
         if config.merge != "zip":
             return []
-        strips, rows = close_seams(borders, summaries, config)
+        strips, rows = close_seams(borders, config, cell, meta.bbox_xy)
         seam_rows.extend(rows)
         return strips
 
@@ -192,7 +192,7 @@ def _reconstruct(store, output, config, comm, report_path):
     return on_root(comm, finish)
 
 
-def close_seams(borders, summaries, config):
+def close_seams(borders, config, cell: float, bbox_xy):
     """Rank 0: strip triangles for every interior seam, from the gathered seam polylines."""
     nx, ny = config.grid
     curves = {cid: seams for part in borders for cid, seams, _ in part}
@@ -201,13 +201,9 @@ def close_seams(borders, summaries, config):
         for _, _, chunk_corners in part:
             for key, vertices in chunk_corners.items():
                 corners.setdefault(key, set()).update(vertices)
-    cells = [c["cell_width"] for part in summaries for c in part if c.get("cell_width")]
-    tolerance = config.seam_tolerance or 4.0 * max(cells, default=1.0)
-    by_id = {c["id"]: c for part in summaries for c in part}
-    xs = [by_id[i]["core"][0] for i in range(nx)] + [by_id[nx - 1]["core"][2]] if by_id else []
-    ys = ([by_id[j * nx]["core"][1] for j in range(ny)] + [by_id[(ny - 1) * nx]["core"][3]]
-          if by_id else [])
-    strips, rows = stitch_grid(curves, corners, nx, ny, tolerance, (xs, ys))
+    tolerance = config.seam_tolerance or 4.0 * cell
+    strips, rows = stitch_grid(curves, corners, nx, ny, tolerance,
+                               grid_lines(bbox_xy, nx, ny))
     for row in rows:
         row["tolerance"] = tolerance
     return strips, rows

@@ -85,10 +85,11 @@ def evaluate_cli(mesh_path: str, store_path: str, sample: int, grid: str | None 
 
 
 def seam_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """x positions of the interior vertical seam lines and y positions of the horizontal ones
-    (the same grid arithmetic as grid.make_grid)."""
-    xmin, ymin, xmax, ymax = bbox_xy
-    return np.linspace(xmin, xmax, nx + 1)[1:-1], np.linspace(ymin, ymax, ny + 1)[1:-1]
+    """x positions of the interior vertical seam lines and y positions of the horizontal ones."""
+    from .grid import grid_lines
+
+    xs, ys = grid_lines(bbox_xy, nx, ny)
+    return xs[1:-1], ys[1:-1]
 
 
 def near_seams(points_xy: np.ndarray, xs: np.ndarray, ys: np.ndarray, distance: float):

@@ -14,14 +14,13 @@ data gathered from the ranks (a chunk's seam polylines are O(perimeter / cell) v
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import Mesh
 
-SIDES = ("xmin", "xmax", "ymin", "ymax")
 SIDE_AXIS = {"xmin": 0, "xmax": 0, "ymin": 1, "ymax": 1}
 
 
@@ -81,11 +80,13 @@ class SeamCurves:
     coords: list[np.ndarray]   # per chain, (len, 2) float64
 
 
-def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float) -> SeamCurves:
-    """The chunk's boundary polylines lying exactly on the plane of ``side`` (at ``value``)."""
+def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float,
+                border: np.ndarray | None = None) -> SeamCurves:
+    """The chunk's boundary polylines lying exactly on the plane of ``side`` (at ``value``).
+    ``border``: the mesh's directed boundary edges, when the caller already has them."""
     axis = SIDE_AXIS[side]
     along = 1 - axis
-    edges = directed_boundary_edges(mesh.triangles)
+    edges = directed_boundary_edges(mesh.triangles) if border is None else border
     if len(edges):
         on_plane = mesh.vertices[:, axis] == value
         edges = edges[on_plane[edges[:, 0]] & on_plane[edges[:, 1]]]
@@ -103,7 +104,6 @@ class SeamResult:
     median_gap: float = 0.0                # polyline vertices of the two sides
     unmatched_vertices: int = 0            # border vertices with no partner within tolerance
     matched_vertices: int = 0
-    pairs: list = field(default_factory=list)
 
 
 def _project(coords_a: np.ndarray, points: np.ndarray, nearest: np.ndarray):
@@ -139,10 +139,9 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     used = _strip_edges(first.triangles)
     second = _zip_pass(_open_stretches(b, used), _open_stretches(a, used), tolerance)
     triangles = manifold_subset(first.triangles + second.triangles)
-    used = _strip_edges(triangles)
     in_strips = {v for tri in triangles for v in tri}
-    gaps = [g for g in (first.largest_gap, second.largest_gap)]
-    result = SeamResult(triangles=triangles, largest_gap=max(gaps),
+    result = SeamResult(triangles=triangles,
+                        largest_gap=max(first.largest_gap, second.largest_gap),
                         median_gap=first.median_gap,
                         matched_vertices=first.matched_vertices + second.matched_vertices)
     for side in (a, b):
@@ -157,7 +156,7 @@ def manifold_subset(triangles: list[tuple], taken: dict | None = None) -> list[t
     border edge (both ends in one chunk) is already used by one chunk triangle, so it takes at
     most one strip triangle; an edge between two chunks takes at most two. Runs that overlap
     (two pieces of B placed on the same stretch of A) would otherwise fold over each other."""
-    uses = {} if taken is None else taken
+    uses = {} if taken is None else dict(taken)
     kept = []
     for tri in triangles:
         edges = [tuple(sorted(e)) for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
@@ -167,6 +166,17 @@ def manifold_subset(triangles: list[tuple], taken: dict | None = None) -> list[t
             for e in edges:
                 uses[e] = uses.get(e, 0) + 1
     return kept
+
+
+def strip_edge_uses(triangles) -> dict:
+    """How many of these strip triangles use each undirected edge (the ``taken`` of
+    manifold_subset)."""
+    uses: dict = {}
+    for tri in triangles:
+        for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            key = tuple(sorted(e))
+            uses[key] = uses.get(key, 0) + 1
+    return uses
 
 
 def _strip_edges(triangles) -> set:
@@ -204,15 +214,12 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     a_chains = [(c, xy) for c, xy in zip(a.chains, a.coords) if len(c) >= 2]
     b_chains = [(c, xy) for c, xy in zip(b.chains, b.coords) if len(c) >= 2]
     if not a_chains or not b_chains:
-        result.unmatched_vertices = sum(len(c) for c, _ in a_chains + b_chains)
         return result
     a_xy = np.concatenate([xy for _, xy in a_chains])
     a_chain_of = np.concatenate([np.full(len(c), k) for k, (c, _) in enumerate(a_chains)])
     a_pos_of = np.concatenate([np.arange(len(c)) for c, _ in a_chains])
-    a_first = np.concatenate([[0], np.cumsum([len(c) for c, _ in a_chains])])
     tree = cKDTree(a_xy)
     gaps = []
-    covered = np.zeros(len(a_xy), dtype=bool)
     for b_idx, b_xy in b_chains:
         _, nearest = tree.query(b_xy, k=1)
         chain_id = a_chain_of[nearest]
@@ -222,7 +229,6 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
             sel = chain_id == k
             s[sel], dist[sel] = _project(a_chains[k][1], b_xy[sel], a_pos_of[nearest[sel]])
         ok = dist <= tolerance
-        result.unmatched_vertices += int((~ok).sum())
         gaps.append(dist[ok])
         chain_id = np.where(ok, chain_id, -1)
         order = np.arange(len(b_idx))
@@ -239,16 +245,13 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
             a_idx = a_chains[k][0]
             loop_len = len(a_idx) - 1 if _is_loop(a_idx) else 0
             run_s = _unwrap(s[run], loop_len)
-            triangles, lo, hi = _zip_run(a.chunk, a_idx, run_s, b.chunk, b_idx[run], loop_len)
-            result.triangles.extend(triangles)
-            span = np.arange(lo, hi + 1)
-            covered[a_first[k] + (span % loop_len if loop_len else span)] = True
-    g = np.concatenate(gaps) if gaps else np.zeros(0)
+            result.triangles.extend(
+                _zip_run(a.chunk, a_idx, run_s, b.chunk, b_idx[run], loop_len))
+    g = np.concatenate(gaps)
     if len(g):
         result.largest_gap = float(g.max())
         result.median_gap = float(np.median(g))
     result.matched_vertices = int(len(g))
-    result.unmatched_vertices += int((~covered).sum())
     return result
 
 
@@ -268,8 +271,7 @@ def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
     is walked against its own order when its positions decrease along A. A-steps make
     (A[i+1], A[i], B[j]), B-steps (B[j], B[j+1], A[i]): each uses its boundary edge against
     the chunk's own direction, and consecutive triangles share their diagonal. On a closed A
-    loop, positions run past its end and wrap (``loop_len`` edges). Returns the triangles and
-    the first and last A positions used.
+    loop, positions run past its end and wrap (``loop_len`` edges).
     """
     s, b_idx = _orient_along(s, b_idx)
     s = np.maximum.accumulate(s)
@@ -287,7 +289,6 @@ def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
         def at(i):
             return int(a_idx[i])
         i, i_end = int(np.floor(s[0])), min(int(np.ceil(s[-1])), len(a_idx) - 1)
-    lo = i
     out = []
     j, nb = 0, len(b_idx)
     while i < i_end or j < nb - 1:
@@ -299,7 +300,7 @@ def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
             out.append(((b_chunk, int(b_idx[j])), (b_chunk, int(b_idx[j + 1])),
                         (a_chunk, at(i))))
             j += 1
-    return out, lo, i_end
+    return out
 
 
 def _orient_along(s: np.ndarray, b_idx: np.ndarray):

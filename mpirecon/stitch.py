@@ -6,7 +6,7 @@ then the small polygon where four seams meet at an interior grid corner is fille
 
 from __future__ import annotations
 
-from .seams import SeamCurves, fill_corner_holes, manifold_subset, zip_seam
+from .seams import SeamCurves, fill_corner_holes, manifold_subset, strip_edge_uses, zip_seam
 
 
 def neighbour_sides(ix: int, iy: int, nx: int, ny: int) -> dict[str, tuple[int, int]]:
@@ -44,7 +44,7 @@ def stitch_grid(curves: dict[int, dict[str, SeamCurves]], corners: dict[tuple, s
                 result = zip_seam(ca, cb, tolerance)
                 triangles.extend(result.triangles)
                 rows.append({"chunks": [a, b], "axis": "x" if side == "xmax" else "y",
-                             "at": value, "strip_triangles": len(result.triangles),
+                             "at": float(value), "strip_triangles": len(result.triangles),
                              "largest_gap": round(result.largest_gap, 6),
                              "median_gap": round(result.median_gap, 6),
                              "matched_vertices": result.matched_vertices,
@@ -52,16 +52,5 @@ def stitch_grid(curves: dict[int, dict[str, SeamCurves]], corners: dict[tuple, s
     for corner in sorted(corners):
         fills = fill_corner_holes(triangles, corners[corner])
         # a corner fill must not fold onto edges the strips already use twice
-        triangles = triangles + manifold_subset(fills, _edge_uses(triangles))
+        triangles = triangles + manifold_subset(fills, strip_edge_uses(triangles))
     return triangles, rows
-
-
-def _edge_uses(triangles) -> dict:
-    """How many strip triangles use each edge, counting a chunk's border edge as used once
-    already by the chunk (the convention of seams.manifold_subset)."""
-    uses: dict = {}
-    for tri in triangles:
-        for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
-            key = tuple(sorted(e))
-            uses[key] = uses.get(key, 0) + 1
-    return uses

@@ -43,14 +43,23 @@ class Lattice:
         return self.cell * 2 ** self.depth
 
 
+MARGIN_FRACTION = 0.05  # of the chunk's extent, on each side (Poisson's own default)
+MARGIN_CELLS = 8        # at least this many cells
+
+
+def lattice_margin(extent: float, cell: float) -> float:
+    """Room left between a chunk's points and the faces of its Poisson cube."""
+    return max(MARGIN_FRACTION * extent, MARGIN_CELLS * cell)
+
+
 def cell_for_depth(extent: float, depth: int) -> float:
-    """Lattice cell width at which a chunk of the given extent, with lattice_cube's margin
-    (5% a side, at least 8 cells) and one cell of alignment slack, fits 2^depth cells: the
-    meaning of --depth when all chunks share one lattice."""
+    """Lattice cell width at which a chunk of the given extent, with lattice_margin on both
+    sides and one cell of alignment slack, fits 2^depth cells: the meaning of --depth when
+    all chunks share one lattice."""
     n = 2 ** depth
-    candidates = [1.1 * extent / max(n - 2, 1)]
-    if n > 18:
-        candidates.append(extent / (n - 18))
+    candidates = [(1 + 2 * MARGIN_FRACTION) * extent / max(n - 2, 1)]
+    if n > 2 * MARGIN_CELLS + 2:
+        candidates.append(extent / (n - 2 * MARGIN_CELLS - 2))
     return max(candidates)
 
 
