@@ -1,6 +1,6 @@
-"""Meshing one chunk from its points: normals, Poisson on the shared lattice, trimming, then
-exact clipping at the core box with the seam polylines (merge "zip") or a centroid crop
-(merge "crop").
+"""Meshing one chunk from its points: normals, then Poisson on the shared lattice with trimming,
+ball pivoting or alpha shapes, then exact clipping at the core box with the seam polylines
+(merge "zip") or a centroid crop (merge "crop").
 
 No MPI here: a chunk is processed the same way whichever rank owns it, which is why the merged
 mesh does not depend on the number of ranks.
@@ -18,13 +18,16 @@ from .config import DEFAULT_DEPTH, ReconstructionConfig
 from .errors import ChunkError
 from .grid import Chunk
 from .clip import clip_to_box
-from .mesh import Mesh, crop_to_box, drop_vertices
-from .normals import estimate_normals, orient_towards_direction
+from .mesh import Mesh, crop_to_box, drop_vertices, keep_triangles, vertex_normals
+from .normals import (estimate_normals, estimate_normals_radius,
+                      orient_consistent_tangent_planes, orient_towards_direction,
+                      orient_towards_point)
 from .readers import PointCloud
 from .seams import directed_boundary_edges, seam_curves
 from .stitch import neighbour_sides
-from .surface import (cell_for_depth, density_threshold, lattice_cube, lattice_margin,
-                      median_spacing_xy, poisson, support_mask)
+from .surface import (ALPHA_SPACINGS, RADII_SPACINGS, alpha_shape, ball_pivoting,
+                      cell_for_depth, density_threshold, lattice_cube, lattice_margin,
+                      median_spacing_xy, point_spacing, poisson, support_mask)
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +47,7 @@ class ChunkResult:
     message: str = ""
     seams: dict = field(default_factory=dict)    # side -> SeamCurves (merge "zip")
     corners: dict = field(default_factory=dict)  # interior grid corner -> {(chunk, vertex)}
+    parameters: dict = field(default_factory=dict)  # resolved method parameters (radii, alpha)
 
     def summary(self, rank: int) -> dict:
         return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
@@ -53,7 +57,7 @@ class ChunkResult:
                 "seconds": round(self.seconds, 3), "status": self.status, "depth": self.depth,
                 "support_radius": self.support_radius,
                 "density_threshold": self.density_threshold, "cell_width": self.cell_width,
-                "message": self.message}
+                **self.parameters, "message": self.message}
 
 
 def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
@@ -73,60 +77,123 @@ def lattice_cell(extent: float, config: ReconstructionConfig) -> float:
     return cell_for_depth(extent, pc.depth if pc.depth is not None else DEFAULT_DEPTH)
 
 
+def chunk_normals(cloud: PointCloud, config: ReconstructionConfig, threads: int) -> np.ndarray:
+    """The points' normals: the store's when it carries them (unless re-estimation is asked
+    for), else PCA over the configured neighbourhood, oriented as configured. The chunk's whole
+    padded cloud is used, so both sides of a seam see the same neighbourhoods there."""
+    nc = config.normals
+    if cloud.normal is not None and not nc.reestimate:
+        normals = cloud.normal.astype(np.float64)
+        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    if nc.neighbourhood == "knn":
+        normals = estimate_normals(cloud.xyz, nc.k, workers=threads)
+    else:
+        normals = estimate_normals_radius(cloud.xyz, nc.radius,
+                                          nc.k if nc.neighbourhood == "hybrid" else None,
+                                          workers=threads)
+    if nc.orient == "sensor":
+        return orient_towards_point(cloud.xyz, normals, nc.sensor)
+    if nc.orient == "tangent":
+        return orient_consistent_tangent_planes(cloud.xyz, normals, nc.k)
+    return orient_towards_direction(normals)
+
+
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                threads: int = 1, rgb_max: int = 0, cell: float | None = None,
-               lattice_origin=None, support_radius: float | None = None) -> ChunkResult:
+               lattice_origin=None, support_radius: float | None = None,
+               spacing: float | None = None) -> ChunkResult:
     """Mesh one chunk. With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson
-    runs on the global lattice of that cell width; otherwise its cube fits this chunk alone."""
+    runs on the global lattice of that cell width; otherwise its cube fits this chunk alone.
+    ``spacing``: the store's median point spacing, from which ball radii and alpha follow when
+    not given (this chunk's own spacing when None)."""
     start = time.perf_counter()
     points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
     with_colours = cloud.rgb is not None and rgb_max > 0
-    if len(cloud) < config.min_points:
+    if len(cloud) < max(config.min_points, config.normals.k):
         return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud),
                            time.perf_counter() - start,
-                           message=f"{len(cloud)} points, fewer than {config.min_points}")
-    if cloud.normal is not None and not config.normals.reestimate:
-        normals = cloud.normal.astype(np.float64)
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+                           message=f"{len(cloud)} points, fewer than "
+                                   f"{max(config.min_points, config.normals.k)}")
+    normals = chunk_normals(cloud, config, threads)
+    colours_in = colours_of(cloud, rgb_max)
+    if spacing is None:
+        spacing = point_spacing(cloud.xyz)
+    details: dict = {}
+    if config.method == "poisson":
+        mesh = _poisson_chunk(cloud, normals, colours_in, config, threads, cell,
+                              lattice_origin, support_radius, details)
+    elif config.method == "bpa":
+        radii = config.bpa.radii or tuple(f * spacing for f in RADII_SPACINGS)
+        details["radii"] = [float(r) for r in radii]
+        surface = ball_pivoting(cloud.xyz, normals, colours_in, radii, config.bpa.clustering,
+                                config.bpa.angle_threshold, config.bpa.fill_holes)
     else:
-        normals = orient_towards_direction(
-            estimate_normals(cloud.xyz, config.normals.k, workers=threads))
-    extent = float(np.max(np.ptp(cloud.xyz, axis=0)))
-    if cell is None:  # called alone: this chunk's own extent decides
-        cell = lattice_cell(extent, config)
-    if lattice_origin is None:
-        lattice_origin = cloud.xyz.min(axis=0)
-    lattice = lattice_cube(cloud.xyz, cell, lattice_origin, lattice_margin(extent, cell))
-    depth = lattice.depth
-    pc = config.poisson
-    surface = poisson(cloud.xyz, normals, colours_of(cloud, rgb_max), depth=depth,
-                      samples_per_node=pc.samples_per_node,
-                      point_weight=pc.point_weight, full_depth=pc.full_depth,
-                      linear_fit=pc.linear_fit, threads=threads, lattice=lattice)
-    colours = (np.clip(np.rint(surface.colors * 255), 0, 255).astype(np.uint8)
-               if with_colours and surface.colors is not None else None)
-    mesh = Mesh(surface.vertices, surface.triangles, colours)
-    threshold = density_threshold(surface.densities, pc.density_quantile)
-    radius = support_radius or pc.support_radius
-    if radius is None:  # called alone: this chunk's own spacing decides
-        radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
-    keep = (surface.densities >= threshold) & support_mask(mesh.vertices, cloud.xyz[:, :2],
-                                                           radius)
-    mesh = drop_vertices(mesh, keep)
+        alpha = config.alpha.alpha or ALPHA_SPACINGS * spacing
+        details["alpha"] = float(alpha)
+        surface = alpha_shape(cloud.xyz, colours_in, alpha)
+    if config.method != "poisson":  # only the input points that triangles use
+        mesh = keep_triangles(_as_mesh(surface, with_colours),
+                              np.ones(surface.n_triangles, dtype=bool))
     if not np.all(np.isfinite(mesh.vertices)):
-        raise ChunkError(f"chunk {chunk.id}: Poisson returned non-finite vertices")
+        raise ChunkError(f"chunk {chunk.id}: {config.method} returned non-finite vertices")
     seams, corners = {}, {}
     if config.merge == "zip":
         mesh = clip_to_box(mesh, chunk.core)
         seams, corners = seam_borders(mesh, chunk, *config.grid)
     else:
         mesh = crop_to_box(mesh, chunk.core)
+    # from the clipped triangles: the method's own normals would be those of the uncut surface
+    mesh.normals = vertex_normals(mesh.vertices, mesh.triangles)
     seconds = time.perf_counter() - start
-    log.info("chunk %d: %d points read, depth %d, %d triangles, %.1f s", chunk.id, len(cloud),
-             depth, mesh.n_triangles, seconds)
-    return ChunkResult(chunk, mesh, "done", points, len(cloud), seconds, depth=depth,
-                       support_radius=float(radius), density_threshold=float(threshold),
-                       cell_width=float(cell), seams=seams, corners=corners)
+    log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id, len(cloud),
+             config.method, mesh.n_triangles, seconds)
+    return ChunkResult(chunk, mesh, "done", points, len(cloud), seconds,
+                       depth=details.get("depth"), support_radius=details.get("support_radius"),
+                       density_threshold=details.get("density_threshold"),
+                       cell_width=details.get("cell"), seams=seams, corners=corners,
+                       parameters={k: v for k, v in details.items()
+                                   if k in ("radii", "alpha")})
+
+
+def _as_mesh(surface, with_colours: bool) -> Mesh:
+    colours = (np.clip(np.rint(surface.colors * 255), 0, 255).astype(np.uint8)
+               if with_colours and surface.colors is not None else None)
+    return Mesh(surface.vertices, surface.triangles, colours)
+
+
+def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_origin,
+                   support_radius, details) -> Mesh:
+    """Screened Poisson on the shared lattice, trimmed by density and by x-y support."""
+    extent = float(np.max(np.ptp(cloud.xyz, axis=0)))
+    if cell is None:  # called alone: this chunk's own extent decides
+        cell = lattice_cell(extent, config)
+    if lattice_origin is None:
+        lattice_origin = cloud.xyz.min(axis=0)
+    lattice = lattice_cube(cloud.xyz, cell, lattice_origin, lattice_margin(extent, cell))
+    pc = config.poisson
+    surface = poisson(cloud.xyz, normals, colours_in, depth=lattice.depth,
+                      samples_per_node=pc.samples_per_node,
+                      point_weight=pc.point_weight, full_depth=pc.full_depth,
+                      linear_fit=pc.linear_fit, threads=threads, lattice=lattice)
+    mesh = _as_mesh(surface, colours_in is not None)
+    threshold = density_threshold(surface.densities, pc.density_quantile)
+    radius = support_radius or pc.support_radius
+    if radius is None:  # called alone: this chunk's own spacing decides
+        radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
+    keep = (surface.densities >= threshold) & support_mask(mesh.vertices, cloud.xyz[:, :2],
+                                                           radius)
+    details.update(depth=lattice.depth, support_radius=float(radius),
+                   density_threshold=float(threshold), cell=float(cell))
+    return drop_vertices(mesh, keep)
+
+
+def seam_vertex_mask(mesh: Mesh, chunk: Chunk, nx: int, ny: int) -> np.ndarray:
+    """The chunk's vertices lying exactly on one of its sides that face a neighbour."""
+    on = np.zeros(mesh.n_vertices, dtype=bool)
+    for side in neighbour_sides(chunk.ix, chunk.iy, nx, ny):
+        axis = 0 if side in ("xmin", "xmax") else 1
+        on |= mesh.vertices[:, axis] == getattr(chunk.core, side)
+    return on
 
 
 def seam_borders(mesh: Mesh, chunk: Chunk, nx: int, ny: int):

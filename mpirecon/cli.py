@@ -29,6 +29,17 @@ def _number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def _number_list(text: str) -> tuple[float, ...]:
+    return tuple(_number(part) for part in text.split(",") if part.strip())
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    values = _number_list(text)
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
+    return values
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that raises instead of exiting, so every rank reports through one path."""
 
@@ -51,11 +62,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     rec = sub.add_parser("reconstruct", help="mesh a point store on all MPI ranks")
     rec.add_argument("store", help="point store made by 'mpirecon ingest'")
-    rec.add_argument("-o", "--output", required=True, help="mesh to write (binary PLY)")
+    rec.add_argument("-o", "--output", required=True,
+                     help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
+                          "(HDF5, written in parallel)")
     rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
     rec.add_argument("--overlap", type=_number, default=0.05,
                      help="fraction of a chunk's width read beyond each side (default 0.05)")
-    rec.add_argument("--method", default="poisson", help="surface method (default poisson)")
+    rec.add_argument("--method", default="poisson",
+                     help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha "
+                          "(alpha shapes)")
     size = rec.add_mutually_exclusive_group()
     size.add_argument("--depth", type=_positive_int, default=None,
                       help="Poisson octree depth per chunk, 1..16 (default 9)")
@@ -73,6 +88,28 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: 4 x the median point spacing of the chunk)")
     rec.add_argument("--knn", type=_positive_int, default=16,
                      help="neighbours for normal estimation (default 16)")
+    rec.add_argument("--normals", default="knn", dest="neighbourhood",
+                     help="neighbourhood for normals: knn (default), radius or hybrid "
+                          "(radius, at most --knn neighbours)")
+    rec.add_argument("--normal-radius", type=_number, default=None,
+                     help="radius for --normals radius/hybrid")
+    rec.add_argument("--orient", default="+z",
+                     help="normal orientation: +z (aerial, default), sensor (towards "
+                          "--sensor) or tangent (consistent tangent planes, closed objects)")
+    rec.add_argument("--sensor", type=_triple, default=None, metavar="X,Y,Z",
+                     help="sensor or camera position for --orient sensor")
+    rec.add_argument("--ball-radius", type=_number_list, default=None, metavar="R[,R...]",
+                     help="bpa: ball radii (default 1.5, 3 and 6 x the median point spacing)")
+    rec.add_argument("--clustering-radius", type=_number, default=0.0, metavar="PERCENT",
+                     help="bpa: merge points closer than this percentage of the smallest "
+                          "radius before pivoting (default 0: none)")
+    rec.add_argument("--angle-threshold", type=_number, default=None, metavar="DEGREES",
+                     help="bpa: reject triangles whose normal deviates more than this from "
+                          "their neighbours' (default: none)")
+    rec.add_argument("--fill-holes", type=_number, default=None, metavar="SIZE",
+                     help="bpa: close holes whose border is shorter than SIZE")
+    rec.add_argument("--alpha", type=_number, default=None,
+                     help="alpha: the alpha radius (default 3 x the median point spacing)")
     rec.add_argument("--reestimate-normals", action="store_true",
                      help="estimate normals even when the store carries them")
     rec.add_argument("--threads", type=_positive_int, default=None,
@@ -83,10 +120,15 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seam-tolerance", type=_number, default=None,
                      help="largest gap between two chunks' surfaces that the seam stitcher "
                           "closes (default: 4 finest cell widths)")
+    rec.add_argument("--weld-tolerance", type=_number, default=None,
+                     help="seam vertices of two chunks at most this far apart become one "
+                          "vertex (default: a tenth of the finest cell width; 0: no welding)")
+    rec.add_argument("--tiles", default=None, metavar="DIR",
+                     help="also write one PLY per chunk and an index tiles.json into DIR")
     rec.add_argument("--report", default=None, help="write the JSON report here")
 
     ev = sub.add_parser("evaluate", help="distances from a store's points to a mesh, and edges")
-    ev.add_argument("mesh", help="mesh PLY")
+    ev.add_argument("mesh", help="mesh (.ply or .h5)")
     ev.add_argument("store", help="point store the mesh was made from")
     ev.add_argument("--sample", type=_positive_int, default=200_000,
                     help="points sampled for distances (default 200000)")
@@ -96,13 +138,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args):
-    from .config import NormalsConfig, PoissonConfig, ReconstructionConfig
+    from .config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PoissonConfig,
+                         ReconstructionConfig)
     from .grid import parse_grid
 
     return ReconstructionConfig(
         grid=parse_grid(args.grid), overlap=args.overlap, method=args.method,
         threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
-        normals=NormalsConfig(k=args.knn, reestimate=args.reestimate_normals),
+        weld_tolerance=args.weld_tolerance,
+        normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
+                              radius=args.normal_radius, orient=args.orient,
+                              sensor=args.sensor, reestimate=args.reestimate_normals),
+        bpa=BallPivotingConfig(radii=args.ball_radius, clustering=args.clustering_radius,
+                               angle_threshold=args.angle_threshold,
+                               fill_holes=args.fill_holes),
+        alpha=AlphaConfig(alpha=args.alpha),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
@@ -189,7 +239,8 @@ def _run_reconstruct(args) -> int:
     from .pipeline import reconstruct
 
     try:
-        reconstruct(args.store, args.output, config, comm, report_path=args.report)
+        reconstruct(args.store, args.output, config, comm, report_path=args.report,
+                    tiles=args.tiles)
         return 0
     except MpireconError as exc:  # raised on every rank by the collective agreement
         _print_error(exc, rank_hint=comm.Get_rank())

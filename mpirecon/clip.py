@@ -76,7 +76,13 @@ def clip_half_space(mesh: Mesh, axis: int, value: float, keep_below: bool) -> Me
         cu, cv = mesh.colors[u].astype(float), mesh.colors[v].astype(float)
         new_colors = np.rint(cu + t[:, None] * (cv - cu)).astype(np.uint8)
         colors = np.concatenate([mesh.colors, new_colors[~(on_u | on_v)]])
-    grown = Mesh(np.concatenate([mesh.vertices, added]), pieces, colors)
+    normals = None
+    if mesh.normals is not None:
+        nu, nv = mesh.normals[u].astype(float), mesh.normals[v].astype(float)
+        new_normals = nu + t[:, None] * (nv - nu)
+        new_normals /= np.maximum(np.linalg.norm(new_normals, axis=1, keepdims=True), 1e-12)
+        normals = np.concatenate([mesh.normals, new_normals[~(on_u | on_v)].astype(np.float32)])
+    grown = Mesh(np.concatenate([mesh.vertices, added]), pieces, colors, normals)
     return keep_triangles(grown, ~degenerate)
 
 

@@ -11,23 +11,71 @@ from dataclasses import asdict, dataclass, field
 
 from .errors import ConfigError
 
-METHODS = ("poisson",)
-MERGES = ("zip", "crop")  # ball pivoting and alpha shapes: not implemented yet (see README)
-ORIENTATIONS = ("+z",)
+METHODS = ("poisson", "bpa", "alpha")
+MERGES = ("zip", "crop")
+ORIENTATIONS = ("+z", "sensor", "tangent")
+NEIGHBOURHOODS = ("knn", "radius", "hybrid")
+
+
+def _positive(value, name: str) -> None:
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise ConfigError(f"{name} must be a positive number, got {value}")
 
 
 @dataclass(frozen=True)
 class NormalsConfig:
     k: int = 16                    # neighbours for the PCA plane fit
-    orient: str = "+z"             # aerial scans: normals point up, towards the sensor
+    neighbourhood: str = "knn"     # knn: k nearest; radius: all within radius; hybrid: both
+    radius: float | None = None    # for radius and hybrid (store units)
+    orient: str = "+z"             # +z: aerial scans; sensor: towards a point; tangent: closed
+    sensor: tuple[float, float, float] | None = None   # for orient "sensor"
     reestimate: bool = False       # re-estimate even when the store carries normals
 
     def validate(self) -> None:
         if not (3 <= self.k <= 1000):
             raise ConfigError(f"--knn must be between 3 and 1000, got {self.k}")
+        if self.neighbourhood not in NEIGHBOURHOODS:
+            raise ConfigError(f"--normals must be one of {', '.join(NEIGHBOURHOODS)}, got "
+                              f"{self.neighbourhood!r}")
+        if self.neighbourhood != "knn" and self.radius is None:
+            raise ConfigError(f"--normals {self.neighbourhood} needs --normal-radius")
+        _positive(self.radius, "--normal-radius")
         if self.orient not in ORIENTATIONS:
             raise ConfigError(f"--orient must be one of {', '.join(ORIENTATIONS)}, got "
                               f"{self.orient!r}")
+        if self.orient == "sensor" and (self.sensor is None or len(self.sensor) != 3
+                                        or not all(map(math.isfinite, self.sensor))):
+            raise ConfigError("--orient sensor needs --sensor X,Y,Z")
+
+
+@dataclass(frozen=True)
+class BallPivotingConfig:
+    radii: tuple[float, ...] | None = None  # None: from the point spacing (RADII_SPACINGS)
+    clustering: float = 0.0        # percent of the smallest radius: closer points are merged
+    angle_threshold: float | None = None  # degrees; triangles bending more are rejected
+    fill_holes: float | None = None  # fill holes whose border is shorter than this
+
+    def validate(self) -> None:
+        if self.radii is not None:
+            if not self.radii:
+                raise ConfigError("--ball-radius needs at least one radius")
+            for r in self.radii:
+                _positive(r, "--ball-radius")
+        if not (0 <= self.clustering < 100) or not math.isfinite(self.clustering):
+            raise ConfigError(f"--clustering-radius must be in [0, 100) percent, got "
+                              f"{self.clustering}")
+        if self.angle_threshold is not None and not (0 < self.angle_threshold <= 180):
+            raise ConfigError(f"--angle-threshold must be in (0, 180] degrees, got "
+                              f"{self.angle_threshold}")
+        _positive(self.fill_holes, "--fill-holes")
+
+
+@dataclass(frozen=True)
+class AlphaConfig:
+    alpha: float | None = None     # None: ALPHA_SPACINGS x the point spacing
+
+    def validate(self) -> None:
+        _positive(self.alpha, "--alpha")
 
 
 @dataclass(frozen=True)
@@ -87,8 +135,11 @@ class ReconstructionConfig:
     min_points: int = 50            # a chunk with fewer points is reported empty, not meshed
     merge: str = "zip"              # zip: clip exactly and stitch the seams; crop: the seed's
     seam_tolerance: float | None = None  # farthest gap the zipper closes; None: 4 cell widths
+    weld_tolerance: float | None = None  # seam vertices this close become one; None: cell / 10
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
+    bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
+    alpha: AlphaConfig = field(default_factory=AlphaConfig)
 
     def validate(self) -> "ReconstructionConfig":
         nx, ny = self.grid
@@ -108,10 +159,15 @@ class ReconstructionConfig:
         if self.seam_tolerance is not None and not (self.seam_tolerance > 0
                                                     and math.isfinite(self.seam_tolerance)):
             raise ConfigError(f"--seam-tolerance must be positive, got {self.seam_tolerance}")
+        if self.weld_tolerance is not None and not (self.weld_tolerance >= 0
+                                                    and math.isfinite(self.weld_tolerance)):
+            raise ConfigError(f"--weld-tolerance must be 0 or more, got {self.weld_tolerance}")
         if self.min_points < 3:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()
         self.poisson.validate()
+        self.bpa.validate()
+        self.alpha.validate()
         return self
 
     def as_dict(self) -> dict:

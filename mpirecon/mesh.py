@@ -1,4 +1,5 @@
-"""Triangle-mesh operations on numpy arrays: masking, cropping to a box, merging, PLY output."""
+"""Triangle-mesh operations on numpy arrays: masking, cropping to a box, merging, vertex
+normals, PLY output."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ class Mesh:
     vertices: np.ndarray              # (V, 3) float64
     triangles: np.ndarray             # (F, 3) int64
     colors: np.ndarray | None = None  # (V, 3) uint8
+    normals: np.ndarray | None = None  # (V, 3) float32, unit length
 
     @property
     def n_vertices(self) -> int:
@@ -27,7 +29,8 @@ class Mesh:
     @staticmethod
     def empty(with_colors: bool = False) -> "Mesh":
         return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64),
-                    np.zeros((0, 3), dtype=np.uint8) if with_colors else None)
+                    np.zeros((0, 3), dtype=np.uint8) if with_colors else None,
+                    np.zeros((0, 3), dtype=np.float32))
 
 
 def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
@@ -38,7 +41,25 @@ def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
     used[triangles.ravel()] = True
     new_index = np.cumsum(used) - 1
     colors = mesh.colors[used] if mesh.colors is not None else None
-    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors)
+    normals = mesh.normals[used] if mesh.normals is not None else None
+    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors, normals)
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted mean of the normals of the triangles around each vertex (the triangles'
+    winding gives the side), as unit float32 vectors; (0, 0, 1) where no triangle has area."""
+    normals = np.zeros((len(vertices), 3))
+    if len(triangles):
+        p = vertices[triangles]
+        # from edge vectors: products of raw Montpellier coordinates would cancel digits
+        face = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # length = 2 x area
+        for k in range(3):
+            np.add.at(normals, triangles[:, k], face)
+    length = np.linalg.norm(normals, axis=1)
+    flat = length == 0
+    normals[flat] = (0.0, 0.0, 1.0)
+    length[flat] = 1.0
+    return (normals / length[:, None]).astype(np.float32)
 
 
 def drop_vertices(mesh: Mesh, keep_vertex: np.ndarray) -> Mesh:
@@ -61,18 +82,23 @@ def concatenate(meshes: list[Mesh]) -> Mesh:
     if not meshes:
         return Mesh.empty()
     with_colors = all(m.colors is not None for m in meshes)
+    with_normals = all(m.normals is not None for m in meshes)
     shifts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
     return Mesh(np.concatenate([m.vertices for m in meshes]).reshape(-1, 3),
                 np.concatenate([m.triangles + s for m, s in zip(meshes, shifts)])
                 .reshape(-1, 3).astype(np.int64),
                 np.concatenate([m.colors for m in meshes]).reshape(-1, 3)
-                if with_colors else None)
+                if with_colors else None,
+                np.concatenate([m.normals for m in meshes]).reshape(-1, 3)
+                if with_normals else None)
 
 
 # ---- binary PLY --------------------------------------------------------------------------------
 
-def vertex_dtype(with_colors: bool) -> np.dtype:
+def vertex_dtype(with_colors: bool, with_normals: bool = False) -> np.dtype:
     fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if with_normals:
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     if with_colors:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     return np.dtype(fields)
@@ -81,13 +107,16 @@ def vertex_dtype(with_colors: bool) -> np.dtype:
 FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
 
 
-def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=()) -> bytes:
+def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=(),
+               with_normals: bool = False) -> bytes:
     """Header of a binary little-endian PLY with double-precision vertex coordinates: the
     Montpellier coordinates (6.3e6) would lose centimetres in float32."""
     lines = ["ply", "format binary_little_endian 1.0"]
     lines += [f"comment {c}" for c in comments]
     lines += [f"element vertex {n_vertices}",
               "property double x", "property double y", "property double z"]
+    if with_normals:
+        lines += ["property float nx", "property float ny", "property float nz"]
     if with_colors:
         lines += ["property uchar red", "property uchar green", "property uchar blue"]
     lines += [f"element face {n_triangles}", "property list uchar int vertex_indices",
@@ -95,9 +124,13 @@ def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=()
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def vertex_records(mesh: Mesh, with_colors: bool) -> np.ndarray:
-    rec = np.empty(mesh.n_vertices, dtype=vertex_dtype(with_colors))
+def vertex_records(mesh: Mesh, with_colors: bool, with_normals: bool = False) -> np.ndarray:
+    rec = np.empty(mesh.n_vertices, dtype=vertex_dtype(with_colors, with_normals))
     rec["x"], rec["y"], rec["z"] = mesh.vertices.T
+    if with_normals:
+        normals = (mesh.normals if mesh.normals is not None
+                   else vertex_normals(mesh.vertices, mesh.triangles))
+        rec["nx"], rec["ny"], rec["nz"] = np.asarray(normals, dtype=np.float32).T
     if with_colors:
         colors = mesh.colors if mesh.colors is not None else np.full((mesh.n_vertices, 3), 200)
         rec["red"], rec["green"], rec["blue"] = np.asarray(colors, dtype=np.uint8).T
@@ -116,11 +149,13 @@ def face_records(triangles: np.ndarray, shift: int = 0) -> np.ndarray:
 def write_ply(path: str, mesh: Mesh, comments=()) -> None:
     """Write one mesh as binary PLY, through a temporary name renamed when complete."""
     with_colors = mesh.colors is not None
+    with_normals = mesh.normals is not None
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
-            fh.write(ply_header(mesh.n_vertices, mesh.n_triangles, with_colors, comments))
-            fh.write(vertex_records(mesh, with_colors).tobytes())
+            fh.write(ply_header(mesh.n_vertices, mesh.n_triangles, with_colors, comments,
+                                with_normals))
+            fh.write(vertex_records(mesh, with_colors, with_normals).tobytes())
             fh.write(face_records(mesh.triangles).tobytes())
         os.replace(tmp, path)
     finally:
@@ -129,8 +164,14 @@ def write_ply(path: str, mesh: Mesh, comments=()) -> None:
 
 
 def read_mesh(path: str) -> Mesh:
-    """Read a triangle mesh PLY (this module's output, or any triangle PLY)."""
+    """Read a triangle mesh: PLY (this module's output, or any triangle PLY) or mpirecon's
+    HDF5 mesh (.h5, .hdf5)."""
     from .readers import read_ply
+
+    if path.lower().endswith((".h5", ".hdf5")):
+        from .mesh_h5 import read_mesh_h5
+
+        return read_mesh_h5(path)
 
     elements = read_ply(path)
     v = elements.get("vertex")
@@ -138,7 +179,10 @@ def read_mesh(path: str) -> Mesh:
         v = np.zeros(0, dtype=vertex_dtype(False))
     vertices = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64).reshape(-1, 3)
     faces = elements.get("face", np.zeros((0, 3), dtype=np.int64))
-    colors = None
-    if v.dtype.names and {"red", "green", "blue"} <= set(v.dtype.names):
+    colors = normals = None
+    names = set(v.dtype.names or ())
+    if {"red", "green", "blue"} <= names:
         colors = np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8)
-    return Mesh(vertices, np.asarray(faces, dtype=np.int64).reshape(-1, 3), colors)
+    if {"nx", "ny", "nz"} <= names:
+        normals = np.column_stack([v["nx"], v["ny"], v["nz"]]).astype(np.float32)
+    return Mesh(vertices, np.asarray(faces, dtype=np.int64).reshape(-1, 3), colors, normals)

@@ -16,17 +16,24 @@ import logging
 import os
 import time
 import traceback
+from dataclasses import dataclass
 
 import numpy as np
 
-from .chunk import ChunkResult, lattice_cell, mesh_chunk
+from .assemble import Layout, finalize_part, global_indices, plan_layout
+from .chunk import ChunkResult, lattice_cell, mesh_chunk, seam_vertex_mask
 from .collective import on_root, raise_if_any
 from .config import ReconstructionConfig
-from .errors import ChunkError, InputError
+from .errors import ChunkError, ConfigError, InputError
 from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, grid_lines, make_grid
+from .mesh_h5 import write_merged_h5
+from .quality import merged_quality, part_quality, seam_lines
 from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
+from .tiles import prepare_tile_dir, write_tiles
+from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, plan_welds, seam_positions,
+                   weld_candidates)
 from . import store as point_store
 from .store import StoreReader, read_cell_offsets, read_meta, row_ranges, sample_spacing_xy
 
@@ -67,13 +74,17 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     z_range = meta.bbox[5] - meta.bbox[2]
     extent = max(max(c.padded.width, c.padded.height, z_range) for c in chunks)
     cell = lattice_cell(extent, config)
+    spacing = None
+    if config.method != "poisson":  # no lattice: seams and welds scale with the point spacing
+        spacing = sample_spacing_xy(meta, dims=3)
+        cell = spacing if spacing > 0 else cell
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
     # one support radius for all chunks, so that neighbours trim alike at their seam
     support = config.poisson.support_radius
     if support is None:
         spacing = sample_spacing_xy(meta)
         support = config.poisson.support_spacings * spacing if spacing > 0 else 2.0 * cell
-    return per_rank, owners, cell, origin, support
+    return per_rank, owners, cell, origin, support, spacing
 
 
 def _warn_once_without_mpi_h5py(rank: int) -> None:
@@ -85,18 +96,20 @@ def _warn_once_without_mpi_h5py(rank: int) -> None:
 
 
 def reconstruct(store: str, output: str, config: ReconstructionConfig, comm,
-                report_path: str | None = None) -> dict:
-    """Mesh ``store`` into ``output`` (binary PLY) on every rank of ``comm``; return the report
-    on every rank. Raises the same MpireconError on every rank when the run fails."""
+                report_path: str | None = None, tiles: str | None = None) -> dict:
+    """Mesh ``store`` into ``output`` (binary PLY, or HDF5 for .h5) on every rank of ``comm``,
+    and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
+    Raises the same MpireconError on every rank when the run fails."""
     config.validate()
+    output_format(output)
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
-        return _reconstruct(store, output, config, comm, report_path)
+        return _reconstruct(store, output, config, comm, report_path, tiles)
     finally:
         comm.Free()
 
 
-def _reconstruct(store, output, config, comm, report_path):
+def _reconstruct(store, output, config, comm, report_path, tiles):
     t0 = time.perf_counter()
     rank, size = comm.Get_rank(), comm.Get_size()
 
@@ -105,19 +118,23 @@ def _reconstruct(store, output, config, comm, report_path):
         check_writable(output)
         if report_path:
             check_writable(report_path)
+        if tiles:
+            prepare_tile_dir(tiles)
         return meta
 
     meta = on_root(comm, check_inputs)
     threads = threads_per_rank(comm, config.threads)
     plan = on_root(comm, lambda: _plan(meta, config, size), broadcast=False)
     my_chunks = comm.scatter(plan[0] if rank == 0 else None, root=0)
-    cell, origin, support = comm.bcast(plan[2:] if rank == 0 else None, root=0)
+    cell, origin, support, spacing = comm.bcast(plan[2:] if rank == 0 else None, root=0)
     resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
-                "threads_per_rank": threads}
+                "point_spacing": spacing, "threads_per_rank": threads}
     if rank == 0:
-        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, "
-                 "Poisson cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
-                 len(plan[1]), size, threads, cell, config.poisson.effective_depth_rule, support)
+        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
+                 "cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
+                 len(plan[1]), size, threads, config.method, cell,
+                 config.poisson.effective_depth_rule if config.method == "poisson"
+                 else "point spacing", support)
 
     _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
@@ -130,7 +147,8 @@ def _reconstruct(store, output, config, comm, report_path):
                 cloud = reader.read_box(chunk.padded)
                 results.append(mesh_chunk(chunk, cloud, config, threads=threads,
                                           rgb_max=meta.rgb_max, cell=cell,
-                                          lattice_origin=origin, support_radius=support))
+                                          lattice_origin=origin, support_radius=support,
+                                          spacing=spacing))
                 del cloud
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
@@ -144,25 +162,48 @@ def _reconstruct(store, output, config, comm, report_path):
 
     summaries = comm.gather([r.summary(rank) for r in results], root=0)
     borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)
-    seam_rows: list = []
-
-    def plan_seams(borders=borders):
-        if config.merge != "zip":
-            return []
-        strips, rows = close_seams(borders, config, cell, meta.bbox_xy)
-        seam_rows.extend(rows)
-        return strips
-
-    strips = on_root(comm, plan_seams, broadcast=False)
+    sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles) for r in results},
+                        root=0)
+    merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, meta.bbox_xy),
+                    broadcast=False)
     del borders
-    local = {r.chunk.id: r.mesh for r in results}
+    my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part} for part in sizes]
+                            if rank == 0 else None, root=0)
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    n_vertices, n_triangles = write_merged_ply(
-        comm, output, local, with_colours, extra_faces=strips,
-        comments=[f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
-                  f"merge {config.merge}",
-                  f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"])
-    del local, strips
+    comments = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
+                f"merge {config.merge}", f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
+    if tiles:
+        write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
+                    {r.chunk.id: r.chunk for r in results}, comments)
+    xs, ys = seam_lines(meta.bbox_xy, *config.grid)
+    pieces, parts, error = [], {}, None
+    try:
+        for r in results:  # each chunk becomes its final part; the unwelded mesh is let go
+            plan = my_plans[r.chunk.id]
+            on_seam = seam_vertex_mask(r.mesh, r.chunk, *config.grid)
+            index = global_indices(r.mesh.n_vertices, plan)
+            pieces.append(part_quality(r.mesh, on_seam, index, r.chunk.id, xs, ys))
+            parts[r.chunk.id] = finalize_part(r.mesh, plan)
+            r.mesh = None
+    except MemoryError as exc:
+        error = ChunkError(f"rank {rank}: out of memory assembling its chunks: {exc}")
+    raise_if_any(comm, error)
+    pieces = comm.gather(pieces, root=0)
+    quality = on_root(comm, lambda p=pieces: merge.quality(p, xs, ys), broadcast=False)
+    del pieces
+    if output_format(output) == "h5":
+        write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None, with_colours,
+                        {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
+                         "merge": config.merge, "method": config.method})
+    else:
+        write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
+                         with_colours, comments=comments)
+    del parts
+    n_vertices = n_triangles = 0
+    if rank == 0:
+        n_vertices, n_triangles = merge.layout.vertices, merge.layout.faces
+        seam_rows = merge.rows
+        merge = None
 
     seconds = time.perf_counter() - t0
     rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(), "seconds": round(seconds, 3),
@@ -176,7 +217,7 @@ def _reconstruct(store, output, config, comm, report_path):
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=n_vertices, mesh_triangles=n_triangles,
                               seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta,
-                              seams=seam_rows, resolved=resolved)
+                              seams=seam_rows, resolved=resolved, quality=quality)
         if report_path:
             try:
                 write_report(report_path, report)
@@ -187,9 +228,65 @@ def _reconstruct(store, output, config, comm, report_path):
         log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
                  output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
                  t["seconds"])
+        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line), %d non-manifold "
+                 "edges, %d connected components, %d seam vertices welded; largest seam gap "
+                 "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
+                 quality["non_manifold_edges"], quality["components"],
+                 quality["welded_vertices"],
+                 max([row["largest_gap"] for row in seam_rows], default=0.0))
         return report
 
     return on_root(comm, finish)
+
+
+OUTPUT_FORMATS = {".ply": "ply", ".h5": "h5", ".hdf5": "h5"}
+
+
+def output_format(path: str) -> str:
+    """"ply" or "h5", from the output's extension."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in OUTPUT_FORMATS:
+        raise ConfigError(f"{path}: output must end in .ply, .h5 or .hdf5")
+    return OUTPUT_FORMATS[ext]
+
+
+@dataclass
+class MergePlan:
+    """Rank 0: where every chunk goes in the merged mesh, the seam strips and welds."""
+
+    layout: Layout
+    rows: list[dict]                   # per seam figures
+    welded: int                        # vertices welded onto a neighbour's
+    positions: dict                    # global index -> xyz of the strips' vertices
+
+    def quality(self, pieces, xs, ys) -> dict:
+        figures = merged_quality([p for part in pieces for p in part],
+                                 self.layout.strip_faces, self.positions, xs, ys)
+        return {"vertices": self.layout.vertices, "triangles": self.layout.faces,
+                **figures, "welded_vertices": self.welded,
+                "strip_triangles": int(len(self.layout.strip_faces))}
+
+
+def plan_merge(borders, sizes, config, cell: float, bbox_xy) -> MergePlan:
+    """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
+    strips join within the weld tolerance, and lay the chunks out in the merged mesh."""
+    curves = {cid: seams for part in borders for cid, seams, _ in part}
+    strips, rows, reps = [], [], {}
+    if config.merge == "zip":
+        strips, rows = close_seams(borders, config, cell, bbox_xy)
+        tolerance = (config.weld_tolerance if config.weld_tolerance is not None
+                     else WELD_FRACTION * cell)
+        positions = seam_positions(curves)
+        if tolerance > 0:
+            reps = plan_welds(weld_candidates(strips, positions, tolerance))
+            strips = apply_welds(strips, reps, border_edge_uses(curves, reps))
+        for row in rows:
+            row["weld_tolerance"] = tolerance
+    layout = plan_layout({cid: n for part in sizes for cid, n in part.items()}, reps, strips)
+    used = {v for tri in strips for v in tri}
+    positions = {layout.global_index(*v): p for v, p in seam_positions(curves).items()
+                 if v in used}
+    return MergePlan(layout, rows, len(reps), positions)
 
 
 def close_seams(borders, config, cell: float, bbox_xy):

@@ -18,7 +18,7 @@ def peak_rss_bytes() -> int:
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
                  mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
-                 store_meta, seams=(), resolved=None) -> dict:
+                 store_meta, seams=(), resolved=None, quality=None) -> dict:
     chunks = sorted(chunks, key=lambda c: c["id"])
     return {
         "mpirecon_version": __version__,
@@ -32,6 +32,8 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
                           "crs": store_meta.crs[:200]},
         "chunks": chunks,
         "seams": list(seams),
+        # the merged mesh's own figures (quality.merged_quality)
+        "quality": quality or {},
         "ranks": sorted(ranks, key=lambda r: r["rank"]),
         "totals": {"points": sum(c["points"] for c in chunks),
                    "points_read": sum(c["points_read"] for c in chunks),

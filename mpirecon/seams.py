@@ -78,6 +78,18 @@ class SeamCurves:
     side: str
     chains: list[np.ndarray]
     coords: list[np.ndarray]   # per chain, (len, 2) float64
+    value: float = 0.0         # where the plane is, on the side's axis
+
+    def positions(self) -> dict[tuple[int, int], np.ndarray]:
+        """(chunk, local vertex) -> x, y, z of every vertex on these polylines."""
+        axis = SIDE_AXIS[self.side]
+        out = {}
+        for chain, tz in zip(self.chains, self.coords):
+            for v, (t, z) in zip(chain.tolist(), tz.tolist()):
+                xyz = [0.0, 0.0, z]
+                xyz[axis], xyz[1 - axis] = self.value, t
+                out[(self.chunk, v)] = np.array(xyz)
+        return out
 
 
 def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float,
@@ -92,7 +104,7 @@ def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float,
         edges = edges[on_plane[edges[:, 0]] & on_plane[edges[:, 1]]]
     chains = chains_from_edges(edges)
     coords = [mesh.vertices[c][:, [along, 2]] for c in chains]
-    return SeamCurves(chunk_id, side, chains, coords)
+    return SeamCurves(chunk_id, side, chains, coords, float(value))
 
 
 @dataclass

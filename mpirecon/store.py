@@ -333,8 +333,9 @@ def read_cell_offsets(meta: StoreMeta) -> np.ndarray:
         return f["index/cell_offsets"][...]
 
 
-def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096) -> float:
-    """Median horizontal nearest-neighbour spacing of the store's points, from ``slices``
+def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096,
+                      dims: int = 2) -> float:
+    """Median horizontal (``dims`` 3: 3-D) nearest-neighbour spacing of the points, from ``slices``
     evenly spaced runs of consecutive (so cell-sorted, neighbouring) points: a few hundred
     kilobytes read, the same figure whichever rank or grid asks."""
     import h5py
@@ -346,7 +347,7 @@ def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096) 
     with h5py.File(meta.path, "r") as f:
         xyz = f["points/xyz"]
         for start in starts:
-            xy = xyz[start:start + slice_len, :2]
+            xy = xyz[start:start + slice_len, :dims]
             if len(xy) < 3:
                 continue
             dist, _ = cKDTree(xy).query(xy, k=2)

@@ -1,6 +1,7 @@
 import pytest
 
-from mpirecon.config import PoissonConfig, ReconstructionConfig
+from mpirecon.config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PoissonConfig,
+                             ReconstructionConfig)
 from mpirecon.errors import ConfigError
 
 
@@ -10,6 +11,13 @@ from mpirecon.errors import ConfigError
     {"poisson": PoissonConfig(depth=8, resolution=0.5)},
     {"poisson": PoissonConfig(resolution=0.0)}, {"poisson": PoissonConfig(resolution=-1.0)},
     {"poisson": PoissonConfig(density_quantile=1.0)}, {"method": "marching-cubes"},
+    {"bpa": BallPivotingConfig(radii=(0.5, -1.0))}, {"bpa": BallPivotingConfig(radii=())},
+    {"bpa": BallPivotingConfig(radii=(0.0,))}, {"bpa": BallPivotingConfig(clustering=100)},
+    {"bpa": BallPivotingConfig(angle_threshold=0)}, {"alpha": AlphaConfig(alpha=0.0)},
+    {"alpha": AlphaConfig(alpha=-2.0)}, {"normals": NormalsConfig(neighbourhood="radius")},
+    {"normals": NormalsConfig(neighbourhood="hybrid", radius=-1.0)},
+    {"normals": NormalsConfig(orient="sensor")}, {"normals": NormalsConfig(orient="down")},
+    {"weld_tolerance": -0.1},
 ])
 def test_bad_values_raise_config_error(kwargs):
     with pytest.raises(ConfigError):

@@ -3,6 +3,7 @@
 import json
 import os
 
+import numpy as np
 import pytest
 
 from conftest import run_mpirecon
@@ -27,6 +28,11 @@ def runs(montpellier_store, tmp_path_factory):
                             n=n, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         results[n] = (mesh, json.load(open(report)))
+    h5, tiles = str(out / "mesh.h5"), str(out / "tiles")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", h5, "--grid", GRID,
+                         "--depth", DEPTH, "--threads", "1", "--tiles", tiles], n=2, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results["h5"] = (h5, tiles, proc.stderr)
     return results
 
 
@@ -93,9 +99,86 @@ def test_report_follows_the_contract(runs):
     assert all(r["peak_rss_bytes"] > 0 and r["seconds"] > 0 for r in report["ranks"])
     seam = report["totals"]["seam_triangles"]
     assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"]) + seam
-    assert seam >= sum(s["strip_triangles"] for s in report["seams"]) > 0
+    # strips are counted per seam before welding; welding collapses many of them
+    assert seam == report["quality"]["strip_triangles"] > 0
+    assert sum(s["strip_triangles"] for s in report["seams"]) > seam
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)
     assert 0.1 < report["resolved"]["cell"] < 0.2  # depth 9 for an 82.5 m chunk
     assert 0.2 < report["resolved"]["support_radius"] < 0.5
     assert os.path.getsize(runs[2][0]) > 0
+
+
+@pytest.mark.slow
+def test_report_quality_is_the_written_mesh(runs, montpellier_store):
+    """The figures the run reports (put together from per-chunk pieces) are those of the file."""
+    import numpy as np
+
+    from mpirecon.quality import seam_figures, seam_lines
+    from test_weld import components
+
+    mesh = read_mesh(runs[2][0])
+    xs, ys = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
+    direct = seam_figures(mesh, xs, ys)
+    q = runs[2][1]["quality"]
+    assert q["vertices"] == mesh.n_vertices and q["triangles"] == mesh.n_triangles
+    assert q["open_edges"] == direct["boundary_edges"]
+    assert q["open_edges_near_seams"] == direct["boundary_edges_near_seams"]
+    assert q["non_manifold_edges"] == direct["non_manifold_edges"]
+    assert q["components"] == components(mesh)
+    # welded: most seam vertices are shared by the two chunks, not doubled
+    on_seam = np.isin(mesh.vertices[:, 0], xs) | np.isin(mesh.vertices[:, 1], ys)
+    seam_xyz = mesh.vertices[on_seam]
+    assert q["welded_vertices"] > 0.3 * len(seam_xyz)
+    assert len(seam_xyz) - len(np.unique(seam_xyz, axis=0)) <= 0.01 * q["welded_vertices"]
+    assert mesh.normals is not None
+    assert np.allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-5)
+    assert np.median(mesh.normals[:, 2]) > 0.9  # a city seen from above: mostly up
+
+
+@pytest.mark.slow
+def test_hdf5_output_and_tiles(runs):
+    import numpy as np
+
+    h5, tiles, stderr = runs["h5"]
+    ply, report = runs[2][0], runs[2][1]
+    a, b = read_mesh(ply), read_mesh(h5)
+    np.testing.assert_array_equal(a.vertices, b.vertices)  # float64, georeferenced
+    np.testing.assert_array_equal(a.triangles, b.triangles)
+    np.testing.assert_array_equal(a.normals, b.normals)
+    assert "mesh quality:" in stderr
+    index = json.load(open(os.path.join(tiles, "tiles.json")))["tiles"]
+    assert [t["id"] for t in index] == [0, 1, 2, 3]
+    for tile, chunk in zip(index, report["chunks"]):
+        mesh = read_mesh(os.path.join(tiles, tile["file"]))
+        assert mesh.n_triangles == tile["triangles"] == chunk["triangles"]
+        assert Box(*chunk["core"], closed_x=True, closed_y=True).contains(
+            mesh.vertices[:, 0], mesh.vertices[:, 1]).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method,flag", [("bpa", "radii"), ("alpha", "alpha")])
+def test_pivoting_and_alpha_end_to_end(montpellier_store, tmp_path, method, flag):
+    """Ball pivoting and alpha shapes on the example, 2 ranks, automatic parameters, which the
+    report states per chunk."""
+    mesh_path, report_path = str(tmp_path / "m.ply"), str(tmp_path / "r.json")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh_path, "--grid", GRID,
+                         "--method", method, "--threads", "1", "--report", report_path], n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.load(open(report_path))
+    spacing = report["resolved"]["point_spacing"]
+    assert 0.05 < spacing < 0.5
+    for chunk in report["chunks"]:
+        assert chunk["status"] == "done" and chunk[flag]
+    mesh = read_mesh(mesh_path)
+    assert mesh.n_triangles > 300_000
+    # pivoting and alpha shapes keep input points as vertices: every vertex off the seam
+    # planes is a point of the store
+    meta = read_meta(montpellier_store)
+    b = meta.bbox
+    with StoreReader(meta) as reader:
+        points = reader.read_box(Box(b[0], b[1], b[3], b[4], closed_x=True, closed_y=True)).xyz
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(points).query(mesh.vertices[::50])
+    assert np.quantile(d, 0.9) == 0.0

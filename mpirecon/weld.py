@@ -1,0 +1,114 @@
+"""Welding the seams: border vertices of neighbouring chunks that the zipper joined and that lie
+within the weld tolerance of each other become one vertex of the output.
+
+The two sides of a seam are two Poisson surfaces cut by the same plane; where they agree, their
+polyline vertices nearly coincide (median a few millimetres apart on the example). A strip
+triangle between two such vertices would be a sliver; welding them instead makes the seam one
+surface with shared vertices, and the strip triangles that collapse are dropped. Where the sides
+are farther apart than the tolerance, the strip triangles stay and join them.
+
+The rule is exact and documented: two vertices are welded when a strip edge joins them and
+their distance is at most ``tolerance`` (default a tenth of the lattice cell); the weld keeps
+the position of the vertex in the lower-numbered chunk, so a welded vertex moves by at most the
+tolerance. Welding never merges two vertices of one chunk (that would collapse the chunk's own
+triangles), and strip triangles that would make an edge non-manifold after welding are dropped.
+
+Pure Python on rank 0, over the seam polylines and strips only (O(seam length) data).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .seams import SeamCurves
+
+Vertex = tuple[int, int]  # (chunk id, local vertex index)
+
+WELD_FRACTION = 0.1  # default weld tolerance, as a fraction of the lattice cell
+
+
+def seam_positions(curves: dict[int, dict[str, SeamCurves]]) -> dict[Vertex, np.ndarray]:
+    """Position of every vertex on every chunk's seam polylines."""
+    positions: dict[Vertex, np.ndarray] = {}
+    for sides in curves.values():
+        for seam in sides.values():
+            positions.update(seam.positions())
+    return positions
+
+
+def weld_candidates(strips, positions, tolerance: float) -> list[tuple[float, Vertex, Vertex]]:
+    """Strip edges between two chunks no longer than ``tolerance``, shortest first."""
+    seen, out = set(), []
+    for tri in strips:
+        for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            if u[0] == v[0] or (v, u) in seen or (u, v) in seen:
+                continue
+            seen.add((u, v))
+            d = float(np.linalg.norm(positions[u] - positions[v]))
+            if d <= tolerance:
+                out.append((d, u, v))
+    out.sort()
+    return out
+
+
+def plan_welds(candidates) -> dict[Vertex, Vertex]:
+    """Vertex -> the vertex it is welded onto (only for vertices that are welded away).
+
+    Greedy, shortest edge first; a group of welded vertices holds at most one vertex per chunk
+    (four at a grid corner). Each group's representative is its lowest (chunk, index)."""
+    group: dict[Vertex, Vertex] = {}      # vertex -> representative
+    members: dict[Vertex, list[Vertex]] = {}
+    for _, u, v in candidates:
+        ru, rv = group.get(u, u), group.get(v, v)
+        if ru == rv:
+            continue
+        mu, mv = members.get(ru, [ru]), members.get(rv, [rv])
+        if {c for c, _ in mu} & {c for c, _ in mv}:
+            continue
+        rep = min(ru, rv)
+        joined = mu + mv
+        members.pop(ru, None)
+        members.pop(rv, None)
+        members[rep] = joined
+        for w in joined:
+            group[w] = rep
+    return {w: r for w, r in group.items() if w != r}
+
+
+def border_edge_uses(curves, reps: dict[Vertex, Vertex]) -> dict:
+    """How many chunk triangles use each seam border edge, after welding: a border edge of A
+    welded onto one of B's is used by a triangle of each."""
+    uses: dict = {}
+    for sides in curves.values():
+        for seam in sides.values():
+            for chain in seam.chains:
+                for p, q in zip(chain[:-1].tolist(), chain[1:].tolist()):
+                    u = reps.get((seam.chunk, p), (seam.chunk, p))
+                    v = reps.get((seam.chunk, q), (seam.chunk, q))
+                    if u != v:
+                        key = (u, v) if u < v else (v, u)
+                        uses[key] = uses.get(key, 0) + 1
+    return uses
+
+
+def apply_welds(strips, reps: dict[Vertex, Vertex], taken: dict) -> list[tuple]:
+    """The strip triangles on the welded vertices: collapsed ones dropped, duplicates dropped,
+    and none that would give an edge a third triangle (``taken``: uses by chunk triangles)."""
+    uses = dict(taken)
+    kept, seen = [], set()
+    for tri in strips:
+        t = tuple(reps.get(v, v) for v in tri)
+        if t[0] == t[1] or t[1] == t[2] or t[0] == t[2]:
+            continue
+        key = frozenset(t)
+        if key in seen:
+            continue
+        edges = [(a, b) if a < b else (b, a) for a, b in ((t[0], t[1]), (t[1], t[2]),
+                                                         (t[2], t[0]))]
+        if any(uses.get(e, 0) >= 2 for e in edges):
+            continue
+        seen.add(key)
+        kept.append(t)
+        for e in edges:
+            uses[e] = uses.get(e, 0) + 1
+    return kept
