@@ -66,6 +66,8 @@ def main(argv=None):
     single_path = os.path.join(work, "single.ply")
     t_single, _ = run(store, single_path, "1x1", "zip", cell, args.ranks)
     single = read_mesh(single_path)
+    single_components = json.load(open(single_path.replace(".ply", ".json")))["quality"][
+        "components"]
     rows = []
     for grid in args.grids.split(","):
         nx, ny = parse_grid(grid)
@@ -89,18 +91,20 @@ def main(argv=None):
                 "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
                                                       np.quantile(d_ba, 0.95))), 3),
                 "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
+                "welded_vertices": report["quality"].get("welded_vertices", 0),
+                "components": report["quality"].get("components"),
             })
     head = ["grid", "merge", "near_seams", "single", "ratio", "nonmanif", "single_nm",
-            "dist_mean", "dist_p95", "max_gap_m", "seconds"]
-    print(f"single chunk: {single.n_triangles} triangles, {t_single:.1f} s, cell {cell} m, "
-          f"{args.ranks} ranks")
+            "dist_mean", "dist_p95", "max_gap_m", "welded", "components", "seconds"]
+    print(f"single chunk: {single.n_triangles} triangles, {single_components} components, "
+          f"{t_single:.1f} s, cell {cell} m, {args.ranks} ranks")
     print(" ".join(f"{h:>10}" for h in head))
     for r in rows:
         vals = [r["grid"], r["merge"], r["boundary_edges_near_seams"],
                 r["single_boundary_edges_near_seams"], r["near_seam_ratio"],
                 r["non_manifold_edges"], r["single_non_manifold_edges"],
                 r["distance_mean_cells"], r["distance_p95_cells"], r["largest_seam_gap"],
-                r["seconds"]]
+                r["welded_vertices"], r["components"], r["seconds"]]
         print(" ".join(f"{v:>10}" for v in vals))
     if args.json:
         with open(args.json, "w") as fh:

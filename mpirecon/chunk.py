@@ -98,14 +98,47 @@ def chunk_normals(cloud: PointCloud, config: ReconstructionConfig, threads: int)
     return orient_towards_direction(normals)
 
 
+@dataclass
+class ChunkSurface:
+    """A chunk between its two stages: the method's surface, not yet trimmed by density nor
+    clipped. Poisson densities stay with it so the threshold can be agreed over all chunks."""
+
+    chunk: Chunk
+    mesh: Mesh
+    densities: np.ndarray | None   # Poisson only
+    keep: np.ndarray | None        # Poisson only: vertices within the support radius
+    points: int
+    points_read: int
+    seconds: float
+    details: dict
+
+
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                threads: int = 1, rgb_max: int = 0, cell: float | None = None,
                lattice_origin=None, support_radius: float | None = None,
                spacing: float | None = None) -> ChunkResult:
-    """Mesh one chunk. With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson
-    runs on the global lattice of that cell width; otherwise its cube fits this chunk alone.
-    ``spacing``: the store's median point spacing, from which ball radii and alpha follow when
-    not given (this chunk's own spacing when None)."""
+    """Mesh one chunk on its own (the density quantile of its own vertices). The pipeline runs
+    the two stages itself, with one density threshold for all chunks."""
+    surface = surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max, cell=cell,
+                            lattice_origin=lattice_origin, support_radius=support_radius,
+                            spacing=spacing)
+    if isinstance(surface, ChunkResult):
+        return surface
+    threshold = None
+    if surface.densities is not None:
+        threshold = density_threshold(surface.densities, config.poisson.density_quantile)
+    return finish_chunk(surface, config, threshold)
+
+
+def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
+                  threads: int = 1, rgb_max: int = 0, cell: float | None = None,
+                  lattice_origin=None, support_radius: float | None = None,
+                  spacing: float | None = None):
+    """Stage 1: normals and the method's surface (a ChunkSurface), or a ChunkResult "empty".
+    With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson runs on the
+    global lattice of that cell width; otherwise its cube fits this chunk alone. ``spacing``:
+    the store's median point spacing, from which ball radii and alpha follow when not given
+    (this chunk's own spacing when None)."""
     start = time.perf_counter()
     points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
     with_colours = cloud.rgb is not None and rgb_max > 0
@@ -119,23 +152,39 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
     if spacing is None:
         spacing = point_spacing(cloud.xyz)
     details: dict = {}
+    densities = keep = None
     if config.method == "poisson":
-        mesh = _poisson_chunk(cloud, normals, colours_in, config, threads, cell,
-                              lattice_origin, support_radius, details)
-    elif config.method == "bpa":
-        radii = config.bpa.radii or tuple(f * spacing for f in RADII_SPACINGS)
-        details["radii"] = [float(r) for r in radii]
-        surface = ball_pivoting(cloud.xyz, normals, colours_in, radii, config.bpa.clustering,
-                                config.bpa.angle_threshold, config.bpa.fill_holes)
+        mesh, densities, keep = _poisson_chunk(cloud, normals, colours_in, config, threads, cell,
+                                               lattice_origin, support_radius, details)
     else:
-        alpha = config.alpha.alpha or ALPHA_SPACINGS * spacing
-        details["alpha"] = float(alpha)
-        surface = alpha_shape(cloud.xyz, colours_in, alpha)
-    if config.method != "poisson":  # only the input points that triangles use
+        if config.method == "bpa":
+            radii = config.bpa.radii or tuple(f * spacing for f in RADII_SPACINGS)
+            details["radii"] = [float(r) for r in radii]
+            surface = ball_pivoting(cloud.xyz, normals, colours_in, radii,
+                                    config.bpa.clustering, config.bpa.angle_threshold,
+                                    config.bpa.fill_holes)
+        else:
+            alpha = config.alpha.alpha or ALPHA_SPACINGS * spacing
+            details["alpha"] = float(alpha)
+            surface = alpha_shape(cloud.xyz, colours_in, alpha)
+        # only the input points that triangles use
         mesh = keep_triangles(_as_mesh(surface, with_colours),
                               np.ones(surface.n_triangles, dtype=bool))
     if not np.all(np.isfinite(mesh.vertices)):
         raise ChunkError(f"chunk {chunk.id}: {config.method} returned non-finite vertices")
+    return ChunkSurface(chunk, mesh, densities, keep, points, len(cloud),
+                        time.perf_counter() - start, details)
+
+
+def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
+                 threshold: float | None) -> ChunkResult:
+    """Stage 2: trim (Poisson: density below ``threshold``, or outside the support), then clip
+    exactly at the core box with the seam polylines (merge "zip") or crop by centroid."""
+    start = time.perf_counter()
+    chunk, mesh, details = surface.chunk, surface.mesh, surface.details
+    if surface.densities is not None:
+        mesh = drop_vertices(mesh, (surface.densities >= threshold) & surface.keep)
+        details["density_threshold"] = float(threshold)
     seams, corners = {}, {}
     if config.merge == "zip":
         mesh = clip_to_box(mesh, chunk.core)
@@ -144,10 +193,10 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
         mesh = crop_to_box(mesh, chunk.core)
     # from the clipped triangles: the method's own normals would be those of the uncut surface
     mesh.normals = vertex_normals(mesh.vertices, mesh.triangles)
-    seconds = time.perf_counter() - start
-    log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id, len(cloud),
-             config.method, mesh.n_triangles, seconds)
-    return ChunkResult(chunk, mesh, "done", points, len(cloud), seconds,
+    seconds = surface.seconds + time.perf_counter() - start
+    log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id,
+             surface.points_read, config.method, mesh.n_triangles, seconds)
+    return ChunkResult(chunk, mesh, "done", surface.points, surface.points_read, seconds,
                        depth=details.get("depth"), support_radius=details.get("support_radius"),
                        density_threshold=details.get("density_threshold"),
                        cell_width=details.get("cell"), seams=seams, corners=corners,
@@ -162,8 +211,9 @@ def _as_mesh(surface, with_colours: bool) -> Mesh:
 
 
 def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_origin,
-                   support_radius, details) -> Mesh:
-    """Screened Poisson on the shared lattice, trimmed by density and by x-y support."""
+                   support_radius, details):
+    """Screened Poisson on the shared lattice; its vertex densities, and which vertices lie
+    within the x-y support radius of the chunk's points."""
     extent = float(np.max(np.ptp(cloud.xyz, axis=0)))
     if cell is None:  # called alone: this chunk's own extent decides
         cell = lattice_cell(extent, config)
@@ -176,15 +226,12 @@ def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_or
                       point_weight=pc.point_weight, full_depth=pc.full_depth,
                       linear_fit=pc.linear_fit, threads=threads, lattice=lattice)
     mesh = _as_mesh(surface, colours_in is not None)
-    threshold = density_threshold(surface.densities, pc.density_quantile)
     radius = support_radius or pc.support_radius
     if radius is None:  # called alone: this chunk's own spacing decides
         radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
-    keep = (surface.densities >= threshold) & support_mask(mesh.vertices, cloud.xyz[:, :2],
-                                                           radius)
-    details.update(depth=lattice.depth, support_radius=float(radius),
-                   density_threshold=float(threshold), cell=float(cell))
-    return drop_vertices(mesh, keep)
+    keep = support_mask(mesh.vertices, cloud.xyz[:, :2], radius)
+    details.update(depth=lattice.depth, support_radius=float(radius), cell=float(cell))
+    return mesh, surface.densities, keep
 
 
 def seam_vertex_mask(mesh: Mesh, chunk: Chunk, nx: int, ny: int) -> np.ndarray:

@@ -205,7 +205,7 @@ def main(argv=None) -> int:
 
             meta = ingest(args.inputs, args.output, cell_size=args.cell_size)
             print(f"wrote {args.output}: {meta.point_count} points, cell grid "
-                  f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3f}, "
+                  f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3g}, "
                   f"attributes: {', '.join(meta.attributes) or 'none'}")
         elif args.command == "evaluate":
             from .quality import evaluate_cli

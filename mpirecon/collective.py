@@ -62,3 +62,33 @@ def recv_array(comm, source: int, tag: int) -> np.ndarray:
     for start in range(0, len(flat), MAX_MESSAGE_BYTES):
         comm.Recv(flat[start:start + MAX_MESSAGE_BYTES], source=source, tag=tag)
     return out
+
+
+QUANTILE_BINS = 1 << 16
+
+
+def allreduce_quantile(comm, arrays, q: float, bins: int = QUANTILE_BINS) -> float:
+    """Collective: the ``q`` quantile of all ranks' values together (every array of every
+    rank), from one histogram of ``bins`` bins between the global minimum and maximum, summed
+    across ranks. Returns the lower edge of the bin where the quantile falls, so values below
+    it are at most a fraction ``q`` of all; -inf when ``q`` is 0 or there are no values. Counts
+    are integers, so the result does not depend on how the values are spread over ranks."""
+    from mpi4py import MPI
+
+    arrays = [np.asarray(a, dtype=np.float64) for a in arrays if len(a)]
+    lo = min((float(a.min()) for a in arrays), default=np.inf)
+    hi = max((float(a.max()) for a in arrays), default=-np.inf)
+    lo = comm.allreduce(lo, op=MPI.MIN)
+    hi = comm.allreduce(hi, op=MPI.MAX)
+    if q <= 0 or not np.isfinite(lo):
+        return -np.inf
+    if hi == lo:
+        return lo
+    local = np.zeros(bins, dtype=np.int64)
+    for a in arrays:
+        local += np.histogram(a, bins=bins, range=(lo, hi))[0]
+    total = np.empty_like(local)
+    comm.Allreduce(local, total, op=MPI.SUM)
+    cdf = np.cumsum(total)
+    k = int(np.searchsorted(cdf, q * cdf[-1], side="right"))
+    return lo + k * (hi - lo) / bins

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .assemble import Layout, finalize_part, global_indices, plan_layout
-from .chunk import ChunkResult, lattice_cell, mesh_chunk, seam_vertex_mask
-from .collective import on_root, raise_if_any
+from .chunk import (ChunkResult, ChunkSurface, finish_chunk, lattice_cell, seam_vertex_mask,
+                    surface_chunk)
+from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
 from .errors import ChunkError, ConfigError, InputError
 from .gather import check_writable, write_merged_ply
@@ -87,6 +88,12 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     return per_rank, owners, cell, origin, support, spacing
 
 
+def _chunk_error(chunk, rank: int, exc: BaseException) -> ChunkError:
+    log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
+    return ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed on rank "
+                      f"{rank}: {exc}")
+
+
 def _warn_once_without_mpi_h5py(rank: int) -> None:
     global _warned_no_mpi_h5py
     if rank == 0 and not point_store.mpio_available() and not _warned_no_mpi_h5py:
@@ -138,6 +145,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
 
     _warn_once_without_mpi_h5py(rank)
     results: list[ChunkResult] = []
+    surfaces: list[ChunkSurface] = []
     error = None
     bytes_read = 0
     reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
@@ -145,20 +153,37 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
         for chunk in my_chunks:
             try:
                 cloud = reader.read_box(chunk.padded)
-                results.append(mesh_chunk(chunk, cloud, config, threads=threads,
-                                          rgb_max=meta.rgb_max, cell=cell,
-                                          lattice_origin=origin, support_radius=support,
-                                          spacing=spacing))
+                got = surface_chunk(chunk, cloud, config, threads=threads,
+                                    rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
+                                    support_radius=support, spacing=spacing)
+                (results if isinstance(got, ChunkResult) else surfaces).append(got)
                 del cloud
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
-                error = ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed "
-                                   f"on rank {rank}: {exc}")
+                error = _chunk_error(chunk, rank, exc)
                 break
         bytes_read = reader.bytes_read
     finally:
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
+
+    # one density threshold for all chunks, so neighbours trim alike at their seams
+    threshold = allreduce_quantile(comm, [s.densities for s in surfaces
+                                          if s.densities is not None],
+                                   config.poisson.density_quantile)
+    resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
+    try:
+        while surfaces:
+            surface = surfaces.pop(0)
+            try:
+                results.append(finish_chunk(surface, config, threshold))
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                error = _chunk_error(surface.chunk, rank, exc)
+                break
+            del surface
+    finally:
+        surfaces.clear()
+    raise_if_any(comm, error)
+    results.sort(key=lambda r: r.chunk.id)
 
     summaries = comm.gather([r.summary(rank) for r in results], root=0)
     borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)

@@ -35,3 +35,22 @@ def test_arrays_travel_in_pieces(comm, monkeypatch):
         np.testing.assert_array_equal(got, np.arange(10_000).reshape(-1, 4) * 2.0)
         assert recv_array(comm, 1, tag=5).shape == (0, 3)
     comm.Barrier()
+
+
+@pytest.mark.mpi(min_size=2)
+def test_quantile_over_ranks_does_not_depend_on_the_split(comm):
+    from mpi4py import MPI
+
+    from mpirecon.collective import allreduce_quantile
+
+    values = np.random.default_rng(3).gamma(2.0, 3.0, 100_000)
+    pieces = np.array_split(values, 7)  # rank r holds pieces r, r + size, ... (some none)
+    mine = [p for i, p in enumerate(pieces) if i % comm.size == comm.rank]
+    spread = allreduce_quantile(comm, mine, 0.02)
+    alone = allreduce_quantile(MPI.COMM_SELF, pieces, 0.02)
+    assert spread == alone
+    width = (values.max() - values.min()) / 2 ** 16
+    assert abs(spread - np.quantile(values, 0.02)) <= width
+    assert (values < spread).mean() <= 0.02
+    assert allreduce_quantile(comm, mine, 0.0) == -np.inf
+    assert allreduce_quantile(comm, [np.zeros(0)], 0.1) == -np.inf

@@ -69,7 +69,7 @@ def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, 
     if comm.rank == comm.size - 1:
         def broken(chunk, *a, **k):
             raise RuntimeError("injected failure")
-        monkeypatch.setattr(pipeline, "mesh_chunk", broken)
+        monkeypatch.setattr(pipeline, "surface_chunk", broken)
     out = os.path.join(shared_dir, "failed.ply")
     with pytest.raises(ChunkError, match="injected failure"):
         pipeline.reconstruct(path, out, config(), comm)
