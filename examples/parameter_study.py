@@ -84,6 +84,8 @@ def run_one(spec: dict) -> dict:
     """In a child process: one method with one parameter value; time and peak memory."""
     from mpirecon.surface import alpha_shape, ball_pivoting, poisson
 
+    import open3d  # noqa: F401 - imported before the baseline: its own memory is not the method's
+
     xyz, normals, spacing = load(spec["dataset"], spec["cache"])
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     method, param, value = spec["method"], spec["param"], spec["value"]
@@ -106,6 +108,8 @@ def run_one(spec: dict) -> dict:
     return {**{k: spec[k] for k in ("dataset", "method", "param", "value")},
             "points": int(len(xyz)), "spacing": spacing, "seconds": round(seconds, 3),
             "triangles": int(surface.n_triangles), "holes": holes(surface.triangles),
+            # the process's peak, and what the method added above the loaded process (0 when
+            # it fitted in memory the process had already touched)
             "peak_rss_mb": round(peak / 2**20, 1), "method_rss_mb": round((peak - base) / 2**20, 1)}
 
 
@@ -120,15 +124,24 @@ def trend_checks(rows: list[dict]) -> list[dict]:
         return [r["value"] for r in sel], np.array([r[key] for r in sel], dtype=float)
 
     for dataset in sorted({r["dataset"] for r in rows}):
-        values, _ = series(dataset, "poisson", "depth", "seconds")
-        if len(values) >= 3:
-            for key in ("seconds", "triangles", "method_rss_mb"):
+        depths, tris = series(dataset, "poisson", "depth", "triangles")
+        if len(depths) >= 3:
+            # levels whose triangles still grow at least 2x: deeper ones add no detail, the
+            # octree stops where a node holds fewer than samples-per-node points
+            grows = np.diff(np.log(np.maximum(tris, 1))) >= np.log(2.0)
+            last = int(np.argmin(grows)) if not grows.all() else len(grows)
+            for key in ("seconds", "triangles", "peak_rss_mb"):
                 _, y = series(dataset, "poisson", "depth", key)
-                top = y[-3:]  # the deepest levels: below them fixed costs dominate
-                ratio = float(np.exp(np.mean(np.diff(np.log(np.maximum(top, 1e-9))))))
+                ratios = np.exp(np.diff(np.log(np.maximum(y, 1e-3))))
+                head = ratios[:last]
+                median = float(np.median(head)) if len(head) else float("nan")
+                note = (f"{median:.2f}x up to depth {depths[last]}" if len(head)
+                        else "no level grows 2x")
+                if last < len(ratios):
+                    note += f", then {', '.join(f'{r:.2f}x' for r in ratios[last:])} (saturated)"
                 checks.append({"dataset": dataset, "sweep": f"poisson depth: {key}",
-                               "paper": "about 4x per level", "measured": f"{ratio:.2f}x",
-                               "agrees": bool(2.5 <= ratio <= 6.0)})
+                               "paper": "about 4x per level", "measured": note,
+                               "agrees": bool(len(head) and 2.5 <= median <= 6.0)})
         for method, param, key, paper, falls_with_value in (
                 ("poisson", "samples_per_node", "seconds", "time falls as it grows", True),
                 ("bpa", "radius", "triangles", "faces fall as it grows", True),
@@ -141,8 +154,9 @@ def trend_checks(rows: list[dict]) -> list[dict]:
             if len(x) < 2:
                 continue
             falls = y[-1] < y[0]
+            measured = " -> ".join(f"{v:g}" for v in y)
             checks.append({"dataset": dataset, "sweep": f"{method} {param}: {key}",
-                           "paper": paper, "measured": f"{y[0]:g} -> {y[-1]:g}",
+                           "paper": paper, "measured": f"{measured} (at {x[0]:g} .. {x[-1]:g})",
                            "agrees": bool(falls == falls_with_value)})
     return checks
 
@@ -155,7 +169,7 @@ def plot(rows, path) -> bool:
     except ImportError:
         return False
     panels = [("poisson", "depth", "seconds"), ("poisson", "depth", "triangles"),
-              ("poisson", "depth", "method_rss_mb"), ("poisson", "samples_per_node", "seconds"),
+              ("poisson", "depth", "peak_rss_mb"), ("poisson", "samples_per_node", "seconds"),
               ("bpa", "radius", "triangles"), ("bpa", "radius", "holes"),
               ("bpa", "clustering", "triangles"), ("bpa", "angle_threshold", "holes"),
               ("alpha", "alpha", "triangles")]
@@ -180,11 +194,16 @@ def main(argv=None):
     p.add_argument("--datasets", default="montpellier,bunny")
     p.add_argument("--quick", action="store_true", help="a few values per sweep")
     p.add_argument("--out", default=os.path.join(REPO, "out", "parameter-study"))
+    p.add_argument("--from-json", default=None,
+                   help="redo the trends and the plot from an earlier run's JSON")
     p.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child process
     args = p.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(json.loads(args.one))))
         return None
+    if args.from_json:
+        rows = json.load(open(args.from_json))["rows"]
+        return report(rows, args.out)
     os.makedirs(args.out, exist_ok=True)
     cache = tempfile.mkdtemp(prefix="mpirecon-study-")
     rows = []
@@ -207,16 +226,21 @@ def main(argv=None):
                       + (f"{row['seconds']:>8.2f} s {row['triangles']:>9} tris "
                          f"{row['holes']:>6} holes {row['method_rss_mb']:>8.1f} MB"
                          if "error" not in row else f"failed: {row['error']}"), flush=True)
+    return report(rows, args.out)
+
+
+def report(rows, out):
     ok = [r for r in rows if "error" not in r]
     checks = trend_checks(ok)
     print("\ntrends (the papers' against this code):")
     for c in checks:
-        print(f"{c['dataset']:>11}  {c['sweep']:<34} paper: {c['paper']:<26} measured: "
-              f"{c['measured']:<18} {'agrees' if c['agrees'] else 'DISAGREES'}")
-    with open(os.path.join(args.out, "parameter_study.json"), "w") as fh:
+        print(f"{c['dataset']:>11}  {c['sweep']:<34} {'agrees   ' if c['agrees'] else 'DISAGREES'}"
+              f"  paper: {c['paper']}; measured: {c['measured']}")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "parameter_study.json"), "w") as fh:
         json.dump({"rows": rows, "trends": checks}, fh, indent=2)
-    png = os.path.join(args.out, "parameter_study.png")
-    print(f"\nwrote {args.out}/parameter_study.json"
+    png = os.path.join(out, "parameter_study.png")
+    print(f"\nwrote {out}/parameter_study.json"
           + (f" and {png}" if plot(ok, png) else " (no plot: pip install -e .[bench])"))
     return rows, checks
 

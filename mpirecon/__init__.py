@@ -10,7 +10,7 @@ and raises the same MpireconError on every rank when the run fails.
 __version__ = "0.1.0"
 
 __all__ = ["reconstruct", "ReconstructionConfig", "PoissonConfig", "NormalsConfig",
-           "MpireconError"]
+           "BallPivotingConfig", "AlphaConfig", "MpireconError"]
 
 
 def __getattr__(name):
@@ -18,7 +18,8 @@ def __getattr__(name):
     if name == "reconstruct":
         from .pipeline import reconstruct
         return reconstruct
-    if name in ("ReconstructionConfig", "PoissonConfig", "NormalsConfig"):
+    if name in ("ReconstructionConfig", "PoissonConfig", "NormalsConfig", "BallPivotingConfig",
+                "AlphaConfig"):
         from . import config
         return getattr(config, name)
     if name == "MpireconError":

@@ -130,6 +130,15 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
     return finish_chunk(surface, config, threshold)
 
 
+def _refuse_collinear(xyz: np.ndarray) -> None:
+    """Points on one line (a wire, a survey line) bound no surface; every method would make
+    up one. Flat but two-dimensional clouds (a roof) are fine."""
+    sample = xyz[:: max(1, len(xyz) // 20_000)]
+    singular = np.linalg.svd(sample - sample.mean(axis=0), compute_uv=False)
+    if singular[1] <= 1e-6 * singular[0]:
+        raise ChunkError(f"the chunk's {len(xyz)} points are collinear: no surface to mesh")
+
+
 def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                   threads: int = 1, rgb_max: int = 0, cell: float | None = None,
                   lattice_origin=None, support_radius: float | None = None,
@@ -147,6 +156,7 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
                            time.perf_counter() - start,
                            message=f"{len(cloud)} points, fewer than "
                                    f"{max(config.min_points, config.normals.k)}")
+    _refuse_collinear(cloud.xyz)
     normals = chunk_normals(cloud, config, threads)
     colours_in = colours_of(cloud, rgb_max)
     if spacing is None:

@@ -12,7 +12,7 @@ import logging
 import os
 import sys
 
-from .errors import ConfigError, MpireconError
+from .errors import ChunkError, ConfigError, MpireconError
 
 
 def _positive_int(text: str) -> int:
@@ -52,15 +52,21 @@ def build_parser() -> argparse.ArgumentParser:
                      "large point clouds with MPI.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    # the same two flags after the command too (mpirecon reconstruct ... -q)
+    common = _Parser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    ing = sub.add_parser("ingest", help="build a point store from LAS/LAZ/PLY/XYZ/NPY files")
+    ing = sub.add_parser("ingest", parents=[common],
+                         help="build a point store from LAS/LAZ/PLY/XYZ/NPY files")
     ing.add_argument("inputs", nargs="+", help="input point files")
     ing.add_argument("-o", "--output", required=True, help="store to write (HDF5)")
     ing.add_argument("--cell-size", type=_number, default=None,
                      help="x-y cell width of the store's index (default: extent / 512)")
 
-    rec = sub.add_parser("reconstruct", help="mesh a point store on all MPI ranks")
+    rec = sub.add_parser("reconstruct", parents=[common],
+                         help="mesh a point store on all MPI ranks")
     rec.add_argument("store", help="point store made by 'mpirecon ingest'")
     rec.add_argument("-o", "--output", required=True,
                      help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
@@ -125,9 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
                           "vertex (default: a tenth of the finest cell width; 0: no welding)")
     rec.add_argument("--tiles", default=None, metavar="DIR",
                      help="also write one PLY per chunk and an index tiles.json into DIR")
+    rec.add_argument("--on-chunk-error", default="skip", choices=["skip", "fail"],
+                     help="skip (default): a chunk that cannot be meshed is reported and left "
+                          "out, the others are written (exit status 3, output marked "
+                          "incomplete); fail: the whole run stops, nothing is written")
     rec.add_argument("--report", default=None, help="write the JSON report here")
 
-    ev = sub.add_parser("evaluate", help="distances from a store's points to a mesh, and edges")
+    ev = sub.add_parser("evaluate", parents=[common],
+                        help="distances from a store's points to a mesh, and edges")
     ev.add_argument("mesh", help="mesh (.ply or .h5)")
     ev.add_argument("store", help="point store the mesh was made from")
     ev.add_argument("--sample", type=_positive_int, default=200_000,
@@ -145,7 +156,7 @@ def config_from_args(args):
     return ReconstructionConfig(
         grid=parse_grid(args.grid), overlap=args.overlap, method=args.method,
         threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
-        weld_tolerance=args.weld_tolerance,
+        weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
         normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
                               radius=args.normal_radius, orient=args.orient,
                               sensor=args.sensor, reestimate=args.reestimate_normals),
@@ -239,8 +250,16 @@ def _run_reconstruct(args) -> int:
     from .pipeline import reconstruct
 
     try:
-        reconstruct(args.store, args.output, config, comm, report_path=args.report,
-                    tiles=args.tiles)
+        report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
+                             tiles=args.tiles)
+        failed = [c for c in report["chunks"] if c["status"] == "failed"]
+        if failed:
+            _print_error(ChunkError(
+                f"{len(failed)} of {len(report['chunks'])} chunks could not be meshed "
+                f"(chunk {failed[0]['id']}: {failed[0]['message']}); {args.output} holds the "
+                "others and is marked incomplete (PLY comment / HDF5 attribute failed_chunks)"),
+                rank_hint=comm.Get_rank())
+            return ChunkError.exit_status
         return 0
     except MpireconError as exc:  # raised on every rank by the collective agreement
         _print_error(exc, rank_hint=comm.Get_rank())

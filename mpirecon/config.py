@@ -13,6 +13,7 @@ from .errors import ConfigError
 
 METHODS = ("poisson", "bpa", "alpha")
 MERGES = ("zip", "crop")
+ON_CHUNK_ERROR = ("skip", "fail")
 ORIENTATIONS = ("+z", "sensor", "tangent")
 NEIGHBOURHOODS = ("knn", "radius", "hybrid")
 
@@ -136,6 +137,7 @@ class ReconstructionConfig:
     merge: str = "zip"              # zip: clip exactly and stitch the seams; crop: the seed's
     seam_tolerance: float | None = None  # farthest gap the zipper closes; None: 4 cell widths
     weld_tolerance: float | None = None  # seam vertices this close become one; None: cell / 10
+    on_chunk_error: str = "skip"    # skip: mesh the others, mark the output incomplete; fail
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
@@ -162,6 +164,9 @@ class ReconstructionConfig:
         if self.weld_tolerance is not None and not (self.weld_tolerance >= 0
                                                     and math.isfinite(self.weld_tolerance)):
             raise ConfigError(f"--weld-tolerance must be 0 or more, got {self.weld_tolerance}")
+        if self.on_chunk_error not in ON_CHUNK_ERROR:
+            raise ConfigError(f"--on-chunk-error must be one of {', '.join(ON_CHUNK_ERROR)}, "
+                              f"got {self.on_chunk_error!r}")
         if self.min_points < 3:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()

@@ -25,9 +25,10 @@ from .chunk import (ChunkResult, ChunkSurface, finish_chunk, lattice_cell, seam_
                     surface_chunk)
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
-from .errors import ChunkError, ConfigError, InputError
+from .errors import ChunkError, ConfigError, InputError, MpireconError
 from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, grid_lines, make_grid
+from .mesh import Mesh
 from .mesh_h5 import write_merged_h5
 from .quality import merged_quality, part_quality, seam_lines
 from .report import build_report, peak_rss_bytes, write_report
@@ -82,16 +83,107 @@ def _plan(meta, config: ReconstructionConfig, n_ranks: int):
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
     # one support radius for all chunks, so that neighbours trim alike at their seam
     support = config.poisson.support_radius
+    spacing_xy = sample_spacing_xy(meta)
     if support is None:
-        spacing = sample_spacing_xy(meta)
-        support = config.poisson.support_spacings * spacing if spacing > 0 else 2.0 * cell
+        support = config.poisson.support_spacings * spacing_xy if spacing_xy > 0 else 2.0 * cell
+    if config.method == "poisson":
+        _warn_if_too_fine(cell, spacing_xy, chunks, n_ranks)
     return per_rank, owners, cell, origin, support, spacing
 
 
+# A rough cost model, to warn before the work (the planning issue fits a real one): an aerial
+# surface has about 2.2 triangles per finest cell of its x-y area, and Open3D's Poisson peaks at
+# about 700 bytes per output triangle (both measured on the Montpellier example).
+TRIANGLES_PER_CELL, BYTES_PER_TRIANGLE = 2.2, 700
+
+
+def _warn_if_too_fine(cell: float, spacing_xy: float, chunks, n_ranks: int) -> None:
+    largest = max(c.padded.width * c.padded.height for c in chunks)
+    triangles = TRIANGLES_PER_CELL * largest / cell ** 2
+    need = triangles * BYTES_PER_TRIANGLE
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / max(
+            1, min(n_ranks, os.cpu_count() or 1))
+    except (ValueError, OSError, AttributeError):
+        have = float("inf")
+    if (spacing_xy > 0 and cell < 0.5 * spacing_xy) or need > 0.8 * have:
+        log.warning("Poisson cell %.3g is finer than half the median point spacing %.3g or "
+                    "than the memory allows: the largest chunk would make about %.3g triangles "
+                    "and need about %.1f GB (%.1f GB per rank here); consider a coarser "
+                    "--resolution or a finer --grid", cell, spacing_xy, triangles, need / 1e9,
+                    have / 1e9)
+
+
+def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing):
+    """Collective. This rank's chunks, read and meshed in two stages with one density threshold
+    agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
+    "fail", the run fails on every rank). Returns (results, bytes read, threshold)."""
+    rank = comm.Get_rank()
+    results: list[ChunkResult] = []
+    surfaces: list[ChunkSurface] = []
+    error = None
+    bytes_read = 0
+    reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
+    try:
+        for chunk in my_chunks:
+            try:
+                cloud = reader.read_box(chunk.padded)
+                got = surface_chunk(chunk, cloud, config, threads=threads,
+                                    rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
+                                    support_radius=support, spacing=spacing)
+                (results if isinstance(got, ChunkResult) else surfaces).append(got)
+                del cloud
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                error = _chunk_error(chunk, rank, exc)
+                if config.on_chunk_error == "fail":
+                    break
+                results.append(_failed(chunk, exc, meta))
+                error = None
+        bytes_read = reader.bytes_read
+    finally:
+        reader.close()  # collective close: reached on every rank, failed or not
+    raise_if_any(comm, error)
+
+    # one density threshold for all chunks, so neighbours trim alike at their seams
+    threshold = allreduce_quantile(comm, [s.densities for s in surfaces
+                                          if s.densities is not None],
+                                   config.poisson.density_quantile)
+    try:
+        while surfaces:
+            surface = surfaces.pop(0)
+            try:
+                results.append(finish_chunk(surface, config, threshold))
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                error = _chunk_error(surface.chunk, rank, exc)
+                if config.on_chunk_error == "fail":
+                    break
+                results.append(_failed(surface.chunk, exc, meta, surface))
+                error = None
+            del surface
+    finally:
+        surfaces.clear()
+    raise_if_any(comm, error)
+    results.sort(key=lambda r: r.chunk.id)
+    return results, bytes_read, threshold
+
+
+
 def _chunk_error(chunk, rank: int, exc: BaseException) -> ChunkError:
-    log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
+    if isinstance(exc, MpireconError):  # a known data problem: its message says it all
+        log.error("chunk %d failed: %s", chunk.id, exc)
+    else:
+        log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
     return ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed on rank "
                       f"{rank}: {exc}")
+
+
+def _failed(chunk, exc: BaseException, meta, surface=None) -> ChunkResult:
+    """A chunk that could not be meshed: empty, with the reason; the run goes on."""
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    reason = str(exc) if isinstance(exc, MpireconError) else f"{type(exc).__name__}: {exc}"
+    return ChunkResult(chunk, Mesh.empty(with_colours), "failed",
+                       surface.points if surface else 0, surface.points_read if surface else 0,
+                       surface.seconds if surface else 0.0, message=reason)
 
 
 def _warn_once_without_mpi_h5py(rank: int) -> None:
@@ -144,46 +236,9 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
                  else "point spacing", support)
 
     _warn_once_without_mpi_h5py(rank)
-    results: list[ChunkResult] = []
-    surfaces: list[ChunkSurface] = []
-    error = None
-    bytes_read = 0
-    reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
-    try:
-        for chunk in my_chunks:
-            try:
-                cloud = reader.read_box(chunk.padded)
-                got = surface_chunk(chunk, cloud, config, threads=threads,
-                                    rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
-                                    support_radius=support, spacing=spacing)
-                (results if isinstance(got, ChunkResult) else surfaces).append(got)
-                del cloud
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(chunk, rank, exc)
-                break
-        bytes_read = reader.bytes_read
-    finally:
-        reader.close()  # collective close: reached on every rank, failed or not
-    raise_if_any(comm, error)
-
-    # one density threshold for all chunks, so neighbours trim alike at their seams
-    threshold = allreduce_quantile(comm, [s.densities for s in surfaces
-                                          if s.densities is not None],
-                                   config.poisson.density_quantile)
+    results, bytes_read, threshold = _mesh_chunks(comm, meta, my_chunks, config, threads, cell,
+                                                  origin, support, spacing)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
-    try:
-        while surfaces:
-            surface = surfaces.pop(0)
-            try:
-                results.append(finish_chunk(surface, config, threshold))
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(surface.chunk, rank, exc)
-                break
-            del surface
-    finally:
-        surfaces.clear()
-    raise_if_any(comm, error)
-    results.sort(key=lambda r: r.chunk.id)
 
     summaries = comm.gather([r.summary(rank) for r in results], root=0)
     borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)
@@ -195,31 +250,22 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
     my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part} for part in sizes]
                             if rank == 0 else None, root=0)
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    failed = sorted(c for part in comm.allgather([r.chunk.id for r in results
+                                                  if r.status == "failed"]) for c in part)
     comments = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
                 f"merge {config.merge}", f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
+    if failed:  # the mesh is written, but must not look complete
+        comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} failed "
+                           "(see the report)")
     if tiles:
         write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
                     {r.chunk.id: r.chunk for r in results}, comments)
-    xs, ys = seam_lines(meta.bbox_xy, *config.grid)
-    pieces, parts, error = [], {}, None
-    try:
-        for r in results:  # each chunk becomes its final part; the unwelded mesh is let go
-            plan = my_plans[r.chunk.id]
-            on_seam = seam_vertex_mask(r.mesh, r.chunk, *config.grid)
-            index = global_indices(r.mesh.n_vertices, plan)
-            pieces.append(part_quality(r.mesh, on_seam, index, r.chunk.id, xs, ys))
-            parts[r.chunk.id] = finalize_part(r.mesh, plan)
-            r.mesh = None
-    except MemoryError as exc:
-        error = ChunkError(f"rank {rank}: out of memory assembling its chunks: {exc}")
-    raise_if_any(comm, error)
-    pieces = comm.gather(pieces, root=0)
-    quality = on_root(comm, lambda p=pieces: merge.quality(p, xs, ys), broadcast=False)
-    del pieces
+    parts, quality = _final_parts(comm, results, my_plans, merge, config, meta.bbox_xy)
     if output_format(output) == "h5":
         write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None, with_colours,
                         {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
-                         "merge": config.merge, "method": config.method})
+                         "merge": config.merge, "method": config.method,
+                         "failed_chunks": np.array(failed, dtype=np.int64)})
     else:
         write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
                          with_colours, comments=comments)
@@ -253,6 +299,10 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
         log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
                  output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
                  t["seconds"])
+        for c in report["chunks"]:
+            if c["status"] == "failed":
+                log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
+                          c["message"])
         log.info("mesh quality: %d open edges (%d within 0.5 of a seam line), %d non-manifold "
                  "edges, %d connected components, %d seam vertices welded; largest seam gap "
                  "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
@@ -262,6 +312,30 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
         return report
 
     return on_root(comm, finish)
+
+
+def _final_parts(comm, results, my_plans, merge, config, bbox_xy):
+    """Collective. Each chunk of this rank becomes its final part (welded vertices removed,
+    global vertex numbers) and hands its share of the merged mesh's figures to rank 0.
+    Returns (parts, quality on rank 0 / None elsewhere); lets go of the unwelded meshes."""
+    rank = comm.Get_rank()
+    xs, ys = seam_lines(bbox_xy, *config.grid)
+    pieces, parts, error = [], {}, None
+    try:
+        for r in results:  # each chunk becomes its final part; the unwelded mesh is let go
+            plan = my_plans[r.chunk.id]
+            on_seam = seam_vertex_mask(r.mesh, r.chunk, *config.grid)
+            index = global_indices(r.mesh.n_vertices, plan)
+            pieces.append(part_quality(r.mesh, on_seam, index, r.chunk.id, xs, ys))
+            parts[r.chunk.id] = finalize_part(r.mesh, plan)
+            r.mesh = None
+    except MemoryError as exc:
+        error = ChunkError(f"rank {rank}: out of memory assembling its chunks: {exc}")
+    raise_if_any(comm, error)
+    pieces = comm.gather(pieces, root=0)
+    quality = on_root(comm, lambda p=pieces: merge.quality(p, xs, ys), broadcast=False)
+    del pieces
+    return parts, quality
 
 
 OUTPUT_FORMATS = {".ply": "ply", ".h5": "h5", ".hdf5": "h5"}

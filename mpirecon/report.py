@@ -40,6 +40,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
                    "chunks": len(chunks),
                    "chunks_done": sum(c["status"] == "done" for c in chunks),
                    "chunks_empty": sum(c["status"] == "empty" for c in chunks),
+                   "chunks_failed": sum(c["status"] == "failed" for c in chunks),
                    "vertices": mesh_vertices, "triangles": mesh_triangles,
                    # the seam strips and corner fills: triangles between chunks
                    "seam_triangles": mesh_triangles - sum(c["triangles"] for c in chunks),

@@ -44,6 +44,16 @@ def no_index_store(montpellier_store, tmp_path):
     (["--method", "nope"], "method"),
     (["--merge", "glue"], "merge"),
     (["--seam-tolerance", "-1"], "seam-tolerance"),
+    (["--method", "bpa", "--ball-radius", "0"], "ball-radius"),
+    (["--method", "bpa", "--ball-radius", "0.5,-1"], "ball-radius"),
+    (["--method", "alpha", "--alpha", "-0.2"], "alpha"),
+    (["--resolution", "0"], "resolution"),
+    (["--resolution", "-1"], "resolution"),
+    (["--normals", "radius"], "normal-radius"),
+    (["--orient", "sensor"], "sensor"),
+    (["--sensor", "1,2"], "X,Y,Z"),
+    (["--weld-tolerance", "-1"], "weld-tolerance"),
+    (["--on-chunk-error", "ignore"], "on-chunk-error"),
 ])
 def test_bad_flags(montpellier_store, tmp_path, extra, pattern):
     out = str(tmp_path / "mesh.ply")
@@ -112,3 +122,55 @@ def test_evaluate_prints_the_figures(tmp_path):
     figures = json.loads(proc.stdout)
     assert figures["triangles"] > 1000 and figures["distance_mean"] < 0.05
     assert {"boundary_edges", "non_manifold_edges", "boundary_edges_near_seams"} <= set(figures)
+
+
+def line_and_plane_store(tmp_path):
+    """A noisy plane over x 0..8 and, over x 12..20, points on one straight line: the second
+    chunk of a 2x1 grid is collinear."""
+    from mpirecon.store import ingest
+
+    rng = np.random.default_rng(0)
+    plane = np.column_stack([rng.uniform(0, 8, 6000), rng.uniform(0, 10, 6000),
+                             rng.normal(0, 0.01, 6000)])
+    line = np.column_stack([np.linspace(12, 20, 400), np.full(400, 5.0), np.zeros(400)])
+    np.save(tmp_path / "pts.npy", np.concatenate([plane, line]) + [700000, 6e6, 10])
+    ingest([str(tmp_path / "pts.npy")], str(tmp_path / "pts.h5"))
+    return str(tmp_path / "pts.h5")
+
+
+@pytest.mark.parametrize("method", ["alpha", "poisson", "bpa"])
+def test_a_collinear_chunk_is_reported_and_the_others_written(tmp_path, method):
+    store = line_and_plane_store(tmp_path)
+    out, report = str(tmp_path / "m.ply"), str(tmp_path / "r.json")
+    t0 = time.monotonic()
+    proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--method", method,
+                         "--resolution", "0.1", "--threads", "1", "--report", report],
+                        n=2, timeout=120)
+    assert time.monotonic() - t0 < 90
+    import json
+    chunks = json.load(open(report))["chunks"]
+    assert chunks[0]["status"] == "done" and chunks[0]["triangles"] > 1000
+    assert chunks[1]["status"] == "failed" and "collinear" in chunks[1]["message"]
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("mpirecon: error:")]
+    assert "1 of 2 chunks could not be meshed" in errors[0], errors
+    assert b"INCOMPLETE" in open(out, "rb").read(300)
+
+
+def test_strict_mode_writes_nothing_when_a_chunk_fails(tmp_path):
+    store = line_and_plane_store(tmp_path)
+    out = str(tmp_path / "m.ply")
+    t0 = time.monotonic()
+    proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--method", "alpha",
+                         "--on-chunk-error", "fail", "--threads", "1"], n=2, timeout=120)
+    assert_clean_failure(proc, out, t0, "chunk 1")
+    assert proc.returncode == 3
+
+
+def test_too_fine_a_resolution_is_warned_with_its_cost(tmp_path):
+    store = line_and_plane_store(tmp_path)
+    proc = run_mpirecon(["reconstruct", store, "-o", str(tmp_path / "m.ply"), "--grid", "1x1",
+                         "--resolution", "0.02", "--threads", "1"], n=2, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    warning = [ln for ln in proc.stderr.splitlines() if "finer than" in ln]
+    assert warning and "triangles" in warning[0] and "GB" in warning[0], proc.stderr[-2000:]

@@ -150,3 +150,50 @@ def test_building_on_terrain(method):
     wall = np.column_stack([np.full(500, 13.0), u[:, 0], rng.uniform(0.5, 3.5, 500)])
     for probe in (roof, wall):
         assert np.quantile(point_to_mesh_distances(mesh, probe), 0.9) < 2 * COVERAGE[method]
+
+
+@pytest.mark.parametrize("method", ["poisson", "bpa", "alpha"])
+def test_input_colour_becomes_vertex_colour(method):
+    """A plane coloured by x (red ramp) and y (green ramp): pivoting and alpha keep each input
+    point's colour exactly; Poisson interpolates it, so its colours follow the ramps."""
+    xyz, normals = plane_points(8_000, 9, noise=0.002)
+    rgb = np.column_stack([xyz[:, 0] * 25.5, xyz[:, 1] * 25.5, np.full(len(xyz), 128)])
+    rgb = np.rint(rgb).astype(np.uint16)
+    config = ReconstructionConfig(method=method, poisson=PoissonConfig(resolution=0.1))
+    chunk = make_grid((0.0, 0.0, 10.0, 10.0), 1, 1, 0.05)[0]
+    result = mesh_chunk(chunk, PointCloud(xyz, rgb=rgb, normal=normals), config, rgb_max=255)
+    mesh = result.mesh
+    assert mesh.colors is not None and mesh.colors.dtype == np.uint8
+    expected = np.column_stack([mesh.vertices[:, 0] * 25.5, mesh.vertices[:, 1] * 25.5,
+                                np.full(mesh.n_vertices, 128)])
+    error = np.abs(mesh.colors.astype(float) - expected)
+    inner = (mesh.vertices[:, :2].min(axis=1) > 0.5) & (mesh.vertices[:, :2].max(axis=1) < 9.5)
+    if method == "poisson":
+        assert np.median(error[inner]) <= 3
+    else:  # input points: their own colour, to the rounding of the ramp
+        assert np.max(error[inner]) <= 0.5 + 1e-9
+
+
+def test_exactly_coplanar_points_alpha_refuses_the_others_mesh():
+    """Alpha shapes bound volumes: points exactly on one plane bound none (the joggled
+    tetrahedra are slivers), so the chunk fails with that reason; pivoting and Poisson mesh
+    the plane. A ground plane that is exactly flat next to other geometry is fine for alpha
+    (test_building_on_terrain: 2 mm noise; and the joggle keeps Qhull fast there)."""
+    import time
+
+    from mpirecon.errors import ChunkError
+
+    rng = np.random.default_rng(10)
+    xyz = np.column_stack([rng.uniform(0, 10, 20_000), rng.uniform(0, 10, 20_000),
+                           np.zeros(20_000)])
+    normals = np.tile([0.0, 0.0, 1.0], (len(xyz), 1))
+    t0 = time.monotonic()
+    with pytest.raises(ChunkError, match="coplanar"):
+        run(xyz, normals, "alpha")
+    assert time.monotonic() - t0 < 10
+    for method in ("poisson", "bpa"):
+        mesh = run(xyz, normals, method, resolution=0.1)
+        # Poisson curls up a little at the plane's outer edge (5 cm at most), flat inside
+        inner = (mesh.vertices[:, :2].min(axis=1) > 0.5) & (mesh.vertices[:, :2].max(axis=1) < 9.5)
+        z = np.abs(mesh.vertices[:, 2])
+        assert mesh.n_triangles > 10_000 and z.max() < 0.1 and z[inner].max() < 0.005

@@ -27,8 +27,8 @@ def terrain_store(comm, folder, n=30_000):
     return path
 
 
-def config(grid=(3, 1), depth=7):
-    return ReconstructionConfig(grid=grid, threads=1, poisson=PoissonConfig(depth=depth))
+def config(grid=(3, 1), depth=7, **kw):
+    return ReconstructionConfig(grid=grid, threads=1, poisson=PoissonConfig(depth=depth), **kw)
 
 
 @pytest.mark.mpi(min_size=2)
@@ -72,10 +72,37 @@ def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, 
         monkeypatch.setattr(pipeline, "surface_chunk", broken)
     out = os.path.join(shared_dir, "failed.ply")
     with pytest.raises(ChunkError, match="injected failure"):
-        pipeline.reconstruct(path, out, config(), comm)
+        pipeline.reconstruct(path, out, config(on_chunk_error="fail"), comm)
     comm.Barrier()
     assert not os.path.exists(out)
     assert not [f for f in os.listdir(shared_dir) if ".tmp-" in f]
+
+
+@pytest.mark.mpi(min_size=2)
+def test_a_chunk_that_cannot_be_meshed_is_left_out_and_the_others_are_written(
+        comm, shared_dir, monkeypatch):
+    path = terrain_store(comm, shared_dir)
+    real = pipeline.surface_chunk
+
+    def broken_on_chunk_1(chunk, *a, **k):
+        if chunk.id == 1:
+            raise RuntimeError("injected failure")
+        return real(chunk, *a, **k)
+
+    monkeypatch.setattr(pipeline, "surface_chunk", broken_on_chunk_1)
+    out = os.path.join(shared_dir, "partial.ply")
+    report = pipeline.reconstruct(path, out, config(), comm)  # on_chunk_error="skip"
+    status = {c["id"]: c["status"] for c in report["chunks"]}
+    assert status == {0: "done", 1: "failed", 2: "done"}
+    assert "injected failure" in report["chunks"][1]["message"]
+    assert report["totals"]["chunks_failed"] == 1
+    comm.Barrier()
+    with open(out, "rb") as fh:
+        header = fh.read(400)
+    assert b"comment mpirecon INCOMPLETE: chunks 1 failed" in header
+    mesh = read_mesh(out)
+    cx = mesh.vertices[:, 0] - 500000
+    assert mesh.n_triangles > 1000 and not ((cx > 21) & (cx < 39)).any()  # chunk 1: 20..40 m
 
 
 @pytest.mark.mpi(min_size=2)
