@@ -130,13 +130,15 @@ def trend_checks(rows: list[dict]) -> list[dict]:
             # octree stops where a node holds fewer than samples-per-node points
             grows = np.diff(np.log(np.maximum(tris, 1))) >= np.log(2.0)
             last = int(np.argmin(grows)) if not grows.all() else len(grows)
-            for key in ("seconds", "triangles", "peak_rss_mb"):
+            for key in ("seconds", "triangles", "method_rss_mb"):
                 _, y = series(dataset, "poisson", "depth", key)
                 ratios = np.exp(np.diff(np.log(np.maximum(y, 1e-3))))
                 head = ratios[:last]
+                if key == "method_rss_mb":  # below ~10 MB the peak hides in memory touched
+                    head = head[y[:last] >= 10]  # while loading: no ratio there
                 median = float(np.median(head)) if len(head) else float("nan")
                 note = (f"{median:.2f}x up to depth {depths[last]}" if len(head)
-                        else "no level grows 2x")
+                        else "no level grows 2x" if not last else "not measurable")
                 if last < len(ratios):
                     note += f", then {', '.join(f'{r:.2f}x' for r in ratios[last:])} (saturated)"
                 checks.append({"dataset": dataset, "sweep": f"poisson depth: {key}",
@@ -169,7 +171,7 @@ def plot(rows, path) -> bool:
     except ImportError:
         return False
     panels = [("poisson", "depth", "seconds"), ("poisson", "depth", "triangles"),
-              ("poisson", "depth", "peak_rss_mb"), ("poisson", "samples_per_node", "seconds"),
+              ("poisson", "depth", "method_rss_mb"), ("poisson", "samples_per_node", "seconds"),
               ("bpa", "radius", "triangles"), ("bpa", "radius", "holes"),
               ("bpa", "clustering", "triangles"), ("bpa", "angle_threshold", "holes"),
               ("alpha", "alpha", "triangles")]

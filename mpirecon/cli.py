@@ -33,6 +33,13 @@ def _number_list(text: str) -> tuple[float, ...]:
     return tuple(_number(part) for part in text.split(",") if part.strip())
 
 
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 7,18, got {text!r}") from None
+
+
 def _triple(text: str) -> tuple[float, float, float]:
     values = _number_list(text)
     if len(values) != 3:
@@ -64,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("-o", "--output", required=True, help="store to write (HDF5)")
     ing.add_argument("--cell-size", type=_number, default=None,
                      help="x-y cell width of the store's index (default: extent / 512)")
+    ing.add_argument("--batch", type=_positive_int, default=1_000_000,
+                     help="points read at a time per rank: bounds memory (default 1000000)")
+    ing.add_argument("--allow-mixed-crs", action="store_true",
+                     help="ingest files whose coordinate systems differ (refused by default)")
+    info = sub.add_parser("info", parents=[common], help="describe a point store")
+    info.add_argument("store", help="point store (HDF5)")
 
     rec = sub.add_parser("reconstruct", parents=[common],
                          help="mesh a point store on all MPI ranks")
@@ -126,6 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seam-tolerance", type=_number, default=None,
                      help="largest gap between two chunks' surfaces that the seam stitcher "
                           "closes (default: 4 finest cell widths)")
+    rec.add_argument("--keep-classes", type=_int_list, default=None, metavar="C[,C...]",
+                     help="use only points of these classes (e.g. 2,6: ground and buildings)")
+    rec.add_argument("--drop-classes", type=_int_list, default=None, metavar="C[,C...]",
+                     help="leave out points of these classes (e.g. 7,18: noise)")
+    rec.add_argument("--bbox", type=_number_list, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+                     help="mesh only this x-y box of the store")
+    rec.add_argument("--voxel", type=_number, default=None, metavar="SIZE",
+                     help="decimate: one point per voxel of SIZE (quick previews)")
     rec.add_argument("--weld-tolerance", type=_number, default=None,
                      help="seam vertices of two chunks at most this far apart become one "
                           "vertex (default: a tenth of the finest cell width; 0: no welding)")
@@ -149,8 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args):
-    from .config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PoissonConfig,
-                         ReconstructionConfig)
+    from .config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PointFilter,
+                         PoissonConfig, ReconstructionConfig)
     from .grid import parse_grid
 
     return ReconstructionConfig(
@@ -164,6 +185,8 @@ def config_from_args(args):
                                angle_threshold=args.angle_threshold,
                                fill_holes=args.fill_holes),
         alpha=AlphaConfig(alpha=args.alpha),
+        filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
+                            bbox=args.bbox, voxel=args.voxel),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
@@ -206,18 +229,17 @@ def main(argv=None) -> int:
         return exc.exit_status
     if args.command == "reconstruct":
         return _run_reconstruct(args)
+    if args.command == "ingest":
+        return _run_ingest(args)
     _setup_logging(0, 1, args.verbose, args.quiet)
     try:
         if size > 1:
             raise ConfigError(f"'mpirecon {args.command}' runs in one process; it was "
-                              f"started on {size} ranks (parallel ingest is not built yet)")
-        if args.command == "ingest":
-            from .store import ingest
+                              f"started on {size} ranks")
+        if args.command == "info":
+            from .info import print_info
 
-            meta = ingest(args.inputs, args.output, cell_size=args.cell_size)
-            print(f"wrote {args.output}: {meta.point_count} points, cell grid "
-                  f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3g}, "
-                  f"attributes: {', '.join(meta.attributes) or 'none'}")
+            print_info(args.store)
         elif args.command == "evaluate":
             from .quality import evaluate_cli
 
@@ -226,6 +248,35 @@ def main(argv=None) -> int:
     except MpireconError as exc:
         _print_error(exc)
         return exc.exit_status
+
+
+def _run_ingest(args) -> int:
+    """On every rank of the launch (one process is fine): see ingest.py."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    _setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
+    from .store import ingest
+
+    try:
+        meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
+                      batch=args.batch, allow_mixed_crs=args.allow_mixed_crs)
+    except MpireconError as exc:  # raised on every rank by the collective agreement
+        _print_error(exc, rank_hint=comm.Get_rank())
+        return exc.exit_status
+    except Exception:  # a bug: ranks may disagree, so only Abort is safe from hanging
+        logging.getLogger("mpirecon").exception("internal error")
+        comm.Abort(1)
+        return 1
+    from .report import peak_rss_bytes
+
+    logging.getLogger("mpirecon.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
+                                              peak_rss_bytes() // 2**20)
+    if comm.Get_rank() == 0:
+        print(f"wrote {args.output}: {meta.point_count} points, cell grid "
+              f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3g}, "
+              f"attributes: {', '.join(meta.attributes) or 'none'}")
+    return 0
 
 
 def _print_error(exc: BaseException, rank_hint="0") -> None:

@@ -80,6 +80,30 @@ class AlphaConfig:
 
 
 @dataclass(frozen=True)
+class PointFilter:
+    """Which of the store's points a run uses (applied as each chunk reads its points)."""
+
+    keep_classes: tuple[int, ...] | None = None  # ASPRS classes to keep (e.g. 2, 6)
+    drop_classes: tuple[int, ...] | None = None  # classes to drop (e.g. noise: 7, 18)
+    bbox: tuple[float, float, float, float] | None = None  # xmin ymin xmax ymax
+    voxel: float | None = None                   # keep one point per voxel of this size
+
+    def validate(self) -> None:
+        for name, classes in (("--keep-classes", self.keep_classes),
+                              ("--drop-classes", self.drop_classes)):
+            if classes is not None and not all(0 <= c <= 255 and float(c).is_integer()
+                                               for c in classes):
+                raise ConfigError(f"{name} must be classes 0..255, got {list(classes)}")
+        if self.bbox is not None and (len(self.bbox) != 4 or not all(map(math.isfinite,
+                                                                        self.bbox))
+                                      or not (self.bbox[0] < self.bbox[2]
+                                              and self.bbox[1] < self.bbox[3])):
+            raise ConfigError(f"--bbox must be XMIN,YMIN,XMAX,YMAX with min < max, got "
+                              f"{self.bbox}")
+        _positive(self.voxel, "--voxel")
+
+
+@dataclass(frozen=True)
 class PoissonConfig:
     depth: int | None = None          # octree depth per chunk ...
     resolution: float | None = None   # ... or the finest cell width in store units (metres)
@@ -142,6 +166,7 @@ class ReconstructionConfig:
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
     alpha: AlphaConfig = field(default_factory=AlphaConfig)
+    filters: PointFilter = field(default_factory=PointFilter)
 
     def validate(self) -> "ReconstructionConfig":
         nx, ny = self.grid
@@ -173,6 +198,7 @@ class ReconstructionConfig:
         self.poisson.validate()
         self.bpa.validate()
         self.alpha.validate()
+        self.filters.validate()
         return self
 
     def as_dict(self) -> dict:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+import dataclasses
 import traceback
 from dataclasses import dataclass
 
@@ -26,6 +27,7 @@ from .chunk import (ChunkResult, ChunkSurface, finish_chunk, lattice_cell, seam_
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
 from .errors import ChunkError, ConfigError, InputError, MpireconError
+from .filters import apply_filters, clip_extent
 from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, grid_lines, make_grid
 from .mesh import Mesh
@@ -114,7 +116,8 @@ def _warn_if_too_fine(cell: float, spacing_xy: float, chunks, n_ranks: int) -> N
                     have / 1e9)
 
 
-def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing):
+def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
+                 store_corner):
     """Collective. This rank's chunks, read and meshed in two stages with one density threshold
     agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
     "fail", the run fails on every rank). Returns (results, bytes read, threshold)."""
@@ -127,7 +130,8 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     try:
         for chunk in my_chunks:
             try:
-                cloud = reader.read_box(chunk.padded)
+                cloud = apply_filters(reader.read_box(chunk.padded), config.filters,
+                                      store_corner)
                 got = surface_chunk(chunk, cloud, config, threads=threads,
                                     rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
                                     support_radius=support, spacing=spacing)
@@ -222,12 +226,17 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
         return meta
 
     meta = on_root(comm, check_inputs)
+    store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
+    if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
+        x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
+        meta = dataclasses.replace(meta, bbox=(x0, y0, meta.bbox[2], x1, y1, meta.bbox[5]))
     threads = threads_per_rank(comm, config.threads)
     plan = on_root(comm, lambda: _plan(meta, config, size), broadcast=False)
     my_chunks = comm.scatter(plan[0] if rank == 0 else None, root=0)
     cell, origin, support, spacing = comm.bcast(plan[2:] if rank == 0 else None, root=0)
     resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
-                "point_spacing": spacing, "threads_per_rank": threads}
+                "point_spacing": spacing, "threads_per_rank": threads,
+                "extent_xy": list(meta.bbox_xy)}
     if rank == 0:
         log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
                  "cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
@@ -237,7 +246,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
 
     _warn_once_without_mpi_h5py(rank)
     results, bytes_read, threshold = _mesh_chunks(comm, meta, my_chunks, config, threads, cell,
-                                                  origin, support, spacing)
+                                                  origin, support, spacing, store_corner)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
 
     summaries = comm.gather([r.summary(rank) for r in results], root=0)

@@ -23,6 +23,7 @@ class PointCloud:
     normal: np.ndarray | None = None      # (N, 3) float32
     intensity: np.ndarray | None = None   # (N,) uint16
     classification: np.ndarray | None = None  # (N,) uint8
+    return_number: np.ndarray | None = None   # (N,) uint8
     crs: str = ""                         # WKT when the file says
     extra: dict = field(default_factory=dict)
 
@@ -31,7 +32,7 @@ class PointCloud:
 
     def attributes(self) -> dict[str, np.ndarray]:
         """The optional per-point arrays this cloud carries, by store dataset name."""
-        names = ("rgb", "normal", "intensity", "classification")
+        names = ("rgb", "normal", "intensity", "classification", "return_number")
         return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
 
 
@@ -64,8 +65,26 @@ def _read_las(path: str) -> PointCloud:
     import laspy
 
     with laspy.open(path) as reader:
-        header = reader.header
-        las = reader.read()
+        return _las_cloud(reader.read(), las_crs(reader.header))
+
+
+def las_crs(header) -> str:
+    """WKT of the file's coordinate system, or ""."""
+    try:
+        parsed = header.parse_crs()
+        if parsed is not None:
+            return parsed.to_wkt()
+    except Exception:  # pyproj missing or an unparsable VLR: fall back to the raw WKT VLR
+        for vlr in header.vlrs:
+            if getattr(vlr, "record_id", None) == 2112:  # OGC coordinate system WKT
+                raw = getattr(vlr, "string", None) or getattr(vlr, "record_data", b"")
+                crs = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
+                return crs.rstrip("\x00")
+    return ""
+
+
+def _las_cloud(las, crs: str) -> PointCloud:
+    """A LAS record (whole file or one batch) as a PointCloud."""
     # scaled coordinates: laspy applies scale and offset in float64
     xyz = np.column_stack([np.asarray(las.x, dtype=np.float64),
                            np.asarray(las.y, dtype=np.float64),
@@ -75,22 +94,47 @@ def _read_las(path: str) -> PointCloud:
     if {"red", "green", "blue"} <= dims:
         rgb = np.column_stack([np.asarray(las.red), np.asarray(las.green),
                                np.asarray(las.blue)]).astype(np.uint16)
-    intensity = np.asarray(las.intensity, dtype=np.uint16) if "intensity" in dims else None
-    classification = (np.asarray(las.classification, dtype=np.uint8)
-                      if "classification" in dims else None)
-    crs = ""
+
+    def field(name, dtype):
+        return np.asarray(las[name], dtype=dtype) if name in dims else None
+
+    return PointCloud(xyz=xyz, rgb=rgb, intensity=field("intensity", np.uint16),
+                      classification=field("classification", np.uint8),
+                      return_number=field("return_number", np.uint8), crs=crs)
+
+
+def iter_batches(path: str, batch: int):
+    """The file's points in batches of at most ``batch`` (LAS/LAZ: streamed with laspy's
+    chunked reader, so memory is bounded by the batch; other formats are read whole, then
+    sliced). Errors name the file, as read_points does."""
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in (".las", ".laz"):
+        cloud = read_points(path)
+        for start in range(0, max(len(cloud), 1), batch):
+            yield _slice(cloud, start, start + batch)
+        return
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: no such file" if not os.path.exists(path)
+                         else f"{path}: not a regular file")
+    import laspy
+
     try:
-        parsed = header.parse_crs()
-        if parsed is not None:
-            crs = parsed.to_wkt()
-    except Exception:  # pyproj missing or an unparsable VLR: fall back to the raw WKT VLR
-        for vlr in header.vlrs:
-            if getattr(vlr, "record_id", None) == 2112:  # OGC coordinate system WKT
-                raw = getattr(vlr, "string", None) or getattr(vlr, "record_data", b"")
-                crs = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
-                crs = crs.rstrip("\x00")
-    return PointCloud(xyz=xyz, rgb=rgb, intensity=intensity, classification=classification,
-                      crs=crs)
+        with laspy.open(path) as reader:
+            crs = las_crs(reader.header)
+            if reader.header.point_count == 0:
+                yield PointCloud(xyz=np.zeros((0, 3)), crs=crs)
+                return
+            for record in reader.chunk_iterator(batch):
+                yield _las_cloud(record, crs)
+    except InputError:
+        raise
+    except Exception as exc:  # a truncated or corrupt file fails here, possibly mid-way
+        raise InputError(f"{path}: cannot read as {suffix[1:].upper()}: {exc}") from exc
+
+
+def _slice(cloud: PointCloud, start: int, stop: int) -> PointCloud:
+    kept = {name: arr[start:stop] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[start:stop], crs=cloud.crs, **kept)
 
 
 # ---- PLY ---------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ Layout (``format_version`` 1, documented in docs/store.md):
     /points/normal          (N, 3) float32   optional
     /points/intensity       (N,)   uint16    optional
     /points/classification  (N,)   uint8     optional
+    /points/return_number   (N,)   uint8     optional
     /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
                      cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
@@ -27,13 +28,13 @@ import numpy as np
 
 from .errors import InputError, StoreError
 from .grid import Box
-from .readers import PointCloud, read_points
+from .readers import PointCloud
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 ATTRIBUTE_DTYPES = {"rgb": np.uint16, "normal": np.float32, "intensity": np.uint16,
-                    "classification": np.uint8}
+                    "classification": np.uint8, "return_number": np.uint8}
 DEFAULT_CELLS_ACROSS = 512
 
 
@@ -106,96 +107,13 @@ def row_ranges(box: Box, meta: StoreMeta, offsets: np.ndarray) -> list[tuple[int
 
 # ---- ingest ------------------------------------------------------------------------------------
 
-def ingest(inputs: list[str], output: str, cell_size: float | None = None) -> StoreMeta:
-    """Read every input, drop non-finite points, sort by cell and write the store atomically."""
-    if not inputs:
-        raise InputError("no input files given")
-    clouds, sources, crs_seen = [], [], {}
-    for path in inputs:
-        cloud = read_points(path)
-        finite = np.isfinite(cloud.xyz).all(axis=1)
-        dropped = int((~finite).sum())
-        if dropped:
-            log.warning("%s: dropped %d points with NaN or infinite coordinates", path, dropped)
-            cloud = _subset(cloud, finite)
-        if cloud.crs:
-            crs_seen.setdefault(cloud.crs, []).append(path)
-        clouds.append(cloud)
-        sources.append({"path": os.path.abspath(path), "points": len(cloud),
-                        "dropped_non_finite": dropped, "crs": cloud.crs})
-        log.info("read %s: %d points", path, len(cloud))
-    if len(crs_seen) > 1:
-        raise InputError("inputs are in different coordinate systems: "
-                         + "; ".join(f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0]
-                                     for v in crs_seen.values()))
-    total = sum(len(c) for c in clouds)
-    if total == 0:
-        raise InputError("the inputs hold no points: " + ", ".join(inputs))
-    merged = _concatenate(clouds)
-    bbox = np.concatenate([merged.xyz.min(axis=0), merged.xyz.max(axis=0)])
-    origin, cs, shape = choose_cell_grid(bbox, cell_size)
-    cells = cell_of(merged.xyz[:, 0], merged.xyz[:, 1], origin, cs, shape)
-    order = np.argsort(cells, kind="stable")  # stable: equal cells keep input order
-    counts = np.bincount(cells, minlength=shape[0] * shape[1])
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    crs = next(iter(crs_seen), "")
-    meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
-                     cell_origin=origin, cell_size=cs, cell_shape=shape, crs=crs,
-                     attributes=tuple(sorted(merged.attributes())), sources=tuple(sources),
-                     rgb_max=int(merged.rgb.max()) if merged.rgb is not None else 0)
-    _write_store(output, merged, order, offsets, meta)
-    return meta
+def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
+           **options) -> StoreMeta:
+    """Build the store from the input files (collective on ``comm``; None: this process
+    alone), streamed in bounded memory: see ingest.py."""
+    from .ingest import ingest_files
 
-
-def _subset(cloud: PointCloud, mask: np.ndarray) -> PointCloud:
-    kept = {name: arr[mask] for name, arr in cloud.attributes().items()}
-    return PointCloud(xyz=cloud.xyz[mask], crs=cloud.crs, **kept)
-
-
-def _concatenate(clouds: list[PointCloud]) -> PointCloud:
-    """One cloud; an attribute survives only if every input has it (others would be invented)."""
-    names = set.intersection(*(set(c.attributes()) for c in clouds))
-    dropped = set.union(*(set(c.attributes()) for c in clouds)) - names
-    if dropped:
-        log.warning("attributes not present in every input are dropped: %s",
-                    ", ".join(sorted(dropped)))
-    merged = PointCloud(xyz=np.concatenate([c.xyz for c in clouds]))
-    for name in names:
-        setattr(merged, name, np.concatenate([getattr(c, name) for c in clouds])
-                .astype(ATTRIBUTE_DTYPES[name]))
-    return merged
-
-
-def _write_store(output: str, cloud: PointCloud, order: np.ndarray, offsets: np.ndarray,
-                 meta: StoreMeta) -> None:
-    import h5py
-
-    directory = os.path.dirname(os.path.abspath(output))
-    if not os.path.isdir(directory):
-        raise InputError(f"{output}: output directory {directory} does not exist")
-    tmp = f"{output}.tmp-{os.getpid()}"
-    try:
-        with h5py.File(tmp, "w") as f:
-            points = f.create_group("points")
-            points.create_dataset("xyz", data=cloud.xyz[order])
-            for name, arr in cloud.attributes().items():
-                points.create_dataset(name, data=arr[order])
-            f.create_group("index").create_dataset("cell_offsets", data=offsets)
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["point_count"] = meta.point_count
-            f.attrs["bbox"] = np.asarray(meta.bbox)
-            f.attrs["cell_origin"] = np.asarray(meta.cell_origin)
-            f.attrs["cell_size"] = meta.cell_size
-            f.attrs["cell_shape"] = np.asarray(meta.cell_shape, dtype=np.int64)
-            f.attrs["crs"] = meta.crs
-            f.attrs["sources"] = json.dumps(list(meta.sources))
-            f.attrs["rgb_max"] = meta.rgb_max
-        os.replace(tmp, output)
-    except OSError as exc:
-        raise InputError(f"{output}: cannot write the store: {exc}") from exc
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    return ingest_files(inputs, output, comm=comm, cell_size=cell_size, **options)
 
 
 # ---- reading -----------------------------------------------------------------------------------

@@ -99,12 +99,26 @@ def test_ingest_bad_inputs(tmp_path, name, content, pattern):
     assert_clean_failure(proc, out, t0, pattern)
 
 
-def test_ingest_refuses_to_run_on_several_ranks(tmp_path):
+def test_ingest_on_two_ranks_and_info(tmp_path):
     np.save(tmp_path / "p.npy", np.random.default_rng(0).uniform(0, 1, (100, 3)))
+    np.save(tmp_path / "q.npy", np.random.default_rng(1).uniform(0, 1, (50, 3)))
     out = str(tmp_path / "store.h5")
-    t0 = time.monotonic()
-    proc = run_mpirecon(["ingest", str(tmp_path / "p.npy"), "-o", out], n=2, timeout=60)
-    assert_clean_failure(proc, out, t0, "runs in one process")
+    proc = run_mpirecon(["ingest", str(tmp_path / "p.npy"), str(tmp_path / "q.npy"), "-o", out,
+                         "--batch", "30"], n=2, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "150 points" in proc.stdout
+    info = run_mpirecon(["info", out], timeout=60)
+    assert info.returncode == 0, info.stderr
+    for text in ("points        150", "bounding box", "cell grid", "p.npy: 100 points",
+                 "points per cell:", "format version 1"):
+        assert text in info.stdout, info.stdout
+
+
+def test_info_on_a_bad_store(tmp_path):
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"not hdf5")
+    proc = run_mpirecon(["info", str(bad)], timeout=60)
+    assert proc.returncode == 2 and "not a readable HDF5 file" in proc.stderr
 
 
 def test_evaluate_prints_the_figures(tmp_path):

@@ -197,3 +197,34 @@ def test_exactly_coplanar_points_alpha_refuses_the_others_mesh():
         inner = (mesh.vertices[:, :2].min(axis=1) > 0.5) & (mesh.vertices[:, :2].max(axis=1) < 9.5)
         z = np.abs(mesh.vertices[:, 2])
         assert mesh.n_triangles > 10_000 and z.max() < 0.1 and z[inner].max() < 0.005
+
+
+def test_small_holes_are_filled_on_request():
+    """A plane with a 0.3 m round hole in its points: pivoting leaves the hole open; with
+    --fill-holes 3 (border length) it is closed."""
+    from mpirecon.quality import boundary_edges
+
+    xyz, normals = plane_points(20_000, 11, noise=0.0)
+    keep = np.hypot(xyz[:, 0] - 5, xyz[:, 1] - 5) > 0.3
+    xyz, normals = xyz[keep], normals[keep]
+    probe = np.array([[5.0, 5.0, 0.0]])
+
+    def hole_open(mesh):
+        return point_to_mesh_distances(mesh, probe)[0] > 0.05
+
+    plain = run(xyz, normals, "bpa", radii=(0.1, 0.2))
+    config = ReconstructionConfig(method="bpa",
+                                  bpa=BallPivotingConfig(radii=(0.1, 0.2), fill_holes=3.0))
+    chunk = make_grid((0.0, 0.0, 10.0, 10.0), 1, 1, 0.05)[0]
+    filled = mesh_chunk(chunk, PointCloud(xyz, normal=normals), config).mesh
+    assert hole_open(plain) and not hole_open(filled)
+    assert len(boundary_edges(filled)) < len(boundary_edges(plain))
+
+
+def test_a_chunk_with_fewer_points_than_the_neighbourhood_is_empty():
+    xyz, normals = plane_points(10, 12, noise=0.0)
+    config = ReconstructionConfig(min_points=3)  # the 16 neighbours of --knn decide
+    chunk = make_grid((0.0, 0.0, 10.0, 10.0), 1, 1, 0.05)[0]
+    result = mesh_chunk(chunk, PointCloud(xyz, normal=normals), config)
+    assert result.status == "empty" and "fewer than 16" in result.message
+    assert result.mesh.n_triangles == 0
