@@ -1,0 +1,88 @@
+"""Scaling benchmark: one 4x4 reconstruction of the example on 1, 2 and (oversubscribed, for
+memory) 4 ranks with 1 thread each, against one process meshing the whole cloud at the same
+finest cell with all cores as threads (the seed's "one node without chunking").
+
+Prints wall time, speedup, total CPU seconds (sum over ranks of their busy time is not CPU
+time: this uses the children's rusage) and peak RSS per rank; writes JSON. Run side by side in
+one invocation; not part of the test suite.
+
+    python examples/scaling_benchmark.py [--store S.h5] [--grid 4x4] [--resolution 0.15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def env():
+    return dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                OMPI_MCA_rmaps_base_oversubscribe="1")
+
+
+def run(store, work, ranks, grid, resolution, threads):
+    out = os.path.join(work, f"mesh-{ranks}-{grid}-{threads}.ply")
+    report_path = out.replace(".ply", ".json")
+    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
+           "-q", "reconstruct", store, "-o", out, "--grid", grid, "--resolution",
+           str(resolution), "--threads", str(threads), "--report", report_path]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env(), check=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    report = json.load(open(report_path))
+    return {"ranks": ranks, "grid": grid, "threads": threads, "wall_s": round(wall, 1),
+            "cpu_s": round(cpu, 1), "triangles": report["totals"]["triangles"],
+            "peak_rss_mb": [round(r["peak_rss_bytes"] / 2**20) for r in report["ranks"]]}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--store", default=None)
+    p.add_argument("--grid", default="4x4")
+    p.add_argument("--resolution", type=float, default=0.15)
+    p.add_argument("--json", default=os.path.join(REPO, "out", "scaling-benchmark.json"))
+    args = p.parse_args(argv)
+    work = tempfile.mkdtemp(prefix="mpirecon-scaling-")
+    store = args.store
+    if store is None:
+        from mpirecon.store import ingest
+
+        store = os.path.join(work, "montpellier.h5")
+        tiles = os.path.join(REPO, "examples", "data", "montpellier")
+        ingest(sorted(os.path.join(tiles, f) for f in os.listdir(tiles) if f.endswith(".laz")),
+               store)
+    cores = os.cpu_count() or 1
+    rows = [run(store, work, 1, "1x1", args.resolution, cores)]  # one process, all cores
+    for ranks in (1, 2, 4):
+        rows.append(run(store, work, ranks, args.grid, args.resolution, 1))
+    single, one = rows[0], rows[1]
+    print(f"{'run':<28} {'wall s':>7} {'cpu s':>7} {'speedup':>8} {'triangles':>10}  peak RSS MB")
+    for r in rows:
+        name = (f"1 process, {r['threads']} threads, 1x1" if r["grid"] == "1x1"
+                else f"{r['ranks']} rank(s) x 1 thread, {r['grid']}")
+        print(f"{name:<28} {r['wall_s']:>7} {r['cpu_s']:>7} "
+              f"{one['wall_s'] / r['wall_s']:>8.2f} {r['triangles']:>10}  {r['peak_rss_mb']}")
+    two = rows[2]
+    print(f"\n2 ranks vs 1 rank (same {args.grid}): speedup {one['wall_s'] / two['wall_s']:.2f} "
+          "(target 1.8)")
+    print(f"2 ranks x 1 thread vs one process x {cores} threads: wall "
+          f"{two['wall_s'] / single['wall_s']:.2f}x (target <= 0.8), CPU "
+          f"{two['cpu_s'] / single['cpu_s']:.2f}x (target <= 1.3)")
+    with open(args.json, "w") as fh:
+        json.dump(rows, fh, indent=2)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
