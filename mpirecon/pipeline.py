@@ -32,6 +32,7 @@ from .gather import check_writable, write_merged_ply
 from .grid import assign_chunks, grid_lines, make_grid
 from .mesh import Mesh
 from .mesh_h5 import write_merged_h5
+from .progress import Progress
 from .quality import merged_quality, part_quality, seam_lines
 from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
@@ -126,6 +127,7 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     surfaces: list[ChunkSurface] = []
     error = None
     bytes_read = 0
+    progress = Progress(comm, config.grid[0] * config.grid[1])
     reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
     try:
         for chunk in my_chunks:
@@ -136,15 +138,18 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
                                     rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
                                     support_radius=support, spacing=spacing)
                 (results if isinstance(got, ChunkResult) else surfaces).append(got)
+                progress.chunk_done(len(cloud))
                 del cloud
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(chunk, rank, exc)
                 if config.on_chunk_error == "fail":
                     break
                 results.append(_failed(chunk, exc, meta))
+                progress.chunk_done(0)
                 error = None
         bytes_read = reader.bytes_read
     finally:
+        progress.finish()  # every rank: no progress message outlives this loop
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
 

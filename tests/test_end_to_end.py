@@ -147,6 +147,9 @@ def test_hdf5_output_and_tiles(runs):
     np.testing.assert_array_equal(a.triangles, b.triangles)
     np.testing.assert_array_equal(a.normals, b.normals)
     assert "mesh quality:" in stderr
+    # progress from both ranks, as chunks finish, up to all of them
+    progress = [ln for ln in stderr.splitlines() if "progress:" in ln]
+    assert len(progress) == 4 and "4/4 chunks" in progress[-1] and "s left" in progress[-1]
     index = json.load(open(os.path.join(tiles, "tiles.json")))["tiles"]
     assert [t["id"] for t in index] == [0, 1, 2, 3]
     for tile, chunk in zip(index, report["chunks"]):
