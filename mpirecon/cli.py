@@ -157,7 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "out, the others are written (exit status 3, output marked "
                           "incomplete); fail: the whole run stops, nothing is written")
     rec.add_argument("--report", default=None, help="write the JSON report here")
+    rec.add_argument("--config", default=None, metavar="RUN.toml",
+                     help="read flags from a TOML file: the same names as the flags (grid = "
+                          "\"4x4\", depth = 10, ball-radius = [0.2, 0.4], ...); flags given "
+                          "on the command line win")
 
+    parser.reconstruct_parser = rec  # --config files fill in its defaults
     ev = sub.add_parser("evaluate", parents=[common],
                         help="distances from a store's points to a mesh, and edges")
     ev.add_argument("mesh", help="mesh (.ply or .h5)")
@@ -167,6 +172,52 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--grid", default=None,
                     help="also count open edges within 0.5 of this grid's interior seam lines")
     return parser
+
+
+def parse_with_config_file(argv):
+    """Parse the command line; a reconstruct --config file supplies defaults for its flags,
+    so that what the command line says wins."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "command", None) != "reconstruct" or not args.config:
+        return args
+    import tomllib
+
+    try:
+        with open(args.config, "rb") as fh:
+            values = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{args.config}: cannot read the configuration file: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{args.config}: not valid TOML: {exc}") from None
+    rec = parser.reconstruct_parser
+    by_dest = {a.dest: a for a in rec._actions}
+    defaults, unknown = {}, []
+    for key, value in values.items():
+        dest = key.replace("-", "_")
+        action = by_dest.get(dest)
+        if action is None or dest in ("help", "config", "store", "output"):
+            unknown.append(key)
+            continue
+        if isinstance(value, list):
+            value = tuple(value)
+        elif action.type is not None and not isinstance(value, bool):
+            try:  # the flag's own parsing: "4x4", numbers, lists given as strings
+                value = action.type(str(value)) if not isinstance(value, (int, float)) \
+                    else value
+            except argparse.ArgumentTypeError as exc:
+                raise ConfigError(f"{args.config}: {key}: {exc}") from None
+        defaults[dest] = value
+    # --depth and --resolution exclude each other: the one on the command line wins
+    for given, other in (("depth", "resolution"), ("resolution", "depth")):
+        if getattr(args, given) is not None:
+            defaults.pop(other, None)
+    if unknown:
+        raise ConfigError(f"{args.config}: unknown keys {', '.join(sorted(unknown))} (the keys "
+                          "are reconstruct's flag names; store and output stay on the command "
+                          "line)")
+    rec.set_defaults(**defaults)
+    return parser.parse_args(argv)
 
 
 def config_from_args(args):
@@ -223,7 +274,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     size = launched_ranks()
     try:
-        args = build_parser().parse_args(argv)
+        args = parse_with_config_file(argv)
     except ConfigError as exc:
         _print_error(exc, rank_hint=os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
         return exc.exit_status

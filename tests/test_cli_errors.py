@@ -188,3 +188,35 @@ def test_too_fine_a_resolution_is_warned_with_its_cost(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     warning = [ln for ln in proc.stderr.splitlines() if "finer than" in ln]
     assert warning and "triangles" in warning[0] and "GB" in warning[0], proc.stderr[-2000:]
+
+
+def test_config_file_fills_in_flags_and_the_command_line_wins(montpellier_store, tmp_path):
+    import json
+
+    toml = tmp_path / "run.toml"
+    toml.write_text('grid = "2x2"\ndepth = 7\nthreads = 1\nmerge = "crop"\n'
+                    'drop-classes = [64]\n')
+    out, report = str(tmp_path / "m.ply"), str(tmp_path / "r.json")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", out, "--config", str(toml),
+                         "--merge", "zip", "--resolution", "0.4", "--report", report],
+                        n=2, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    c = json.load(open(report))["configuration"]
+    assert c["grid"] == "2x2" and c["threads"] == 1 and c["filters"]["drop_classes"] == [64]
+    assert c["merge"] == "zip"  # the command line wins
+    assert c["poisson"]["resolution"] == 0.4 and c["poisson"]["depth"] is None
+
+
+@pytest.mark.parametrize("content,pattern", [
+    ('gird = "2x2"\n', "unknown keys gird"),
+    ('grid = "2x2\n', "not valid TOML"),
+    ('grid = "banana"\n', "grid"),
+])
+def test_bad_config_files(montpellier_store, tmp_path, content, pattern):
+    toml = tmp_path / "run.toml"
+    toml.write_text(content)
+    out = str(tmp_path / "m.ply")
+    t0 = time.monotonic()
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", out, "--config", str(toml)],
+                        n=2, timeout=60)
+    assert_clean_failure(proc, out, t0, pattern)
