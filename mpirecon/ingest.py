@@ -9,8 +9,9 @@ sliced), three times:
      reduced over all ranks, they fix the cell grid and the attributes every file has;
   2. counts per cell; an exclusive scan over the ranks gives each rank, in every cell, the
      first row for its points (after the points of the lower ranks' files);
-  3. the points, each batch sorted by cell (stable) and written as contiguous runs at those
-     rows, every rank into the same file through MPI-IO.
+  3. the points: each batch sorted by cell (stable) and spilled to a temporary file beside the
+     output, then gathered back in windows of consecutive cells and written as long runs of
+     rows, every rank into the same file through MPI-IO (see _write_points).
 
 So within a cell the points keep the input order (file order, then point order), whatever the
 number of ranks: 1 and N ranks write identical stores. Peak memory per rank is a few batches
