@@ -38,12 +38,16 @@ def on_root(comm, fn, root: int = 0, broadcast: bool = True):
     return result
 
 
+def first_error(comm, error):
+    """Collective: the lowest rank's error (any picklable value, None for none), on every rank."""
+    return next((e for e in comm.allgather(error) if e is not None), None)
+
+
 def raise_if_any(comm, error: BaseException | None) -> None:
     """Collective: if any rank has an error, every rank raises the lowest rank's error."""
-    errors = comm.allgather(None if error is None else _portable(error))
-    for err in errors:
-        if err is not None:
-            raise err
+    err = first_error(comm, None if error is None else _portable(error))
+    if err is not None:
+        raise err
 
 
 def send_array(comm, array: np.ndarray, dest: int, tag: int) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from .collective import raise_if_any
 from .errors import InputError
+from .h5files import write_hdf5_atomically
 from .readers import PointCloud, iter_batches
 from .store import (ATTRIBUTE_DTYPES, FORMAT_VERSION, StoreMeta, cell_of, choose_cell_grid,
                     mpio_available)
@@ -190,52 +191,18 @@ def _cells(cloud: PointCloud, meta: StoreMeta) -> np.ndarray:
 
 def _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
            parallel, active):
-    """Pass 3: every active rank writes its points at their rows; the file is created,
-    closed and renamed collectively."""
-    import h5py
+    """Pass 3: every active rank writes its points at their rows, into a file that appears
+    only when complete."""
+    def write(fh):
+        if active:
+            _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts)
+        return None
 
-    rank = comm.Get_rank()
-    tmp = comm.bcast(f"{output}.tmp-{os.getpid()}" if rank == 0 else None, root=0)
-    error, fh = None, None
-    try:
-        if parallel:
-            fh = h5py.File(tmp, "w", driver="mpio", comm=comm)
-        elif rank == 0:
-            fh = h5py.File(tmp, "w")
-        if fh is not None:  # collective under MPI-IO: the same calls on every rank
-            _create_layout(fh, meta, attributes, offsets, write_index=rank == 0)
-    except (OSError, ValueError) as exc:
-        error = InputError(f"{output}: cannot write the store: {exc}")
-    try:
-        errors = comm.allgather(error)
-        error = next((e for e in errors if e is not None), None)
-        if error is None and active:
-            try:
-                _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row,
-                              counts)
-            except InputError as exc:
-                error = exc
-            except (OSError, ValueError) as exc:
-                error = InputError(f"{output}: cannot write the store: {exc}")
-    finally:
-        if fh is not None:
-            try:
-                fh.close()  # collective under MPI-IO: every rank gets here
-            except (OSError, ValueError) as exc:
-                error = error or InputError(f"{output}: cannot write the store: {exc}")
-    errors = comm.allgather(error)
-    error = next((e for e in errors if e is not None), None)
-    if rank == 0:
-        if error is None:
-            try:
-                os.replace(tmp, output)
-            except OSError as exc:
-                error = InputError(f"{output}: cannot write the store: {exc}")
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise error
+    write_hdf5_atomically(
+        comm, output, parallel,
+        lambda fh: _create_layout(fh, meta, attributes, offsets,
+                                  write_index=comm.Get_rank() == 0),
+        write, "store")
 
 
 def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) -> None:

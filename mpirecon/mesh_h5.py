@@ -17,12 +17,11 @@ file is written under a temporary name and renamed only when complete.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from .errors import InputError
 from .gather import stream_parts
+from .h5files import write_hdf5_atomically
 from .mesh import Mesh
 from .store import mpio_available
 
@@ -36,80 +35,44 @@ def write_merged_h5(comm, path: str, parts: dict[int, Mesh], layout, with_colour
                     attributes: dict) -> None:
     """Collective. ``layout`` on rank 0 only (None elsewhere). Raises InputError on every rank
     when the file cannot be written; then no file appears under ``path``."""
-    import h5py
-
     rank = comm.Get_rank()
     shape = None
     if rank == 0:
         offsets = {cid: (p.first_vertex, p.first_face) for cid, p in layout.parts.items()}
         table = np.array([(cid, p.first_vertex, p.vertices, p.first_face, p.faces)
                           for cid, p in sorted(layout.parts.items())], dtype=CHUNK_DTYPE)
-        shape = (layout.vertices, layout.faces, offsets, table, f"{path}.tmp-{os.getpid()}")
-    n_vertices, n_faces, offsets, table, tmp = comm.bcast(shape, root=0)
+        shape = (layout.vertices, layout.faces, offsets, table)
+    n_vertices, n_faces, offsets, table = comm.bcast(shape, root=0)
     parallel = mpio_available() and comm.Get_size() > 1
 
-    def failed(exc):
-        return f"{path}: cannot write the mesh: {exc}"
+    def finish(fh):  # rank 0, once every part is in
+        fh["chunks"][...] = table
+        _write_strips(fh, layout)
 
-    error, fh = None, None
-    try:
+    def write(fh):
         if parallel:
-            fh = h5py.File(tmp, "w", driver="mpio", comm=comm)
-        elif rank == 0:
-            fh = h5py.File(tmp, "w")
-        if fh is not None:  # dataset creation is collective under MPI-IO
-            _create(fh, n_vertices, n_faces, with_colours, table, attributes)
-    except (OSError, ValueError) as exc:
-        error = failed(exc)
-    try:
-        error = _first(comm, error)
-        if error is None and parallel:
+            for cid, mesh in parts.items():
+                _write_part(fh, mesh, *offsets[cid])
+            if rank == 0:
+                finish(fh)
+            return None
+
+        def sink(cid, mesh):
             try:
-                for cid, mesh in parts.items():
-                    _write_part(fh, mesh, *offsets[cid])
-                if rank == 0:
-                    fh["chunks"][...] = table
-                    _write_strips(fh, layout)
+                _write_part(fh, mesh, *offsets[cid])
             except (OSError, ValueError) as exc:
-                error = failed(exc)
-        elif error is None:
-            def sink(cid, mesh):
-                try:
-                    _write_part(fh, mesh, *offsets[cid])
-                except (OSError, ValueError) as exc:
-                    return failed(exc)
-                return None
+                return f"{path}: cannot write the mesh: {exc}"
+            return None
 
-            error = stream_parts(comm, parts, sink, (with_colours, True))
-            if error is None and rank == 0:
-                try:
-                    fh["chunks"][...] = table
-                    _write_strips(fh, layout)
-                except (OSError, ValueError) as exc:
-                    error = failed(exc)
-    finally:
-        if fh is not None:
-            try:
-                fh.close()  # collective under MPI-IO: every rank that opened gets here
-            except (OSError, ValueError) as exc:
-                error = error or failed(exc)
-    error = _first(comm, error)
-    if rank == 0:
-        if error is None:
-            try:
-                os.replace(tmp, path)
-            except OSError as exc:
-                error = failed(exc)
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise InputError(error)
+        error = stream_parts(comm, parts, sink, (with_colours, True))
+        if error is None and rank == 0:
+            finish(fh)
+        return error
 
-
-def _first(comm, error: str | None) -> str | None:
-    """Collective: the lowest rank's error message, on every rank."""
-    return next((e for e in comm.allgather(error) if e is not None), None)
+    write_hdf5_atomically(
+        comm, path, parallel,
+        lambda fh: _create(fh, n_vertices, n_faces, with_colours, table, attributes),
+        write, "mesh")
 
 
 def _create(fh, n_vertices, n_faces, with_colours, table, attributes):

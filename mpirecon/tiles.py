@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 
+from .collective import first_error
 from .errors import InputError
 from .mesh import Mesh, write_ply
 
@@ -46,8 +47,7 @@ def write_tiles(comm, directory: str, meshes: dict[int, Mesh], chunks: dict, com
             break
         rows.append({"id": cid, "file": tile_name(cid), "core": chunks[cid].core.as_list(),
                      "vertices": mesh.n_vertices, "triangles": mesh.n_triangles})
-    errors = comm.allgather(error)
-    error = next((e for e in errors if e), None)
+    error = first_error(comm, error)
     all_rows = comm.gather(rows, root=0)
     if error is None and comm.Get_rank() == 0:
         index = os.path.join(directory, INDEX_NAME)
