@@ -13,25 +13,17 @@ the points times the overlap factor. Writes JSON. Not part of the test suite.
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
 import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 
 import numpy as np
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TILES = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier", "*.laz")))
-
-
-def env():
-    return dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-                OMPI_MCA_rmaps_base_oversubscribe="1")
+from benchlib import EXAMPLE_TILES, REPO, run_mpirecon
 
 
 def make_input(folder: str, copies: int) -> tuple[list[str], int]:
@@ -39,7 +31,7 @@ def make_input(folder: str, copies: int) -> tuple[list[str], int]:
     `copies` blocks long), jittered by 1 cm, with the source tiles' attributes and CRS."""
     import laspy
 
-    blocks = [laspy.read(t) for t in TILES]
+    blocks = [laspy.read(t) for t in EXAMPLE_TILES]
     first = blocks[0].header
     fields = ["intensity", "return_number", "classification", "red", "green", "blue"]
     data = {f: np.concatenate([np.asarray(b[f]) for b in blocks]) for f in fields}
@@ -89,10 +81,9 @@ def point_bytes(store: str) -> int:
 
 
 def ingest(paths, store, ranks, batch):
-    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
-           "-v", "ingest", *paths, "-o", store, "--batch", str(batch)]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, env=env(), capture_output=True, text=True)
+    proc = run_mpirecon(ranks, "-v", "ingest", *paths, "-o", store, "--batch", batch,
+                        capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if proc.returncode != 0:
         sys.exit(proc.stderr[-3000:])
@@ -128,10 +119,9 @@ def main(argv=None):
         identical = same_store(stores[1], stores[2])
         print(f"1-rank and 2-rank stores identical (every dataset and attribute): {identical}")
         report_path = os.path.join(work, "recon.json")
-        cmd = ["mpirun", "-n", "2", "--bind-to", "none", sys.executable, "-m", "mpirecon", "-q",
-               "reconstruct", stores[2], "-o", os.path.join(work, "city.ply"), "--grid", "4x4",
-               "--depth", "6", "--threads", "1", "--report", report_path]
-        subprocess.run(cmd, env=env(), check=True)
+        run_mpirecon(2, "-q", "reconstruct", stores[2], "-o", os.path.join(work, "city.ply"),
+                     "--grid", "4x4", "--depth", "6", "--threads", 1, "--report", report_path,
+                     check=True)
         report = json.load(open(report_path))
         reads = []
         for r in report["ranks"]:

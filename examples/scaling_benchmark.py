@@ -15,28 +15,20 @@ import argparse
 import json
 import os
 import resource
-import subprocess
-import sys
 import tempfile
 import time
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from benchlib import REPO, example_store, run_mpirecon
 
-
-def env():
-    return dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-                OMPI_MCA_rmaps_base_oversubscribe="1")
 
 
 def run(store, work, ranks, grid, resolution, threads):
     out = os.path.join(work, f"mesh-{ranks}-{grid}-{threads}.ply")
     report_path = out.replace(".ply", ".json")
-    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
-           "-q", "reconstruct", store, "-o", out, "--grid", grid, "--resolution",
-           str(resolution), "--threads", str(threads), "--report", report_path]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env(), check=True)
+    run_mpirecon(ranks, "-q", "reconstruct", store, "-o", out, "--grid", grid, "--resolution",
+                 resolution, "--threads", threads, "--report", report_path, check=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -56,12 +48,7 @@ def main(argv=None):
     work = tempfile.mkdtemp(prefix="mpirecon-scaling-")
     store = args.store
     if store is None:
-        from mpirecon.store import ingest
-
-        store = os.path.join(work, "montpellier.h5")
-        tiles = os.path.join(REPO, "examples", "data", "montpellier")
-        ingest(sorted(os.path.join(tiles, f) for f in os.listdir(tiles) if f.endswith(".laz")),
-               store)
+        store = example_store(work)
     cores = os.cpu_count() or 1
     rows = [run(store, work, 1, "1x1", args.resolution, cores)]  # one process, all cores
     for ranks in (1, 2, 4):

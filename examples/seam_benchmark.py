@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,18 +29,16 @@ sys.path.insert(0, REPO)
 from mpirecon.grid import parse_grid  # noqa: E402
 from mpirecon.mesh import read_mesh  # noqa: E402
 from mpirecon.quality import mesh_to_mesh, seam_figures, seam_lines  # noqa: E402
-from mpirecon.store import ingest, read_meta  # noqa: E402
+from mpirecon.store import read_meta  # noqa: E402
+from benchlib import example_store, run_mpirecon  # noqa: E402
 
 
 def run(store, out, grid, merge, resolution, ranks, threads=1):
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
     report = out.replace(".ply", ".json")
-    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
-           "-q", "reconstruct", store, "-o", out, "--grid", grid, "--merge", merge,
-           "--resolution", str(resolution), "--threads", str(threads), "--report", report]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, env=env)
+    run_mpirecon(ranks, "-q", "reconstruct", store, "-o", out, "--grid", grid, "--merge", merge,
+                 "--resolution", resolution, "--threads", threads, "--report", report,
+                 check=True)
     return time.perf_counter() - t0, json.load(open(report))
 
 
@@ -57,10 +54,7 @@ def main(argv=None):
     work = tempfile.mkdtemp(prefix="mpirecon-seams-")
     store = args.store
     if store is None:
-        store = os.path.join(work, "montpellier.h5")
-        tiles = os.path.join(REPO, "examples", "data", "montpellier")
-        ingest(sorted(os.path.join(tiles, f) for f in os.listdir(tiles) if f.endswith(".laz")),
-               store)
+        store = example_store(work)
     meta = read_meta(store)
     cell = args.resolution
     single_path = os.path.join(work, "single.ply")

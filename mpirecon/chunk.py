@@ -159,7 +159,7 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
     _refuse_collinear(cloud.xyz)
     normals = chunk_normals(cloud, config, threads)
     colours_in = colours_of(cloud, rgb_max)
-    if spacing is None:
+    if spacing is None and config.method != "poisson":  # radii and alpha follow from it
         spacing = point_spacing(cloud.xyz)
     details: dict = {}
     densities = keep = None

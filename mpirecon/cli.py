@@ -307,27 +307,36 @@ def _run_ingest(args) -> int:
 
     comm = MPI.COMM_WORLD
     _setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
+    from .report import peak_rss_bytes
     from .store import ingest
 
-    try:
+    def work() -> int:
         meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
                       batch=args.batch, allow_mixed_crs=args.allow_mixed_crs)
-    except MpireconError as exc:  # raised on every rank by the collective agreement
+        logging.getLogger("mpirecon.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
+                                                  peak_rss_bytes() // 2**20)
+        if comm.Get_rank() == 0:
+            print(f"wrote {args.output}: {meta.point_count} points, cell grid "
+                  f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3g}, "
+                  f"attributes: {', '.join(meta.attributes) or 'none'}")
+        return 0
+
+    return _on_every_rank(comm, work)
+
+
+def _on_every_rank(comm, work) -> int:
+    """Run a collective command; its exit status. Errors are agreed on by the command itself
+    (the same MpireconError on every rank); anything else is a bug, where ranks may disagree,
+    so only Abort is safe from hanging."""
+    try:
+        return work()
+    except MpireconError as exc:
         _print_error(exc, rank_hint=comm.Get_rank())
         return exc.exit_status
-    except Exception:  # a bug: ranks may disagree, so only Abort is safe from hanging
+    except Exception:  # noqa: BLE001
         logging.getLogger("mpirecon").exception("internal error")
         comm.Abort(1)
         return 1
-    from .report import peak_rss_bytes
-
-    logging.getLogger("mpirecon.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
-                                              peak_rss_bytes() // 2**20)
-    if comm.Get_rank() == 0:
-        print(f"wrote {args.output}: {meta.point_count} points, cell grid "
-              f"{meta.cell_shape[0]}x{meta.cell_shape[1]} of {meta.cell_size:.3g}, "
-              f"attributes: {', '.join(meta.attributes) or 'none'}")
-    return 0
 
 
 def _print_error(exc: BaseException, rank_hint="0") -> None:
@@ -351,22 +360,15 @@ def _run_reconstruct(args) -> int:
     _setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
     from .pipeline import reconstruct
 
-    try:
+    def work() -> int:
         report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
                              tiles=args.tiles)
         failed = [c for c in report["chunks"] if c["status"] == "failed"]
         if failed:
-            _print_error(ChunkError(
+            raise ChunkError(
                 f"{len(failed)} of {len(report['chunks'])} chunks could not be meshed "
                 f"(chunk {failed[0]['id']}: {failed[0]['message']}); {args.output} holds the "
-                "others and is marked incomplete (PLY comment / HDF5 attribute failed_chunks)"),
-                rank_hint=comm.Get_rank())
-            return ChunkError.exit_status
+                "others and is marked incomplete (PLY comment / HDF5 attribute failed_chunks)")
         return 0
-    except MpireconError as exc:  # raised on every rank by the collective agreement
-        _print_error(exc, rank_hint=comm.Get_rank())
-        return exc.exit_status
-    except Exception:  # a bug: ranks may disagree, so only Abort is safe from hanging
-        logging.getLogger("mpirecon").exception("internal error")
-        comm.Abort(1)
-        return 1
+
+    return _on_every_rank(comm, work)

@@ -384,12 +384,12 @@ def plan_merge(borders, sizes, config, cell: float, bbox_xy) -> MergePlan:
     """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
     strips join within the weld tolerance, and lay the chunks out in the merged mesh."""
     curves = {cid: seams for part in borders for cid, seams, _ in part}
+    positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
         strips, rows = close_seams(borders, config, cell, bbox_xy)
         tolerance = (config.weld_tolerance if config.weld_tolerance is not None
                      else WELD_FRACTION * cell)
-        positions = seam_positions(curves)
         if tolerance > 0:
             reps = plan_welds(weld_candidates(strips, positions, tolerance))
             strips = apply_welds(strips, reps, border_edge_uses(curves, reps))
@@ -397,8 +397,7 @@ def plan_merge(borders, sizes, config, cell: float, bbox_xy) -> MergePlan:
             row["weld_tolerance"] = tolerance
     layout = plan_layout({cid: n for part in sizes for cid, n in part.items()}, reps, strips)
     used = {v for tri in strips for v in tri}
-    positions = {layout.global_index(*v): p for v, p in seam_positions(curves).items()
-                 if v in used}
+    positions = {layout.global_index(*v): p for v, p in positions.items() if v in used}
     return MergePlan(layout, rows, len(reps), positions)
 
 
