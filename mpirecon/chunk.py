@@ -48,6 +48,9 @@ class ChunkResult:
     seams: dict = field(default_factory=dict)    # side -> SeamCurves (merge "zip")
     corners: dict = field(default_factory=dict)  # interior grid corner -> {(chunk, vertex)}
     parameters: dict = field(default_factory=dict)  # resolved method parameters (radii, alpha)
+    started: float | None = None   # seconds into the run when the rank began the chunk
+    reused: bool = False           # taken from the work directory, not computed by this run
+    surface_seconds: float | None = None  # of ``seconds``, stage 1 (normals and the method)
 
     def summary(self, rank: int) -> dict:
         return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
@@ -57,7 +60,10 @@ class ChunkResult:
                 "seconds": round(self.seconds, 3), "status": self.status, "depth": self.depth,
                 "support_radius": self.support_radius,
                 "density_threshold": self.density_threshold, "cell_width": self.cell_width,
-                **self.parameters, "message": self.message}
+                **self.parameters, "message": self.message,
+                "started": None if self.started is None else round(self.started, 3),
+                "surface_seconds": None if self.surface_seconds is None
+                else round(self.surface_seconds, 3), "reused": self.reused}
 
 
 def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
@@ -111,6 +117,19 @@ class ChunkSurface:
     points_read: int
     seconds: float
     details: dict
+    started: float | None = None
+    reused: bool = False
+
+    def summary(self, rank: int) -> dict:
+        """As ChunkResult.summary, for a chunk whose surface is kept but not yet trimmed and
+        clipped (an independent chunk job): its figures are those of the untrimmed surface."""
+        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
+                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
+                "points": self.points, "points_read": self.points_read,
+                "vertices": self.mesh.n_vertices, "triangles": self.mesh.n_triangles,
+                "seconds": round(self.seconds, 3), "status": "done", **self.details,
+                "message": "", "reused": self.reused,
+                "started": None if self.started is None else round(self.started, 3)}
 
 
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
@@ -135,6 +154,9 @@ def _refuse_collinear(xyz: np.ndarray) -> None:
     up one. Flat but two-dimensional clouds (a roof) are fine."""
     sample = xyz[:: max(1, len(xyz) // 20_000)]
     singular = np.linalg.svd(sample - sample.mean(axis=0), compute_uv=False)
+    if singular[0] == 0 and np.all(xyz == xyz[0]):
+        raise ChunkError(f"the chunk's {len(xyz)} points all lie at one position "
+                         f"{xyz[0].tolist()}: no surface to mesh")
     if singular[1] <= 1e-6 * singular[0]:
         raise ChunkError(f"the chunk's {len(xyz)} points are collinear: no surface to mesh")
 
@@ -182,6 +204,9 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
                               np.ones(surface.n_triangles, dtype=bool))
     if not np.all(np.isfinite(mesh.vertices)):
         raise ChunkError(f"chunk {chunk.id}: {config.method} returned non-finite vertices")
+    log.debug("chunk %d: %d points read, %s surface of %d triangles before trimming, %.1f s",
+              chunk.id, len(cloud), config.method, mesh.n_triangles,
+              time.perf_counter() - start)
     return ChunkSurface(chunk, mesh, densities, keep, points, len(cloud),
                         time.perf_counter() - start, details)
 
@@ -211,7 +236,9 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
                        density_threshold=details.get("density_threshold"),
                        cell_width=details.get("cell"), seams=seams, corners=corners,
                        parameters={k: v for k, v in details.items()
-                                   if k in ("radii", "alpha")})
+                                   if k in ("radii", "alpha")},
+                       started=surface.started, reused=surface.reused,
+                       surface_seconds=surface.seconds)
 
 
 def _as_mesh(surface, with_colours: bool) -> Mesh:

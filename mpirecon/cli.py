@@ -1,8 +1,10 @@
 """Command line: the only place that names MPI.COMM_WORLD, installs logging handlers, sets
 thread variables, and turns errors into exit statuses.
 
-Exit statuses: 0 success; 2 bad input or configuration (the message says which file or flag);
-3 a chunk failed; 1 an unexpected internal error (with a traceback).
+Exit statuses: 0 every chunk done; 3 partial (some chunks failed: the others are written and
+the output is marked incomplete); 4 nothing done (every chunk with points failed); 2 bad input
+or configuration (the message says which file or flag), nothing written; 1 an unexpected
+internal error (with a traceback).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import logging
 import os
 import sys
 
-from .errors import ChunkError, ConfigError, MpireconError
+from .errors import ChunkError, ConfigError, MpireconError, NothingDoneError
 
 
 def _positive_int(text: str) -> int:
@@ -38,6 +40,15 @@ def _int_list(text: str) -> tuple[int, ...]:
         return tuple(int(part) for part in text.split(",") if part.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected integers like 7,18, got {text!r}") from None
+
+
+def _memory(text: str) -> float:
+    from .plan import parse_memory
+
+    try:
+        return parse_memory(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -81,10 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("reconstruct", parents=[common],
                          help="mesh a point store on all MPI ranks")
     rec.add_argument("store", help="point store made by 'mpirecon ingest'")
-    rec.add_argument("-o", "--output", required=True,
+    rec.add_argument("-o", "--output", default=None,
                      help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
                           "(HDF5, written in parallel)")
     rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
+    rec.add_argument("--split", default="uniform",
+                     help="uniform: equal chunk widths (default); balanced: grid lines at "
+                          "point-count quantiles of x and of y; cost: at quantiles of the "
+                          "predicted time (both from the cell index)")
     rec.add_argument("--overlap", type=_number, default=0.05,
                      help="fraction of a chunk's width read beyond each side (default 0.05)")
     rec.add_argument("--method", default="poisson",
@@ -156,13 +171,74 @@ def build_parser() -> argparse.ArgumentParser:
                      help="skip (default): a chunk that cannot be meshed is reported and left "
                           "out, the others are written (exit status 3, output marked "
                           "incomplete); fail: the whole run stops, nothing is written")
+    rec.add_argument("--chunk-timeout", type=_number, default=None, metavar="SECONDS",
+                     help="stop a chunk whose surface takes longer and report it failed "
+                          "(it then runs in a child process; default: no limit)")
+    rec.add_argument("--max-memory-per-rank", type=_memory, default=None, metavar="SIZE",
+                     help="refuse, before reading any point, a plan predicted to need more per "
+                          "rank (4GB, 512MiB; default: the node's memory / its ranks)")
+    rec.add_argument("--force", action="store_true",
+                     help="run even when the plan is predicted not to fit the memory")
     rec.add_argument("--report", default=None, help="write the JSON report here")
+    rec.add_argument("--workdir", default=None, metavar="DIR",
+                     help="keep every chunk's surface and status in DIR (for --resume, "
+                          "--chunks and 'mpirecon merge'); chunk logs go to DIR/logs")
+    rec.add_argument("--resume", action="store_true",
+                     help="take the chunks already finished in --workdir with the same "
+                          "configuration; redo failed and missing ones")
+    rec.add_argument("--chunks", type=_int_list, default=None, metavar="ID[,ID...]",
+                     help="process only these chunks (id = row x columns + column, from 0) "
+                          "into --workdir, without -o: one job of a job array")
+    rec.add_argument("--log-dir", default=None, metavar="DIR",
+                     help="one log file per chunk in DIR (default with --workdir: its logs/)")
     rec.add_argument("--config", default=None, metavar="RUN.toml",
                      help="read flags from a TOML file: the same names as the flags (grid = "
                           "\"4x4\", depth = 10, ball-radius = [0.2, 0.4], ...); flags given "
                           "on the command line win")
 
     parser.reconstruct_parser = rec  # --config files fill in its defaults
+    pla = sub.add_parser("plan", parents=[common],
+                         help="predict per chunk its points, peak memory, triangles and time; "
+                              "choose the grid for a memory per rank")
+    pla.add_argument("store", help="point store (HDF5)")
+    where = pla.add_mutually_exclusive_group()
+    where.add_argument("--grid", default=None, help="chunks along x and y, NXxNY")
+    where.add_argument("--max-memory-per-rank", type=_memory, default=None, metavar="SIZE",
+                       help="choose the grid with the fewest chunks that fits SIZE per rank")
+    cell = pla.add_mutually_exclusive_group()
+    cell.add_argument("--depth", type=_positive_int, default=None)
+    cell.add_argument("--resolution", type=_number, default=None)
+    pla.add_argument("--overlap", type=_number, default=0.05)
+    pla.add_argument("--split", default="uniform",
+                     help="uniform (default), balanced or cost")
+    pla.add_argument("--ranks", type=_positive_int, default=1,
+                     help="ranks to plan for (default 1)")
+    pla.add_argument("--json", default=None, help="also write the plan as JSON here")
+    pla.add_argument("--plot", default=None, metavar="PNG",
+                     help="draw the chunk grid over the point density, each chunk coloured by "
+                          "its predicted cost and labelled with its rank")
+    pre = sub.add_parser("preview", parents=[common],
+                         help="a shaded picture of a mesh (decimated to render in seconds)")
+    pre.add_argument("mesh", help="mesh (.ply or .h5)")
+    pre.add_argument("-o", "--output", required=True, help="picture to write (.png)")
+    pre.add_argument("--azimuth", type=_number, default=-60.0, help="degrees (default -60)")
+    pre.add_argument("--elevation", type=_number, default=45.0, help="degrees (default 45)")
+    pre.add_argument("--max-triangles", type=_positive_int, default=150_000,
+                     help="decimate to about this many triangles (default 150000)")
+    rep = sub.add_parser("report", parents=[common],
+                         help="summarise a run's report; --plot draws its per-rank timeline")
+    rep.add_argument("report", help="report JSON written by reconstruct/merge --report")
+    rep.add_argument("--plot", default=None, metavar="PNG",
+                     help="per-rank timeline of the chunks")
+    mer = sub.add_parser("merge", parents=[common],
+                         help="merge the chunks kept in a work directory into one mesh")
+    mer.add_argument("workdir", help="work directory of runs with --workdir / --chunks")
+    mer.add_argument("-o", "--output", required=True, help="mesh to write (.ply or .h5)")
+    mer.add_argument("--report", default=None, help="write the JSON report here")
+    mer.add_argument("--tiles", default=None, metavar="DIR",
+                     help="also write one PLY per chunk and an index tiles.json into DIR")
+    mer.add_argument("--threads", type=_positive_int, default=None,
+                     help="threads per rank (default: node cores / ranks on the node)")
     ev = sub.add_parser("evaluate", parents=[common],
                         help="distances from a store's points to a mesh, and edges")
     ev.add_argument("mesh", help="mesh (.ply or .h5)")
@@ -226,9 +302,11 @@ def config_from_args(args):
     from .grid import parse_grid
 
     return ReconstructionConfig(
-        grid=parse_grid(args.grid), overlap=args.overlap, method=args.method,
+        grid=parse_grid(args.grid), split=args.split, overlap=args.overlap, method=args.method,
         threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
         weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
+        chunk_timeout=args.chunk_timeout, max_memory_per_rank=args.max_memory_per_rank,
+        force=args.force,
         normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
                               radius=args.normal_radius, orient=args.orient,
                               sensor=args.sensor, reestimate=args.reestimate_normals),
@@ -262,11 +340,13 @@ def _setup_logging(rank: int, size: int, verbose: bool, quiet: bool) -> None:
     if quiet or rank != 0:
         level = logging.WARNING if not verbose else level
     handler = logging.StreamHandler(sys.stderr)
+    handler.setLevel(level)
     handler.setFormatter(logging.Formatter(f"[{rank}/{size}] %(levelname)s %(name)s: "
                                            "%(message)s"))
     root = logging.getLogger("mpirecon")
     root.handlers[:] = [handler]
-    root.setLevel(level)
+    # the terminal's level is on its handler: per-chunk log files take INFO on every rank
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
     root.propagate = False
 
 
@@ -282,6 +362,8 @@ def main(argv=None) -> int:
         return _run_reconstruct(args)
     if args.command == "ingest":
         return _run_ingest(args)
+    if args.command == "merge":
+        return _run_merge(args)
     _setup_logging(0, 1, args.verbose, args.quiet)
     try:
         if size > 1:
@@ -291,6 +373,21 @@ def main(argv=None) -> int:
             from .info import print_info
 
             print_info(args.store)
+        elif args.command == "plan":
+            from .plan import plan_cli
+
+            plan_cli(args)
+        elif args.command == "preview":
+            from .pictures import preview
+
+            shown = preview(args.mesh, args.output, args.azimuth, args.elevation,
+                            args.max_triangles)
+            print(f"wrote {args.output}: {shown['shown']} of {shown['triangles']} triangles "
+                  "shown")
+        elif args.command == "report":
+            from .report import report_cli
+
+            report_cli(args.report, args.plot)
         elif args.command == "evaluate":
             from .quality import evaluate_cli
 
@@ -362,13 +459,45 @@ def _run_reconstruct(args) -> int:
 
     def work() -> int:
         report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
-                             tiles=args.tiles)
-        failed = [c for c in report["chunks"] if c["status"] == "failed"]
-        if failed:
-            raise ChunkError(
-                f"{len(failed)} of {len(report['chunks'])} chunks could not be meshed "
-                f"(chunk {failed[0]['id']}: {failed[0]['message']}); {args.output} holds the "
-                "others and is marked incomplete (PLY comment / HDF5 attribute failed_chunks)")
+                             tiles=args.tiles, workdir=args.workdir, resume=args.resume,
+                             chunks=args.chunks, log_dir=args.log_dir)
+        _raise_if_chunks_failed(report, args.output, args.workdir)
         return 0
 
     return _on_every_rank(comm, work)
+
+
+def _run_merge(args) -> int:
+    os.environ.setdefault("OMP_NUM_THREADS", str(
+        args.threads or max(1, (os.cpu_count() or 1) // launched_ranks())))
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    _setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
+    from .pipeline import merge
+
+    def work() -> int:
+        report = merge(args.workdir, args.output, comm, report_path=args.report,
+                       tiles=args.tiles, threads=args.threads)
+        _raise_if_chunks_failed(report, args.output, args.workdir, merging=True)
+        return 0
+
+    return _on_every_rank(comm, work)
+
+
+def _raise_if_chunks_failed(report: dict, output, workdir, merging=False) -> None:
+    failed = [c for c in report["chunks"] if c["status"] == "failed"]
+    if not failed:
+        return
+    what = (f"{output} holds the others and is marked incomplete (PLY comment / HDF5 "
+            "attribute failed_chunks)" if output else f"the others are kept in {workdir}")
+    ids = " ".join(str(c["id"]) for c in failed)
+    hint = f"; rerun them with --workdir {workdir} --resume" if workdir else ""
+    if merging:
+        hint = (f"; process them into {workdir} ('mpirecon reconstruct STORE --chunks "
+                f"{ids.replace(' ', ',')} --workdir {workdir}') and merge again")
+    nothing = all(c["status"] != "done" for c in report["chunks"])
+    error = NothingDoneError if nothing else ChunkError
+    raise error(f"{len(failed)} of {len(report['chunks'])} chunks could not be meshed "
+                f"(chunks {ids}; chunk {failed[0]['id']}: {failed[0]['message']}); "
+                f"{what}{hint}")

@@ -14,6 +14,7 @@ from .errors import ConfigError
 METHODS = ("poisson", "bpa", "alpha")
 MERGES = ("zip", "crop")
 ON_CHUNK_ERROR = ("skip", "fail")
+SPLITS = ("uniform", "balanced", "cost")
 ORIENTATIONS = ("+z", "sensor", "tangent")
 NEIGHBOURHOODS = ("knn", "radius", "hybrid")
 
@@ -154,6 +155,8 @@ DEFAULT_DEPTH = 9
 @dataclass(frozen=True)
 class ReconstructionConfig:
     grid: tuple[int, int] = (1, 1)
+    split: str = "uniform"          # uniform: equal widths; balanced: point-count quantiles;
+    #                                 cost: quantiles of predicted time (costmodel)
     overlap: float = 0.05           # fraction of a chunk's width added on each side
     method: str = "poisson"
     threads: int | None = None      # threads per rank; None: node cores / ranks on the node
@@ -162,6 +165,9 @@ class ReconstructionConfig:
     seam_tolerance: float | None = None  # farthest gap the zipper closes; None: 4 cell widths
     weld_tolerance: float | None = None  # seam vertices this close become one; None: cell / 10
     on_chunk_error: str = "skip"    # skip: mesh the others, mark the output incomplete; fail
+    chunk_timeout: float | None = None  # seconds for one chunk's surface; None: no limit
+    max_memory_per_rank: float | None = None  # bytes; None: the node's memory / its ranks
+    force: bool = False             # run a plan predicted not to fit that memory
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
@@ -176,6 +182,8 @@ class ReconstructionConfig:
             raise ConfigError(f"--grid {nx}x{ny} has more than a million chunks")
         if not (0.0 <= self.overlap <= 0.5) or not math.isfinite(self.overlap):
             raise ConfigError(f"--overlap must be between 0 and 0.5, got {self.overlap}")
+        if self.split not in SPLITS:
+            raise ConfigError(f"--split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.method not in METHODS:
             raise ConfigError(f"--method {self.method!r} is not available; available: "
                               f"{', '.join(METHODS)}")
@@ -192,6 +200,8 @@ class ReconstructionConfig:
         if self.on_chunk_error not in ON_CHUNK_ERROR:
             raise ConfigError(f"--on-chunk-error must be one of {', '.join(ON_CHUNK_ERROR)}, "
                               f"got {self.on_chunk_error!r}")
+        _positive(self.chunk_timeout, "--chunk-timeout")
+        _positive(self.max_memory_per_rank, "--max-memory-per-rank")
         if self.min_points < 3:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()
@@ -205,3 +215,18 @@ class ReconstructionConfig:
         d = asdict(self)
         d["grid"] = f"{self.grid[0]}x{self.grid[1]}"
         return d
+
+
+def config_from_dict(values: dict) -> ReconstructionConfig:
+    """The configuration that ``ReconstructionConfig.as_dict`` wrote (a work directory's
+    run.json), validated."""
+    values = dict(values)
+    nx, ny = (int(n) for n in str(values.pop("grid")).lower().split("x"))
+
+    def tuples(d: dict) -> dict:  # JSON gives lists back where the dataclasses hold tuples
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+    parts = {"normals": NormalsConfig, "poisson": PoissonConfig, "bpa": BallPivotingConfig,
+             "alpha": AlphaConfig, "filters": PointFilter}
+    nested = {name: cls(**tuples(values.pop(name, {}))) for name, cls in parts.items()}
+    return ReconstructionConfig(grid=(nx, ny), **tuples(values), **nested).validate()

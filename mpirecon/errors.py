@@ -23,3 +23,9 @@ class ChunkError(MpireconError):
     """Processing a chunk failed; the message names the chunk."""
 
     exit_status = 3
+
+
+class NothingDoneError(ChunkError):
+    """Every chunk with points failed: no part of the mesh could be made."""
+
+    exit_status = 4

@@ -102,13 +102,49 @@ def grid_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
     return xs, ys
 
 
+def balanced_lines(counts: np.ndarray, cell_origin, cell_size: float, bbox_xy, nx: int,
+                   ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """Grid lines at quantiles of a per-cell weight (``--split balanced``: points; ``cost``:
+    predicted seconds): x lines where the weight left of them is 1/nx, 2/nx, ... of all, and
+    y lines alike, from ``counts[iy, ix]`` (spread evenly within a cell). Borders are the box's
+    own, exact.
+
+    The lines are rectilinear (whole columns and rows): they balance the columns and the rows,
+    and every chunk where the density is a product of an x and a y profile; a dense district
+    in one corner still makes its chunk the heaviest (balanced by the assignment instead)."""
+    xmin, ymin, xmax, ymax = map(float, bbox_xy)
+    counts = np.asarray(counts, dtype=float)
+    lines = []
+    for axis_counts, origin, lo, hi, n in ((counts.sum(axis=0), cell_origin[0], xmin, xmax, nx),
+                                           (counts.sum(axis=1), cell_origin[1], ymin, ymax, ny)):
+        edges = origin + cell_size * np.arange(len(axis_counts) + 1)
+        cumulative = np.concatenate([[0.0], np.cumsum(axis_counts)])
+        total = cumulative[-1]
+        if n == 1 or total <= 0 or hi <= lo:
+            line = np.linspace(lo, hi, n + 1)
+        else:
+            # each cut where the cumulative count reaches its share; inside a cell, linearly
+            inner = np.interp(total * np.arange(1, n) / n, cumulative, edges)
+            line = np.concatenate([[lo], np.clip(inner, lo, hi), [hi]])
+            # an empty stretch can put two cuts at one place: keep every chunk a sliver wide
+            floor = 1e-6 * (hi - lo)
+            for i in range(1, n):
+                line[i] = max(line[i], line[i - 1] + floor)
+            for i in range(n - 1, 0, -1):
+                line[i] = min(line[i], line[i + 1] - floor)
+        line[0], line[-1] = lo, hi
+        lines.append(line)
+    return lines[0], lines[1]
+
+
 def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
-              overlap: float) -> list[Chunk]:
+              overlap: float, lines=None) -> list[Chunk]:
     """Split the x-y bounding box into nx * ny chunks, row-major (id = iy * nx + ix).
 
     ``overlap`` is the fraction of a chunk's width (height) added on each side of its core box
     to form the padded box that the chunk reads, so that the surface near the core box's edges
-    sees the data beyond them.
+    sees the data beyond them. ``lines``: the (xs, ys) of the grid lines, borders included
+    (balanced_lines); by default evenly spaced (grid_lines).
     """
     xmin, ymin, xmax, ymax = map(float, bbox_xy)
     if nx < 1 or ny < 1:
@@ -117,7 +153,10 @@ def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
         raise ConfigError(f"overlap must be between 0 and 0.5, got {overlap}")
     if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)) or xmax < xmin or ymax < ymin:
         raise ConfigError(f"bounding box is not finite and ordered: {[xmin, ymin, xmax, ymax]}")
-    xs, ys = grid_lines((xmin, ymin, xmax, ymax), nx, ny)
+    xs, ys = grid_lines((xmin, ymin, xmax, ymax), nx, ny) if lines is None else lines
+    if len(xs) != nx + 1 or len(ys) != ny + 1 or np.any(np.diff(xs) < 0) or \
+            np.any(np.diff(ys) < 0):
+        raise ConfigError(f"grid lines do not fit a {nx}x{ny} grid")
     chunks = []
     for iy in range(ny):
         for ix in range(nx):

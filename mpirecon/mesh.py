@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 from .grid import Box
 
 
@@ -168,6 +169,8 @@ def read_mesh(path: str) -> Mesh:
     HDF5 mesh (.h5, .hdf5)."""
     from .readers import read_ply
 
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: no such file")
     if path.lower().endswith((".h5", ".hdf5")):
         from .mesh_h5 import read_mesh_h5
 
@@ -185,4 +188,8 @@ def read_mesh(path: str) -> Mesh:
         colors = np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8)
     if {"nx", "ny", "nz"} <= names:
         normals = np.column_stack([v["nx"], v["ny"], v["nz"]]).astype(np.float32)
-    return Mesh(vertices, np.asarray(faces, dtype=np.int64).reshape(-1, 3), colors, normals)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"{path}: faces refer to vertices the file does not have "
+                         f"({len(vertices)} vertices, largest index {faces.max()})")
+    return Mesh(vertices, faces, colors, normals)

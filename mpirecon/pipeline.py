@@ -1,10 +1,15 @@
 """The SPMD run: the only module that sequences collective calls.
 
-    rank 0: store attributes -> grid of chunks -> cost-balanced assignment, one Poisson
-            lattice and support radius -> scatter
-    every rank: for each chunk it owns, read core+overlap from the store and mesh it
-    all: agree on failures -> seam polylines to rank 0, which plans the seam strips
+    rank 0: store attributes -> the plan (plan.py: grid of chunks, predicted costs, the
+            cost-balanced assignment, refusal of a plan that does not fit the memory, one
+            Poisson lattice and support radius) -> scatter
+    every rank: for each chunk it owns, read core+overlap from the store and compute its
+            surface (stage 1; kept in / taken from the work directory when there is one)
+    all: one density threshold -> trim and clip every chunk (stage 2) -> agree on failures
+         -> seam polylines to rank 0, which plans the seam strips
          -> stream the chunk meshes (and the strips) to rank 0's PLY -> report
+    An independent chunk job (--chunks) stops after stage 1; ``merge`` takes every chunk's
+    stage 1 from the work directory and does the rest.
 
 Every collective below is reached by every rank of ``comm`` on every path: errors found on one
 rank are agreed on (collective.raise_if_any / on_root) before the next collective.
@@ -22,25 +27,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from .assemble import Layout, finalize_part, global_indices, plan_layout
-from .chunk import (ChunkResult, ChunkSurface, finish_chunk, lattice_cell, seam_vertex_mask,
-                    surface_chunk)
+from .chunk import ChunkResult, ChunkSurface, finish_chunk, seam_vertex_mask, surface_chunk
+from .chunklog import chunk_log
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
 from .errors import ChunkError, ConfigError, InputError, MpireconError
+from .faults import inject as inject_fault
 from .filters import apply_filters, clip_extent
 from .gather import check_writable, write_merged_ply
-from .grid import assign_chunks, grid_lines, make_grid
 from .mesh import Mesh
 from .mesh_h5 import write_merged_h5
+from .plan import make_plan, node_memory_per_rank, warn_if_finer_than_the_data
 from .progress import Progress
-from .quality import merged_quality, part_quality, seam_lines
+from .quality import merged_quality, part_quality
 from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
-from .tiles import prepare_tile_dir, write_tiles
+from .timelimit import run_with_time_limit
+from .tiles import prepare_tile_dir, write_tile_index, write_tiles
 from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, plan_welds, seam_positions,
                    weld_candidates)
+from .workdir import WorkDir, config_hash
 from . import store as point_store
-from .store import StoreReader, read_cell_offsets, read_meta, row_ranges, sample_spacing_xy
+from .store import StoreReader, read_meta
 
 log = logging.getLogger(__name__)
 _warned_no_mpi_h5py = False
@@ -54,104 +62,149 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def threads_per_rank(comm, requested: int | None) -> int:
-    """Threads each rank gives Open3D and the kNN search: the user's number, or the node's
-    cores divided among the ranks of ``comm`` on this node (so ranks x threads <= cores),
-    and never more than the cores this rank is bound to. Collective."""
+def ranks_on_this_node(comm) -> int:
+    """How many ranks of ``comm`` share this node. Collective."""
     from mpi4py import MPI
 
-    node = comm.Split_type(MPI.COMM_TYPE_SHARED)  # called on every rank, even when unused
+    node = comm.Split_type(MPI.COMM_TYPE_SHARED)
     try:
-        ranks_here = node.Get_size()
+        return node.Get_size()
     finally:
         node.Free()
+
+
+def threads_per_rank(requested: int | None, ranks_here: int) -> int:
+    """Threads each rank gives Open3D and the kNN search: the user's number, or the node's
+    cores divided among the ranks on this node (so ranks x threads <= cores), and never more
+    than the cores this rank is bound to."""
     if requested is not None:
         return requested
     return max(1, min(usable_cores(), (os.cpu_count() or 1) // ranks_here))
 
 
-def _plan(meta, config: ReconstructionConfig, n_ranks: int):
-    """Rank 0: the chunks, and per rank the list of chunks it owns (cost = points under it)."""
-    chunks = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
-    owners = assign_chunks(chunk_point_counts(meta, chunks), n_ranks)
-    per_rank = [[c for c, o in zip(chunks, owners) if o == r] for r in range(n_ranks)]
-    # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk
-    z_range = meta.bbox[5] - meta.bbox[2]
-    extent = max(max(c.padded.width, c.padded.height, z_range) for c in chunks)
-    cell = lattice_cell(extent, config)
-    spacing = None
-    if config.method != "poisson":  # no lattice: seams and welds scale with the point spacing
-        spacing = sample_spacing_xy(meta, dims=3)
-        cell = spacing if spacing > 0 else cell
-    origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
-    # one support radius for all chunks, so that neighbours trim alike at their seam
-    support = config.poisson.support_radius
-    spacing_xy = sample_spacing_xy(meta)
-    if support is None:
-        support = config.poisson.support_spacings * spacing_xy if spacing_xy > 0 else 2.0 * cell
-    if config.method == "poisson":
-        _warn_if_too_fine(cell, spacing_xy, chunks, n_ranks)
-    return per_rank, owners, cell, origin, support, spacing
+def _check_workdir(workdir: WorkDir, store, config, meta, merge_only: bool) -> str:
+    """Rank 0: the work directory's configuration hash, after checking that it was made by
+    this configuration on this store (merge: that the store has not changed since)."""
+    if not merge_only:
+        return workdir.prepare(store, config, meta)
+    digest = workdir.read_run()["hash"]
+    if config_hash(config, meta) != digest:
+        raise InputError(f"{store} is not the store that {workdir.path} was made from (or it "
+                         "has changed since): its points, extent or attributes differ")
+    return digest
 
 
-# A rough cost model, to warn before the work (the planning issue fits a real one): an aerial
-# surface has about 2.2 triangles per finest cell of its x-y area, and Open3D's Poisson peaks at
-# about 700 bytes per output triangle (both measured on the Montpellier example).
-TRIANGLES_PER_CELL, BYTES_PER_TRIANGLE = 2.2, 700
+def _chunk_job_report(comm, got, store, config, meta, resolved, report_path, workdir, t0):
+    """Collective: the report of an independent chunk job (no mesh: the merge makes it)."""
+    rank = comm.Get_rank()
+    summaries = comm.gather([g.summary(rank) for g in got], root=0)
+    ranks = comm.gather({"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
+                         "chunks": [g.chunk.id for g in got],
+                         "busy_seconds": round(sum(g.seconds for g in got), 3)}, root=0)
+
+    def finish():
+        report = build_report(store=store, output=None, config=config.as_dict(),
+                              chunks=[c for part in summaries for c in part], ranks=ranks,
+                              mesh_vertices=0, mesh_triangles=0,
+                              seconds=time.perf_counter() - t0, n_ranks=comm.Get_size(),
+                              store_meta=meta, resolved=resolved)
+        report["workdir"] = os.path.abspath(workdir.path)
+        if report_path:
+            write_report(report_path, report)
+        t = report["totals"]
+        log.info("kept %d chunks in %s (%d done, %d empty, %d failed) in %.1f s; merge them "
+                 "with 'mpirecon merge %s -o MESH'", t["chunks"], workdir.path, t["chunks_done"],
+                 t["chunks_empty"], t["chunks_failed"], t["seconds"], workdir.path)
+        return report
+
+    return on_root(comm, finish)
 
 
-def _warn_if_too_fine(cell: float, spacing_xy: float, chunks, n_ranks: int) -> None:
-    largest = max(c.padded.width * c.padded.height for c in chunks)
-    triangles = TRIANGLES_PER_CELL * largest / cell ** 2
-    need = triangles * BYTES_PER_TRIANGLE
-    try:
-        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / max(
-            1, min(n_ranks, os.cpu_count() or 1))
-    except (ValueError, OSError, AttributeError):
-        have = float("inf")
-    if (spacing_xy > 0 and cell < 0.5 * spacing_xy) or need > 0.8 * have:
-        log.warning("Poisson cell %.3g is finer than half the median point spacing %.3g or "
-                    "than the memory allows: the largest chunk would make about %.3g triangles "
-                    "and need about %.1f GB (%.1f GB per rank here); consider a coarser "
-                    "--resolution or a finer --grid", cell, spacing_xy, triangles, need / 1e9,
-                    have / 1e9)
+@dataclass
+class ChunkFiles:
+    """Where a run keeps and finds its chunks: the work directory (with the configuration's
+    hash), whether finished chunks are taken from it (resume, merge) and whether only taken
+    (merge: nothing is computed), and the per-chunk log directory."""
+
+    workdir: WorkDir | None = None
+    digest: str = ""
+    reuse: bool = False
+    load_only: bool = False
+    log_dir: str | None = None
 
 
 def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-                 store_corner):
+                 store_corner, files: ChunkFiles, stage_one_only=False, t0=None):
     """Collective. This rank's chunks, read and meshed in two stages with one density threshold
     agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
-    "fail", the run fails on every rank). Returns (results, bytes read, threshold)."""
+    "fail", the run fails on every rank). Stage 1 is taken from the work directory where it is
+    kept there, and kept there when computed. Returns (results, bytes read, threshold); with
+    ``stage_one_only`` the stage-1 outcomes and no threshold. ``t0``: the run's start, from
+    which each chunk's start is timed (the report's timeline)."""
     rank = comm.Get_rank()
+    t0 = time.perf_counter() if t0 is None else t0
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
     results: list[ChunkResult] = []
     surfaces: list[ChunkSurface] = []
     error = None
     bytes_read = 0
-    progress = Progress(comm, config.grid[0] * config.grid[1])
+    progress = Progress(comm, comm.allreduce(len(my_chunks)))
     reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
     try:
         for chunk in my_chunks:
-            try:
-                cloud = apply_filters(reader.read_box(chunk.padded), config.filters,
-                                      store_corner)
-                got = surface_chunk(chunk, cloud, config, threads=threads,
-                                    rgb_max=meta.rgb_max, cell=cell, lattice_origin=origin,
-                                    support_radius=support, spacing=spacing)
+            got = None
+            started = time.perf_counter() - t0
+            if files.reuse:
+                got = files.workdir.load(chunk, files.digest, with_colours)
+                if got is not None:
+                    got.reused = True
+            if got is None and files.load_only:
+                got = _failed(chunk, ChunkError(_not_kept(files.workdir, chunk.id)), meta)
+            if got is not None:
+                got.started = started
                 (results if isinstance(got, ChunkResult) else surfaces).append(got)
-                progress.chunk_done(len(cloud))
-                del cloud
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(chunk, rank, exc)
-                if config.on_chunk_error == "fail":
-                    break
-                results.append(_failed(chunk, exc, meta))
-                progress.chunk_done(0)
-                error = None
+                progress.chunk_done(got.points_read)
+                continue
+            with chunk_log(files.log_dir, chunk.id, rank):
+                try:
+                    cloud = apply_filters(reader.read_box(chunk.padded), config.filters,
+                                          store_corner)
+
+                    def work(chunk=chunk, cloud=cloud):
+                        inject_fault(chunk.id)
+                        return surface_chunk(chunk, cloud, config, threads=threads,
+                                             rgb_max=meta.rgb_max, cell=cell,
+                                             lattice_origin=origin, support_radius=support,
+                                             spacing=spacing)
+
+                    got = run_with_time_limit(work, config.chunk_timeout, f"chunk {chunk.id}",
+                                              scratch=files.workdir.chunk_dir
+                                              if files.workdir else None)
+                    points = len(cloud)
+                    got.started = started
+                    del cloud, work
+                    if files.workdir is not None:
+                        files.workdir.save(got, files.digest, rank)
+                    (results if isinstance(got, ChunkResult) else surfaces).append(got)
+                    progress.chunk_done(points)
+                except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                    error = _chunk_error(chunk, rank, exc)
+                    failed = _failed(chunk, exc, meta)
+                    failed.started = started
+                    if files.workdir is not None:
+                        _keep_failure(files, failed, rank)
+                    if config.on_chunk_error == "fail":
+                        break
+                    results.append(failed)
+                    progress.chunk_done(0)
+                    error = None
         bytes_read = reader.bytes_read
     finally:
         progress.finish()  # every rank: no progress message outlives this loop
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
+    if stage_one_only:
+        return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
 
     # one density threshold for all chunks, so neighbours trim alike at their seams
     threshold = allreduce_quantile(comm, [s.densities for s in surfaces
@@ -167,6 +220,7 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
                 if config.on_chunk_error == "fail":
                     break
                 results.append(_failed(surface.chunk, exc, meta, surface))
+                results[-1].started = surface.started
                 error = None
             del surface
     finally:
@@ -176,12 +230,28 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     return results, bytes_read, threshold
 
 
+def _keep_failure(files: ChunkFiles, failed: ChunkResult, rank: int) -> None:
+    try:  # the failure is reported anyway; a full disk must not hide it
+        files.workdir.save(failed, files.digest, rank)
+    except OSError as exc:
+        log.error("chunk %d: cannot record its failure in %s: %s", failed.chunk.id,
+                  files.workdir.path, exc)
+
+
+def _not_kept(workdir: WorkDir, chunk_id: int) -> str:
+    status = workdir.status(chunk_id)
+    if status is None:
+        return f"chunk {chunk_id} is not in {workdir.path} (never run, or its job was killed)"
+    return (f"chunk {chunk_id} {status.get('status')} in {workdir.path}: "
+            f"{status.get('message', '')} (log: {workdir.chunk_log(chunk_id)})")
+
 
 def _chunk_error(chunk, rank: int, exc: BaseException) -> ChunkError:
-    if isinstance(exc, MpireconError):  # a known data problem: its message says it all
-        log.error("chunk %d failed: %s", chunk.id, exc)
-    else:
-        log.error("chunk %d failed: %s\n%s", chunk.id, exc, traceback.format_exc())
+    if isinstance(exc, MpireconError) and not getattr(exc, "traceback_text", ""):
+        log.error("chunk %d failed: %s", chunk.id, exc)  # a known data problem: says it all
+    else:  # the child's traceback when the chunk ran under a time limit
+        log.error("chunk %d failed: %s\n%s", chunk.id, exc,
+                  getattr(exc, "traceback_text", "") or traceback.format_exc())
     return ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed on rank "
                       f"{rank}: {exc}")
 
@@ -203,62 +273,150 @@ def _warn_once_without_mpi_h5py(rank: int) -> None:
                     "own (correct, but without MPI-IO); see README to build parallel h5py")
 
 
-def reconstruct(store: str, output: str, config: ReconstructionConfig, comm,
-                report_path: str | None = None, tiles: str | None = None) -> dict:
+def reconstruct(store: str, output: str | None, config: ReconstructionConfig, comm,
+                report_path: str | None = None, tiles: str | None = None, *,
+                workdir: str | None = None, resume: bool = False,
+                chunks: list[int] | None = None, log_dir: str | None = None) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY, or HDF5 for .h5) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
-    Raises the same MpireconError on every rank when the run fails."""
+    Raises the same MpireconError on every rank when the run fails.
+
+    ``workdir`` keeps every chunk's surface and status there (``log_dir`` defaults to its
+    logs/); ``resume`` takes the chunks already finished there with the same configuration;
+    ``chunks`` (ids) processes only those into ``workdir``, without ``output``: an independent
+    chunk job, merged later by ``merge``."""
     config.validate()
-    output_format(output)
+    if chunks is not None:
+        if workdir is None:
+            raise ConfigError("--chunks needs --workdir: the chunks are kept there for "
+                              "'mpirecon merge'")
+        if output is not None or tiles is not None:
+            raise ConfigError("--chunks writes only into --workdir; write the mesh with "
+                              "'mpirecon merge WORKDIR -o MESH'")
+    elif output is None:
+        raise ConfigError("an output mesh (-o) is needed, unless --chunks is given")
+    else:
+        output_format(output)
+    if resume and workdir is None:
+        raise ConfigError("--resume needs --workdir (where the finished chunks are kept)")
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
-        return _reconstruct(store, output, config, comm, report_path, tiles)
+        return _reconstruct(store, output, config, comm, report_path, tiles,
+                            _RunFiles(workdir, resume, chunks, log_dir, merge_only=False))
     finally:
         comm.Free()
 
 
-def _reconstruct(store, output, config, comm, report_path, tiles):
+def merge(workdir: str, output: str, comm, report_path: str | None = None,
+          tiles: str | None = None, threads: int | None = None) -> dict:
+    """Merge the chunks kept in ``workdir`` (by runs with --chunks or --workdir) into
+    ``output``, seamlessly, with the configuration they were made with; chunks that are not
+    done there are reported failed and the output marked incomplete. Collective."""
+    output_format(output)
+    comm = comm.Dup()
+    try:
+        store, config = on_root(comm, lambda: WorkDir(workdir).run_config()[:2])
+        if threads is not None:
+            config = dataclasses.replace(config, threads=threads)
+        return _reconstruct(store, output, config, comm, report_path, tiles,
+                            _RunFiles(workdir, True, None, None, merge_only=True))
+    finally:
+        comm.Free()
+
+
+@dataclass
+class _RunFiles:
+    """What reconstruct and merge were asked about the work directory."""
+
+    workdir: str | None
+    resume: bool
+    chunks: list[int] | None
+    log_dir: str | None
+    merge_only: bool
+
+
+def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles):
     t0 = time.perf_counter()
     rank, size = comm.Get_rank(), comm.Get_size()
+    workdir = WorkDir(run.workdir) if run.workdir else None
+    log_dir = run.log_dir or (workdir.log_dir if workdir else None)
 
     def check_inputs():
         meta = read_meta(store)
-        check_writable(output)
-        if report_path:
-            check_writable(report_path)
+        for path in (output, report_path):
+            if path:
+                check_writable(path)
         if tiles:
             prepare_tile_dir(tiles)
-        return meta
+        digest = ""
+        if workdir is not None:
+            digest = _check_workdir(workdir, store, config, meta, run.merge_only)
+        if log_dir and not run.merge_only:
+            try:
+                os.makedirs(log_dir, exist_ok=True)
+            except OSError as exc:
+                raise InputError(f"{log_dir}: cannot create the log directory: {exc}") from None
+        return meta, digest
 
-    meta = on_root(comm, check_inputs)
+    meta, digest = on_root(comm, check_inputs)
+    files = ChunkFiles(workdir, digest, reuse=run.resume, load_only=run.merge_only,
+                       log_dir=None if run.merge_only else log_dir)
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
     if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
         x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
         meta = dataclasses.replace(meta, bbox=(x0, y0, meta.bbox[2], x1, y1, meta.bbox[5]))
-    threads = threads_per_rank(comm, config.threads)
-    plan = on_root(comm, lambda: _plan(meta, config, size), broadcast=False)
-    my_chunks = comm.scatter(plan[0] if rank == 0 else None, root=0)
-    cell, origin, support, spacing = comm.bcast(plan[2:] if rank == 0 else None, root=0)
+    ranks_here = ranks_on_this_node(comm)
+    threads = threads_per_rank(config.threads, ranks_here)
+    memory_limit = (config.max_memory_per_rank if config.max_memory_per_rank is not None
+                    else node_memory_per_rank(ranks_here))
+
+    def planned():  # rank 0: refused from the cell index, before any point is read
+        plan = make_plan(meta, config, size, run.chunks, force=config.force,
+                         memory_limit=None if run.merge_only else memory_limit)
+        warn_if_finer_than_the_data(plan, config.method)
+        return plan
+
+    plan = on_root(comm, planned, broadcast=False)
+    my_chunks = comm.scatter(plan.per_rank() if rank == 0 else None, root=0)
+    cell, origin, support, spacing, lines = comm.bcast(
+        (plan.cell, plan.origin, plan.support, plan.spacing, plan.lines) if rank == 0 else None,
+        root=0)
     resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
                 "point_spacing": spacing, "threads_per_rank": threads,
-                "extent_xy": list(meta.bbox_xy)}
+                "extent_xy": list(meta.bbox_xy),
+                "grid_lines": {"x": [float(v) for v in lines[0]],
+                               "y": [float(v) for v in lines[1]]},
+                "memory_per_rank": memory_limit
+                if np.isfinite(memory_limit) else None}
+    if rank == 0:  # what the cost model predicted, beside what each chunk then measured
+        resolved["predicted"] = {c.id: cost.as_dict() for c, cost in zip(plan.chunks,
+                                                                           plan.costs)}
+        resolved["predicted_rank_peaks"] = [round(p) for p in plan.rank_peaks]
     if rank == 0:
         log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
                  "cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
-                 len(plan[1]), size, threads, config.method, cell,
+                 len(plan.chunks), size, threads, config.method, cell,
                  config.poisson.effective_depth_rule if config.method == "poisson"
                  else "point spacing", support)
 
+    if run.chunks is not None:  # an independent chunk job: stage 1 into the work directory
+        got, _, _ = _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin,
+                                 support, spacing, store_corner, files, stage_one_only=True,
+                                 t0=t0)
+        return _chunk_job_report(comm, got, store, config, meta, resolved, report_path,
+                                 workdir, t0)
+
     _warn_once_without_mpi_h5py(rank)
     results, bytes_read, threshold = _mesh_chunks(comm, meta, my_chunks, config, threads, cell,
-                                                  origin, support, spacing, store_corner)
+                                                  origin, support, spacing, store_corner, files,
+                                                  t0=t0)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
 
     summaries = comm.gather([r.summary(rank) for r in results], root=0)
     borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)
     sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles) for r in results},
                         root=0)
-    merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, meta.bbox_xy),
+    merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, lines),
                     broadcast=False)
     del borders
     my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part} for part in sizes]
@@ -271,10 +429,11 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
     if failed:  # the mesh is written, but must not look complete
         comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} failed "
                            "(see the report)")
+    tile_rows = None
     if tiles:
-        write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
-                    {r.chunk.id: r.chunk for r in results}, comments)
-    parts, quality = _final_parts(comm, results, my_plans, merge, config, meta.bbox_xy)
+        tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
+                                {r.chunk.id: r.chunk for r in results}, comments)
+    parts, quality = _final_parts(comm, results, my_plans, merge, config, lines)
     if output_format(output) == "h5":
         write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None, with_colours,
                         {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
@@ -309,6 +468,12 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
             except OSError as exc:
                 os.remove(output)  # a mesh without its report would look like a complete run
                 raise InputError(f"{report_path}: cannot write the report: {exc}") from exc
+        if tiles:  # the index last: without it, the tiles are those of an unfinished run
+            try:
+                write_tile_index(tiles, tile_rows)
+            except InputError:
+                os.remove(output)
+                raise
         t = report["totals"]
         log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
                  output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
@@ -328,12 +493,12 @@ def _reconstruct(store, output, config, comm, report_path, tiles):
     return on_root(comm, finish)
 
 
-def _final_parts(comm, results, my_plans, merge, config, bbox_xy):
+def _final_parts(comm, results, my_plans, merge, config, lines):
     """Collective. Each chunk of this rank becomes its final part (welded vertices removed,
     global vertex numbers) and hands its share of the merged mesh's figures to rank 0.
     Returns (parts, quality on rank 0 / None elsewhere); lets go of the unwelded meshes."""
     rank = comm.Get_rank()
-    xs, ys = seam_lines(bbox_xy, *config.grid)
+    xs, ys = lines[0][1:-1], lines[1][1:-1]  # the interior seam lines
     pieces, parts, error = [], {}, None
     try:
         for r in results:  # each chunk becomes its final part; the unwelded mesh is let go
@@ -380,14 +545,14 @@ class MergePlan:
                 "strip_triangles": int(len(self.layout.strip_faces))}
 
 
-def plan_merge(borders, sizes, config, cell: float, bbox_xy) -> MergePlan:
+def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
     strips join within the weld tolerance, and lay the chunks out in the merged mesh."""
     curves = {cid: seams for part in borders for cid, seams, _ in part}
     positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
-        strips, rows = close_seams(borders, config, cell, bbox_xy)
+        strips, rows = close_seams(borders, config, cell, lines)
         tolerance = (config.weld_tolerance if config.weld_tolerance is not None
                      else WELD_FRACTION * cell)
         if tolerance > 0:
@@ -401,7 +566,7 @@ def plan_merge(borders, sizes, config, cell: float, bbox_xy) -> MergePlan:
     return MergePlan(layout, rows, len(reps), positions)
 
 
-def close_seams(borders, config, cell: float, bbox_xy):
+def close_seams(borders, config, cell: float, lines):
     """Rank 0: strip triangles for every interior seam, from the gathered seam polylines."""
     nx, ny = config.grid
     curves = {cid: seams for part in borders for cid, seams, _ in part}
@@ -412,14 +577,7 @@ def close_seams(borders, config, cell: float, bbox_xy):
                 corners.setdefault(key, set()).update(vertices)
     tolerance = config.seam_tolerance or 4.0 * cell
     strips, rows = stitch_grid(curves, corners, nx, ny, tolerance,
-                               grid_lines(bbox_xy, nx, ny))
+                               lines)
     for row in rows:
         row["tolerance"] = tolerance
     return strips, rows
-
-
-def chunk_point_counts(meta, chunks) -> np.ndarray:
-    """Points under each chunk's padded box, from the cell index alone (no point is read)."""
-    offsets = read_cell_offsets(meta)
-    return np.array([sum(b - a for a, b in row_ranges(c.padded, meta, offsets))
-                     for c in chunks], dtype=np.int64)

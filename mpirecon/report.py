@@ -11,8 +11,17 @@ from . import __version__
 
 
 def peak_rss_bytes() -> int:
-    """Peak resident set size of this process so far (Linux reports kB, macOS bytes)."""
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    """Peak resident set size of this process so far. On Linux the high-water mark of its own
+    memory (VmHWM): getrusage's ru_maxrss survives exec, so a process started by a big parent
+    (pytest, a workflow manager) would report the parent's peak as its own."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux, bytes on macOS
     return int(peak if sys.platform == "darwin" else peak * 1024)
 
 
@@ -23,7 +32,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
     return {
         "mpirecon_version": __version__,
         "store": os.path.abspath(store),
-        "output": os.path.abspath(output),
+        "output": os.path.abspath(output) if output else None,  # None: a chunk job
         "ranks_used": n_ranks,
         "configuration": config,
         # what the configuration resolved to for this store and grid
@@ -59,3 +68,31 @@ def write_report(path: str, report: dict) -> None:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def report_cli(path: str, plot: str | None) -> None:
+    """``mpirecon report``: the run's totals, its chunks' statuses and per-rank figures; with
+    ``plot`` its per-rank timeline."""
+    from .errors import InputError
+
+    try:
+        with open(path) as fh:
+            report = json.load(fh)
+        totals = report["totals"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: not a readable mpirecon report: {exc}") from None
+    print(f"{report.get('output') or report.get('workdir')}: {totals['vertices']} vertices, "
+          f"{totals['triangles']} triangles; {totals['chunks']} chunks ({totals['chunks_done']} "
+          f"done, {totals['chunks_empty']} empty, {totals.get('chunks_failed', 0)} failed) on "
+          f"{report.get('ranks_used')} ranks in {totals['seconds']} s")
+    for c in report["chunks"]:
+        if c["status"] == "failed":
+            print(f"  chunk {c['id']} failed: {c['message']}")
+    for r in report.get("ranks", []):
+        print(f"  rank {r['rank']}: chunks {r.get('chunks')}, busy {r.get('busy_seconds')} s, "
+              f"peak RSS {r['peak_rss_bytes'] / 1e6:.0f} MB")
+    if plot:
+        from .pictures import plot_timeline
+
+        plot_timeline(report, plot)
+        print(f"wrote {plot}")

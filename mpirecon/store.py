@@ -248,7 +248,12 @@ def read_cell_offsets(meta: StoreMeta) -> np.ndarray:
     import h5py
 
     with h5py.File(meta.path, "r") as f:
-        return f["index/cell_offsets"][...]
+        offsets = f["index/cell_offsets"][...]
+    if offsets[0] != 0 or offsets[-1] != meta.point_count or np.any(np.diff(offsets) < 0):
+        raise StoreError(f"{meta.path}: the cell index is corrupt (its offsets must rise from "
+                         f"0 to the {meta.point_count} points); re-create the store with "
+                         "'mpirecon ingest'")
+    return offsets
 
 
 def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096,

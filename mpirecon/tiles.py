@@ -37,7 +37,9 @@ def prepare_tile_dir(directory: str) -> None:
 
 
 def write_tiles(comm, directory: str, meshes: dict[int, Mesh], chunks: dict, comments=()):
-    """Collective. ``meshes``: this rank's chunk meshes; ``chunks``: id -> Chunk."""
+    """Collective. ``meshes``: this rank's chunk meshes; ``chunks``: id -> Chunk. Returns the
+    index rows on rank 0 (None elsewhere), for write_tile_index once the merged mesh is
+    written too."""
     rows, error = [], None
     for cid, mesh in sorted(meshes.items()):
         try:
@@ -48,20 +50,24 @@ def write_tiles(comm, directory: str, meshes: dict[int, Mesh], chunks: dict, com
         rows.append({"id": cid, "file": tile_name(cid), "core": chunks[cid].core.as_list(),
                      "vertices": mesh.n_vertices, "triangles": mesh.n_triangles})
     error = first_error(comm, error)
-    all_rows = comm.gather(rows, root=0)
-    if error is None and comm.Get_rank() == 0:
-        index = os.path.join(directory, INDEX_NAME)
-        tmp = f"{index}.tmp-{os.getpid()}"
-        try:
-            with open(tmp, "w") as fh:
-                json.dump({"tiles": sorted((r for part in all_rows for r in part),
-                                           key=lambda r: r["id"])}, fh, indent=2)
-            os.replace(tmp, index)
-        except OSError as exc:
-            error = f"{index}: cannot write the tiles index: {exc}"
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-    error = comm.bcast(error, root=0)
     if error:
         raise InputError(error)
+    all_rows = comm.gather(rows, root=0)
+    return None if all_rows is None else sorted((r for part in all_rows for r in part),
+                                                key=lambda r: r["id"])
+
+
+def write_tile_index(directory: str, rows) -> None:
+    """Rank 0: ``tiles.json`` from write_tiles' rows, the run's last file, so a run that failed
+    after its tiles leaves a directory without an index."""
+    index = os.path.join(directory, INDEX_NAME)
+    tmp = f"{index}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump({"tiles": rows}, fh, indent=2)
+        os.replace(tmp, index)
+    except OSError as exc:
+        raise InputError(f"{index}: cannot write the tiles index: {exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)

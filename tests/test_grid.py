@@ -65,3 +65,51 @@ def test_assignment_covers_each_chunk_once_and_balances():
     assert max(loads) <= 110  # LPT: 100+5+5, 90+10, 80+10+10
     assert assign_chunks(costs, 3) == owners  # deterministic
     assert assign_chunks([1, 1], 4) == [0, 1]  # fewer chunks than ranks is allowed
+
+
+def _counts_of(x, y, cell, shape):
+    ix = np.clip((x / cell).astype(int), 0, shape[0] - 1)
+    iy = np.clip((y / cell).astype(int), 0, shape[1] - 1)
+    counts = np.zeros((shape[1], shape[0]), dtype=np.int64)
+    np.add.at(counts, (iy, ix), 1)
+    return counts
+
+
+def _chunk_counts(chunks, x, y):
+    return np.array([c.core.contains(x, y).sum() for c in chunks])
+
+
+def test_balanced_split_gives_equal_chunks_on_skewed_data():
+    """Density falling off exponentially in x and as a normal bump in y (a city centre
+    towards one side): uniform chunks differ tenfold, balanced ones by under 10%."""
+    from mpirecon.grid import balanced_lines
+
+    rng = np.random.default_rng(0)
+    n, size, cell = 400_000, 1000.0, 2.0
+    x = np.clip(rng.exponential(150.0, n), 0, size - 1e-9)
+    y = np.clip(rng.normal(400.0, 120.0, n), 0, size - 1e-9)
+    x[:2], y[:2] = (0.0, size), (0.0, size)  # the box
+    bbox = (0.0, 0.0, size, size)
+    counts = _counts_of(x, y, cell, (500, 500))
+    for nx, ny in ((4, 4), (6, 3), (1, 5)):
+        lines = balanced_lines(counts, (0.0, 0.0), cell, bbox, nx, ny)
+        assert lines[0][0] == 0.0 and lines[0][-1] == size and np.all(np.diff(lines[0]) > 0)
+        balanced = _chunk_counts(make_grid(bbox, nx, ny, 0.05, lines), x, y)
+        uniform = _chunk_counts(make_grid(bbox, nx, ny, 0.05), x, y)
+        assert balanced.sum() == n
+        assert balanced.max() / balanced.mean() < 1.10 and balanced.min() / balanced.mean() > 0.9
+        assert uniform.max() / max(uniform.min(), 1) > 5
+
+
+def test_balanced_split_of_empty_stretches_and_one_dense_district():
+    from mpirecon.grid import balanced_lines
+
+    counts = np.zeros((10, 10), dtype=np.int64)
+    counts[7, 8] = 1000  # every point in one cell
+    lines = balanced_lines(counts, (0.0, 0.0), 1.0, (0.0, 0.0, 10.0, 10.0), 4, 4)
+    for line in lines:  # all the cuts crowd into that cell, every chunk still has a width
+        assert line[0] == 0.0 and line[-1] == 10.0 and np.all(np.diff(line) > 0)
+    assert 8.0 <= lines[0][1] < lines[0][3] <= 9.0
+    # nothing at all: evenly spaced
+    empty = balanced_lines(np.zeros((4, 4)), (0.0, 0.0), 1.0, (0.0, 0.0, 4.0, 4.0), 2, 2)
+    assert list(empty[0]) == [0.0, 2.0, 4.0]

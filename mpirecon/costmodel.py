@@ -1,0 +1,127 @@
+"""What a chunk will cost, predicted before any point is read: its peak memory, its triangles
+and its time, from the store's cell index (points, and the x-y area the points cover) and the
+finest cell width.
+
+    surface cells  C = covered area / cell^2   (the finest cells an aerial surface crosses)
+    refined cells  S = C / (1 + C / (CELLS_PER_POINT x points))
+                   (Poisson's octree refines only where it has samples: below the point
+                   spacing a finer cell adds few nodes, so S saturates at about
+                   CELLS_PER_POINT x points)
+    peak RSS       = RSS_BASE + RSS_PER_POINT x points + RSS_PER_CELL x S
+    triangles      = TRIANGLES_PER_CELL x S'  (Poisson's surface before trimming; S' is S
+                                                with its own saturation constant)
+    seconds        = SECONDS_PER_POINT x points + SECONDS_PER_CELL x S   (one thread)
+
+The coefficients are least-squares fits to measurements of this code: every chunk of several
+grids and resolutions of the Montpellier example run alone in its own process, its peak RSS
+taken from the run's report (examples/plan_calibration.py prints the data, the fit and each
+chunk's error; docs/performance.md has them). RSS_BASE is the fixed cost of a rank (Python,
+numpy, Open3D, MPI, h5py loaded) plus what the fit cannot tell apart from it.
+
+Pure functions on numbers and the cell index; no MPI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Box
+
+# Fitted by examples/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
+# resolutions 0.3, 0.2, 0.15 m) of the Montpellier example, one thread, Open3D 0.20, 2-core VM.
+# Peak RSS within 10.7% on every chunk (mean 3.9%; 11.1% predicting each grid x resolution
+# from the others); triangles mean 14%, time mean 11% (docs/performance.md).
+RSS_BASE = 194.8e6          # bytes: an idle rank (Python, numpy, Open3D, MPI, h5py) and more
+RSS_PER_POINT = 0.0         # bytes per point read (the fit, kept >= 0, puts it all in cells)
+RSS_PER_CELL = 6547.0       # bytes per refined cell
+CELLS_PER_POINT = 0.6677    # where the octree's refined cells saturate, per point
+TRIANGLES_PER_CELL = 12.67  # untrimmed Poisson triangles per refined cell ...
+TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
+SECONDS_PER_POINT = 1.954e-5
+SECONDS_PER_CELL = 1.363e-4
+# A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
+# vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices.
+HELD_BYTES_PER_TRIANGLE = 0.5 * (24 + 8 + 1 + 3) + 24
+
+
+@dataclass(frozen=True)
+class ChunkCost:
+    points: int
+    covered_area: float      # x-y area of the store cells with points under the padded box
+    surface_cells: float
+    peak_rss: float          # bytes
+    triangles: float
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return {"points": self.points, "covered_area": round(self.covered_area, 3),
+                "surface_cells": round(self.surface_cells), "peak_rss_bytes": round(self.peak_rss),
+                "triangles": round(self.triangles), "seconds": round(self.seconds, 2)}
+
+
+def covered_cells(box: Box, meta, counts: np.ndarray) -> tuple[int, int]:
+    """(points, store cells holding points) under ``box``, from the per-cell point counts
+    (row-major, cell_shape[0] across)."""
+    ncx, ncy = meta.cell_shape
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    if box.xmax < x0 or box.ymax < y0 or box.xmin > x0 + ncx * cs or box.ymin > y0 + ncy * cs:
+        return 0, 0
+
+    def index(v, o, n):
+        return int(np.clip(np.floor((v - o) / cs), 0, n - 1))
+    ix0, ix1 = index(box.xmin, x0, ncx), index(box.xmax, x0, ncx)
+    iy0, iy1 = index(box.ymin, y0, ncy), index(box.ymax, y0, ncy)
+    block = counts.reshape(ncy, ncx)[iy0:iy1 + 1, ix0:ix1 + 1]
+    return int(block.sum()), int(np.count_nonzero(block))
+
+
+def refined_cells(points: float, covered_area: float, cell: float,
+                  cells_per_point: float = CELLS_PER_POINT) -> float:
+    surface = covered_area / cell ** 2
+    if points <= 0 or surface <= 0:
+        return 0.0
+    return surface / (1.0 + surface / (cells_per_point * points))
+
+
+def cell_seconds(counts: np.ndarray, store_cell: float, cell: float) -> np.ndarray:
+    """Predicted seconds of each store cell's points alone (counts per cell, any shape): the
+    weights of ``--split cost``. Per cell the saturation is that cell's own, so sums over a
+    chunk slightly overstate its sparse parts; the split only needs their order of size."""
+    counts = np.asarray(counts, dtype=float)
+    surface = np.where(counts > 0, store_cell ** 2 / cell ** 2, 0.0)
+    refined = np.where(counts > 0, surface / (1.0 + surface / np.maximum(
+        CELLS_PER_POINT * counts, 1e-12)), 0.0)
+    return SECONDS_PER_POINT * counts + SECONDS_PER_CELL * refined
+
+
+def predict(points: int, covered_area: float, cell: float) -> ChunkCost:
+    surface = refined_cells(points, covered_area, cell)
+    return ChunkCost(points, covered_area, surface,
+                     RSS_BASE + RSS_PER_POINT * points + RSS_PER_CELL * surface,
+                     TRIANGLES_PER_CELL * refined_cells(points, covered_area, cell,
+                                                        TRIANGLE_CELLS_PER_POINT),
+                     SECONDS_PER_POINT * points + SECONDS_PER_CELL * surface)
+
+
+def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCost]:
+    """The predicted cost of every chunk (its padded box), from the cell index."""
+    counts = np.diff(offsets)
+    out = []
+    for chunk in chunks:
+        points, cells = covered_cells(chunk.padded, meta, counts)
+        out.append(predict(points, cells * meta.cell_size ** 2, cell))
+    return out
+
+
+def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int) -> list[float]:
+    """Each rank's predicted peak: its chunks run one after the other in id order, each one's
+    Poisson on top of the surfaces of the chunks it finished before (held until the merge)."""
+    peaks = [0.0] * n_ranks
+    held = [0.0] * n_ranks
+    for i in range(len(costs)):
+        r = owners[i]
+        peaks[r] = max(peaks[r], costs[i].peak_rss + held[r])
+        held[r] += HELD_BYTES_PER_TRIANGLE * costs[i].triangles
+    return peaks

@@ -1,0 +1,257 @@
+"""The plan of a run, made on rank 0 from the store's attributes and cell index before any
+point is read: the chunks, their predicted costs (costmodel), which rank owns each, the one
+Poisson lattice and support radius, and whether the largest chunk fits the memory per rank.
+``mpirecon plan`` prints it; ``reconstruct`` refuses a plan that does not fit (unless forced).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .chunk import lattice_cell
+from .config import ReconstructionConfig
+from .costmodel import ChunkCost, cell_seconds, chunk_costs, rank_peaks
+from .errors import ConfigError
+from .grid import Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
+from .store import read_cell_offsets, sample_spacing_xy
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunPlan:
+    chunks: list[Chunk]          # the chunks this run processes
+    owners: list[int]            # rank of each
+    costs: list[ChunkCost]       # predicted, of each
+    rank_peaks: list[float]      # predicted peak RSS of each rank (bytes)
+    n_ranks: int
+    cell: float                  # finest Poisson cell (or the point spacing: bpa, alpha)
+    origin: tuple                # the lattice's origin, the same for all chunks
+    support: float               # the support radius, the same for all chunks
+    spacing: float | None        # the store's 3-D point spacing (bpa, alpha)
+    spacing_xy: float
+    lines: tuple                 # the grid lines (xs, ys), borders included
+
+    def per_rank(self) -> list[list[Chunk]]:
+        return [[c for c, o in zip(self.chunks, self.owners) if o == r]
+                for r in range(self.n_ranks)]
+
+    @property
+    def largest_peak(self) -> float:
+        return max(self.rank_peaks, default=0.0)
+
+
+def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
+              memory_limit: float | None = None, force: bool = False) -> RunPlan:
+    """The plan for ``n_ranks``; with ``selected`` (chunk ids) only those chunks. With
+    ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
+    from the cell index alone, before the point spacing is sampled from the store."""
+    offsets = read_cell_offsets(meta)
+    uniform = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
+    # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk (of
+    # the uniform grid: the cell must not depend on the split, whose lines depend on the cell)
+    z_range = meta.bbox[5] - meta.bbox[2]
+    extent = max(max(c.padded.width, c.padded.height, z_range) for c in uniform)
+    cell = lattice_cell(extent, config)
+    lines = grid_lines_for(meta, config, offsets, cell)
+    chunks = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap, lines)
+    mine = chunks if selected is None else select_chunks(chunks, selected)
+    spacing = None
+    if config.method != "poisson":  # no lattice: seams and welds scale with the point spacing
+        spacing = sample_spacing_xy(meta, dims=3)
+        cell = spacing if spacing > 0 else cell
+    costs = chunk_costs(meta, offsets, mine, cell)
+    owners = assign_chunks([c.seconds for c in costs], n_ranks)
+    plan = RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks), n_ranks, cell,
+                   (meta.bbox[0], meta.bbox[1], meta.bbox[2]), 0.0, spacing, 0.0, lines)
+    if memory_limit is not None:
+        check_memory(plan, memory_limit, force, config.method)
+    plan.spacing_xy = sample_spacing_xy(meta)
+    support = config.poisson.support_radius
+    if support is None:  # one support radius for all chunks: neighbours trim alike
+        support = (config.poisson.support_spacings * plan.spacing_xy if plan.spacing_xy > 0
+                   else 2.0 * cell)
+    plan.support = support
+    return plan
+
+
+def grid_lines_for(meta, config: ReconstructionConfig, offsets, cell: float):
+    """The grid lines of ``config.split``: evenly spaced, or at quantiles of the store's cells
+    inside the run's extent (meta.bbox_xy, narrowed by --bbox), weighted by their points
+    (balanced) or by their predicted seconds at this finest cell (cost)."""
+    nx, ny = config.grid
+    if config.split == "uniform":
+        return grid_lines(meta.bbox_xy, nx, ny)
+    ncx, ncy = meta.cell_shape
+    counts = np.diff(offsets).reshape(ncy, ncx)
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    xmin, ymin, xmax, ymax = meta.bbox_xy
+    # cells whose centre lies outside the extent do not count (a --bbox run)
+    cx = x0 + cs * (np.arange(ncx) + 0.5)
+    cy = y0 + cs * (np.arange(ncy) + 0.5)
+    inside = np.outer((cy >= ymin - cs / 2) & (cy <= ymax + cs / 2),
+                      (cx >= xmin - cs / 2) & (cx <= xmax + cs / 2))
+    weights = np.where(inside, counts, 0)
+    if config.split == "cost":
+        weights = cell_seconds(weights, cs, cell)
+    return balanced_lines(weights, meta.cell_origin, cs, meta.bbox_xy, nx, ny)
+
+
+def select_chunks(chunks, ids):
+    bad = sorted(set(i for i in ids if not 0 <= i < len(chunks)))
+    if bad:
+        raise ConfigError(f"--chunks {','.join(map(str, bad))}: the grid has chunks 0 to "
+                          f"{len(chunks) - 1} (id = row x columns + column)")
+    wanted = set(ids)
+    return [c for c in chunks if c.id in wanted]
+
+
+def node_memory_per_rank(ranks_on_node: int) -> float:
+    """This node's physical memory shared by its ranks (inf where the system does not say)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+    return total / max(1, ranks_on_node)
+
+
+def check_memory(plan: RunPlan, limit: float, force: bool, method: str) -> None:
+    """Refuse (ConfigError) a Poisson plan whose busiest rank is predicted to need more than
+    ``limit`` bytes, unless forced (then warn). The model is Poisson's; the other methods are
+    not predicted."""
+    if method != "poisson" or plan.largest_peak <= limit:
+        return
+    rank = max(range(plan.n_ranks), key=lambda r: plan.rank_peaks[r])
+    biggest = max(range(len(plan.chunks)), key=lambda i: plan.costs[i].peak_rss)
+    message = (f"the plan needs about {plan.largest_peak / 1e9:.2f} GB on rank {rank}, more "
+               f"than the {limit / 1e9:.2f} GB per rank it may use (largest chunk "
+               f"{plan.chunks[biggest].id}: {plan.costs[biggest].points} points, about "
+               f"{plan.costs[biggest].triangles:.3g} triangles, "
+               f"{plan.costs[biggest].peak_rss / 1e9:.2f} GB); use a finer --grid, a coarser "
+               "--resolution or --depth, more ranks (see 'mpirecon plan "
+               "--max-memory-per-rank'), or --force")
+    if not force:
+        raise ConfigError(message)
+    log.warning("--force: %s", message)
+
+
+def warn_if_finer_than_the_data(plan: RunPlan, method: str) -> None:
+    if method == "poisson" and plan.spacing_xy > 0 and plan.cell < 0.5 * plan.spacing_xy:
+        largest = max(plan.costs, key=lambda c: c.triangles)
+        log.warning("Poisson cell %.3g is finer than half the median point spacing %.3g: the "
+                    "largest chunk would make about %.3g triangles and need about %.1f GB; "
+                    "consider a coarser --resolution", plan.cell, plan.spacing_xy,
+                    largest.triangles, largest.peak_rss / 1e9)
+
+
+MEMORY = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*([kmgt]?)(i?)b?\s*$", re.IGNORECASE)
+
+
+def parse_memory(text: str) -> float:
+    """'4GB', '4G', '512MiB', '3.5e9' -> bytes (kB/MB/GB/TB decimal, KiB/MiB/GiB binary)."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    match = MEMORY.match(str(text))
+    if not match:
+        raise ConfigError(f"memory must look like 4GB, 512MB or 4GiB, got {text!r}")
+    value, unit, binary = float(match.group(1)), match.group(2).lower(), match.group(3)
+    power = " kmgt".index(unit) if unit else 0
+    return value * (1024 if binary else 1000) ** power
+
+
+def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
+                largest: int = 64):
+    """The grid with the fewest chunks (at least one per rank, cells of about square chunks)
+    whose plan fits ``limit`` bytes per rank; (grid, plan), or ConfigError when none up to
+    ``largest`` across does."""
+    import dataclasses
+
+    width, height = meta.bbox_xy[2] - meta.bbox_xy[0], meta.bbox_xy[3] - meta.bbox_xy[1]
+    aspect = width / height if height > 0 else 1.0
+    tried = set()
+    for n in range(1, largest * largest + 1):  # n: chunks wanted
+        nx = max(1, round(math.sqrt(n * aspect)))
+        ny = max(1, math.ceil(n / nx))
+        if (nx, ny) in tried or nx > largest or ny > largest or nx * ny < n_ranks:
+            continue
+        tried.add((nx, ny))
+        plan = make_plan(meta, dataclasses.replace(config, grid=(nx, ny)), n_ranks)
+        if plan.largest_peak <= limit:
+            return (nx, ny), plan
+    depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
+                  "much memory per chunk: give --resolution)" if config.poisson.resolution
+                  is None else "")
+    raise ConfigError(f"no grid up to {largest}x{largest} fits {limit / 1e9:.2f} GB per rank"
+                      f"{depth_note}")
+
+
+def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None) -> str:
+    lines = [f"grid {config.grid[0]}x{config.grid[1]} ({config.split}), {len(plan.chunks)} "
+             f"chunks on "
+             f"{plan.n_ranks} ranks, finest cell {plan.cell:.4g} "
+             f"({config.poisson.effective_depth_rule}), predicted by mpirecon.costmodel",
+             f"{'chunk':>5} {'ix,iy':>6} {'rank':>4} {'points':>10} {'peak MB':>8} "
+             f"{'triangles':>10} {'seconds':>8}"]
+    for chunk, owner, cost in zip(plan.chunks, plan.owners, plan.costs):
+        lines.append(f"{chunk.id:>5} {f'{chunk.ix},{chunk.iy}':>6} {owner:>4} {cost.points:>10} "
+                     f"{cost.peak_rss / 1e6:>8.0f} {cost.triangles:>10.0f} "
+                     f"{cost.seconds:>8.1f}")
+    busy = [sum(c.seconds for c, o in zip(plan.costs, plan.owners) if o == r)
+            for r in range(plan.n_ranks)]
+    lines.append(f"per rank: peak {' '.join(f'{p / 1e6:.0f}' for p in plan.rank_peaks)} MB; "
+                 f"busy {' '.join(f'{b:.0f}' for b in busy)} s (one thread); makespan / mean "
+                 f"busy {max(busy) / max(sum(busy) / len(busy), 1e-9):.2f}")
+    total = sum(c.triangles for c in plan.costs)
+    lines.append(f"total: {sum(c.points for c in plan.costs)} points read, about {total:.3g} "
+                 f"triangles before trimming, {sum(busy):.0f} CPU s")
+    if limit is not None and math.isfinite(limit):
+        verdict = "fits" if plan.largest_peak <= limit else "does NOT fit"
+        lines.append(f"largest rank peak {plan.largest_peak / 1e9:.2f} GB {verdict} "
+                     f"{limit / 1e9:.2f} GB per rank")
+    return "\n".join(lines)
+
+
+def plan_cli(args) -> None:
+    """``mpirecon plan``: print the plan (and write its JSON and picture on request)."""
+    import json
+
+    from .config import PoissonConfig
+    from .grid import parse_grid
+    from .store import read_meta
+
+    meta = read_meta(args.store)
+    config = ReconstructionConfig(
+        grid=parse_grid(args.grid) if args.grid else (1, 1), overlap=args.overlap,
+        split=args.split,
+        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution)).validate()
+    limit = args.max_memory_per_rank
+    if limit is not None:
+        import dataclasses
+
+        grid, plan = choose_grid(meta, config, args.ranks, limit)
+        config = dataclasses.replace(config, grid=grid)
+        print(f"chosen: --grid {grid[0]}x{grid[1]} (the fewest chunks that fit "
+              f"{limit / 1e9:.2f} GB per rank on {args.ranks} ranks)")
+    else:
+        plan = make_plan(meta, config, args.ranks)
+    print(format_plan(plan, config, limit))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": args.ranks,
+                       "cell": plan.cell, "rank_peaks": plan.rank_peaks,
+                       "chunks": [dict(id=c.id, ix=c.ix, iy=c.iy, rank=o, **cost.as_dict())
+                                  for c, o, cost in zip(plan.chunks, plan.owners,
+                                                        plan.costs)]}, fh, indent=1)
+    if args.plot:
+        from .pictures import plot_plan
+
+        plot_plan(meta, plan, args.plot)
+        print(f"wrote {args.plot}")

@@ -1,0 +1,145 @@
+"""The plan: memory sizes, the cost model against a measured chunk, the grid chosen for a memory
+per rank, `mpirecon plan`, and reconstruct's refusal of a plan that does not fit, before any
+point is read."""
+
+import json
+
+import pytest
+
+from conftest import run_mpirecon
+from mpirecon.config import PoissonConfig, ReconstructionConfig
+from mpirecon.errors import ConfigError
+from mpirecon.plan import choose_grid, parse_memory
+from mpirecon.store import read_meta
+
+
+@pytest.mark.parametrize("text,value", [("4GB", 4e9), ("4G", 4e9), ("512MiB", 512 * 2**20),
+                                        ("1.5 gb", 1.5e9), ("3e9", 3e9), ("100kB", 1e5)])
+def test_memory_sizes(text, value):
+    assert parse_memory(text) == pytest.approx(value)
+
+
+@pytest.mark.parametrize("text", ["lots", "4XB", "-1GB", ""])
+def test_bad_memory_sizes(text):
+    with pytest.raises(ConfigError):
+        parse_memory(text)
+
+
+def test_the_grid_chosen_fits_and_more_memory_needs_fewer_chunks(montpellier_store):
+    meta = read_meta(montpellier_store)
+    config = ReconstructionConfig(poisson=PoissonConfig(resolution=0.1))
+    small_grid, small = choose_grid(meta, config, 2, 0.6e9)
+    big_grid, big = choose_grid(meta, config, 2, 3e9)
+    assert small.largest_peak <= 0.6e9 and big.largest_peak <= 3e9
+    assert big_grid[0] * big_grid[1] < small_grid[0] * small_grid[1]
+    assert sorted(c.id for c in small.chunks) == list(range(small_grid[0] * small_grid[1]))
+    with pytest.raises(ConfigError, match="no grid up to"):
+        choose_grid(meta, config, 2, 1e6)
+
+
+def test_refused_before_any_point_is_read(montpellier_store, tmp_path, monkeypatch):
+    from mpi4py import MPI
+
+    import mpirecon.plan
+    import mpirecon.store
+    from mpirecon import reconstruct
+
+    def no_points(*args, **kwargs):
+        raise AssertionError("a point was read")
+    monkeypatch.setattr(mpirecon.plan, "sample_spacing_xy", no_points)
+    monkeypatch.setattr(mpirecon.store.StoreReader, "read_box", no_points)
+    config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(resolution=0.1),
+                                  max_memory_per_rank=200e6)
+    out = tmp_path / "m.ply"
+    with pytest.raises(ConfigError, match="more than the 0.20 GB per rank"):
+        reconstruct(montpellier_store, str(out), config, MPI.COMM_SELF)
+    assert not out.exists()
+
+
+def test_force_runs_a_plan_that_does_not_fit(montpellier_store, tmp_path):
+    out = str(tmp_path / "m.ply")
+    args = ["reconstruct", montpellier_store, "-o", out, "--grid", "2x2", "--depth", "7",
+            "--threads", "1", "--max-memory-per-rank", "100MB"]
+    proc = run_mpirecon(args, n=2, timeout=120)
+    assert proc.returncode == 2 and "--force" in proc.stderr and "per rank" in proc.stderr
+    proc = run_mpirecon(args + ["--force"], n=2, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "--force: the plan needs about" in proc.stderr
+
+
+@pytest.mark.slow
+def test_predicted_peak_is_within_30_percent_of_a_measured_chunk(montpellier_store, tmp_path):
+    """One chunk alone in its process, at a resolution the model was not fitted at."""
+    report = str(tmp_path / "r.json")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "--grid", "2x2", "--resolution",
+                         "0.25", "--threads", "1", "--chunks", "1", "--workdir",
+                         str(tmp_path / "W"), "--report", report, "-q"], timeout=200)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.load(open(report))
+    predicted = r["resolved"]["predicted"]["1"]
+    measured = r["ranks"][0]["peak_rss_bytes"]
+    assert abs(predicted["peak_rss_bytes"] / measured - 1) < 0.3, (predicted, measured)
+    assert abs(predicted["triangles"] / r["chunks"][0]["triangles"] - 1) < 0.5
+
+
+def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
+    js, png = str(tmp_path / "plan.json"), str(tmp_path / "plan.png")
+    proc = run_mpirecon(["plan", montpellier_store, "--grid", "3x3", "--resolution", "0.2",
+                         "--ranks", "2", "--json", js, "--plot", png], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
+    plan = json.load(open(js))
+    assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
+    assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])
+    from matplotlib.image import imread
+
+    image = imread(png)
+    assert image.shape[0] > 300 and image.shape[1] > 300 and image.std() > 0.05
+    proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
+                         "--resolution", "0.1", "--ranks", "2"], timeout=120)
+    assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_cost_split_evens_out_predicted_time_on_an_uneven_cloud(tmp_path):
+    """A dense district in one corner and sparse land elsewhere: the point-quantile split
+    equalises points, the cost split the predicted seconds (points and covered area)."""
+    import numpy as np
+
+    from mpirecon.store import ingest
+
+    rng = np.random.default_rng(0)
+    dense = rng.uniform(0, 100, (200_000, 2))
+    sparse = rng.uniform(0, 400, (60_000, 2))
+    xy = np.vstack([dense, sparse])
+    np.save(tmp_path / "u.npy", np.column_stack([xy, np.zeros(len(xy))]))
+    store = str(tmp_path / "u.h5")
+    ingest([str(tmp_path / "u.npy")], store)
+    meta = read_meta(store)
+    spread = {}
+    for split in ("uniform", "balanced", "cost"):
+        config = ReconstructionConfig(grid=(2, 2), split=split,
+                                      poisson=PoissonConfig(resolution=0.5))
+        from mpirecon.plan import make_plan
+
+        plan = make_plan(meta, config, 4)
+        seconds = np.array([c.seconds for c in plan.costs])
+        points = np.array([c.points for c in plan.costs])
+        spread[split] = (seconds.max() / seconds.mean(), points.max() / points.mean())
+    assert spread["balanced"][1] < spread["uniform"][1]  # points evened out
+    assert spread["cost"][0] < spread["balanced"][0] and spread["cost"][0] < \
+        spread["uniform"][0]  # predicted time evened out
+
+
+def test_peak_rss_is_the_process_own_not_its_parents():
+    """getrusage's ru_maxrss survives exec: a small process started by a 400 MB parent would
+    report 400 MB. The report's figure must be the process's own."""
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    ballast = np.ones(400_000_000 // 8)  # noqa: F841 - the parent's memory
+    code = "from mpirecon.report import peak_rss_bytes; print(peak_rss_bytes())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert int(out) < 200e6
