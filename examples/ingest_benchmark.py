@@ -26,9 +26,10 @@ import numpy as np
 from benchlib import EXAMPLE_TILES, REPO, run_mpirecon
 
 
-def make_input(folder: str, copies: int) -> tuple[list[str], int]:
-    """One LAZ per copy of the block: copy k sits k blocks east (a city a block wide and
-    `copies` blocks long), jittered by 1 cm, with the source tiles' attributes and CRS."""
+def make_input(folder: str, copies: int, columns: int | None = None) -> tuple[list[str], int]:
+    """One LAZ per copy of the block: copy k sits (k mod columns) blocks east and
+    (k // columns) blocks north (by default one row: a city a block wide and `copies` blocks
+    long), jittered by 1 cm, with the source tiles' attributes and CRS."""
     import laspy
 
     blocks = [laspy.read(t) for t in EXAMPLE_TILES]
@@ -38,17 +39,19 @@ def make_input(folder: str, copies: int) -> tuple[list[str], int]:
     x = np.concatenate([np.asarray(b.x) for b in blocks])
     y = np.concatenate([np.asarray(b.y) for b in blocks])
     z = np.concatenate([np.asarray(b.z) for b in blocks])
-    width = float(x.max() - x.min())
+    width, height = float(x.max() - x.min()), float(y.max() - y.min())
+    columns = columns or copies
     rng = np.random.default_rng(0)
     paths = []
     for k in range(copies):
+        dx, dy = (k % columns) * width, (k // columns) * height
         header = laspy.LasHeader(point_format=first.point_format.id, version=first.version)
         header.scales = first.scales
-        header.offsets = np.array([x.min() + k * width, y.min(), z.min()])
+        header.offsets = np.array([x.min() + dx, y.min() + dy, z.min()])
         header.vlrs.extend(v for v in first.vlrs if getattr(v, "record_id", None) == 2112)
         las = laspy.LasData(header)
-        las.x = x + k * width + rng.normal(0, 0.01, len(x))
-        las.y = y + rng.normal(0, 0.01, len(y))
+        las.x = x + dx + rng.normal(0, 0.01, len(x))
+        las.y = y + dy + rng.normal(0, 0.01, len(y))
         las.z = z
         for f in fields:
             las[f] = data[f]

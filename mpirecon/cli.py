@@ -213,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="uniform (default), balanced or cost")
     pla.add_argument("--ranks", type=_positive_int, default=1,
                      help="ranks to plan for (default 1)")
+    pla.add_argument("--with-workdir", action="store_true",
+                     help="plan for a run with --workdir (finished chunks wait on disk, so a "
+                          "rank needs its largest chunk's memory, not the sum)")
     pla.add_argument("--json", default=None, help="also write the plan as JSON here")
     pla.add_argument("--plot", default=None, metavar="PNG",
                      help="draw the chunk grid over the point density, each chunk coloured by "

@@ -42,8 +42,10 @@ TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
-# vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices.
+# vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
+# a work directory only its densities wait in memory (half a vertex's float64).
 HELD_BYTES_PER_TRIANGLE = 0.5 * (24 + 8 + 1 + 3) + 24
+HELD_BYTES_PER_TRIANGLE_KEPT = 0.5 * 8
 
 
 @dataclass(frozen=True)
@@ -115,13 +117,14 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
     return out
 
 
-def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int) -> list[float]:
+def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,
+               held_per_triangle: float = HELD_BYTES_PER_TRIANGLE) -> list[float]:
     """Each rank's predicted peak: its chunks run one after the other in id order, each one's
-    Poisson on top of the surfaces of the chunks it finished before (held until the merge)."""
+    Poisson on top of what the chunks it finished before hold until the merge."""
     peaks = [0.0] * n_ranks
     held = [0.0] * n_ranks
     for i in range(len(costs)):
         r = owners[i]
         peaks[r] = max(peaks[r], costs[i].peak_rss + held[r])
-        held[r] += HELD_BYTES_PER_TRIANGLE * costs[i].triangles
+        held[r] += held_per_triangle * costs[i].triangles
     return peaks

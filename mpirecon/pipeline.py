@@ -46,7 +46,7 @@ from .timelimit import run_with_time_limit
 from .tiles import prepare_tile_dir, write_tile_index, write_tiles
 from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, plan_welds, seam_positions,
                    weld_candidates)
-from .workdir import WorkDir, config_hash
+from .workdir import KeptSurface, WorkDir, config_hash
 from . import store as point_store
 from .store import StoreReader, read_meta
 
@@ -144,8 +144,10 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     rank = comm.Get_rank()
     t0 = time.perf_counter() if t0 is None else t0
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    # with a work directory the surfaces wait there between the stages (KeptSurface)
+    spill = files.workdir is not None
     results: list[ChunkResult] = []
-    surfaces: list[ChunkSurface] = []
+    surfaces: list[ChunkSurface | KeptSurface] = []
     error = None
     bytes_read = 0
     progress = Progress(comm, comm.allreduce(len(my_chunks)))
@@ -155,7 +157,8 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
             got = None
             started = time.perf_counter() - t0
             if files.reuse:
-                got = files.workdir.load(chunk, files.digest, with_colours)
+                got = files.workdir.load(chunk, files.digest, with_colours,
+                                         densities_only=spill)
                 if got is not None:
                     got.reused = True
             if got is None and files.load_only:
@@ -185,6 +188,8 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
                     del cloud, work
                     if files.workdir is not None:
                         files.workdir.save(got, files.digest, rank)
+                        if isinstance(got, ChunkSurface):
+                            got = KeptSurface.of(got)  # the mesh is let go: it is on disk
                     (results if isinstance(got, ChunkResult) else surfaces).append(got)
                     progress.chunk_done(points)
                 except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
@@ -214,6 +219,10 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
         while surfaces:
             surface = surfaces.pop(0)
             try:
+                if isinstance(surface, KeptSurface):  # back from the work directory
+                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
+                                                                with_colours)
+                    surface.started, surface.reused = kept.started, kept.reused
                 results.append(finish_chunk(surface, config, threshold))
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(surface.chunk, rank, exc)
@@ -372,7 +381,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
 
     def planned():  # rank 0: refused from the cell index, before any point is read
         plan = make_plan(meta, config, size, run.chunks, force=config.force,
-                         memory_limit=None if run.merge_only else memory_limit)
+                         memory_limit=None if run.merge_only else memory_limit,
+                         kept=workdir is not None)
         warn_if_finer_than_the_data(plan, config.method)
         return plan
 

@@ -16,7 +16,8 @@ import numpy as np
 
 from .chunk import lattice_cell
 from .config import ReconstructionConfig
-from .costmodel import ChunkCost, cell_seconds, chunk_costs, rank_peaks
+from .costmodel import (HELD_BYTES_PER_TRIANGLE, HELD_BYTES_PER_TRIANGLE_KEPT, ChunkCost,
+                        cell_seconds, chunk_costs, rank_peaks)
 from .errors import ConfigError
 from .grid import Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
 from .store import read_cell_offsets, sample_spacing_xy
@@ -48,8 +49,10 @@ class RunPlan:
 
 
 def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
-              memory_limit: float | None = None, force: bool = False) -> RunPlan:
-    """The plan for ``n_ranks``; with ``selected`` (chunk ids) only those chunks. With
+              memory_limit: float | None = None, force: bool = False,
+              kept: bool = False) -> RunPlan:
+    """The plan for ``n_ranks``; with ``selected`` (chunk ids) only those chunks; ``kept``: the
+    run has a work directory (finished surfaces wait there, not in memory). With
     ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
     from the cell index alone, before the point spacing is sampled from the store."""
     offsets = read_cell_offsets(meta)
@@ -68,7 +71,8 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
         cell = spacing if spacing > 0 else cell
     costs = chunk_costs(meta, offsets, mine, cell)
     owners = assign_chunks([c.seconds for c in costs], n_ranks)
-    plan = RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks), n_ranks, cell,
+    held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
+    plan = RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks, held), n_ranks, cell,
                    (meta.bbox[0], meta.bbox[1], meta.bbox[2]), 0.0, spacing, 0.0, lines)
     if memory_limit is not None:
         check_memory(plan, memory_limit, force, config.method)
@@ -134,8 +138,8 @@ def check_memory(plan: RunPlan, limit: float, force: bool, method: str) -> None:
                f"{plan.chunks[biggest].id}: {plan.costs[biggest].points} points, about "
                f"{plan.costs[biggest].triangles:.3g} triangles, "
                f"{plan.costs[biggest].peak_rss / 1e9:.2f} GB); use a finer --grid, a coarser "
-               "--resolution or --depth, more ranks (see 'mpirecon plan "
-               "--max-memory-per-rank'), or --force")
+               "--resolution or --depth, more ranks, --workdir (finished chunks then wait on "
+               "disk; see 'mpirecon plan --max-memory-per-rank'), or --force")
     if not force:
         raise ConfigError(message)
     log.warning("--force: %s", message)
@@ -168,7 +172,7 @@ def parse_memory(text: str) -> float:
 
 
 def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
-                largest: int = 64):
+                largest: int = 64, kept: bool = False):
     """The grid with the fewest chunks (at least one per rank, cells of about square chunks)
     whose plan fits ``limit`` bytes per rank; (grid, plan), or ConfigError when none up to
     ``largest`` across does."""
@@ -183,7 +187,7 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
         if (nx, ny) in tried or nx > largest or ny > largest or nx * ny < n_ranks:
             continue
         tried.add((nx, ny))
-        plan = make_plan(meta, dataclasses.replace(config, grid=(nx, ny)), n_ranks)
+        plan = make_plan(meta, dataclasses.replace(config, grid=(nx, ny)), n_ranks, kept=kept)
         if plan.largest_peak <= limit:
             return (nx, ny), plan
     depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
@@ -236,12 +240,12 @@ def plan_cli(args) -> None:
     if limit is not None:
         import dataclasses
 
-        grid, plan = choose_grid(meta, config, args.ranks, limit)
+        grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir)
         config = dataclasses.replace(config, grid=grid)
         print(f"chosen: --grid {grid[0]}x{grid[1]} (the fewest chunks that fit "
               f"{limit / 1e9:.2f} GB per rank on {args.ranks} ranks)")
     else:
-        plan = make_plan(meta, config, args.ranks)
+        plan = make_plan(meta, config, args.ranks, kept=args.with_workdir)
     print(format_plan(plan, config, limit))
     if args.json:
         with open(args.json, "w") as fh:

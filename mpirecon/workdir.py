@@ -22,6 +22,7 @@ import json
 import os
 import socket
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -158,14 +159,16 @@ class WorkDir:
             if got.densities is not None:
                 arrays["densities"], arrays["keep"] = got.densities, got.keep
             _write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
-            status.update(status="done", details=got.details)
+            status.update(status="done", details=got.details, vertices=got.mesh.n_vertices,
+                          triangles=got.mesh.n_triangles)
         else:
             status.update(status=got.status, message=got.message)
         _write_json(base + ".json", status)
 
-    def load(self, chunk, digest: str, with_colours: bool):
+    def load(self, chunk, digest: str, with_colours: bool, densities_only: bool = False):
         """The chunk's kept stage-1 outcome (ChunkSurface, or ChunkResult "empty"), or None when
-        it is not finished with this configuration."""
+        it is not finished with this configuration. ``densities_only``: a KeptSurface (the
+        densities read, the surface left on disk)."""
         if not self.finished(chunk.id, digest):
             return None
         status = self.status(chunk.id)
@@ -175,6 +178,11 @@ class WorkDir:
                                message=status.get("message", ""))
         try:
             with np.load(self._base(chunk.id) + ".npz") as data:
+                if densities_only:  # npz members are read on access: only this one is
+                    return KeptSurface(
+                        chunk, data["densities"] if "densities" in data.files else None,
+                        status["points"], status["points_read"], status["seconds"],
+                        status.get("details", {}), status["vertices"], status["triangles"])
                 arrays = {k: data[k] for k in data.files}
         except (OSError, ValueError, KeyError) as exc:
             raise InputError(f"{self._base(chunk.id)}.npz: unreadable ({exc}); remove it and "
@@ -183,6 +191,39 @@ class WorkDir:
         return ChunkSurface(chunk, mesh, arrays.get("densities"), arrays.get("keep"),
                             status["points"], status["points_read"], status["seconds"],
                             status.get("details", {}))
+
+
+@dataclass
+class KeptSurface:
+    """A chunk whose surface waits in the work directory between the two stages: only its
+    Poisson densities (for the one global threshold) stay in memory, so a rank holds its
+    largest chunk, not the sum of its chunks."""
+
+    chunk: object
+    densities: np.ndarray | None
+    points: int
+    points_read: int
+    seconds: float
+    details: dict
+    n_vertices: int
+    n_triangles: int
+    started: float | None = None
+    reused: bool = False
+
+    @classmethod
+    def of(cls, surface: ChunkSurface) -> "KeptSurface":
+        return cls(surface.chunk, surface.densities, surface.points, surface.points_read,
+                   surface.seconds, surface.details, surface.mesh.n_vertices,
+                   surface.mesh.n_triangles, surface.started, surface.reused)
+
+    def summary(self, rank: int) -> dict:
+        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
+                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
+                "points": self.points, "points_read": self.points_read,
+                "vertices": self.n_vertices, "triangles": self.n_triangles,
+                "seconds": round(self.seconds, 3), "status": "done", **self.details,
+                "message": "", "reused": self.reused,
+                "started": None if self.started is None else round(self.started, 3)}
 
 
 def _savez(path: str, arrays: dict) -> None:
