@@ -121,15 +121,20 @@ class ChunkSurface:
     reused: bool = False
 
     def summary(self, rank: int) -> dict:
-        """As ChunkResult.summary, for a chunk whose surface is kept but not yet trimmed and
-        clipped (an independent chunk job): its figures are those of the untrimmed surface."""
-        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
-                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
-                "points": self.points, "points_read": self.points_read,
-                "vertices": self.mesh.n_vertices, "triangles": self.mesh.n_triangles,
-                "seconds": round(self.seconds, 3), "status": "done", **self.details,
-                "message": "", "reused": self.reused,
-                "started": None if self.started is None else round(self.started, 3)}
+        return surface_summary(self, rank, self.mesh.n_vertices, self.mesh.n_triangles)
+
+
+def surface_summary(surface, rank: int, n_vertices: int, n_triangles: int) -> dict:
+    """As ChunkResult.summary, for a chunk whose surface is made but not yet trimmed and
+    clipped (an independent chunk job): its figures are those of the untrimmed surface."""
+    chunk = surface.chunk
+    return {"id": chunk.id, "ix": chunk.ix, "iy": chunk.iy, "rank": rank,
+            "core": chunk.core.as_list(), "padded": chunk.padded.as_list(),
+            "points": surface.points, "points_read": surface.points_read,
+            "vertices": n_vertices, "triangles": n_triangles,
+            "seconds": round(surface.seconds, 3), "status": "done", **surface.details,
+            "message": "", "reused": surface.reused,
+            "started": None if surface.started is None else round(surface.started, 3)}
 
 
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,

@@ -110,7 +110,10 @@ def _chunk_job_report(comm, got, store, config, meta, resolved, report_path, wor
                               store_meta=meta, resolved=resolved)
         report["workdir"] = os.path.abspath(workdir.path)
         if report_path:
-            write_report(report_path, report)
+            try:
+                write_report(report_path, report)
+            except OSError as exc:
+                raise InputError(f"{report_path}: cannot write the report: {exc}") from exc
         t = report["totals"]
         log.info("kept %d chunks in %s (%d done, %d empty, %d failed) in %.1f s; merge them "
                  "with 'mpirecon merge %s -o MESH'", t["chunks"], workdir.path, t["chunks_done"],
@@ -157,8 +160,12 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
             got = None
             started = time.perf_counter() - t0
             if files.reuse:
-                got = files.workdir.load(chunk, files.digest, with_colours,
-                                         densities_only=spill)
+                try:
+                    got = files.workdir.load(chunk, files.digest, with_colours,
+                                             densities_only=spill)
+                except InputError as exc:  # a damaged kept file: redo the chunk, on this rank
+                    log.warning("chunk %d: %s; computing it again", chunk.id, exc)
+                    got = None
                 if got is not None:
                     got.reused = True
             if got is None and files.load_only:

@@ -22,12 +22,13 @@ import json
 import os
 import socket
 import time
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import __version__
-from .chunk import ChunkResult, ChunkSurface
+from .chunk import ChunkResult, ChunkSurface, surface_summary
 from .config import ReconstructionConfig, config_from_dict
 from .errors import ConfigError, InputError
 from .mesh import Mesh
@@ -184,9 +185,8 @@ class WorkDir:
                         status["points"], status["points_read"], status["seconds"],
                         status.get("details", {}), status["vertices"], status["triangles"])
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, KeyError) as exc:
-            raise InputError(f"{self._base(chunk.id)}.npz: unreadable ({exc}); remove it and "
-                             "resume to redo the chunk") from None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise InputError(f"{self._base(chunk.id)}.npz: unreadable ({exc})") from None
         mesh = Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"))
         return ChunkSurface(chunk, mesh, arrays.get("densities"), arrays.get("keep"),
                             status["points"], status["points_read"], status["seconds"],
@@ -217,13 +217,7 @@ class KeptSurface:
                    surface.mesh.n_triangles, surface.started, surface.reused)
 
     def summary(self, rank: int) -> dict:
-        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
-                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
-                "points": self.points, "points_read": self.points_read,
-                "vertices": self.n_vertices, "triangles": self.n_triangles,
-                "seconds": round(self.seconds, 3), "status": "done", **self.details,
-                "message": "", "reused": self.reused,
-                "started": None if self.started is None else round(self.started, 3)}
+        return surface_summary(self, rank, self.n_vertices, self.n_triangles)
 
 
 def _savez(path: str, arrays: dict) -> None:

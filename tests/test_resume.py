@@ -174,3 +174,20 @@ def test_chunk_timeout_stops_a_hung_chunk_and_a_crash_is_isolated(
                          "--resume", "--chunk-timeout", "120", *RUN], n=2)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert open(mesh, "rb").read() == clean
+
+
+@pytest.mark.slow
+def test_a_damaged_kept_chunk_is_computed_again_on_resume(clean, montpellier_store, tmp_path):
+    work, mesh = str(tmp_path / "W"), str(tmp_path / "m.ply")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--workdir", work, *RUN],
+                        n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    kept = os.path.join(work, "chunks", "chunk_000001.npz")
+    data = open(kept, "rb").read()
+    with open(kept, "wb") as fh:  # as a disk error or a copy cut short would leave it
+        fh.write(data[: len(data) // 2])
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--workdir", work,
+                         "--resume", "--threads", "1", "--grid", GRID, "--depth", DEPTH], n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "chunk 1:" in proc.stderr and "computing it again" in proc.stderr
+    assert open(mesh, "rb").read() == clean
