@@ -450,9 +450,7 @@ def _run_reconstruct(args) -> int:
     except MpireconError as exc:  # same arguments on every rank: all fail here, no MPI yet
         _print_error(exc, rank_hint=os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
         return exc.exit_status
-    # Thread counts are set, not inherited, before Open3D (OpenMP) is first imported.
-    threads = config.threads or max(1, (os.cpu_count() or 1) // launched_ranks())
-    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+    _set_openmp_threads(config.threads)
 
     from mpi4py import MPI
 
@@ -470,9 +468,15 @@ def _run_reconstruct(args) -> int:
     return _on_every_rank(comm, work)
 
 
+def _set_openmp_threads(threads: int | None) -> None:
+    """OpenMP's thread count, before Open3D is first imported: the rank's threads, or the cores
+    shared by the ranks launched here; the user's OMP_NUM_THREADS wins."""
+    default = threads or max(1, (os.cpu_count() or 1) // launched_ranks())
+    os.environ.setdefault("OMP_NUM_THREADS", str(default))
+
+
 def _run_merge(args) -> int:
-    os.environ.setdefault("OMP_NUM_THREADS", str(
-        args.threads or max(1, (os.cpu_count() or 1) // launched_ranks())))
+    _set_openmp_threads(args.threads)
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD

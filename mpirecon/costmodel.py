@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Box
+from .store import cell_block
 
 # Fitted by examples/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
 # resolutions 0.3, 0.2, 0.15 m) of the Montpellier example, one thread, Open3D 0.20, 2-core VM.
@@ -66,25 +67,23 @@ class ChunkCost:
 def covered_cells(box: Box, meta, counts: np.ndarray) -> tuple[int, int]:
     """(points, store cells holding points) under ``box``, from the per-cell point counts
     (row-major, cell_shape[0] across)."""
-    ncx, ncy = meta.cell_shape
-    (x0, y0), cs = meta.cell_origin, meta.cell_size
-    if box.xmax < x0 or box.ymax < y0 or box.xmin > x0 + ncx * cs or box.ymin > y0 + ncy * cs:
+    cells = cell_block(box, meta)
+    if cells is None:
         return 0, 0
-
-    def index(v, o, n):
-        return int(np.clip(np.floor((v - o) / cs), 0, n - 1))
-    ix0, ix1 = index(box.xmin, x0, ncx), index(box.xmax, x0, ncx)
-    iy0, iy1 = index(box.ymin, y0, ncy), index(box.ymax, y0, ncy)
+    ix0, ix1, iy0, iy1 = cells
+    ncx, ncy = meta.cell_shape
     block = counts.reshape(ncy, ncx)[iy0:iy1 + 1, ix0:ix1 + 1]
     return int(block.sum()), int(np.count_nonzero(block))
 
 
-def refined_cells(points: float, covered_area: float, cell: float,
-                  cells_per_point: float = CELLS_PER_POINT) -> float:
-    surface = covered_area / cell ** 2
-    if points <= 0 or surface <= 0:
-        return 0.0
-    return surface / (1.0 + surface / (cells_per_point * points))
+def refined_cells(points, covered_area, cell: float, cells_per_point: float = CELLS_PER_POINT):
+    """S of the module docstring; numbers or arrays (0 where there are no points or area)."""
+    points = np.asarray(points, dtype=float)
+    surface = np.asarray(covered_area, dtype=float) / cell ** 2
+    has = (points > 0) & (surface > 0)
+    refined = np.where(has, surface / (1.0 + surface / np.where(has, cells_per_point * points,
+                                                                 1.0)), 0.0)
+    return float(refined) if refined.ndim == 0 else refined
 
 
 def cell_seconds(counts: np.ndarray, store_cell: float, cell: float) -> np.ndarray:
@@ -92,10 +91,8 @@ def cell_seconds(counts: np.ndarray, store_cell: float, cell: float) -> np.ndarr
     weights of ``--split cost``. Per cell the saturation is that cell's own, so sums over a
     chunk slightly overstate its sparse parts; the split only needs their order of size."""
     counts = np.asarray(counts, dtype=float)
-    surface = np.where(counts > 0, store_cell ** 2 / cell ** 2, 0.0)
-    refined = np.where(counts > 0, surface / (1.0 + surface / np.maximum(
-        CELLS_PER_POINT * counts, 1e-12)), 0.0)
-    return SECONDS_PER_POINT * counts + SECONDS_PER_CELL * refined
+    return (SECONDS_PER_POINT * counts
+            + SECONDS_PER_CELL * refined_cells(counts, store_cell ** 2, cell))
 
 
 def predict(points: int, covered_area: float, cell: float) -> ChunkCost:

@@ -55,7 +55,14 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
     run has a work directory (finished surfaces wait there, not in memory). With
     ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
     from the cell index alone, before the point spacing is sampled from the store."""
-    offsets = read_cell_offsets(meta)
+    plan = _index_plan(meta, config, n_ranks, read_cell_offsets(meta), selected, kept)
+    if memory_limit is not None:
+        check_memory(plan, memory_limit, force, config.method)
+    return _with_support(plan, meta, config)
+
+
+def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> RunPlan:
+    """The plan from the cell index: chunks, cell, costs, owners, peaks (no support radius)."""
     uniform = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
     # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk (of
     # the uniform grid: the cell must not depend on the split, whose lines depend on the cell)
@@ -72,15 +79,17 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
     costs = chunk_costs(meta, offsets, mine, cell)
     owners = assign_chunks([c.seconds for c in costs], n_ranks)
     held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
-    plan = RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks, held), n_ranks, cell,
+    return RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks, held), n_ranks, cell,
                    (meta.bbox[0], meta.bbox[1], meta.bbox[2]), 0.0, spacing, 0.0, lines)
-    if memory_limit is not None:
-        check_memory(plan, memory_limit, force, config.method)
+
+
+def _with_support(plan: RunPlan, meta, config) -> RunPlan:
+    """The plan with the store's point spacing sampled and the one support radius set."""
     plan.spacing_xy = sample_spacing_xy(meta)
     support = config.poisson.support_radius
     if support is None:  # one support radius for all chunks: neighbours trim alike
         support = (config.poisson.support_spacings * plan.spacing_xy if plan.spacing_xy > 0
-                   else 2.0 * cell)
+                   else 2.0 * plan.cell)
     plan.support = support
     return plan
 
@@ -180,6 +189,7 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
 
     width, height = meta.bbox_xy[2] - meta.bbox_xy[0], meta.bbox_xy[3] - meta.bbox_xy[1]
     aspect = width / height if height > 0 else 1.0
+    offsets = read_cell_offsets(meta)  # once for all the grids tried
     tried = set()
     for n in range(1, largest * largest + 1):  # n: chunks wanted
         nx = max(1, round(math.sqrt(n * aspect)))
@@ -187,9 +197,10 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
         if (nx, ny) in tried or nx > largest or ny > largest or nx * ny < n_ranks:
             continue
         tried.add((nx, ny))
-        plan = make_plan(meta, dataclasses.replace(config, grid=(nx, ny)), n_ranks, kept=kept)
+        candidate = dataclasses.replace(config, grid=(nx, ny))
+        plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept)
         if plan.largest_peak <= limit:
-            return (nx, ny), plan
+            return (nx, ny), _with_support(plan, meta, candidate)
     depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
                   "much memory per chunk: give --resolution)" if config.poisson.resolution
                   is None else "")

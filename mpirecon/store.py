@@ -82,17 +82,28 @@ def choose_cell_grid(bbox: np.ndarray, cell_size: float | None = None):
     return (float(xmin), float(ymin)), float(cell_size), (ncx, ncy)
 
 
+def cell_block(box: Box, meta: StoreMeta) -> tuple[int, int, int, int] | None:
+    """The store cells under the box, as inclusive column and row ranges (ix0, ix1, iy0, iy1),
+    or None when the box lies outside the cell grid."""
+    ncx, ncy = meta.cell_shape
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    if box.xmax < x0 or box.ymax < y0 or box.xmin > x0 + ncx * cs or box.ymin > y0 + ncy * cs:
+        return None
+
+    def index(v, o, n):
+        return int(np.clip(np.floor((v - o) / cs), 0, n - 1))
+    return (index(box.xmin, x0, ncx), index(box.xmax, x0, ncx),
+            index(box.ymin, y0, ncy), index(box.ymax, y0, ncy))
+
+
 def row_ranges(box: Box, meta: StoreMeta, offsets: np.ndarray) -> list[tuple[int, int]]:
     """Point index ranges [start, stop) that cover every cell under the box; adjacent ranges are
     merged, so a box as wide as the store is a single range."""
-    ncx, ncy = meta.cell_shape
-    (x0, y0), cs = meta.cell_origin, meta.cell_size
-    def index(v, o, n):
-        return int(np.clip(np.floor((v - o) / cs), 0, n - 1))
-    ix0, ix1 = index(box.xmin, x0, ncx), index(box.xmax, x0, ncx)
-    iy0, iy1 = index(box.ymin, y0, ncy), index(box.ymax, y0, ncy)
-    if box.xmax < x0 or box.ymax < y0 or box.xmin > x0 + ncx * cs or box.ymin > y0 + ncy * cs:
+    block = cell_block(box, meta)
+    if block is None:
         return []
+    ix0, ix1, iy0, iy1 = block
+    ncx = meta.cell_shape[0]
     ranges: list[tuple[int, int]] = []
     for iy in range(iy0, iy1 + 1):
         start, stop = int(offsets[iy * ncx + ix0]), int(offsets[iy * ncx + ix1 + 1])

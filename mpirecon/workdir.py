@@ -60,6 +60,12 @@ def _write_atomically(path: str, write) -> None:
             os.remove(tmp)
 
 
+def _finished(status: dict | None, digest: str) -> bool:
+    """Done or empty with this configuration (a failed chunk is redone)."""
+    return bool(status) and status.get("hash") == digest and \
+        status.get("status") in ("done", "empty")
+
+
 def _write_json(path: str, value: dict) -> None:
     def write(tmp):
         with open(tmp, "w") as fh:
@@ -140,12 +146,6 @@ class WorkDir:
         except (OSError, ValueError):
             return None  # missing or unreadable: the chunk is not done
 
-    def finished(self, chunk_id: int, digest: str) -> bool:
-        """Done or empty with this configuration (a failed chunk is redone)."""
-        status = self.status(chunk_id)
-        return bool(status) and status.get("hash") == digest and \
-            status.get("status") in ("done", "empty")
-
     def save(self, got, digest: str, rank: int) -> None:
         """Keep one chunk's stage-1 outcome: a ChunkSurface (done), or a ChunkResult (empty or
         failed, with its message)."""
@@ -170,9 +170,9 @@ class WorkDir:
         """The chunk's kept stage-1 outcome (ChunkSurface, or ChunkResult "empty"), or None when
         it is not finished with this configuration. ``densities_only``: a KeptSurface (the
         densities read, the surface left on disk)."""
-        if not self.finished(chunk.id, digest):
-            return None
         status = self.status(chunk.id)
+        if not _finished(status, digest):
+            return None
         if status["status"] == "empty":
             return ChunkResult(chunk, Mesh.empty(with_colours), "empty", status["points"],
                                status["points_read"], status["seconds"],
