@@ -86,6 +86,8 @@ def main(argv=None):
         result.update(
             wall_s=round(wall, 1), busy_s=round(busy, 1),
             peak_rss_mb=[round(r["peak_rss_bytes"] / 1e6) for r in report["ranks"]],
+            peak_rss_before_merge_mb=[round(r["peak_rss_before_merge_bytes"] / 1e6)
+                                      for r in report["ranks"]],
             triangles=report["totals"]["triangles"],
             points_per_second_per_core=round(total / wall / args.ranks))
         # the seed's 1.18 billion points on 36 chunks, one chunk per core, at this rate

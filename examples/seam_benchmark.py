@@ -9,7 +9,10 @@ For each grid and each merge method (the default stitching "zip" and the seed's 
 Prints a table and writes JSON.
 
     python examples/seam_benchmark.py [--store S.h5] [--resolution 0.2] [--ranks 2]
-        [--grids 2x2,3x3,4x1] [--json out/seams.json]
+        [--grids 2x2,3x3,4x1] [--splits uniform] [--merges zip,crop] [--json out/seams.json]
+
+With ``--splits uniform,balanced`` each grid also runs as a k-d split; its seams (each column
+its own rows) are counted from the run's own grid lines.
 """
 
 from __future__ import annotations
@@ -26,19 +29,19 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from mpirecon.grid import parse_grid  # noqa: E402
+from mpirecon.grid import interior_seams, parse_grid  # noqa: E402
 from mpirecon.mesh import read_mesh  # noqa: E402
 from mpirecon.quality import mesh_to_mesh, seam_figures, seam_lines  # noqa: E402
 from mpirecon.store import read_meta  # noqa: E402
 from benchlib import example_store, run_mpirecon  # noqa: E402
 
 
-def run(store, out, grid, merge, resolution, ranks, threads=1):
+def run(store, out, grid, merge, resolution, ranks, threads=1, split="uniform"):
     report = out.replace(".ply", ".json")
     t0 = time.perf_counter()
     run_mpirecon(ranks, "-q", "reconstruct", store, "-o", out, "--grid", grid, "--merge", merge,
                  "--resolution", resolution, "--threads", threads, "--report", report,
-                 check=True)
+                 "--split", split, check=True)
     return time.perf_counter() - t0, json.load(open(report))
 
 
@@ -49,6 +52,7 @@ def main(argv=None):
     p.add_argument("--ranks", type=int, default=2)
     p.add_argument("--grids", default="2x2,3x3,4x1")
     p.add_argument("--merges", default="zip,crop")
+    p.add_argument("--splits", default="uniform")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     work = tempfile.mkdtemp(prefix="mpirecon-seams-")
@@ -63,38 +67,41 @@ def main(argv=None):
     single_components = json.load(open(single_path.replace(".ply", ".json")))["quality"][
         "components"]
     rows = []
-    for grid in args.grids.split(","):
+    for grid, split, merge in [(g, s, m) for g in args.grids.split(",")
+                               for s in args.splits.split(",") for m in args.merges.split(",")]:
         nx, ny = parse_grid(grid)
-        xs, ys = seam_lines(meta.bbox_xy, nx, ny)
-        ref = seam_figures(single, xs, ys)
-        for merge in args.merges.split(","):
-            path = os.path.join(work, f"{grid}-{merge}.ply")
-            seconds, report = run(store, path, grid, merge, cell, args.ranks)
-            mesh = read_mesh(path)
-            fig = seam_figures(mesh, xs, ys)
-            d_ab = mesh_to_mesh(mesh, single) / cell
-            d_ba = mesh_to_mesh(single, mesh) / cell
-            rows.append({
-                "grid": grid, "merge": merge, "ranks": args.ranks, "seconds": round(seconds, 1),
-                "single_seconds": round(t_single, 1), "cell": cell, **fig,
-                "single_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
-                "single_non_manifold_edges": ref["non_manifold_edges"],
-                "near_seam_ratio": round(fig["boundary_edges_near_seams"]
-                                         / max(ref["boundary_edges_near_seams"], 1), 3),
-                "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
-                "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
-                                                      np.quantile(d_ba, 0.95))), 3),
-                "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
-                "welded_vertices": report["quality"].get("welded_vertices", 0),
-                "components": report["quality"].get("components"),
-            })
-    head = ["grid", "merge", "near_seams", "single", "ratio", "nonmanif", "single_nm",
+        path = os.path.join(work, f"{grid}-{split}-{merge}.ply")
+        seconds, report = run(store, path, grid, merge, cell, args.ranks, split=split)
+        lines = report["resolved"]["grid_lines"]
+        seams = (seam_lines(meta.bbox_xy, nx, ny) if split == "uniform"
+                 else interior_seams((lines["x"], lines["y"])))
+        ref = seam_figures(single, seams)
+        mesh = read_mesh(path)
+        fig = seam_figures(mesh, seams)
+        d_ab = mesh_to_mesh(mesh, single) / cell
+        d_ba = mesh_to_mesh(single, mesh) / cell
+        rows.append({
+            "grid": grid, "split": split, "merge": merge, "ranks": args.ranks,
+            "seconds": round(seconds, 1),
+            "single_seconds": round(t_single, 1), "cell": cell, **fig,
+            "single_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
+            "single_non_manifold_edges": ref["non_manifold_edges"],
+            "near_seam_ratio": round(fig["boundary_edges_near_seams"]
+                                     / max(ref["boundary_edges_near_seams"], 1), 3),
+            "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
+            "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
+                                                  np.quantile(d_ba, 0.95))), 3),
+            "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
+            "welded_vertices": report["quality"].get("welded_vertices", 0),
+            "components": report["quality"].get("components"),
+        })
+    head = ["grid", "split", "merge", "near_seams", "single", "ratio", "nonmanif", "single_nm",
             "dist_mean", "dist_p95", "max_gap_m", "welded", "components", "seconds"]
     print(f"single chunk: {single.n_triangles} triangles, {single_components} components, "
           f"{t_single:.1f} s, cell {cell} m, {args.ranks} ranks")
     print(" ".join(f"{h:>10}" for h in head))
     for r in rows:
-        vals = [r["grid"], r["merge"], r["boundary_edges_near_seams"],
+        vals = [r["grid"], r["split"], r["merge"], r["boundary_edges_near_seams"],
                 r["single_boundary_edges_near_seams"], r["near_seam_ratio"],
                 r["non_manifold_edges"], r["single_non_manifold_edges"],
                 r["distance_mean_cells"], r["distance_p95_cells"], r["largest_seam_gap"],

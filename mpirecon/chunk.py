@@ -18,10 +18,12 @@ from .config import DEFAULT_DEPTH, ReconstructionConfig
 from .errors import ChunkError
 from .grid import Chunk
 from .clip import clip_to_box
-from .mesh import Mesh, crop_to_box, drop_vertices, keep_triangles, vertex_normals
+from .mesh import (Mesh, crop_to_box, drop_vertices, edge_manifold, keep_triangles,
+                   vertex_normals)
 from .normals import (estimate_normals, estimate_normals_radius,
                       orient_consistent_tangent_planes, orient_towards_direction,
                       orient_towards_point)
+from .quality import edge_use_counts
 from .readers import PointCloud
 from .seams import directed_boundary_edges, seam_curves
 from .stitch import neighbour_sides
@@ -47,6 +49,7 @@ class ChunkResult:
     message: str = ""
     seams: dict = field(default_factory=dict)    # side -> SeamCurves (merge "zip")
     corners: dict = field(default_factory=dict)  # interior grid corner -> {(chunk, vertex)}
+    folds: list = field(default_factory=list)    # seam-plane edges two own triangles use
     parameters: dict = field(default_factory=dict)  # resolved method parameters (radii, alpha)
     started: float | None = None   # seconds into the run when the rank began the chunk
     reused: bool = False           # taken from the work directory, not computed by this run
@@ -225,10 +228,15 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
     if surface.densities is not None:
         mesh = drop_vertices(mesh, (surface.densities >= threshold) & surface.keep)
         details["density_threshold"] = float(threshold)
-    seams, corners = {}, {}
+    removed = 0
+    if config.method != "alpha":  # an alpha shape's inner faces are the method's own
+        # Poisson's iso-surface (and pivoting, rarely) can give an edge three triangles
+        mesh, removed = edge_manifold(mesh)
+    seams, corners, folds = {}, {}, []
     if config.merge == "zip":
         mesh = clip_to_box(mesh, chunk.core)
         seams, corners = seam_borders(mesh, chunk, *config.grid)
+        folds = seam_folds(mesh, chunk, *config.grid)
     else:
         mesh = crop_to_box(mesh, chunk.core)
     # from the clipped triangles: the method's own normals would be those of the uncut surface
@@ -240,8 +248,10 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
                        depth=details.get("depth"), support_radius=details.get("support_radius"),
                        density_threshold=details.get("density_threshold"),
                        cell_width=details.get("cell"), seams=seams, corners=corners,
-                       parameters={k: v for k, v in details.items()
-                                   if k in ("radii", "alpha")},
+                       folds=folds,
+                       parameters={**{k: v for k, v in details.items()
+                                      if k in ("radii", "alpha")},
+                                   "non_manifold_triangles_removed": removed},
                        started=surface.started, reused=surface.reused,
                        surface_seconds=surface.seconds)
 
@@ -285,9 +295,21 @@ def seam_vertex_mask(mesh: Mesh, chunk: Chunk, nx: int, ny: int) -> np.ndarray:
     return on
 
 
+def seam_folds(mesh: Mesh, chunk: Chunk, nx: int, ny: int) -> list[tuple[int, int]]:
+    """Edges with both ends on the chunk's seam planes that two of its own triangles use (the
+    surface folds along a plane): no strip triangle may take such an edge as a third."""
+    on = seam_vertex_mask(mesh, chunk, nx, ny)
+    touching = on[mesh.triangles].sum(axis=1) >= 2 if mesh.n_triangles else np.zeros(0, bool)
+    if not touching.any():
+        return []
+    edges, counts = edge_use_counts(mesh.triangles[touching])
+    folded = edges[(counts >= 2) & on[edges[:, 0]] & on[edges[:, 1]]]
+    return [(int(u), int(v)) for u, v in folded]
+
+
 def seam_borders(mesh: Mesh, chunk: Chunk, nx: int, ny: int):
     """The chunk's boundary polylines on each side that faces a neighbour, and its vertices on
-    each interior grid corner (where four seams meet)."""
+    each of its corners inside the grid (where seams meet), keyed by the corner's x, y."""
     core = chunk.core
     border = directed_boundary_edges(mesh.triangles)  # one pass over the mesh for all sides
     seams = {side: seam_curves(mesh, chunk.id, side, getattr(core, side), border)
@@ -297,5 +319,5 @@ def seam_borders(mesh: Mesh, chunk: Chunk, nx: int, ny: int):
         for gy, y in ((chunk.iy, core.ymin), (chunk.iy + 1, core.ymax)):
             if 0 < gx < nx and 0 < gy < ny:
                 at = np.flatnonzero((mesh.vertices[:, 0] == x) & (mesh.vertices[:, 1] == y))
-                corners[(gx, gy)] = {(chunk.id, int(i)) for i in at}
+                corners[(float(x), float(y))] = {(chunk.id, int(i)) for i in at}
     return seams, corners

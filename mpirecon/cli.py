@@ -97,8 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "(HDF5, written in parallel)")
     rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
     rec.add_argument("--split", default="uniform",
-                     help="uniform: equal chunk widths (default); balanced: grid lines at "
-                          "point-count quantiles of x and of y; cost: at quantiles of the "
+                     help="uniform: equal chunk widths (default); balanced: a k-d split, "
+                          "columns at point-count quantiles of x, then each column's rows at "
+                          "its own quantiles of y; cost: the same at quantiles of the "
                           "predicted time (both from the cell index)")
     rec.add_argument("--overlap", type=_number, default=0.05,
                      help="fraction of a chunk's width read beyond each side (default 0.05)")

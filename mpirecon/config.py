@@ -155,8 +155,9 @@ DEFAULT_DEPTH = 9
 @dataclass(frozen=True)
 class ReconstructionConfig:
     grid: tuple[int, int] = (1, 1)
-    split: str = "uniform"          # uniform: equal widths; balanced: point-count quantiles;
-    #                                 cost: quantiles of predicted time (costmodel)
+    split: str = "uniform"          # uniform: equal widths; balanced: a k-d split at
+    #                                 point-count quantiles; cost: at quantiles of predicted
+    #                                 time (costmodel)
     overlap: float = 0.05           # fraction of a chunk's width added on each side
     method: str = "poisson"
     threads: int | None = None      # threads per rank; None: node cores / ranks on the node

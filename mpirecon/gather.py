@@ -1,5 +1,6 @@
 """Writing the merged mesh as one binary PLY: rank 0 streams the chunks' final parts into it,
-one chunk at a time, so it never holds more than the largest chunk (plus its own chunks).
+one chunk at a time, so it never holds more than the largest chunk (plus, without a work
+directory, its own chunks' meshes waiting for their turn).
 
 PLY puts all vertices before all faces. The layout (assemble.py) gives the offset of every
 chunk's vertices and faces, so rank 0 writes both as soon as the chunk arrives, in chunk-id
@@ -11,31 +12,51 @@ from __future__ import annotations
 import os
 
 from .collective import recv_array, send_array
-from .errors import InputError
+from .errors import InputError, MpireconError
 from .mesh import FACE_DTYPE, Mesh, face_records, ply_header, vertex_dtype, vertex_records
 
-TAG_VERTICES, TAG_TRIANGLES, TAG_COLOURS, TAG_NORMALS = 11, 12, 13, 14
+TAG_VERTICES, TAG_TRIANGLES, TAG_COLOURS, TAG_NORMALS, TAG_HEADER = 11, 12, 13, 14, 15
 
 
-def stream_parts(comm, parts: dict[int, Mesh], sink, fields: tuple[bool, bool]) -> str | None:
+def stream_parts(comm, parts, sink, fields: tuple[bool, bool]) -> str | None:
     """Collective. Every chunk's part reaches rank 0 in chunk-id order and is handed to
     ``sink(chunk, mesh)``, which returns an error message or None; after an error rank 0 keeps
-    receiving (so that no sender is left blocked) but stops calling the sink. ``fields``: whether
+    receiving (so that no sender is left blocked) but stops calling the sink. ``parts``: this
+    rank's chunk id -> part, read once each in id order (a LazyParts makes each one when it is
+    read: it may fail, and the sender then says so instead of sending it). ``fields``: whether
     colours and normals travel. Returns the first error on every rank."""
     owners = comm.gather(sorted(parts), root=0)
     error = None
     if comm.Get_rank() != 0:
         for cid in sorted(parts):  # the same order rank 0 expects from this rank
-            _send_mesh(comm, parts[cid], fields)
+            mesh, problem = _take(comm, parts, cid)
+            comm.send(problem, dest=0, tag=TAG_HEADER)
+            if problem is None:
+                _send_mesh(comm, mesh, fields)
+            del mesh
     else:
         owner_of = {cid: r for r, cids in enumerate(owners) for cid in cids}
         for cid in sorted(owner_of):
             owner = owner_of[cid]
-            mesh = parts[cid] if owner == 0 else _recv_mesh(comm, owner, fields)
+            if owner == 0:
+                mesh, problem = _take(comm, parts, cid)
+            else:
+                problem = comm.recv(source=owner, tag=TAG_HEADER)
+                mesh = None if problem is not None else _recv_mesh(comm, owner, fields)
             if error is None:
-                error = sink(cid, mesh)
+                error = problem if problem is not None else sink(cid, mesh)
             del mesh
     return comm.bcast(error, root=0)
+
+
+def _take(comm, parts, cid: int):
+    """(part, None), or (None, why it could not be made)."""
+    try:
+        return parts[cid], None
+    except MemoryError as exc:
+        return None, f"rank {comm.Get_rank()}: out of memory making chunk {cid}'s part: {exc}"
+    except (MpireconError, OSError) as exc:
+        return None, f"rank {comm.Get_rank()}: chunk {cid}: {exc}"
 
 
 def _send_mesh(comm, mesh: Mesh, fields) -> None:
@@ -55,9 +76,10 @@ def _recv_mesh(comm, source: int, fields) -> Mesh:
     return Mesh(vertices, triangles, colours, normals)
 
 
-def write_merged_ply(comm, path: str, parts: dict[int, Mesh], layout, with_colours: bool,
+def write_merged_ply(comm, path: str, parts, layout, with_colours: bool,
                      with_normals: bool = True, comments=()) -> None:
-    """Collective. ``parts``: this rank's chunks in final form (assemble.finalize_part);
+    """Collective. ``parts``: this rank's chunks in final form (assemble.finalize_part), a
+    mapping read once per chunk (a LazyParts);
     ``layout`` (rank 0 only; None elsewhere): offsets and strip faces. The file appears under
     its name only when complete (temporary name, renamed); on error it does not appear at all
     and every rank raises InputError."""

@@ -102,39 +102,75 @@ def grid_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
     return xs, ys
 
 
+def _quantile_cuts(weights: np.ndarray, edges: np.ndarray, lo: float, hi: float,
+                   n: int) -> np.ndarray:
+    """n + 1 positions from lo to hi where the cumulative weight (spread evenly inside each
+    interval of ``edges``) reaches 1/n, 2/n, ... of the total; evenly spaced when there is no
+    weight. Every interval keeps a sliver of width, so no chunk is empty of area."""
+    cumulative = np.concatenate([[0.0], np.cumsum(weights)])
+    total = cumulative[-1]
+    if n == 1 or total <= 0 or hi <= lo:
+        line = np.linspace(lo, hi, n + 1)
+    else:
+        inner = np.interp(total * np.arange(1, n) / n, cumulative, edges)
+        line = np.concatenate([[lo], np.clip(inner, lo, hi), [hi]])
+        # an empty stretch can put two cuts at one place: keep every chunk a sliver wide
+        floor = 1e-6 * (hi - lo)
+        for i in range(1, n):
+            line[i] = max(line[i], line[i - 1] + floor)
+        for i in range(n - 1, 0, -1):
+            line[i] = min(line[i], line[i + 1] - floor)
+    line[0], line[-1] = lo, hi
+    return line
+
+
+def _column_weights(counts: np.ndarray, cell_edges: np.ndarray, x0: float,
+                    x1: float) -> np.ndarray:
+    """Each row's weight inside the column [x0, x1]: the cells it cuts count by the fraction
+    of their width inside it (the same even spread as the cuts assume)."""
+    left, right = cell_edges[:-1], cell_edges[1:]
+    inside = np.clip(np.minimum(right, x1) - np.maximum(left, x0), 0.0, None)
+    return counts @ (inside / (right - left))
+
+
 def balanced_lines(counts: np.ndarray, cell_origin, cell_size: float, bbox_xy, nx: int,
                    ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """Grid lines at quantiles of a per-cell weight (``--split balanced``: points; ``cost``:
-    predicted seconds): x lines where the weight left of them is 1/nx, 2/nx, ... of all, and
-    y lines alike, from ``counts[iy, ix]`` (spread evenly within a cell). Borders are the box's
-    own, exact.
-
-    The lines are rectilinear (whole columns and rows): they balance the columns and the rows,
-    and every chunk where the density is a product of an x and a y profile; a dense district
-    in one corner still makes its chunk the heaviest (balanced by the assignment instead)."""
+    """A k-d split at quantiles of a per-cell weight (``--split balanced``: points; ``cost``:
+    predicted seconds), from ``counts[iy, ix]`` (spread evenly within a cell): nx columns cut
+    where the weight left of a line is 1/nx, 2/nx, ... of all, then each column cut into ny
+    rows at its own quantiles, so every chunk gets 1/(nx ny) of the weight whatever the shape
+    of the density. Returns (xs, ys): xs the nx + 1 column lines, ys an (nx, ny + 1) array,
+    row ``ix`` the lines of column ix. Borders are the box's own, exact."""
     xmin, ymin, xmax, ymax = map(float, bbox_xy)
     counts = np.asarray(counts, dtype=float)
-    lines = []
-    for axis_counts, origin, lo, hi, n in ((counts.sum(axis=0), cell_origin[0], xmin, xmax, nx),
-                                           (counts.sum(axis=1), cell_origin[1], ymin, ymax, ny)):
-        edges = origin + cell_size * np.arange(len(axis_counts) + 1)
-        cumulative = np.concatenate([[0.0], np.cumsum(axis_counts)])
-        total = cumulative[-1]
-        if n == 1 or total <= 0 or hi <= lo:
-            line = np.linspace(lo, hi, n + 1)
-        else:
-            # each cut where the cumulative count reaches its share; inside a cell, linearly
-            inner = np.interp(total * np.arange(1, n) / n, cumulative, edges)
-            line = np.concatenate([[lo], np.clip(inner, lo, hi), [hi]])
-            # an empty stretch can put two cuts at one place: keep every chunk a sliver wide
-            floor = 1e-6 * (hi - lo)
-            for i in range(1, n):
-                line[i] = max(line[i], line[i - 1] + floor)
-            for i in range(n - 1, 0, -1):
-                line[i] = min(line[i], line[i + 1] - floor)
-        line[0], line[-1] = lo, hi
-        lines.append(line)
-    return lines[0], lines[1]
+    x_edges = cell_origin[0] + cell_size * np.arange(counts.shape[1] + 1)
+    y_edges = cell_origin[1] + cell_size * np.arange(counts.shape[0] + 1)
+    xs = _quantile_cuts(counts.sum(axis=0), x_edges, xmin, xmax, nx)
+    ys = np.array([_quantile_cuts(_column_weights(counts, x_edges, xs[i], xs[i + 1]),
+                                  y_edges, ymin, ymax, ny) for i in range(nx)])
+    return xs, ys
+
+
+def column_lines(ys: np.ndarray, ix: int) -> np.ndarray:
+    """The row lines of column ix: one set for a rectilinear grid (1-D ``ys``), or column ix's
+    own (a k-d split, 2-D ``ys``)."""
+    ys = np.asarray(ys)
+    return ys[ix] if ys.ndim == 2 else ys
+
+
+def interior_seams(lines) -> np.ndarray:
+    """Every interior seam of a grid as an axis-aligned segment, rows of (axis, at, lo, hi):
+    axis 0 for a column line x = at (y from lo to hi), 1 for a row line y = at (x from lo to
+    hi). Column lines run the whole height; row lines span their column."""
+    xs, ys = lines
+    xs = np.asarray(xs, dtype=float)
+    y_all = np.asarray(ys, dtype=float)
+    ylo, yhi = float(column_lines(y_all, 0)[0]), float(column_lines(y_all, 0)[-1])
+    rows = [(0.0, float(x), ylo, yhi) for x in xs[1:-1]]
+    for ix in range(len(xs) - 1):
+        rows += [(1.0, float(y), float(xs[ix]), float(xs[ix + 1]))
+                 for y in column_lines(y_all, ix)[1:-1]]
+    return np.array(rows, dtype=float).reshape(-1, 4)
 
 
 def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
@@ -144,6 +180,7 @@ def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
     ``overlap`` is the fraction of a chunk's width (height) added on each side of its core box
     to form the padded box that the chunk reads, so that the surface near the core box's edges
     sees the data beyond them. ``lines``: the (xs, ys) of the grid lines, borders included
+    (ys 2-D: each column's own rows, a k-d split)
     (balanced_lines); by default evenly spaced (grid_lines).
     """
     xmin, ymin, xmax, ymax = map(float, bbox_xy)
@@ -154,13 +191,15 @@ def make_grid(bbox_xy: tuple[float, float, float, float], nx: int, ny: int,
     if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)) or xmax < xmin or ymax < ymin:
         raise ConfigError(f"bounding box is not finite and ordered: {[xmin, ymin, xmax, ymax]}")
     xs, ys = grid_lines((xmin, ymin, xmax, ymax), nx, ny) if lines is None else lines
-    if len(xs) != nx + 1 or len(ys) != ny + 1 or np.any(np.diff(xs) < 0) or \
-            np.any(np.diff(ys) < 0):
+    ys = np.asarray(ys)
+    if len(xs) != nx + 1 or ys.shape[-1] != ny + 1 or (ys.ndim == 2 and len(ys) != nx) or \
+            ys.ndim > 2 or np.any(np.diff(xs) < 0) or np.any(np.diff(ys, axis=-1) < 0):
         raise ConfigError(f"grid lines do not fit a {nx}x{ny} grid")
     chunks = []
     for iy in range(ny):
         for ix in range(nx):
-            core = Box(float(xs[ix]), float(ys[iy]), float(xs[ix + 1]), float(ys[iy + 1]),
+            rows = column_lines(ys, ix)
+            core = Box(float(xs[ix]), float(rows[iy]), float(xs[ix + 1]), float(rows[iy + 1]),
                        closed_x=(ix == nx - 1), closed_y=(iy == ny - 1))
             padded = core.padded(overlap * core.width, overlap * core.height)
             chunks.append(Chunk(id=iy * nx + ix, ix=ix, iy=iy, core=core, padded=padded))

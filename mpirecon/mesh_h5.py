@@ -31,7 +31,7 @@ CHUNK_DTYPE = np.dtype([("id", "<i8"), ("first_vertex", "<i8"), ("vertices", "<i
                         ("first_face", "<i8"), ("faces", "<i8")])
 
 
-def write_merged_h5(comm, path: str, parts: dict[int, Mesh], layout, with_colours: bool,
+def write_merged_h5(comm, path: str, parts, layout, with_colours: bool,
                     attributes: dict) -> None:
     """Collective. ``layout`` on rank 0 only (None elsewhere). Raises InputError on every rank
     when the file cannot be written; then no file appears under ``path``."""
@@ -51,8 +51,12 @@ def write_merged_h5(comm, path: str, parts: dict[int, Mesh], layout, with_colour
 
     def write(fh):
         if parallel:
-            for cid, mesh in parts.items():
-                _write_part(fh, mesh, *offsets[cid])
+            try:
+                for cid, mesh in parts.items():  # a LazyParts makes each part here
+                    _write_part(fh, mesh, *offsets[cid])
+                    del mesh
+            except MemoryError as exc:  # agreed on by write_hdf5_atomically
+                return f"rank {rank}: out of memory writing its parts of {path}: {exc}"
             if rank == 0:
                 finish(fh)
             return None

@@ -7,7 +7,9 @@
             surface (stage 1; kept in / taken from the work directory when there is one)
     all: one density threshold -> trim and clip every chunk (stage 2) -> agree on failures
          -> seam polylines to rank 0, which plans the seam strips
-         -> stream the chunk meshes (and the strips) to rank 0's PLY -> report
+         -> stream the chunk meshes (and the strips) to rank 0's PLY, each made into its
+            final part when its turn comes (with a work directory the finished meshes wait
+            on disk until then: held.py) -> report
     An independent chunk job (--chunks) stops after stage 1; ``merge`` takes every chunk's
     stage 1 from the work directory and does the rest.
 
@@ -35,6 +37,8 @@ from .errors import ChunkError, ConfigError, InputError, MpireconError
 from .faults import inject as inject_fault
 from .filters import apply_filters, clip_extent
 from .gather import check_writable, write_merged_ply
+from .grid import interior_seams
+from .held import LazyParts, let_go, loaded, spill as spill_mesh
 from .mesh import Mesh
 from .mesh_h5 import write_merged_h5
 from .plan import make_plan, node_memory_per_rank, warn_if_finer_than_the_data
@@ -230,7 +234,11 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
                     kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
                                                                 with_colours)
                     surface.started, surface.reused = kept.started, kept.reused
-                results.append(finish_chunk(surface, config, threshold))
+                result = finish_chunk(surface, config, threshold)
+                if spill and result.mesh.n_triangles:  # waits on disk for the write
+                    result.mesh = spill_mesh(result.mesh, files.workdir.merge_dir,
+                                             result.chunk.id)
+                results.append(result)
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(surface.chunk, rank, exc)
                 if config.on_chunk_error == "fail":
@@ -241,7 +249,12 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
             del surface
     finally:
         surfaces.clear()
-    raise_if_any(comm, error)
+    try:
+        raise_if_any(comm, error)
+    except MpireconError:
+        for r in results:  # the finished meshes kept for the write that will not come
+            let_go(r.mesh)
+        raise
     results.sort(key=lambda r: r.chunk.id)
     return results, bytes_read, threshold
 
@@ -401,8 +414,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
     resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
                 "point_spacing": spacing, "threads_per_rank": threads,
                 "extent_xy": list(meta.bbox_xy),
-                "grid_lines": {"x": [float(v) for v in lines[0]],
-                               "y": [float(v) for v in lines[1]]},
+                "grid_lines": {"x": np.asarray(lines[0], float).tolist(),
+                               "y": np.asarray(lines[1], float).tolist()},
                 "memory_per_rank": memory_limit
                 if np.isfinite(memory_limit) else None}
     if rank == 0:  # what the cost model predicted, beside what each chunk then measured
@@ -428,37 +441,48 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                                                   origin, support, spacing, store_corner, files,
                                                   t0=t0)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
+    peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
 
-    summaries = comm.gather([r.summary(rank) for r in results], root=0)
-    borders = comm.gather([(r.chunk.id, r.seams, r.corners) for r in results], root=0)
-    sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles) for r in results},
-                        root=0)
-    merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, lines),
-                    broadcast=False)
-    del borders
-    my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part} for part in sizes]
-                            if rank == 0 else None, root=0)
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    failed = sorted(c for part in comm.allgather([r.chunk.id for r in results
-                                                  if r.status == "failed"]) for c in part)
-    comments = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
-                f"merge {config.merge}", f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
-    if failed:  # the mesh is written, but must not look complete
-        comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} failed "
-                           "(see the report)")
-    tile_rows = None
-    if tiles:
-        tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
-                                {r.chunk.id: r.chunk for r in results}, comments)
-    parts, quality = _final_parts(comm, results, my_plans, merge, config, lines)
-    if output_format(output) == "h5":
-        write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None, with_colours,
-                        {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
-                         "merge": config.merge, "method": config.method,
-                         "failed_chunks": np.array(failed, dtype=np.int64)})
-    else:
-        write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
-                         with_colours, comments=comments)
+    try:  # with a work directory the finished meshes wait in W/merge until written
+        summaries = comm.gather([r.summary(rank) for r in results], root=0)
+        borders = comm.gather([(r.chunk.id, r.seams, r.corners, r.folds) for r in results],
+                              root=0)
+        sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles)
+                             for r in results}, root=0)
+        merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, lines),
+                        broadcast=False)
+        del borders
+        my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part}
+                                 for part in sizes] if rank == 0 else None, root=0)
+        with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+        failed = sorted(c for part in comm.allgather([r.chunk.id for r in results
+                                                      if r.status == "failed"]) for c in part)
+        comments = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
+                    f"merge {config.merge}",
+                    f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
+        if failed:  # the mesh is written, but must not look complete
+            comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} "
+                               "failed (see the report)")
+        tile_rows = None
+        if tiles:
+            tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
+                                    {r.chunk.id: r.chunk for r in results}, comments)
+        parts = _final_parts(results, my_plans, config, lines)
+        if output_format(output) == "h5":
+            write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None,
+                            with_colours,
+                            {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
+                             "merge": config.merge, "method": config.method,
+                             "failed_chunks": np.array(failed, dtype=np.int64)})
+        else:
+            write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
+                             with_colours, comments=comments)
+    finally:  # what a failed write did not take
+        for r in results:
+            let_go(r.mesh)
+        if workdir is not None:
+            workdir.remove_merge_dir()
+    quality = _merged_quality(comm, parts.pieces, merge, lines)
     del parts
     n_vertices = n_triangles = 0
     if rank == 0:
@@ -467,7 +491,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
         merge = None
 
     seconds = time.perf_counter() - t0
-    rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(), "seconds": round(seconds, 3),
+    rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
+                 "peak_rss_before_merge_bytes": peak_before_merge, "seconds": round(seconds, 3),
                  "threads": threads, "chunks": [r.chunk.id for r in results],
                  "bytes_read": int(bytes_read),
                  "busy_seconds": round(sum(r.seconds for r in results), 3)}
@@ -510,28 +535,30 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
     return on_root(comm, finish)
 
 
-def _final_parts(comm, results, my_plans, merge, config, lines):
-    """Collective. Each chunk of this rank becomes its final part (welded vertices removed,
-    global vertex numbers) and hands its share of the merged mesh's figures to rank 0.
-    Returns (parts, quality on rank 0 / None elsewhere); lets go of the unwelded meshes."""
-    rank = comm.Get_rank()
-    xs, ys = lines[0][1:-1], lines[1][1:-1]  # the interior seam lines
-    pieces, parts, error = [], {}, None
-    try:
-        for r in results:  # each chunk becomes its final part; the unwelded mesh is let go
-            plan = my_plans[r.chunk.id]
-            on_seam = seam_vertex_mask(r.mesh, r.chunk, *config.grid)
-            index = global_indices(r.mesh.n_vertices, plan)
-            pieces.append(part_quality(r.mesh, on_seam, index, r.chunk.id, xs, ys))
-            parts[r.chunk.id] = finalize_part(r.mesh, plan)
-            r.mesh = None
-    except MemoryError as exc:
-        error = ChunkError(f"rank {rank}: out of memory assembling its chunks: {exc}")
-    raise_if_any(comm, error)
+def _final_parts(results, my_plans, config, lines) -> LazyParts:
+    """This rank's chunks as final parts (welded vertices removed, global vertex numbers),
+    made one at a time as the writer takes them; each one's share of the merged mesh's figures
+    is kept in ``parts.pieces`` as it is made."""
+    seams = interior_seams(lines)
+    pieces: list[dict] = []
+
+    def make(r):
+        mesh, plan = loaded(r.mesh), my_plans[r.chunk.id]
+        on_seam = seam_vertex_mask(mesh, r.chunk, *config.grid)
+        index = global_indices(mesh.n_vertices, plan)
+        pieces.append(part_quality(mesh, on_seam, index, r.chunk.id, seams))
+        return finalize_part(mesh, plan)
+
+    parts = LazyParts(results, make)
+    parts.pieces = pieces
+    return parts
+
+
+def _merged_quality(comm, pieces, merge, lines):
+    """Collective: the merged mesh's figures on rank 0 (None elsewhere)."""
     pieces = comm.gather(pieces, root=0)
-    quality = on_root(comm, lambda p=pieces: merge.quality(p, xs, ys), broadcast=False)
-    del pieces
-    return parts, quality
+    return on_root(comm, lambda p=pieces: merge.quality(p, interior_seams(lines)),
+                   broadcast=False)
 
 
 OUTPUT_FORMATS = {".ply": "ply", ".h5": "h5", ".hdf5": "h5"}
@@ -554,9 +581,9 @@ class MergePlan:
     welded: int                        # vertices welded onto a neighbour's
     positions: dict                    # global index -> xyz of the strips' vertices
 
-    def quality(self, pieces, xs, ys) -> dict:
+    def quality(self, pieces, seams) -> dict:
         figures = merged_quality([p for part in pieces for p in part],
-                                 self.layout.strip_faces, self.positions, xs, ys)
+                                 self.layout.strip_faces, self.positions, seams)
         return {"vertices": self.layout.vertices, "triangles": self.layout.faces,
                 **figures, "welded_vertices": self.welded,
                 "strip_triangles": int(len(self.layout.strip_faces))}
@@ -565,7 +592,8 @@ class MergePlan:
 def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
     strips join within the weld tolerance, and lay the chunks out in the merged mesh."""
-    curves = {cid: seams for part in borders for cid, seams, _ in part}
+    curves = {cid: seams for part in borders for cid, seams, _, _ in part}
+    folds = [((cid, u), (cid, v)) for part in borders for cid, _, _, f in part for u, v in f]
     positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
@@ -574,7 +602,8 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
                      else WELD_FRACTION * cell)
         if tolerance > 0:
             reps = plan_welds(weld_candidates(strips, positions, tolerance))
-            strips = apply_welds(strips, reps, border_edge_uses(curves, reps))
+        # welded or not: no strip may give an edge a third triangle
+        strips = apply_welds(strips, reps, border_edge_uses(curves, reps, folds))
         for row in rows:
             row["weld_tolerance"] = tolerance
     layout = plan_layout({cid: n for part in sizes for cid, n in part.items()}, reps, strips)
@@ -586,15 +615,14 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
 def close_seams(borders, config, cell: float, lines):
     """Rank 0: strip triangles for every interior seam, from the gathered seam polylines."""
     nx, ny = config.grid
-    curves = {cid: seams for part in borders for cid, seams, _ in part}
+    curves = {cid: seams for part in borders for cid, seams, _, _ in part}
     corners: dict = {}
     for part in borders:
-        for _, _, chunk_corners in part:
+        for _, _, chunk_corners, _ in part:
             for key, vertices in chunk_corners.items():
                 corners.setdefault(key, set()).update(vertices)
     tolerance = config.seam_tolerance or 4.0 * cell
-    strips, rows = stitch_grid(curves, corners, nx, ny, tolerance,
-                               lines)
+    strips, rows = stitch_grid(curves, corners, nx, ny, tolerance, lines)
     for row in rows:
         row["tolerance"] = tolerance
     return strips, rows

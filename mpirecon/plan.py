@@ -37,7 +37,7 @@ class RunPlan:
     support: float               # the support radius, the same for all chunks
     spacing: float | None        # the store's 3-D point spacing (bpa, alpha)
     spacing_xy: float
-    lines: tuple                 # the grid lines (xs, ys), borders included
+    lines: tuple                 # the grid lines (xs, ys), borders included; ys 2-D for k-d
 
     def per_rank(self) -> list[list[Chunk]]:
         return [[c for c, o in zip(self.chunks, self.owners) if o == r]
@@ -95,9 +95,10 @@ def _with_support(plan: RunPlan, meta, config) -> RunPlan:
 
 
 def grid_lines_for(meta, config: ReconstructionConfig, offsets, cell: float):
-    """The grid lines of ``config.split``: evenly spaced, or at quantiles of the store's cells
-    inside the run's extent (meta.bbox_xy, narrowed by --bbox), weighted by their points
-    (balanced) or by their predicted seconds at this finest cell (cost)."""
+    """The grid lines of ``config.split``: evenly spaced, or a k-d split (grid.balanced_lines)
+    at quantiles of the store's cells inside the run's extent (meta.bbox_xy, narrowed by
+    --bbox), weighted by their points (balanced) or by their predicted seconds at this finest
+    cell (cost)."""
     nx, ny = config.grid
     if config.split == "uniform":
         return grid_lines(meta.bbox_xy, nx, ny)

@@ -77,39 +77,40 @@ def evaluate_cli(mesh_path: str, store_path: str, sample: int, grid: str | None 
     if grid:
         from .grid import parse_grid
 
-        xs, ys = seam_lines(meta.bbox_xy, *parse_grid(grid))
-        figures["boundary_edges_near_seams"] = seam_figures(mesh, xs, ys)[
+        seams = seam_lines(meta.bbox_xy, *parse_grid(grid))
+        figures["boundary_edges_near_seams"] = seam_figures(mesh, seams)[
             "boundary_edges_near_seams"]
     print(json.dumps(figures, indent=2))
     return figures
 
 
-def seam_lines(bbox_xy, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """x positions of the interior vertical seam lines and y positions of the horizontal ones."""
-    from .grid import grid_lines
+def seam_lines(bbox_xy, nx: int, ny: int) -> np.ndarray:
+    """The interior seams of an evenly spaced nx x ny grid (grid.interior_seams rows)."""
+    from .grid import grid_lines, interior_seams
 
-    xs, ys = grid_lines(bbox_xy, nx, ny)
-    return xs[1:-1], ys[1:-1]
+    return interior_seams(grid_lines(bbox_xy, nx, ny))
 
 
-def near_seams(points_xy: np.ndarray, xs: np.ndarray, ys: np.ndarray, distance: float):
-    """True for points within ``distance`` (x-y) of any interior seam line."""
+def near_seams(points_xy: np.ndarray, seams: np.ndarray, distance: float):
+    """True for points within ``distance`` (x-y) of any interior seam (grid.interior_seams:
+    axis-aligned segments)."""
     near = np.zeros(len(points_xy), dtype=bool)
-    for x in xs:
-        near |= np.abs(points_xy[:, 0] - x) <= distance
-    for y in ys:
-        near |= np.abs(points_xy[:, 1] - y) <= distance
+    for axis, at, lo, hi in np.asarray(seams, dtype=float).reshape(-1, 4):
+        across, along = (0, 1) if axis == 0 else (1, 0)
+        near |= ((np.abs(points_xy[:, across] - at) <= distance)
+                 & (points_xy[:, along] >= lo - distance)
+                 & (points_xy[:, along] <= hi + distance))
     return near
 
 
-def seam_figures(mesh: Mesh, xs, ys, distance: float = 0.5) -> dict:
+def seam_figures(mesh: Mesh, seams, distance: float = 0.5) -> dict:
     """Open boundary edges in all and near the seam lines, and non-manifold edges."""
     edges, counts = edge_use_counts(mesh.triangles)
     open_edges = edges[counts == 1]
     mid = mesh.vertices[open_edges].mean(axis=1) if len(open_edges) else np.zeros((0, 3))
     return {"triangles": mesh.n_triangles, "vertices": mesh.n_vertices,
             "boundary_edges": int(len(open_edges)),
-            "boundary_edges_near_seams": int(near_seams(mid[:, :2], xs, ys, distance).sum()),
+            "boundary_edges_near_seams": int(near_seams(mid[:, :2], seams, distance).sum()),
             "non_manifold_edges": int((counts > 2).sum())}
 
 
@@ -128,7 +129,7 @@ def mesh_to_mesh(a: Mesh, b: Mesh, sample: int = 200_000) -> np.ndarray:
 # rank 0, which adds the strips and counts those. Components: each chunk labels its own, and
 # rank 0 joins the labels that strips and welds connect.
 
-def part_quality(mesh: Mesh, on_seam: np.ndarray, index: np.ndarray, chunk: int, xs, ys,
+def part_quality(mesh: Mesh, on_seam: np.ndarray, index: np.ndarray, chunk: int, seams,
                  distance: float = 0.5) -> dict:
     """One chunk's share of the merged mesh's figures. ``mesh``: the chunk before welding
     (local indices); ``on_seam``: its vertices on an interior seam plane; ``index``: global
@@ -149,7 +150,7 @@ def part_quality(mesh: Mesh, on_seam: np.ndarray, index: np.ndarray, chunk: int,
     shared_edges = index[edges[shared]]
     return {"chunk": chunk,
             "open": int(len(private_open)),
-            "open_near_seams": int(near_seams(mid, xs, ys, distance).sum()),
+            "open_near_seams": int(near_seams(mid, seams, distance).sum()),
             "non_manifold": int((counts[~shared] > 2).sum()),
             "shared_edges": np.sort(shared_edges, axis=1),
             "shared_counts": counts[shared],
@@ -159,7 +160,7 @@ def part_quality(mesh: Mesh, on_seam: np.ndarray, index: np.ndarray, chunk: int,
             "seam_index": index[seam], "seam_label": labels[seam] if len(labels) else seam}
 
 
-def merged_quality(pieces: list[dict], strip_faces: np.ndarray, positions: dict, xs, ys,
+def merged_quality(pieces: list[dict], strip_faces: np.ndarray, positions: dict, seams,
                    distance: float = 0.5) -> dict:
     """Rank 0: the merged mesh's open, near-seam open and non-manifold edges and connected
     components, from every chunk's part_quality and the strip faces (global indices);
@@ -209,7 +210,7 @@ def merged_quality(pieces: list[dict], strip_faces: np.ndarray, positions: dict,
     shared_open = counts == 1
     return {"open_edges": sum(p["open"] for p in pieces) + int(shared_open.sum()),
             "open_edges_near_seams": sum(p["open_near_seams"] for p in pieces)
-            + int(near_seams(mid[shared_open], xs, ys, distance).sum()),
+            + int(near_seams(mid[shared_open], seams, distance).sum()),
             "non_manifold_edges": sum(p["non_manifold"] for p in pieces)
             + int((counts > 2).sum()),
             "components": sum(p["components"] for p in pieces) - unions}

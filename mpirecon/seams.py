@@ -71,25 +71,45 @@ def chains_from_edges(edges: np.ndarray) -> list[np.ndarray]:
 
 @dataclass
 class SeamCurves:
-    """One chunk's border on one side: polylines of local vertex indices and their (t, z)
-    coordinates in the plane (t: the horizontal coordinate along the seam)."""
+    """One side of a seam: polylines of local vertex indices and their (t, z) coordinates in
+    the plane (t: the horizontal coordinate along the seam). Usually one chunk's border on one
+    of its sides; joined (``join_sides``), the borders of several chunks on one plane (the
+    column line of a k-d split), each chain then with its own chunk in ``chain_chunks``."""
 
     chunk: int
     side: str
     chains: list[np.ndarray]
     coords: list[np.ndarray]   # per chain, (len, 2) float64
     value: float = 0.0         # where the plane is, on the side's axis
+    chain_chunks: list[int] | None = None  # per chain; None: every chain is ``chunk``'s
+
+    def chunk_of(self, k: int) -> int:
+        return self.chunk if self.chain_chunks is None else self.chain_chunks[k]
 
     def positions(self) -> dict[tuple[int, int], np.ndarray]:
         """(chunk, local vertex) -> x, y, z of every vertex on these polylines."""
         axis = SIDE_AXIS[self.side]
         out = {}
-        for chain, tz in zip(self.chains, self.coords):
+        for k, (chain, tz) in enumerate(zip(self.chains, self.coords)):
+            chunk = self.chunk_of(k)
             for v, (t, z) in zip(chain.tolist(), tz.tolist()):
                 xyz = [0.0, 0.0, z]
                 xyz[axis], xyz[1 - axis] = self.value, t
-                out[(self.chunk, v)] = np.array(xyz)
+                out[(chunk, v)] = np.array(xyz)
         return out
+
+
+def join_sides(sides: list[SeamCurves]) -> SeamCurves:
+    """Several chunks' borders on one plane as one side of a seam (their chains together)."""
+    if len(sides) == 1:
+        return sides[0]
+    chains, coords, owners = [], [], []
+    for side in sides:
+        for k, (chain, tz) in enumerate(zip(side.chains, side.coords)):
+            chains.append(chain)
+            coords.append(tz)
+            owners.append(side.chunk_of(k))
+    return SeamCurves(sides[0].chunk, sides[0].side, chains, coords, sides[0].value, owners)
 
 
 def seam_curves(mesh: Mesh, chunk_id: int, side: str, value: float,
@@ -157,9 +177,9 @@ def zip_seam(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
                         median_gap=first.median_gap,
                         matched_vertices=first.matched_vertices + second.matched_vertices)
     for side in (a, b):
-        for chain in side.chains:
-            result.unmatched_vertices += sum((side.chunk, int(v)) not in in_strips
-                                             for v in chain)
+        for k, chain in enumerate(side.chains):
+            chunk = side.chunk_of(k)
+            result.unmatched_vertices += sum((chunk, int(v)) not in in_strips for v in chain)
     return result
 
 
@@ -200,9 +220,10 @@ def _strip_edges(triangles) -> set:
 
 def _open_stretches(side: SeamCurves, used: set) -> SeamCurves:
     """The parts of a side's polylines whose edges no strip triangle uses yet."""
-    chains, coords = [], []
-    for chain, xy in zip(side.chains, side.coords):
-        open_edge = [((side.chunk, int(chain[i])), (side.chunk, int(chain[i + 1]))) not in used
+    chains, coords, owners = [], [], []
+    for k, (chain, xy) in enumerate(zip(side.chains, side.coords)):
+        chunk = side.chunk_of(k)
+        open_edge = [((chunk, int(chain[i])), (chunk, int(chain[i + 1]))) not in used
                      for i in range(len(chain) - 1)]
         i = 0
         while i < len(open_edge):
@@ -214,8 +235,9 @@ def _open_stretches(side: SeamCurves, used: set) -> SeamCurves:
                 j += 1
             chains.append(chain[i:j + 1])
             coords.append(xy[i:j + 1])
+            owners.append(chunk)
             i = j
-    return SeamCurves(side.chunk, side.side, chains, coords)
+    return SeamCurves(side.chunk, side.side, chains, coords, side.value, owners)
 
 
 def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
@@ -223,16 +245,19 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
     same A polyline; each run is zipped to the stretch of A it projects onto. Closed polylines
     (an object cut through by the plane) are followed round their loop."""
     result = SeamResult(triangles=[])
-    a_chains = [(c, xy) for c, xy in zip(a.chains, a.coords) if len(c) >= 2]
-    b_chains = [(c, xy) for c, xy in zip(b.chains, b.coords) if len(c) >= 2]
+    a_chains = [(c, xy, a.chunk_of(k)) for k, (c, xy) in enumerate(zip(a.chains, a.coords))
+                if len(c) >= 2]
+    b_chains = [(c, xy, b.chunk_of(k)) for k, (c, xy) in enumerate(zip(b.chains, b.coords))
+                if len(c) >= 2]
     if not a_chains or not b_chains:
         return result
-    a_xy = np.concatenate([xy for _, xy in a_chains])
-    a_chain_of = np.concatenate([np.full(len(c), k) for k, (c, _) in enumerate(a_chains)])
-    a_pos_of = np.concatenate([np.arange(len(c)) for c, _ in a_chains])
+    a_xy = np.concatenate([xy for _, xy, _ in a_chains])
+    a_chain_of = np.concatenate([np.full(len(c), k) for k, (c, _, _) in enumerate(a_chains)])
+    a_pos_of = np.concatenate([np.arange(len(c)) for c, _, _ in a_chains])
     tree = cKDTree(a_xy)
     gaps = []
-    for b_idx, b_xy in b_chains:
+    taken: dict[int, list] = {}  # per A polyline, the stretches zipped so far
+    for b_idx, b_xy, b_chunk in b_chains:
         _, nearest = tree.query(b_xy, k=1)
         chain_id = a_chain_of[nearest]
         s = np.empty(len(b_idx))
@@ -254,11 +279,12 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
             k = chain_id[run[0]]
             if k < 0:
                 continue
-            a_idx = a_chains[k][0]
+            a_idx, _, a_chunk = a_chains[k]
             loop_len = len(a_idx) - 1 if _is_loop(a_idx) else 0
             run_s = _unwrap(s[run], loop_len)
             result.triangles.extend(
-                _zip_run(a.chunk, a_idx, run_s, b.chunk, b_idx[run], loop_len))
+                _zip_run(a_chunk, a_idx, run_s, b_chunk, b_idx[run], loop_len,
+                         taken.setdefault(k, [])))
     g = np.concatenate(gaps)
     if len(g):
         result.largest_gap = float(g.max())
@@ -276,14 +302,27 @@ def _unwrap(s: np.ndarray, loop_len: int) -> np.ndarray:
     return np.concatenate([[s[0]], s[0] + np.cumsum(steps)])
 
 
-def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
+def _clear_of(taken: list, i: int, i_end: int) -> tuple[int, int]:
+    """A run's stretch of A, less the one segment at either end that a run before it on the
+    same A took: two B polylines ending at one point (a T junction of a k-d split, where the
+    far column's row line meets this column line) both reach into the A segment around it."""
+    for lo, hi in taken:
+        if lo <= i < hi == i + 1 and i + 1 < i_end:
+            i = hi
+        if lo == i_end - 1 < hi and i < i_end - 1:
+            i_end = lo
+    return i, i_end
+
+
+def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0, taken=None):
     """Merge-walk one A polyline and a run of B vertices placed at positions ``s`` along it.
 
     Consistently oriented neighbours traverse their shared border in opposite directions, so B
     is walked against its own order when its positions decrease along A. A-steps make
     (A[i+1], A[i], B[j]), B-steps (B[j], B[j+1], A[i]): each uses its boundary edge against
     the chunk's own direction, and consecutive triangles share their diagonal. On a closed A
-    loop, positions run past its end and wrap (``loop_len`` edges).
+    loop, positions run past its end and wrap (``loop_len`` edges). ``taken``: the stretches
+    of this (open) A polyline that runs before this one zipped (see _clear_of); extended.
     """
     s, b_idx = _orient_along(s, b_idx)
     s = np.maximum.accumulate(s)
@@ -301,6 +340,9 @@ def _zip_run(a_chunk, a_idx, s, b_chunk, b_idx, loop_len=0):
         def at(i):
             return int(a_idx[i])
         i, i_end = int(np.floor(s[0])), min(int(np.ceil(s[-1])), len(a_idx) - 1)
+        if taken is not None:
+            i, i_end = _clear_of(taken, i, i_end)
+            taken.append((i, i_end))
     out = []
     j, nb = 0, len(b_idx)
     while i < i_end or j < nb - 1:
@@ -322,15 +364,89 @@ def _orient_along(s: np.ndarray, b_idx: np.ndarray):
     return s, b_idx
 
 
-def fill_corner_holes(strips: list[tuple], corner_vertices: set) -> list[tuple]:
+class StripIndex:
+    """The strip triangles around each vertex, so a corner's hole is found without a pass
+    over every strip of the grid."""
+
+    def __init__(self, triangles=()):
+        self.by_vertex: dict = {}
+        self.add(triangles)
+
+    def add(self, triangles) -> None:
+        for tri in triangles:
+            for v in tri:
+                self.by_vertex.setdefault(v, []).append(tri)
+
+    def around(self, vertices) -> set:
+        return {tri for v in vertices for tri in self.by_vertex.get(v, ())}
+
+
+def _index(strips) -> StripIndex:
+    return strips if isinstance(strips, StripIndex) else StripIndex(strips)
+
+
+def _edges_among(triangles, vertices: set) -> set:
+    return {(u, v) for tri in triangles
+            for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))
+            if u in vertices and v in vertices}
+
+
+def fill_corner_holes(strips, corner_vertices: set) -> list[tuple]:
     """Triangles closing the small polygon left where the strips of the four seams around an
     interior grid corner end. ``corner_vertices`` are the (chunk, index) vertices lying exactly
-    on that corner's vertical line; the open strip edges between them form the hole."""
-    directed = set()
-    for tri in strips:
-        for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
-            if u in corner_vertices and v in corner_vertices:
-                directed.add((u, v))
+    on that corner's vertical line; the open strip edges between them form the hole.
+    ``strips``: the strip triangles, or a StripIndex of them."""
+    return _close_loops(_edges_among(_index(strips).around(corner_vertices), corner_vertices))
+
+
+def fill_junction_holes(strips, corner_vertices: set, border: "BorderEdges") -> list[tuple]:
+    """Triangles closing a small hole at a junction whose rim also runs along a chunk's own
+    border: at a T junction of a k-d split (one column's row line ending on the column line
+    between two chunks of the other column) the strips of the column seam end on either side
+    of the row line, and the hole is the two ends of the row seam's strip, the two column
+    strips' last edges and the edge of the far chunk's border between them. Looks at the
+    corner's vertices and two rings of their neighbours (by strips and by border edges);
+    holes of up to 16 edges."""
+    index = _index(strips)
+    near = set(corner_vertices)
+    for _ in range(2):
+        ring = set(near)
+        for tri in index.around(ring):
+            near.update(tri)
+        for v in ring:
+            near.update(border.neighbours.get(v, ()))
+    directed = _edges_among(index.around(near), near)
+    directed.update((u, v) for u in near for v in border.next.get(u, ()) if v in near)
+    return _close_loops(directed)
+
+
+@dataclass
+class BorderEdges:
+    """Every chunk's directed border edges on its seam planes, (chunk, vertex) pairs, in the
+    chunk's own direction (``next``), and each vertex's border neighbours either way."""
+
+    next: dict
+    neighbours: dict
+
+    @classmethod
+    def of(cls, curves) -> "BorderEdges":
+        """From the seam polylines, ``curves[chunk][side]``."""
+        nxt: dict = {}
+        nbrs: dict = {}
+        for cid, sides in curves.items():
+            for side in sides.values():
+                for chain in side.chains:
+                    c = chain.tolist()
+                    for u, v in zip(c[:-1], c[1:]):
+                        nxt.setdefault((cid, u), set()).add((cid, v))
+                        nbrs.setdefault((cid, u), set()).add((cid, v))
+                        nbrs.setdefault((cid, v), set()).add((cid, u))
+        return cls(nxt, nbrs)
+
+
+def _close_loops(directed: set) -> list[tuple]:
+    """Fans over every short loop of open edges (present one way only) in ``directed``,
+    oriented against the loop, so each loop edge gets its second triangle."""
     open_edges = [(u, v) for u, v in directed if (v, u) not in directed]
     nxt: dict = {}
     for u, v in open_edges:
@@ -346,6 +462,17 @@ def fill_corner_holes(strips: list[tuple], corner_vertices: set) -> list[tuple]:
         if u != start or len(loop) < 3:
             continue
         seen.update(loop)
-        for k in range(1, len(loop) - 1):  # fan, against the strips' direction
-            fills.append((loop[0], loop[k + 1], loop[k]))
+        fills += _fan(loop, directed)
     return fills
+
+
+def _fan(loop: list, existing: set) -> list[tuple]:
+    """A fan over the loop, oriented against it, from the first apex whose diagonals are not
+    edges already (a diagonal along an existing edge would give it a third triangle)."""
+    n = len(loop)
+    for r in range(n):
+        ring = loop[r:] + loop[:r]
+        if all((ring[0], ring[k]) not in existing and (ring[k], ring[0]) not in existing
+               for k in range(2, n - 1)):
+            return [(ring[0], ring[k + 1], ring[k]) for k in range(1, n - 1)]
+    return []

@@ -13,6 +13,7 @@ import os
 
 from .collective import first_error
 from .errors import InputError
+from .held import loaded
 from .mesh import Mesh, write_ply
 
 INDEX_NAME = "tiles.json"
@@ -37,14 +38,15 @@ def prepare_tile_dir(directory: str) -> None:
 
 
 def write_tiles(comm, directory: str, meshes: dict[int, Mesh], chunks: dict, comments=()):
-    """Collective. ``meshes``: this rank's chunk meshes; ``chunks``: id -> Chunk. Returns the
-    index rows on rank 0 (None elsewhere), for write_tile_index once the merged mesh is
-    written too."""
+    """Collective. ``meshes``: this rank's chunk meshes (or MeshOnDisk); ``chunks``: id ->
+    Chunk. Returns the index rows on rank 0 (None elsewhere), for write_tile_index once the
+    merged mesh is written too."""
     rows, error = [], None
     for cid, mesh in sorted(meshes.items()):
         try:
+            mesh = loaded(mesh)  # one at a time when they wait on disk
             write_ply(os.path.join(directory, tile_name(cid)), mesh, comments)
-        except OSError as exc:
+        except (OSError, InputError) as exc:
             error = f"{directory}: cannot write tile {cid}: {exc}"
             break
         rows.append({"id": cid, "file": tile_name(cid), "core": chunks[cid].core.as_list(),

@@ -75,10 +75,16 @@ def plan_welds(candidates) -> dict[Vertex, Vertex]:
     return {w: r for w, r in group.items() if w != r}
 
 
-def border_edge_uses(curves, reps: dict[Vertex, Vertex]) -> dict:
+def border_edge_uses(curves, reps: dict[Vertex, Vertex], folds=()) -> dict:
     """How many chunk triangles use each seam border edge, after welding: a border edge of A
-    welded onto one of B's is used by a triangle of each."""
+    welded onto one of B's is used by a triangle of each. ``folds``: edges between seam
+    vertices that two triangles of their chunk use (chunk.seam_folds), as vertex pairs."""
     uses: dict = {}
+    for p, q in folds:
+        u, v = reps.get(p, p), reps.get(q, q)
+        if u != v:
+            key = (u, v) if u < v else (v, u)
+            uses[key] = uses.get(key, 0) + 2
     for sides in curves.values():
         for seam in sides.values():
             for chain in seam.chains:

@@ -79,6 +79,15 @@ class WorkDir:
         self.path = path
         self.chunk_dir = os.path.join(path, "chunks")
         self.log_dir = os.path.join(path, "logs")
+        self.merge_dir = os.path.join(path, "merge")  # one run's finished meshes (held.py)
+
+    def remove_merge_dir(self) -> None:
+        """Once this rank's finished meshes are written (or given up): the empty directory
+        goes; while another rank's files are still in it, that rank removes it."""
+        try:
+            os.rmdir(self.merge_dir)
+        except OSError:
+            pass
 
     # -- the run -----------------------------------------------------------------------------
     @property

@@ -76,14 +76,42 @@ def test_seams_are_stitched(runs, montpellier_store, tmp_path):
     proc = run_mpirecon(["reconstruct", montpellier_store, "-o", crop, "--grid", GRID,
                          "--depth", DEPTH, "--threads", "1", "--merge", "crop"], n=2)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    xs, ys = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
-    stitched = seam_figures(read_mesh(runs[2][0]), xs, ys)
-    cropped = seam_figures(read_mesh(crop), xs, ys)
+    seams = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
+    stitched = seam_figures(read_mesh(runs[2][0]), seams)
+    cropped = seam_figures(read_mesh(crop), seams)
     assert stitched["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
     assert stitched["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
     seams = runs[2][1]["seams"]
     assert len(seams) == 4 and all(s["strip_triangles"] > 100 for s in seams)
     assert all(0 < s["largest_gap"] <= s["tolerance"] for s in seams)
+
+
+@pytest.mark.slow
+def test_kd_split_is_balanced_and_its_seams_are_stitched(montpellier_store, tmp_path):
+    """--split balanced, 3x3 on 2 ranks: each column has its own rows (T junctions on the
+    column lines), every chunk holds about the same number of points, and the zipped seams
+    leave a fraction of the open edges that cropping the same chunks leaves."""
+    from mpirecon.grid import interior_seams
+    from mpirecon.quality import seam_figures
+
+    figures = {}
+    for merge in ("zip", "crop"):
+        mesh, report = str(tmp_path / f"{merge}.ply"), str(tmp_path / f"{merge}.json")
+        proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--grid", "3x3",
+                             "--split", "balanced", "--depth", "8", "--threads", "1",
+                             "--merge", merge, "--report", report, "-q"], n=2, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        rep = json.load(open(report))
+        lines = rep["resolved"]["grid_lines"]
+        assert np.array(lines["y"]).shape == (3, 4)  # a row set per column
+        assert len({tuple(col[1:-1]) for col in lines["y"]}) == 3  # ... and they differ
+        seams = interior_seams((lines["x"], lines["y"]))
+        figures[merge] = seam_figures(read_mesh(mesh), seams)
+        core = [c["points"] for c in rep["chunks"]]
+    assert max(core) / np.mean(core) < 1.10 and min(core) / np.mean(core) > 0.9, core
+    zipped, cropped = figures["zip"], figures["crop"]
+    assert zipped["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
+    assert zipped["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
 
 
 @pytest.mark.slow
@@ -118,8 +146,8 @@ def test_report_quality_is_the_written_mesh(runs, montpellier_store):
     from test_weld import components
 
     mesh = read_mesh(runs[2][0])
-    xs, ys = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
-    direct = seam_figures(mesh, xs, ys)
+    seams = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
+    direct = seam_figures(mesh, seams)
     q = runs[2][1]["quality"]
     assert q["vertices"] == mesh.n_vertices and q["triangles"] == mesh.n_triangles
     assert q["open_edges"] == direct["boundary_edges"]
@@ -127,6 +155,7 @@ def test_report_quality_is_the_written_mesh(runs, montpellier_store):
     assert q["non_manifold_edges"] == direct["non_manifold_edges"]
     assert q["components"] == components(mesh)
     # welded: most seam vertices are shared by the two chunks, not doubled
+    xs, ys = seams[seams[:, 0] == 0, 1], seams[seams[:, 0] == 1, 1]  # the seams' positions
     on_seam = np.isin(mesh.vertices[:, 0], xs) | np.isin(mesh.vertices[:, 1], ys)
     seam_xyz = mesh.vertices[on_seam]
     assert q["welded_vertices"] > 0.3 * len(seam_xyz)

@@ -106,10 +106,40 @@ def test_balanced_split_of_empty_stretches_and_one_dense_district():
 
     counts = np.zeros((10, 10), dtype=np.int64)
     counts[7, 8] = 1000  # every point in one cell
-    lines = balanced_lines(counts, (0.0, 0.0), 1.0, (0.0, 0.0, 10.0, 10.0), 4, 4)
-    for line in lines:  # all the cuts crowd into that cell, every chunk still has a width
+    xs, ys = balanced_lines(counts, (0.0, 0.0), 1.0, (0.0, 0.0, 10.0, 10.0), 4, 4)
+    assert ys.shape == (4, 5)  # each column's own rows
+    for line in [xs, *ys]:  # all the cuts crowd into that cell, every chunk still has a width
         assert line[0] == 0.0 and line[-1] == 10.0 and np.all(np.diff(line) > 0)
-    assert 8.0 <= lines[0][1] < lines[0][3] <= 9.0
+    assert 8.0 <= xs[1] < xs[3] <= 9.0
+    assert np.all((ys[:, 1:4] >= 7.0) & (ys[:, 1:4] <= 8.0))
     # nothing at all: evenly spaced
     empty = balanced_lines(np.zeros((4, 4)), (0.0, 0.0), 1.0, (0.0, 0.0, 4.0, 4.0), 2, 2)
-    assert list(empty[0]) == [0.0, 2.0, 4.0]
+    assert list(empty[0]) == [0.0, 2.0, 4.0] and empty[1].tolist() == [[0.0, 2.0, 4.0]] * 2
+
+
+def test_kd_split_equalises_a_density_that_rows_and_columns_cannot():
+    """One dense district in a corner over a sparse city (not a product of an x and a y
+    profile): lines shared by whole rows and columns leave the district's chunks far heavier;
+    the k-d split (each column cut at its own quantiles) gives every chunk the same share."""
+    from mpirecon.grid import balanced_lines, column_lines, interior_seams
+
+    rng = np.random.default_rng(1)
+    n, size, cell = 300_000, 1000.0, 2.0
+    dense = rng.normal([200.0, 800.0], 60.0, (n // 2, 2))
+    sparse = rng.uniform(0, size, (n - n // 2, 2))
+    x, y = np.clip(np.concatenate([dense, sparse]), 0, size - 1e-9).T
+    bbox = (0.0, 0.0, size, size)
+    counts = _counts_of(x, y, cell, (500, 500))
+    for nx, ny in ((4, 4), (3, 5)):
+        xs, ys = balanced_lines(counts, (0.0, 0.0), cell, bbox, nx, ny)
+        kd = _chunk_counts(make_grid(bbox, nx, ny, 0.05, (xs, ys)), x, y)
+        assert kd.sum() == n
+        assert kd.max() / kd.mean() < 1.10 and kd.min() / kd.mean() > 0.9, kd
+        # the same columns with one set of rows for all (the first column's) do not balance
+        shared_rows = (xs, column_lines(ys, 0))
+        rect = _chunk_counts(make_grid(bbox, nx, ny, 0.05, shared_rows), x, y)
+        assert rect.max() / rect.mean() > 1.5
+        # every chunk's core box tiles the extent; the seams: nx - 1 column lines, each column
+        # its own ny - 1 row lines
+        seams = interior_seams((xs, ys))
+        assert (seams[:, 0] == 0).sum() == nx - 1 and (seams[:, 0] == 1).sum() == nx * (ny - 1)

@@ -73,3 +73,24 @@ def test_edge_figures_of_a_grid():
     three = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1.0]]),
                  np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))
     assert non_manifold_edge_count(three) == 1
+
+
+def test_edge_manifold_removes_the_smallest_triangles_at_a_crowded_edge():
+    from mpirecon.mesh import edge_manifold
+    from mpirecon.quality import edge_use_counts
+
+    # four triangles on the edge (0, 1): fins of heights 1, 2, 3, 4; and a separate good pair
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 2], [0.5, -3, 0], [0.5, 0, -4],
+                  [5, 0, 0], [6, 0, 0], [5, 1, 0], [6, 1, 0]], dtype=float)
+    t = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5], [6, 7, 8], [7, 9, 8]])
+    mesh = Mesh(v, t, np.zeros((10, 3), np.uint8), np.zeros((10, 3), np.float32))
+    fixed, removed = edge_manifold(mesh)
+    assert removed == 2 and fixed.n_triangles == 4
+    _, counts = edge_use_counts(fixed.triangles)
+    assert counts.max() == 2
+    kept_heights = sorted(np.ptp(fixed.vertices[tri], axis=0)[1:].max() for tri in fixed.triangles
+                          if 0.0 in fixed.vertices[tri][:, 0])
+    assert kept_heights == [3.0, 4.0]  # the two largest fins stay
+    assert fixed.n_vertices == 8 and len(fixed.colors) == 8  # the lost fins' apexes go too
+    same, none = edge_manifold(fixed)
+    assert none == 0 and same.n_triangles == 4

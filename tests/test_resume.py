@@ -56,12 +56,15 @@ def test_a_failed_chunk_is_reported_and_resume_completes_the_same_mesh(
         "failed"
     kept = {p: os.path.getmtime(p) for p in glob.glob(os.path.join(work, "chunks", "*.npz"))}
     assert len(kept) == 3
+    assert not os.path.exists(os.path.join(work, "merge"))
 
     proc = run_mpirecon(["reconstruct", montpellier_store, "-o", final, "--workdir", work,
                          "--resume", *RUN], n=2)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert open(final, "rb").read() == clean  # byte-identical to the uninterrupted run
     assert all(os.path.getmtime(p) == t for p, t in kept.items())  # done chunks not redone
+    # the finished meshes waited in W/merge (held.py) and went once written
+    assert not os.path.exists(os.path.join(work, "merge"))
 
 
 @pytest.mark.slow

@@ -113,3 +113,41 @@ def test_gaps_beyond_tolerance_stay_open():
     b = clip_to_box(b, Box(5.0, 0.0, 10.0, 10.0))
     result = zip_seam(seam_curves(a, 0, "xmax", 5.0), seam_curves(b, 1, "xmin", 5.0), 0.5)
     assert result.triangles == [] and result.unmatched_vertices > 0
+
+
+def _kd_plane(lines, tessellations, z_step=0.01):
+    """A plane over (0, 0)-(10, 10) cut by a k-d grid (2 columns, each with its own rows),
+    every chunk with its own tessellation and height; its seams as the pipeline finds them."""
+    from mpirecon.chunk import seam_borders
+
+    chunks = make_grid((0.0, 0.0, 10.0, 10.0), 2, 2, 0.1, lines)
+    parts, curves, corners = [], {}, {}
+    for c, n in zip(chunks, tessellations):
+        m = grid_mesh(n, 12.0, origin=(-1.0, -1.0))
+        m.vertices[:, 2] = z_step * c.id
+        part = clip_to_box(m, c.core)
+        seams, chunk_corners = seam_borders(part, c, 2, 2)
+        curves[c.id] = seams
+        for key, vertices in chunk_corners.items():
+            corners.setdefault(key, set()).update(vertices)
+        parts.append(part)
+    return chunks, parts, curves, corners
+
+
+@pytest.mark.parametrize("rows", [(6.0, 3.5), (3.5, 6.0), (5.0, 5.0)])
+def test_kd_grid_with_t_junctions_is_stitched_without_inner_holes(rows):
+    """Where a column's row line meets the column line between two of the other column's
+    chunks (a T junction of a k-d split), the column seam is zipped as one (both of the left
+    column's chunks against both of the right's) and the small hole at the T is filled."""
+    from mpirecon.stitch import stitch_grid
+
+    lines = (np.array([0.0, 5.0, 10.0]), np.array([[0.0, rows[0], 10.0], [0.0, rows[1], 10.0]]))
+    chunks, parts, curves, corners = _kd_plane(lines, [10, 7, 13, 9])
+    strips, figures = stitch_grid(curves, corners, 2, 2, 0.5, lines)
+    assert [f["axis"] for f in figures].count("x") == (1 if rows[0] != rows[1] else 2)
+    mesh = merged(parts, strips)
+    mid = mesh.vertices[boundary_edges(mesh)].mean(axis=1)
+    outer = np.isclose(mid[:, :2], 0, atol=1e-9) | np.isclose(mid[:, :2], 10, rtol=0, atol=1e-9)
+    assert outer.any(axis=1).all(), mid[~outer.any(axis=1)]  # only the outer border is open
+    assert non_manifold_edge_count(mesh) == 0
+    assert orientation_flips(mesh) == 0

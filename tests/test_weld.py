@@ -6,7 +6,7 @@ import pytest
 
 from mpirecon.assemble import finalize_part, global_indices, plan_layout
 from mpirecon.clip import clip_to_box
-from mpirecon.grid import Box, make_grid
+from mpirecon.grid import Box, interior_seams, make_grid
 from mpirecon.mesh import Mesh, concatenate
 from mpirecon.quality import edge_use_counts, merged_quality, part_quality
 from mpirecon.seams import fill_corner_holes, seam_curves, zip_seam
@@ -54,15 +54,15 @@ def stitch(parts, chunks, seams, tolerance, weld):
     return merged, layout, reps, strip_positions
 
 
-def pieces_of(parts, layout, on_seam_of, xs, ys):
+def pieces_of(parts, layout, on_seam_of, seams):
     return [part_quality(p, on_seam_of(p), global_indices(p.n_vertices, layout.parts[c]), c,
-                         xs, ys) for c, p in enumerate(parts)]
+                         seams) for c, p in enumerate(parts)]
 
 
-def direct_figures(mesh, xs, ys):
+def direct_figures(mesh, seams):
     from mpirecon.quality import seam_figures
 
-    f = seam_figures(mesh, xs, ys)
+    f = seam_figures(mesh, seams)
     return {"open_edges": f["boundary_edges"],
             "open_edges_near_seams": f["boundary_edges_near_seams"],
             "non_manifold_edges": f["non_manifold_edges"], "components": components(mesh)}
@@ -148,9 +148,24 @@ def test_merged_figures_from_pieces_equal_the_whole_mesh(same, weld):
         hole = ((np.abs(cen[:, 0] - 4.6) < 0.5) & (np.abs(cen[:, 1] - 2.0) < 0.5)
                 | (np.abs(cen[:, 0] - 8.0) < 0.5) & (np.abs(cen[:, 1] - 8.0) < 0.5))
         p.triangles = p.triangles[~hole]
-    xs, ys = np.array([5.0]), np.array([5.0])
+    seams = interior_seams(([0.0, 5.0, 10.0], [0.0, 5.0, 10.0]))
     merged, layout, reps, positions = stitch(parts, chunks, SEAMS_2X2, 0.5, weld)
-    pieces = pieces_of(parts, layout, on_seam_2x2, xs, ys)
-    figures = merged_quality(pieces, layout.strip_faces, positions, xs, ys)
-    assert figures == direct_figures(merged, xs, ys)
+    pieces = pieces_of(parts, layout, on_seam_2x2, seams)
+    figures = merged_quality(pieces, layout.strip_faces, positions, seams)
+    assert figures == direct_figures(merged, seams)
     assert figures["open_edges_near_seams"] > 0
+
+
+def test_a_strip_never_takes_a_third_triangle_on_a_folded_seam_edge():
+    """Where a chunk's surface folds along its seam plane, an edge lying in the plane has two
+    of the chunk's own triangles; chunk.seam_folds finds it and apply_welds keeps strips off."""
+    from mpirecon.chunk import seam_folds
+
+    chunk = make_grid((0.0, 0.0, 10.0, 10.0), 2, 1, 0.1)[0]  # core x up to 5, xmax a seam
+    # a roof triangle and a wall triangle hanging down from the same edge on x = 5
+    v = np.array([[5.0, 1.0, 0.0], [5.0, 2.0, 0.0], [4.0, 1.5, 0.0], [5.0, 1.5, -1.0]])
+    mesh = Mesh(v, np.array([[0, 1, 2], [1, 0, 3]]))
+    assert seam_folds(mesh, chunk, 2, 1) == [(0, 1)]
+    taken = border_edge_uses({}, {}, [((0, 0), (0, 1))])
+    strip = [((0, 0), (0, 1), (1, 7)), ((0, 1), (1, 8), (1, 7))]
+    assert apply_welds(strip, {}, taken) == [strip[1]]

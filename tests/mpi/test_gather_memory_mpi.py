@@ -91,3 +91,79 @@ def test_hdf5_mesh_equals_ply(comm, shared_dir, monkeypatch, parallel_io):
                                                                                  5 * n + 5]])
         assert not [f for f in os.listdir(shared_dir) if ".tmp-" in f]
     comm.Barrier()
+
+
+def _lazy_parts(comm, directory, n_chunks, n=60_000):
+    """This rank's chunks (every size-th), each waiting on disk, made into parts on demand."""
+    from mpirecon.chunk import ChunkResult
+    from mpirecon.grid import make_grid
+    from mpirecon.held import LazyParts, loaded, spill
+
+    grid = make_grid((0.0, 0.0, float(n_chunks), 1.0), n_chunks, 1, 0.05)
+    results = [ChunkResult(grid[cid], spill(chunk_mesh(cid, n), directory, cid), "done", 0, 0,
+                           0.0) for cid in range(n_chunks) if cid % comm.size == comm.rank]
+
+    def make(r):
+        mesh = loaded(r.mesh)
+        return Mesh(mesh.vertices, mesh.triangles + layout_shift(r.chunk.id, n))
+
+    return results, LazyParts(results, make)
+
+
+@pytest.mark.mpi(min_size=2)
+def test_every_rank_holds_one_chunk_when_they_wait_on_disk(comm, shared_dir):
+    """With a work directory the finished meshes wait on disk (held.py): a sender, too, then
+    holds one chunk at a time, however many it owns; each file goes once its part is sent."""
+    n_chunks = 16
+    directory = os.path.join(shared_dir, "merge")
+    results, parts = _lazy_parts(comm, directory, n_chunks)
+    largest = nbytes(chunk_mesh(0))
+    owned = sum(r.mesh.n_vertices * 24 + r.mesh.n_triangles * 24 for r in results)
+    sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles) for r in results},
+                        root=0)
+    layout = (plan_layout({c: n for part in sizes for c, n in part.items()}, {}, [])
+              if comm.rank == 0 else None)
+    out = os.path.join(shared_dir, "lazy.ply")
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    base = tracemalloc.get_traced_memory()[0]
+    write_merged_ply(comm, out, parts, layout, with_colours=False, with_normals=False)
+    peak = tracemalloc.get_traced_memory()[1] - base
+    tracemalloc.stop()
+    assert owned >= 5 * largest  # this rank owns many chunks ...
+    assert peak < 3 * largest, (comm.rank, peak, largest, owned)  # ... and holds one
+    assert all(r.mesh is None for r in results)
+    comm.Barrier()
+    if comm.rank == 0:
+        assert not os.listdir(directory)  # every file let go once written
+        merged = read_mesh(out)
+        ref = chunk_mesh(7)
+        np.testing.assert_array_equal(merged.vertices[7 * 60_000:8 * 60_000], ref.vertices)
+        np.testing.assert_array_equal(merged.triangles[7 * 120_000:8 * 120_000],
+                                      ref.triangles + layout_shift(7))
+    comm.Barrier()
+
+
+@pytest.mark.mpi(min_size=2)
+def test_a_part_that_cannot_be_made_fails_the_write_on_every_rank(comm, shared_dir):
+    """A damaged waiting file on the last rank: that rank says so instead of sending, rank 0
+    stops writing, every rank raises the same error, no mesh appears, nothing hangs."""
+    from mpirecon.errors import InputError
+
+    directory = os.path.join(shared_dir, "broken")
+    results, parts = _lazy_parts(comm, directory, 6, n=500)
+    if comm.rank == comm.size - 1:
+        with open(results[0].mesh.path, "wb") as fh:
+            fh.write(b"not a zip file")
+    sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles) for r in results},
+                        root=0)
+    layout = (plan_layout({c: n for part in sizes for c, n in part.items()}, {}, [])
+              if comm.rank == 0 else None)
+    out = os.path.join(shared_dir, "broken.ply")
+    with pytest.raises(InputError) as caught:
+        write_merged_ply(comm, out, parts, layout, with_colours=False, with_normals=False)
+    messages = comm.allgather(str(caught.value))
+    assert len(set(messages)) == 1 and "unreadable" in messages[0], messages
+    assert f"rank {comm.size - 1}" in messages[0]
+    assert not os.path.exists(out) and not [f for f in os.listdir(shared_dir) if ".tmp-" in f]
+    comm.Barrier()
