@@ -35,11 +35,11 @@ class MeshOnDisk:
         try:
             with np.load(self.path) as data:
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            return Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"),
+                        arrays.get("normals"))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
             raise InputError(f"{self.path}: a finished chunk mesh is unreadable ({exc})") \
                 from None
-        return Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"),
-                    arrays.get("normals"))
 
     def remove(self) -> None:
         try:
