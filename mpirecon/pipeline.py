@@ -38,7 +38,7 @@ from .faults import inject as inject_fault
 from .filters import apply_filters, clip_extent
 from .gather import check_writable, write_merged_ply
 from .grid import interior_seams
-from .held import LazyParts, let_go, loaded, spill as spill_mesh
+from .held import LazyParts, let_go, loaded
 from .mesh import Mesh
 from .mesh_h5 import write_merged_h5
 from .plan import make_plan, node_memory_per_rank, warn_if_finer_than_the_data
@@ -50,7 +50,7 @@ from .timelimit import run_with_time_limit
 from .tiles import prepare_tile_dir, write_tile_index, write_tiles
 from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, plan_welds, seam_positions,
                    weld_candidates)
-from .workdir import KeptSurface, WorkDir, config_hash
+from .workdir import KeptSurface, WorkDir, config_hash, keep_mesh
 from . import store as point_store
 from .store import StoreReader, read_meta
 
@@ -236,8 +236,8 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
                     surface.started, surface.reused = kept.started, kept.reused
                 result = finish_chunk(surface, config, threshold)
                 if spill and result.mesh.n_triangles:  # waits on disk for the write
-                    result.mesh = spill_mesh(result.mesh, files.workdir.merge_dir,
-                                             result.chunk.id)
+                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
+                                            result.chunk.id)
                 results.append(result)
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(surface.chunk, rank, exc)
@@ -467,7 +467,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
         if tiles:
             tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
                                     {r.chunk.id: r.chunk for r in results}, comments)
-        parts = _final_parts(results, my_plans, config, lines)
+        parts, pieces = _final_parts(results, my_plans, config, lines)
         if output_format(output) == "h5":
             write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None,
                             with_colours,
@@ -482,8 +482,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
             let_go(r.mesh)
         if workdir is not None:
             workdir.remove_merge_dir()
-    quality = _merged_quality(comm, parts.pieces, merge, lines)
-    del parts
+    quality = _merged_quality(comm, pieces, merge, lines)
+    del parts, pieces
     n_vertices = n_triangles = 0
     if rank == 0:
         n_vertices, n_triangles = merge.layout.vertices, merge.layout.faces
@@ -535,10 +535,10 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
     return on_root(comm, finish)
 
 
-def _final_parts(results, my_plans, config, lines) -> LazyParts:
+def _final_parts(results, my_plans, config, lines) -> tuple[LazyParts, list[dict]]:
     """This rank's chunks as final parts (welded vertices removed, global vertex numbers),
-    made one at a time as the writer takes them; each one's share of the merged mesh's figures
-    is kept in ``parts.pieces`` as it is made."""
+    made one at a time as the writer takes them, and the list that receives each one's share
+    of the merged mesh's figures as it is made."""
     seams = interior_seams(lines)
     pieces: list[dict] = []
 
@@ -549,9 +549,7 @@ def _final_parts(results, my_plans, config, lines) -> LazyParts:
         pieces.append(part_quality(mesh, on_seam, index, r.chunk.id, seams))
         return finalize_part(mesh, plan)
 
-    parts = LazyParts(results, make)
-    parts.pieces = pieces
-    return parts
+    return LazyParts(results, make), pieces
 
 
 def _merged_quality(comm, pieces, merge, lines):

@@ -79,6 +79,8 @@ def stitch_grid(curves: dict[int, dict[str, SeamCurves]], corners: dict[tuple, s
                                    "xmax", "xmin", "x", xs[ix + 1])
             if iy + 1 < ny:
                 zip_and_record([a], [a + nx], "ymax", "ymin", "y", column_lines(ys, ix)[iy + 1])
+    if not corners:
+        return triangles, rows
     border = BorderEdges.of(curves)
     index = StripIndex(triangles)
     for corner in sorted(corners):

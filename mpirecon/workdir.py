@@ -5,6 +5,7 @@ without redoing what is done and independent chunk jobs can be merged later.
     W/chunks/chunk_000012.npz    the chunk's surface before trimming and clipping (stage 1)
     W/chunks/chunk_000012.json   its status (done, empty or failed), message, hash, rank, time
     W/logs/chunk_000012.log      what happened while it was processed (tracebacks included)
+    W/merge/chunk_000012.npz     the chunk's finished mesh, while this run's write waits
 
 What is kept is stage 1 (chunk.surface_chunk): the one expensive step, and the last one that
 needs nothing from the other chunks. Trimming by the global density threshold, clipping and the
@@ -58,6 +59,50 @@ def _write_atomically(path: str, write) -> None:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+# what a damaged or truncated .npz raises on reading
+UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+
+@dataclass
+class MeshOnDisk:
+    """A finished (trimmed, clipped) chunk mesh waiting in ``W/merge/`` for the write
+    (held.py): its counts in memory, its arrays on disk. One run's only: resume never reads
+    it (it depends on the run's global density threshold)."""
+
+    path: str
+    n_vertices: int
+    n_triangles: int
+
+    def load(self) -> Mesh:
+        try:
+            with np.load(self.path) as data:
+                return Mesh(data["vertices"], data["triangles"],
+                            data["colors"] if "colors" in data.files else None,
+                            data["normals"] if "normals" in data.files else None)
+        except UNREADABLE as exc:
+            raise InputError(f"{self.path}: a finished chunk mesh is unreadable ({exc})") \
+                from None
+
+    def remove(self) -> None:
+        try:
+            os.remove(self.path)
+        except FileNotFoundError:
+            pass
+
+
+def keep_mesh(mesh: Mesh, directory: str, chunk_id: int) -> MeshOnDisk:
+    """Write a finished chunk mesh under ``directory`` (temporary name, renamed)."""
+    path = os.path.join(directory, f"chunk_{chunk_id:06d}.npz")
+    arrays = {k: getattr(mesh, k) for k in ("vertices", "triangles", "colors", "normals")
+              if getattr(mesh, k) is not None}
+    try:
+        os.makedirs(directory, exist_ok=True)
+        _write_atomically(path, lambda tmp: _savez(tmp, arrays))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot keep a finished chunk mesh: {exc}") from None
+    return MeshOnDisk(path, mesh.n_vertices, mesh.n_triangles)
 
 
 def _finished(status: dict | None, digest: str) -> bool:
@@ -194,7 +239,7 @@ class WorkDir:
                         status["points"], status["points_read"], status["seconds"],
                         status.get("details", {}), status["vertices"], status["triangles"])
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        except UNREADABLE as exc:
             raise InputError(f"{self._base(chunk.id)}.npz: unreadable ({exc})") from None
         mesh = Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"))
         return ChunkSurface(chunk, mesh, arrays.get("densities"), arrays.get("keep"),

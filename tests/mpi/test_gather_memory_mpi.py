@@ -97,10 +97,11 @@ def _lazy_parts(comm, directory, n_chunks, n=60_000):
     """This rank's chunks (every size-th), each waiting on disk, made into parts on demand."""
     from mpirecon.chunk import ChunkResult
     from mpirecon.grid import make_grid
-    from mpirecon.held import LazyParts, loaded, spill
+    from mpirecon.held import LazyParts, loaded
+    from mpirecon.workdir import keep_mesh
 
     grid = make_grid((0.0, 0.0, float(n_chunks), 1.0), n_chunks, 1, 0.05)
-    results = [ChunkResult(grid[cid], spill(chunk_mesh(cid, n), directory, cid), "done", 0, 0,
+    results = [ChunkResult(grid[cid], keep_mesh(chunk_mesh(cid, n), directory, cid), "done", 0, 0,
                            0.0) for cid in range(n_chunks) if cid % comm.size == comm.rank]
 
     def make(r):
