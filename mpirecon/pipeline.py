@@ -48,8 +48,8 @@ from .report import build_report, peak_rss_bytes, write_report
 from .stitch import stitch_grid
 from .timelimit import run_with_time_limit
 from .tiles import prepare_tile_dir, write_tile_index, write_tiles
-from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, plan_welds, seam_positions,
-                   weld_candidates)
+from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, left_open, plan_welds,
+                   seam_positions, weld_candidates)
 from .workdir import KeptSurface, WorkDir, config_hash, keep_mesh
 from . import store as point_store
 from .store import StoreReader, read_meta
@@ -524,9 +524,12 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
             if c["status"] == "failed":
                 log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
                           c["message"])
-        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line), %d non-manifold "
-                 "edges, %d connected components, %d seam vertices welded; largest seam gap "
-                 "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
+        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line, %d of them on "
+                 "the seam planes), %d non-manifold edges, %d connected components, %d seam "
+                 "vertices welded; largest seam gap before closing %.3g",
+                 quality["open_edges"], quality["open_edges_near_seams"],
+                 sum(row.get("open_border_edges", 0) + row.get("open_strip_edges", 0)
+                     for row in seam_rows),
                  quality["non_manifold_edges"], quality["components"],
                  quality["welded_vertices"],
                  max([row["largest_gap"] for row in seam_rows], default=0.0))
@@ -601,7 +604,9 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
         if tolerance > 0:
             reps = plan_welds(weld_candidates(strips, positions, tolerance))
         # welded or not: no strip may give an edge a third triangle
-        strips = apply_welds(strips, reps, border_edge_uses(curves, reps, folds))
+        border_uses = border_edge_uses(curves, reps, folds)
+        strips = apply_welds(strips, reps, border_uses)
+        left_open(rows, curves, reps, strips, border_uses)
         for row in rows:
             row["weld_tolerance"] = tolerance
     layout = plan_layout({cid: n for part in sizes for cid, n in part.items()}, reps, strips)

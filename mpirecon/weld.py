@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .seams import SeamCurves
+from .seams import SIDE_AXIS, SeamCurves
 
 Vertex = tuple[int, int]  # (chunk id, local vertex index)
 
@@ -118,3 +118,39 @@ def apply_welds(strips, reps: dict[Vertex, Vertex], taken: dict) -> list[tuple]:
         for e in edges:
             uses[e] = uses.get(e, 0) + 1
     return kept
+
+
+def left_open(rows: list[dict], curves, reps: dict[Vertex, Vertex], strips,
+              border_uses: dict) -> None:
+    """Adds to each seam row what stays open on its plane after zipping and welding:
+    ``open_border_edges`` (the chunks' border edges on the plane that no strip closes: where
+    one side has surface the other lacks, or the two are too far apart) and
+    ``open_strip_edges`` (strip edges used once: where a strip ends, at a hole that crosses
+    the seam). ``border_uses``: border_edge_uses(curves, reps, folds)."""
+    def key(u, v):
+        return (u, v) if u < v else (v, u)
+
+    strip_uses: dict = {}
+    for tri in strips:
+        for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            strip_uses[key(u, v)] = strip_uses.get(key(u, v), 0) + 1
+    rows_of: dict[Vertex, list[int]] = {}  # the seams a (welded) vertex lies on
+    for r, row in enumerate(rows):
+        axis = 0 if row["axis"] == "x" else 1
+        row["open_border_edges"] = row["open_strip_edges"] = 0
+        for cid in row["chunks"]:
+            for side, seam in curves.get(cid, {}).items():
+                if SIDE_AXIS[side] != axis or seam.value != row["at"]:
+                    continue
+                for chain in seam.chains:
+                    ends = [reps.get((cid, v), (cid, v)) for v in chain.tolist()]
+                    for w in set(ends):
+                        rows_of.setdefault(w, []).append(r)
+                    row["open_border_edges"] += sum(
+                        u != v and border_uses.get(key(u, v), 0) + strip_uses.get(key(u, v), 0)
+                        == 1 for u, v in zip(ends[:-1], ends[1:]))
+    for (u, v), n in strip_uses.items():
+        if n == 1 and (u, v) not in border_uses:  # a strip end: the first seam it lies on
+            on_both = [r for r in rows_of.get(u, []) if r in rows_of.get(v, [])]
+            if on_both:
+                rows[on_both[0]]["open_strip_edges"] += 1

@@ -9,7 +9,7 @@ import pytest
 from conftest import run_mpirecon
 from mpirecon.grid import Box
 from mpirecon.mesh import read_mesh
-from mpirecon.quality import evaluate
+from mpirecon.quality import edge_use_counts, evaluate
 from mpirecon.store import StoreReader, read_meta
 
 GRID, DEPTH = "2x2", "9"
@@ -81,9 +81,17 @@ def test_seams_are_stitched(runs, montpellier_store, tmp_path):
     cropped = seam_figures(read_mesh(crop), seams)
     assert stitched["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
     assert stitched["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
-    seams = runs[2][1]["seams"]
-    assert len(seams) == 4 and all(s["strip_triangles"] > 100 for s in seams)
-    assert all(0 < s["largest_gap"] <= s["tolerance"] for s in seams)
+    rows = runs[2][1]["seams"]
+    assert len(rows) == 4 and all(s["strip_triangles"] > 100 for s in rows)
+    assert all(0 < s["largest_gap"] <= s["tolerance"] for s in rows)
+    # what the rows say stays open on the seam planes is what the file has there
+    mesh = read_mesh(runs[2][0])
+    edges, uses = edge_use_counts(mesh.triangles)
+    ends = mesh.vertices[edges[uses == 1]]
+    on_plane = np.zeros(len(ends), dtype=bool)
+    for axis, at, _, _ in seams:
+        on_plane |= (ends[:, :, int(axis)] == at).all(axis=1)
+    assert on_plane.sum() == sum(s["open_border_edges"] + s["open_strip_edges"] for s in rows)
 
 
 @pytest.mark.slow

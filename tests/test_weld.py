@@ -7,11 +7,11 @@ import pytest
 from mpirecon.assemble import finalize_part, global_indices, plan_layout
 from mpirecon.clip import clip_to_box
 from mpirecon.grid import Box, interior_seams, make_grid
-from mpirecon.mesh import Mesh, concatenate
+from mpirecon.mesh import Mesh, concatenate, keep_triangles
 from mpirecon.quality import edge_use_counts, merged_quality, part_quality
 from mpirecon.seams import fill_corner_holes, seam_curves, zip_seam
-from mpirecon.weld import (apply_welds, border_edge_uses, plan_welds, seam_positions,
-                           weld_candidates)
+from mpirecon.weld import (apply_welds, border_edge_uses, left_open, plan_welds,
+                           seam_positions, weld_candidates)
 
 from test_mesh import grid_mesh
 from test_seams import orientation_flips, sphere
@@ -30,8 +30,9 @@ def components(mesh):
                                            shape=(n, n)), directed=False)[0]
 
 
-def stitch(parts, chunks, seams, tolerance, weld):
-    """What the pipeline does with the chunks: zip, fill corners, weld, lay out, finalize."""
+def stitch(parts, chunks, seams, tolerance, weld, rows=None):
+    """What the pipeline does with the chunks: zip, fill corners, weld, lay out, finalize.
+    ``rows``: a list that receives a figure row per seam (what stays open on its plane)."""
     curves, strips = {}, []
     for a, b, side, other in seams:
         value = getattr(chunks[a].core, side)
@@ -39,12 +40,17 @@ def stitch(parts, chunks, seams, tolerance, weld):
         curves.setdefault(a, {})[side] = ca
         curves.setdefault(b, {})[other] = cb
         strips += zip_seam(ca, cb, tolerance).triangles
+        if rows is not None:
+            rows.append({"chunks": [a, b], "axis": side[0], "at": value})
     corner = {(cid, int(i)) for cid, p in enumerate(parts)
               for i in np.flatnonzero((p.vertices[:, 0] == 5.0) & (p.vertices[:, 1] == 5.0))}
     strips += fill_corner_holes(strips, corner)
     positions = seam_positions(curves)
     reps = plan_welds(weld_candidates(strips, positions, weld)) if weld > 0 else {}
-    strips = apply_welds(strips, reps, border_edge_uses(curves, reps))
+    uses = border_edge_uses(curves, reps)
+    strips = apply_welds(strips, reps, uses)
+    if rows is not None:
+        left_open(rows, curves, reps, strips, uses)
     layout = plan_layout({c: (p.n_vertices, p.n_triangles) for c, p in enumerate(parts)},
                          reps, strips)
     final = [finalize_part(p, layout.parts[c]) for c, p in enumerate(parts)]
@@ -109,6 +115,33 @@ def test_different_sides_weld_where_close_and_strip_the_rest():
     assert ((mid[:, 0] == 0) | (mid[:, 0] == 10) | (mid[:, 1] == 0) | (mid[:, 1] == 10)).all()
     assert (c <= 2).all() and orientation_flips(merged) == 0
     assert components(merged) == 1
+
+
+@pytest.mark.parametrize("hole", [False, True])
+def test_what_stays_open_on_a_seam_plane_is_counted_as_the_merged_mesh_shows(hole):
+    """A plane cut in two, each half with its own tessellation; with ``hole``, the right half
+    lacks a patch that reaches the seam, so part of the left half's border there has nothing
+    to be zipped to. The seam row's counts are the merged mesh's open edges on the plane."""
+    chunks = make_grid((0.0, 0.0, 10.0, 10.0), 2, 1, 0.1)
+    parts = []
+    for c, n in zip(chunks, [10, 13]):
+        m = grid_mesh(n, 12.0, origin=(-1.0, -1.0))
+        m.vertices[:, 2] = 0.01 * c.id
+        if hole and c.id == 1:
+            centre = m.vertices[m.triangles].mean(axis=1)
+            m = keep_triangles(m, ~((centre[:, 0] < 6.5) & (np.abs(centre[:, 1] - 5.0) < 1.5)))
+        parts.append(clip_to_box(m, c.core))
+    rows = []
+    merged, *_ = stitch(parts, chunks, [(0, 1, "xmax", "xmin")], 0.5, weld=0.05, rows=rows)
+    e, c = edge_use_counts(merged.triangles)
+    open_edges = e[c == 1]
+    on_plane = (merged.vertices[open_edges][:, :, 0] == 5.0).all(axis=1)
+    row = rows[0]
+    assert row["open_border_edges"] + row["open_strip_edges"] == on_plane.sum()
+    if hole:
+        assert row["open_border_edges"] >= 2 and row["open_strip_edges"] == 2
+    else:
+        assert row["open_border_edges"] == 0 and row["open_strip_edges"] == 0
 
 
 def test_weld_moves_a_vertex_by_at_most_the_tolerance():
