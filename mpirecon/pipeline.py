@@ -528,7 +528,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                  "the seam planes), %d non-manifold edges, %d connected components, %d seam "
                  "vertices welded; largest seam gap before closing %.3g",
                  quality["open_edges"], quality["open_edges_near_seams"],
-                 sum(row.get("open_border_edges", 0) + row.get("open_strip_edges", 0)
+                 sum(row["open_border_edges"] + row["open_strip_edges"]
                      for row in seam_rows),
                  quality["non_manifold_edges"], quality["components"],
                  quality["welded_vertices"],
@@ -598,7 +598,7 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
-        strips, rows = close_seams(borders, config, cell, lines)
+        strips, rows = close_seams(curves, borders, config, cell, lines)
         tolerance = (config.weld_tolerance if config.weld_tolerance is not None
                      else WELD_FRACTION * cell)
         if tolerance > 0:
@@ -615,10 +615,10 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     return MergePlan(layout, rows, len(reps), positions)
 
 
-def close_seams(borders, config, cell: float, lines):
-    """Rank 0: strip triangles for every interior seam, from the gathered seam polylines."""
+def close_seams(curves, borders, config, cell: float, lines):
+    """Rank 0: strip triangles for every interior seam, from the gathered seam polylines
+    (``curves[chunk][side]``, taken from ``borders``) and the chunks' corner vertices."""
     nx, ny = config.grid
-    curves = {cid: seams for part in borders for cid, seams, _, _ in part}
     corners: dict = {}
     for part in borders:
         for _, _, chunk_corners, _ in part:

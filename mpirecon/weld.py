@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .seams import SIDE_AXIS, SeamCurves
+from .seams import SIDE_AXIS, SeamCurves, strip_edge_uses
 
 Vertex = tuple[int, int]  # (chunk id, local vertex index)
 
@@ -130,10 +130,7 @@ def left_open(rows: list[dict], curves, reps: dict[Vertex, Vertex], strips,
     def key(u, v):
         return (u, v) if u < v else (v, u)
 
-    strip_uses: dict = {}
-    for tri in strips:
-        for u, v in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
-            strip_uses[key(u, v)] = strip_uses.get(key(u, v), 0) + 1
+    strip_uses = strip_edge_uses(strips)
     rows_of: dict[Vertex, list[int]] = {}  # the seams a (welded) vertex lies on
     for r, row in enumerate(rows):
         axis = 0 if row["axis"] == "x" else 1
