@@ -13,7 +13,7 @@ meshes in cell widths. Prints a table and writes JSON.
         [--trim-quantile 0.02] [--json out/slabs.json]
 
 The points' normals are mpirecon's default (PCA over 16 neighbours, oriented to +z), over the
-whole block at once.
+whole block at once. Server and clients run single-threaded, so that runs repeat exactly.
 """
 
 from __future__ import annotations
@@ -41,6 +41,10 @@ from benchlib import example_store  # noqa: E402
 BIN = os.path.join(REPO, "build", "poissonrecon")
 PARTITION_DEPTH = 5   # the server's default --pDepth: the slabs are multiples of 1/32 of its cube
 SCALE = 1.1           # the server's default --scale: its cube is 1.1 times the largest extent
+# One thread per process: with threads the solver's sums run in another order each time and
+# the counts near a boundary move by a few edges between runs; serial, every run is the same.
+# (--parallel 2 is "none" in a build with OpenMP, as build_poissonrecon.sh makes it.)
+SERIAL = ("--parallel", "2")
 
 
 def write_points_ply(path: str, xyz: np.ndarray, normals: np.ndarray) -> None:
@@ -125,7 +129,7 @@ def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple
     server = subprocess.Popen([os.path.join(BIN, "PoissonReconServer"), "--in", points,
                                "--tempDir", tmp, "--out", out, "--count", str(slabs),
                                "--port", str(port), "--depth", str(depth), "--alignDir", "0",
-                               "--density", "--verbose", "2"],
+                               "--density", "--verbose", "2", *SERIAL],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.perf_counter()
     head = []  # the clients connect once the server says where it listens
@@ -134,11 +138,9 @@ def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple
         if not line:
             raise RuntimeError(f"the server stopped before listening: {''.join(head)[-3000:]}")
         head.append(line)
-    # the clients share this machine's cores rather than each taking all of them
-    env = dict(os.environ, OMP_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // slabs)))
-    clients = [subprocess.Popen([os.path.join(BIN, "PoissonReconClient"), "--port", str(port)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                env=env)
+    clients = [subprocess.Popen([os.path.join(BIN, "PoissonReconClient"), "--port", str(port),
+                                 *SERIAL],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                for _ in range(slabs)]
     try:
         rest, _ = server.communicate(timeout=1800)
