@@ -179,6 +179,7 @@ def main(argv=None):
     for exe in ("PoissonReconServer", "PoissonReconClient"):
         if not os.access(os.path.join(BIN, exe), os.X_OK):
             sys.exit(f"{exe} not built: run bash scripts/build_poissonrecon.sh first")
+    from mpirecon.config import NormalsConfig
     from mpirecon.normals import estimate_normals, orient_towards_direction
 
     work = tempfile.mkdtemp(prefix="mpirecon-slabs-")
@@ -186,7 +187,8 @@ def main(argv=None):
     meta = read_meta(store)
     with StoreReader(meta) as reader:
         xyz = reader.read_box(Box(*meta.bbox_xy, True, True)).xyz
-    normals = orient_towards_direction(estimate_normals(xyz, 16, workers=os.cpu_count() or 1))
+    normals = orient_towards_direction(estimate_normals(xyz, NormalsConfig().k,
+                                                        workers=os.cpu_count() or 1))
     origin = xyz.min(axis=0)
     points = os.path.join(work, "points.ply")
     write_points_ply(points, xyz - origin, normals)
