@@ -27,16 +27,15 @@ import sys
 import tempfile
 import time
 
-import numpy as np
-
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 from mpirecon.grid import interior_seams, parse_grid  # noqa: E402
 from mpirecon.mesh import read_mesh  # noqa: E402
-from mpirecon.quality import mesh_to_mesh, seam_figures, seam_lines  # noqa: E402
+from mpirecon.quality import seam_lines  # noqa: E402
 from mpirecon.store import read_meta  # noqa: E402
-from benchlib import example_store, run_mpirecon  # noqa: E402
+from benchlib import (example_store, print_table, run_mpirecon, seam_comparison,  # noqa: E402
+                      write_json)
 
 
 def run(store, out, grid, merge, resolution, ranks, threads=1, split="uniform", extra=()):
@@ -83,22 +82,13 @@ def main(argv=None):
         lines = report["resolved"]["grid_lines"]
         seams = (seam_lines(meta.bbox_xy, nx, ny) if split == "uniform"
                  else interior_seams((lines["x"], lines["y"])))
-        ref = seam_figures(single, seams)
-        mesh = read_mesh(path)
-        fig = seam_figures(mesh, seams)
-        d_ab = mesh_to_mesh(mesh, single) / cell
-        d_ba = mesh_to_mesh(single, mesh) / cell
+        fig, ref, compared = seam_comparison(read_mesh(path), single, seams, cell)
         rows.append({
             "grid": grid, "split": split, "merge": merge, "ranks": args.ranks,
             "seconds": round(seconds, 1),
             "single_seconds": round(t_single, 1), "cell": cell, **fig,
             "single_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
-            "single_non_manifold_edges": ref["non_manifold_edges"],
-            "near_seam_ratio": round(fig["boundary_edges_near_seams"]
-                                     / max(ref["boundary_edges_near_seams"], 1), 3),
-            "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
-            "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
-                                                  np.quantile(d_ba, 0.95))), 3),
+            "single_non_manifold_edges": ref["non_manifold_edges"], **compared,
             "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
             # of the near-seam open edges, those on the seam planes that zipping left
             "open_on_seam_planes": (sum(s["open_border_edges"] + s["open_strip_edges"]
@@ -110,19 +100,14 @@ def main(argv=None):
             "single_nm", "dist_mean", "dist_p95", "max_gap_m", "welded", "components", "seconds"]
     print(f"single chunk: {single.n_triangles} triangles, {single_components} components, "
           f"{t_single:.1f} s, cell {cell} m, {args.ranks} ranks")
-    print(" ".join(f"{h:>10}" for h in head))
-    for r in rows:
-        vals = [r["grid"], r["split"], r["merge"], r["boundary_edges_near_seams"],
-                "-" if r["open_on_seam_planes"] is None else r["open_on_seam_planes"],
-                r["single_boundary_edges_near_seams"],
-                r["near_seam_ratio"],
-                r["non_manifold_edges"], r["single_non_manifold_edges"],
-                r["distance_mean_cells"], r["distance_p95_cells"], r["largest_seam_gap"],
-                r["welded_vertices"], r["components"], r["seconds"]]
-        print(" ".join(f"{v:>10}" for v in vals))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=2)
+    print_table(head, [[r["grid"], r["split"], r["merge"], r["boundary_edges_near_seams"],
+                        "-" if r["open_on_seam_planes"] is None else r["open_on_seam_planes"],
+                        r["single_boundary_edges_near_seams"], r["near_seam_ratio"],
+                        r["non_manifold_edges"], r["single_non_manifold_edges"],
+                        r["distance_mean_cells"], r["distance_p95_cells"],
+                        r["largest_seam_gap"], r["welded_vertices"], r["components"],
+                        r["seconds"]] for r in rows])
+    write_json(args.json, rows)
     return rows
 
 

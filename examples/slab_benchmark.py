@@ -19,7 +19,6 @@ whole block at once. Server and clients run single-threaded, so that runs repeat
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import subprocess
@@ -34,9 +33,8 @@ sys.path.insert(0, REPO)
 
 from mpirecon.grid import Box  # noqa: E402
 from mpirecon.mesh import Mesh, drop_vertices, edge_manifold  # noqa: E402
-from mpirecon.quality import mesh_to_mesh, seam_figures  # noqa: E402
 from mpirecon.store import StoreReader, read_meta  # noqa: E402
-from benchlib import example_store  # noqa: E402
+from benchlib import example_store, print_table, seam_comparison, write_json  # noqa: E402
 
 BIN = os.path.join(REPO, "build", "poissonrecon")
 PARTITION_DEPTH = 5   # the server's default --pDepth: the slabs are multiples of 1/32 of its cube
@@ -189,11 +187,11 @@ def main(argv=None):
         xyz = reader.read_box(Box(*meta.bbox_xy, True, True)).xyz
     normals = orient_towards_direction(estimate_normals(xyz, NormalsConfig().k,
                                                         workers=os.cpu_count() or 1))
-    origin = xyz.min(axis=0)
+    origin = xyz.min(axis=0)  # the server sees the points from their lowest corner
     points = os.path.join(work, "points.ply")
     write_points_ply(points, xyz - origin, normals)
-    lo, hi = xyz.min(axis=0) - origin, xyz.max(axis=0) - origin
-    cell = SCALE * float(np.max(hi - lo)) / 2 ** args.depth
+    lo, hi = np.zeros(3), xyz.max(axis=0) - origin
+    cell = SCALE * float(np.max(hi)) / 2 ** args.depth
 
     one_path = os.path.join(work, "slabs-1.ply")
     t_one, _ = run_slabs(points, one_path, 1, args.depth, args.port)
@@ -206,34 +204,24 @@ def main(argv=None):
         xs = [x + origin[0] for x in slab_boundaries(log, lo, hi)]
         seams = np.array([[0, x, ymin, ymax] for x in xs], dtype=float)
         mesh = trimmed(path, origin, args.trim_quantile)
-        fig, ref = seam_figures(mesh, seams), seam_figures(one, seams)
-        d_ab, d_ba = mesh_to_mesh(mesh, one) / cell, mesh_to_mesh(one, mesh) / cell
+        fig, ref, compared = seam_comparison(mesh, one, seams, cell)
         rows.append({
             "slabs": n, "boundaries_x": [round(x, 3) for x in xs], "cell": round(cell, 4),
             "seconds": round(seconds, 1), "one_slab_seconds": round(t_one, 1), **fig,
             "one_slab_boundary_edges": ref["boundary_edges"],
             "one_slab_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
-            "one_slab_non_manifold_edges": ref["non_manifold_edges"],
-            "near_seam_ratio": round(fig["boundary_edges_near_seams"]
-                                     / max(ref["boundary_edges_near_seams"], 1), 3),
-            "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
-            "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
-                                                  np.quantile(d_ba, 0.95))), 3),
+            "one_slab_non_manifold_edges": ref["non_manifold_edges"], **compared,
         })
     print(f"one slab: {one.n_triangles} triangles, {t_one:.1f} s, depth {args.depth} "
           f"(cell {cell:.3f} m), trim quantile {args.trim_quantile}")
     head = ["slabs", "near_seams", "one_slab", "ratio", "open_all", "one_all", "nonmanif",
             "dist_mean", "dist_p95", "seconds"]
-    print(" ".join(f"{h:>10}" for h in head))
-    for r in rows:
-        vals = [r["slabs"], r["boundary_edges_near_seams"],
-                r["one_slab_boundary_edges_near_seams"], r["near_seam_ratio"],
-                r["boundary_edges"], r["one_slab_boundary_edges"], r["non_manifold_edges"],
-                r["distance_mean_cells"], r["distance_p95_cells"], r["seconds"]]
-        print(" ".join(f"{v:>10}" for v in vals))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=2)
+    print_table(head, [[r["slabs"], r["boundary_edges_near_seams"],
+                        r["one_slab_boundary_edges_near_seams"], r["near_seam_ratio"],
+                        r["boundary_edges"], r["one_slab_boundary_edges"],
+                        r["non_manifold_edges"], r["distance_mean_cells"],
+                        r["distance_p95_cells"], r["seconds"]] for r in rows])
+    write_json(args.json, rows)
     return rows
 
 
