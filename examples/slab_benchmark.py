@@ -1,8 +1,8 @@
 """Slab benchmark: Kazhdan and Hoppe's distributed screened Poisson, N slabs against one.
 
-Not mpirecon's pipeline: this measures the solver that docs/seams.md names as the way to the
-seam target (open edges near a seam at most 1.1x the single mesh's), on the same example block
-and with the same measures as examples/seam_benchmark.py. For each slab count it runs
+The solver alone, outside mpirecon's pipeline (which runs it with --solver distributed): its
+slab boundaries against one slab, on the same example block and with the same measures as
+examples/seam_benchmark.py. For each slab count it runs
 PoissonReconServer with that many PoissonReconClient processes on this machine (built by
 scripts/build_poissonrecon.sh), then on the merged mesh, trimmed by the same density quantile
 as mpirecon's default: open boundary edges within 0.5 m of the slab boundaries against the
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -31,113 +30,50 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
+from mpirecon.errors import ConfigError  # noqa: E402
 from mpirecon.grid import Box  # noqa: E402
 from mpirecon.mesh import Mesh, drop_vertices, edge_manifold  # noqa: E402
+from mpirecon.poissonrecon import (PARTITION_DEPTH, client_command, find_programs,  # noqa: E402
+                                   read_server_mesh, server_address, server_command,
+                                   slab_starts, write_points_ply)
 from mpirecon.store import StoreReader, read_meta  # noqa: E402
 from benchlib import example_store, print_table, seam_comparison, write_json  # noqa: E402
 
-BIN = os.path.join(REPO, "build", "poissonrecon")
-PARTITION_DEPTH = 5   # the server's default --pDepth: the slabs are multiples of 1/32 of its cube
 SCALE = 1.1           # the server's default --scale: its cube is 1.1 times the largest extent
-# One thread per process: with threads the solver's sums run in another order each time and
-# the counts near a boundary move by a few edges between runs; serial, every run is the same.
-# (--parallel 2 is "none" in a build with OpenMP, as build_poissonrecon.sh makes it.)
-SERIAL = ("--parallel", "2")
-
-
-def write_points_ply(path: str, xyz: np.ndarray, normals: np.ndarray) -> None:
-    """Binary PLY of float32 positions (relative: the caller subtracts an origin) and normals."""
-    names = ("x", "y", "z", "nx", "ny", "nz")
-    rows = np.empty(len(xyz), dtype=[(n, "<f4") for n in names])
-    for i, n in enumerate(names):
-        rows[n] = (xyz if i < 3 else normals)[:, i % 3]
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(rows)}\n"
-              + "".join(f"property float {n}\n" for n in names) + "end_header\n")
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(rows.tobytes())
-
-
-def read_polygon_ply(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The server's output: float32 x, y, z and density ('value') per vertex, then polygons
-    (int32 count and indices). Returns vertices, densities and the polygons fanned into
-    triangles (a fan keeps every polygon edge, so open-edge counts are the polygon mesh's)."""
-    data = open(path, "rb").read()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    vertex_props = []
-    counts = {}
-    element = None
-    for line in header:
-        words = line.split()
-        if words[:1] == ["element"]:
-            element = words[1]
-            counts[element] = int(words[2])
-        elif words[:1] == ["property"] and element == "vertex":
-            if words[1] != "float":
-                raise ValueError(f"{path}: vertex property {line!r} is not float")
-            vertex_props.append(words[-1])
-    if vertex_props != ["x", "y", "z", "value"]:
-        raise ValueError(f"{path}: vertex properties {vertex_props}, expected x y z value")
-    nv, nf = counts["vertex"], counts.get("face", 0)
-    vertex = np.frombuffer(data, dtype="<f4", count=nv * 4, offset=end).reshape(nv, 4)
-    ints = np.frombuffer(data, dtype="<i4", offset=end + nv * 16)
-    triangles = fan_triangles(ints, nf)
-    return vertex[:, :3].astype(np.float64), vertex[:, 3].astype(np.float64), triangles
-
-
-def fan_triangles(ints: np.ndarray, n_polygons: int) -> np.ndarray:
-    """Polygons stored as [count, i0, i1, ...] one after another, fanned from their first
-    corner: (i0, i1, i2), (i0, i2, i3), ..."""
-    starts = np.zeros(n_polygons, dtype=np.int64)
-    sizes = np.zeros(n_polygons, dtype=np.int64)
-    at = 0
-    for k in range(n_polygons):
-        n = int(ints[at])
-        starts[k], sizes[k] = at + 1, n
-        at += 1 + n
-    if (sizes < 3).any():
-        raise ValueError("a polygon with fewer than 3 corners")
-    out = []
-    for n in np.unique(sizes):
-        first = starts[sizes == n]
-        for j in range(1, n - 1):
-            out.append(np.stack([ints[first], ints[first + j], ints[first + j + 1]], axis=1))
-    return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 3), np.int64)
 
 
 def slab_boundaries(server_log: str, lo: np.ndarray, hi: np.ndarray) -> list[float]:
-    """x of the boundaries between slabs, from the server's first 'Range[ i ]: [ a , b )' block
-    (slab units, without padding) and its cube (centred on the points' box, SCALE times its
-    largest extent, cut into 2^PARTITION_DEPTH slabs along x). Checked against the server's
-    --keepSeparate output on the example block: the two slab meshes meet at this x."""
-    ranges = [(int(a), int(b)) for _, a, b in
-              re.findall(r"Range\[ (\d+) \]: \[ (\d+) , (\d+) \)", server_log)]
-    clients = int(re.search(r"Connected to process: \d+ / (\d+)", server_log).group(1))
-    unpadded = ranges[:clients]
+    """x of the boundaries between slabs, from the server's partition log and its cube
+    (centred on the points' box, SCALE times its largest extent, cut into 2^PARTITION_DEPTH
+    slabs along x). Checked against the server's --keepSeparate output on the example block:
+    the two slab meshes meet at this x."""
     side = SCALE * float(np.max(hi - lo))
     x0 = (lo[0] + hi[0]) / 2 - side / 2
-    return [x0 + b * side / 2 ** PARTITION_DEPTH for _, b in unpadded[:-1]]
+    return [x0 + b * side / 2 ** PARTITION_DEPTH for b in slab_starts(server_log)]
 
 
 def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple[float, str]:
-    """Server and clients on this machine; returns seconds and the server's log."""
+    """Server and clients on this machine, one thread each; returns seconds and the server's
+    log. (mpirecon's --solver distributed runs them on the ranks: distributed.py.)"""
+    server_exe, client_exe = find_programs()
     tmp = tempfile.mkdtemp(prefix="slabs-", dir=os.path.dirname(out))
-    server = subprocess.Popen([os.path.join(BIN, "PoissonReconServer"), "--in", points,
-                               "--tempDir", tmp, "--out", out, "--count", str(slabs),
-                               "--port", str(port), "--depth", str(depth), "--alignDir", "0",
-                               "--density", "--verbose", "2", *SERIAL],
+    pc = PoissonConfig()
+    server = subprocess.Popen(server_command(server_exe, points, tmp, out, slabs, depth=depth,
+                                             samples_per_node=pc.samples_per_node,
+                                             point_weight=pc.point_weight,
+                                             base_depth=pc.full_depth, linear_fit=False,
+                                             scale=SCALE, port=port, serial=True),
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.perf_counter()
     head = []  # the clients connect once the server says where it listens
-    while not head or not head[-1].startswith("Server Address"):
+    while not head or server_address(head[-1]) is None:
         line = server.stdout.readline()
         if not line:
             raise RuntimeError(f"the server stopped before listening: {''.join(head)[-3000:]}")
         head.append(line)
-    clients = [subprocess.Popen([os.path.join(BIN, "PoissonReconClient"), "--port", str(port),
-                                 *SERIAL],
+    clients = [subprocess.Popen(client_command(client_exe, *server_address(head[-1]),
+                                               serial=True),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                for _ in range(slabs)]
     try:
@@ -159,8 +95,8 @@ def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple
 def trimmed(path: str, origin: np.ndarray, quantile: float) -> Mesh:
     """The server's mesh back in store coordinates, trimmed as mpirecon trims Poisson: the
     vertices below the density quantile go, then triangles at non-manifold edges."""
-    vertices, density, triangles = read_polygon_ply(path)
-    mesh = Mesh(vertices + origin, triangles)
+    vertices, density, triangles = read_server_mesh(path)
+    mesh = Mesh(np.asarray(vertices, dtype=np.float64) + origin, triangles)
     mesh = drop_vertices(mesh, density >= np.quantile(density, quantile))
     return edge_manifold(mesh)[0]
 
@@ -174,10 +110,10 @@ def main(argv=None):
     p.add_argument("--port", type=int, default=50731)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    for exe in ("PoissonReconServer", "PoissonReconClient"):
-        if not os.access(os.path.join(BIN, exe), os.X_OK):
-            sys.exit(f"{exe} not built: run bash scripts/build_poissonrecon.sh first")
-    from mpirecon.config import NormalsConfig
+    try:
+        find_programs()
+    except ConfigError as exc:
+        sys.exit(str(exc))
     from mpirecon.normals import estimate_normals, orient_towards_direction
 
     work = tempfile.mkdtemp(prefix="mpirecon-slabs-")

@@ -54,6 +54,9 @@ class ChunkResult:
     started: float | None = None   # seconds into the run when the rank began the chunk
     reused: bool = False           # taken from the work directory, not computed by this run
     surface_seconds: float | None = None  # of ``seconds``, stage 1 (normals and the method)
+    # a cut of one shared mesh (distributed solve): its vertices that other chunks' triangles
+    # also use, as (local indices, indices in the shared mesh); None for a chunk's own solve
+    shared: tuple | None = None
 
     def summary(self, rank: int) -> dict:
         return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
@@ -122,6 +125,10 @@ class ChunkSurface:
     details: dict
     started: float | None = None
     reused: bool = False
+    # the vertices whose densities count towards the agreed threshold (None: all); a surface
+    # cut from one shared mesh counts only those in its core box, so each vertex counts once
+    counted: np.ndarray | None = None
+    ids: np.ndarray | None = None  # a cut of one shared mesh: each vertex's index in it
 
     def summary(self, rank: int) -> dict:
         return surface_summary(self, rank, self.mesh.n_vertices, self.mesh.n_triangles)

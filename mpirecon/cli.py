@@ -116,6 +116,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--full-depth", type=_positive_int, default=5)
     rec.add_argument("--scale", type=_number, default=1.1)
     rec.add_argument("--linear-fit", action="store_true")
+    rec.add_argument("--solver", default="open3d",
+                     help="open3d: Open3D's Poisson, one solve per chunk (default); "
+                          "distributed: one solve over all chunks by PoissonRecon's server "
+                          "(rank 0) and clients (every rank), built by "
+                          "scripts/build_poissonrecon.sh")
+    rec.add_argument("--solver-dir", default=None,
+                     help="--solver distributed: directory for its temporary files, seen by "
+                          "every rank (default: the output's directory)")
     rec.add_argument("--trim-quantile", type=_number, default=0.02,
                      help="trim vertices below this quantile of Poisson density (default 0.02)")
     rec.add_argument("--support-radius", type=_number, default=None,
@@ -324,7 +332,7 @@ def config_from_args(args):
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
                               linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
-                              support_radius=args.support_radius),
+                              support_radius=args.support_radius, solver=args.solver),
     ).validate()
 
 
@@ -462,7 +470,8 @@ def _run_reconstruct(args) -> int:
     def work() -> int:
         report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
                              tiles=args.tiles, workdir=args.workdir, resume=args.resume,
-                             chunks=args.chunks, log_dir=args.log_dir)
+                             chunks=args.chunks, log_dir=args.log_dir,
+                             solver_dir=args.solver_dir)
         _raise_if_chunks_failed(report, args.output, args.workdir)
         return 0
 

@@ -13,6 +13,7 @@ from .errors import ConfigError
 
 METHODS = ("poisson", "bpa", "alpha")
 MERGES = ("zip", "crop")
+SOLVERS = ("open3d", "distributed")
 ON_CHUNK_ERROR = ("skip", "fail")
 SPLITS = ("uniform", "balanced", "cost")
 ORIENTATIONS = ("+z", "sensor", "tangent")
@@ -116,6 +117,8 @@ class PoissonConfig:
     density_quantile: float = 0.02    # trim vertices below this quantile of Poisson density
     support_radius: float | None = None  # trim vertices farther (x-y) from the data; None: auto
     support_spacings: float = 4.0     # auto support radius = this x median point spacing
+    solver: str = "open3d"            # open3d: one solve per chunk; distributed: one solve
+    #                                   over all chunks by PoissonRecon's server and clients
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
@@ -141,6 +144,9 @@ class PoissonConfig:
             raise ConfigError(f"--support-radius must be positive, got {self.support_radius}")
         if not (self.support_spacings > 0):
             raise ConfigError("support spacings must be positive")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"--solver must be one of {', '.join(SOLVERS)}, got "
+                              f"{self.solver!r}")
 
     @property
     def effective_depth_rule(self) -> str:
@@ -207,6 +213,9 @@ class ReconstructionConfig:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()
         self.poisson.validate()
+        if self.poisson.solver == "distributed" and self.method != "poisson":
+            raise ConfigError(f"--solver distributed is a Poisson solver; --method "
+                              f"{self.method} does not use it")
         self.bpa.validate()
         self.alpha.validate()
         self.filters.validate()

@@ -33,6 +33,7 @@ from .chunk import ChunkResult, ChunkSurface, finish_chunk, seam_vertex_mask, su
 from .chunklog import chunk_log
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
+from .distributed import distributed_surfaces, finish_shared
 from .errors import ChunkError, ConfigError, InputError, MpireconError
 from .faults import inject as inject_fault
 from .filters import apply_filters, clip_extent
@@ -49,7 +50,7 @@ from .stitch import stitch_grid
 from .timelimit import run_with_time_limit
 from .tiles import prepare_tile_dir, write_tile_index, write_tiles
 from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, left_open, plan_welds,
-                   seam_positions, weld_candidates)
+                   seam_positions, shared_vertex_reps, weld_candidates)
 from .workdir import KeptSurface, WorkDir, config_hash, keep_mesh
 from . import store as point_store
 from .store import StoreReader, read_meta
@@ -131,13 +132,16 @@ def _chunk_job_report(comm, got, store, config, meta, resolved, report_path, wor
 class ChunkFiles:
     """Where a run keeps and finds its chunks: the work directory (with the configuration's
     hash), whether finished chunks are taken from it (resume, merge) and whether only taken
-    (merge: nothing is computed), and the per-chunk log directory."""
+    (merge: nothing is computed), the per-chunk log directory; for a distributed solve the
+    directory that all ranks see for its files, and what the solve reports."""
 
     workdir: WorkDir | None = None
     digest: str = ""
     reuse: bool = False
     load_only: bool = False
     log_dir: str | None = None
+    scratch: str = "."
+    notes: dict = dataclasses.field(default_factory=dict)
 
 
 def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
@@ -148,8 +152,66 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     kept there, and kept there when computed. Returns (results, bytes read, threshold); with
     ``stage_one_only`` the stage-1 outcomes and no threshold. ``t0``: the run's start, from
     which each chunk's start is timed (the report's timeline)."""
-    rank = comm.Get_rank()
     t0 = time.perf_counter() if t0 is None else t0
+    if config.method == "poisson" and config.poisson.solver == "distributed":
+        results, surfaces, bytes_read = distributed_surfaces(
+            comm, meta, my_chunks, config, threads, cell, origin, support, store_corner,
+            files.scratch, files.notes, t0)
+    else:
+        results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
+            comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
+            store_corner, files, t0)
+    rank = comm.Get_rank()
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    spill = files.workdir is not None
+    error = None
+    if stage_one_only:
+        return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
+
+    # one density threshold for all chunks, so neighbours trim alike at their seams
+    threshold = allreduce_quantile(comm, [s.densities if s.counted is None
+                                          else s.densities[s.counted] for s in surfaces
+                                          if s.densities is not None],
+                                   config.poisson.density_quantile)
+    try:
+        while surfaces:
+            surface = surfaces.pop(0)
+            try:
+                if isinstance(surface, KeptSurface):  # back from the work directory
+                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
+                                                                with_colours)
+                    surface.started, surface.reused = kept.started, kept.reused
+                finish = finish_shared if surface.ids is not None else finish_chunk
+                result = finish(surface, config, threshold)
+                if spill and result.mesh.n_triangles:  # waits on disk for the write
+                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
+                                            result.chunk.id)
+                results.append(result)
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                error = _chunk_error(surface.chunk, rank, exc)
+                if config.on_chunk_error == "fail":
+                    break
+                results.append(_failed(surface.chunk, exc, meta, surface))
+                results[-1].started = surface.started
+                error = None
+            del surface
+    finally:
+        surfaces.clear()
+    try:
+        raise_if_any(comm, error)
+    except MpireconError:
+        for r in results:  # the finished meshes kept for the write that will not come
+            let_go(r.mesh)
+        raise
+    results.sort(key=lambda r: r.chunk.id)
+    return results, bytes_read, threshold
+
+
+def _surfaces_chunk_by_chunk(comm, meta, my_chunks, config, threads, cell, origin, support,
+                             spacing, store_corner, files: ChunkFiles, t0):
+    """Collective. Stage 1 chunk by chunk, each surface solved on its own points (Open3D's
+    Poisson, ball pivoting or alpha shapes): (results, surfaces, bytes read)."""
+    rank = comm.Get_rank()
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
     # with a work directory the surfaces wait there between the stages (KeptSurface)
     spill = files.workdir is not None
@@ -219,44 +281,7 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
         progress.finish()  # every rank: no progress message outlives this loop
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
-    if stage_one_only:
-        return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
-
-    # one density threshold for all chunks, so neighbours trim alike at their seams
-    threshold = allreduce_quantile(comm, [s.densities for s in surfaces
-                                          if s.densities is not None],
-                                   config.poisson.density_quantile)
-    try:
-        while surfaces:
-            surface = surfaces.pop(0)
-            try:
-                if isinstance(surface, KeptSurface):  # back from the work directory
-                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
-                                                                with_colours)
-                    surface.started, surface.reused = kept.started, kept.reused
-                result = finish_chunk(surface, config, threshold)
-                if spill and result.mesh.n_triangles:  # waits on disk for the write
-                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
-                                            result.chunk.id)
-                results.append(result)
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(surface.chunk, rank, exc)
-                if config.on_chunk_error == "fail":
-                    break
-                results.append(_failed(surface.chunk, exc, meta, surface))
-                results[-1].started = surface.started
-                error = None
-            del surface
-    finally:
-        surfaces.clear()
-    try:
-        raise_if_any(comm, error)
-    except MpireconError:
-        for r in results:  # the finished meshes kept for the write that will not come
-            let_go(r.mesh)
-        raise
-    results.sort(key=lambda r: r.chunk.id)
-    return results, bytes_read, threshold
+    return results, surfaces, bytes_read
 
 
 def _keep_failure(files: ChunkFiles, failed: ChunkResult, rank: int) -> None:
@@ -305,7 +330,8 @@ def _warn_once_without_mpi_h5py(rank: int) -> None:
 def reconstruct(store: str, output: str | None, config: ReconstructionConfig, comm,
                 report_path: str | None = None, tiles: str | None = None, *,
                 workdir: str | None = None, resume: bool = False,
-                chunks: list[int] | None = None, log_dir: str | None = None) -> dict:
+                chunks: list[int] | None = None, log_dir: str | None = None,
+                solver_dir: str | None = None) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY, or HDF5 for .h5) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
     Raises the same MpireconError on every rank when the run fails.
@@ -313,8 +339,12 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     ``workdir`` keeps every chunk's surface and status there (``log_dir`` defaults to its
     logs/); ``resume`` takes the chunks already finished there with the same configuration;
     ``chunks`` (ids) processes only those into ``workdir``, without ``output``: an independent
-    chunk job, merged later by ``merge``."""
+    chunk job, merged later by ``merge``. ``solver_dir``: with ``--solver distributed``, where
+    the solve's temporary files go (a directory every rank sees; default: the output's)."""
     config.validate()
+    if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
+        raise ConfigError("--solver distributed solves all chunks at once: --workdir, "
+                          "--resume and --chunks are not available with it")
     if chunks is not None:
         if workdir is None:
             raise ConfigError("--chunks needs --workdir: the chunks are kept there for "
@@ -331,7 +361,9 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
         return _reconstruct(store, output, config, comm, report_path, tiles,
-                            _RunFiles(workdir, resume, chunks, log_dir, merge_only=False))
+                            _RunFiles(workdir, resume, chunks, log_dir, merge_only=False,
+                                      solver_dir=solver_dir or os.path.dirname(
+                                          os.path.abspath(output or "."))))
     finally:
         comm.Free()
 
@@ -362,6 +394,7 @@ class _RunFiles:
     chunks: list[int] | None
     log_dir: str | None
     merge_only: bool
+    solver_dir: str = "."
 
 
 def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles):
@@ -389,7 +422,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
 
     meta, digest = on_root(comm, check_inputs)
     files = ChunkFiles(workdir, digest, reuse=run.resume, load_only=run.merge_only,
-                       log_dir=None if run.merge_only else log_dir)
+                       log_dir=None if run.merge_only else log_dir, scratch=run.solver_dir)
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
     if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
         x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
@@ -441,12 +474,13 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                                                   origin, support, spacing, store_corner, files,
                                                   t0=t0)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
+    resolved.update(files.notes)
     peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
 
     try:  # with a work directory the finished meshes wait in W/merge until written
         summaries = comm.gather([r.summary(rank) for r in results], root=0)
-        borders = comm.gather([(r.chunk.id, r.seams, r.corners, r.folds) for r in results],
-                              root=0)
+        borders = comm.gather([(r.chunk.id, r.seams, r.corners, r.folds, r.shared)
+                               for r in results], root=0)
         sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles)
                              for r in results}, root=0)
         merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, lines),
@@ -547,7 +581,11 @@ def _final_parts(results, my_plans, config, lines) -> tuple[LazyParts, list[dict
 
     def make(r):
         mesh, plan = loaded(r.mesh), my_plans[r.chunk.id]
-        on_seam = seam_vertex_mask(mesh, r.chunk, *config.grid)
+        if r.shared is None:
+            on_seam = seam_vertex_mask(mesh, r.chunk, *config.grid)
+        else:  # cut from one shared mesh: the vertices other chunks may hold too
+            on_seam = np.zeros(mesh.n_vertices, dtype=bool)
+            on_seam[r.shared[0]] = True
         index = global_indices(mesh.n_vertices, plan)
         pieces.append(part_quality(mesh, on_seam, index, r.chunk.id, seams))
         return finalize_part(mesh, plan)
@@ -592,9 +630,17 @@ class MergePlan:
 
 def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
-    strips join within the weld tolerance, and lay the chunks out in the merged mesh."""
-    curves = {cid: seams for part in borders for cid, seams, _, _ in part}
-    folds = [((cid, u), (cid, v)) for part in borders for cid, _, _, f in part for u, v in f]
+    strips join within the weld tolerance, and lay the chunks out in the merged mesh. Chunks
+    cut from one shared mesh (a distributed solve) need no strips: the vertices they share are
+    made one (merge "zip") or kept apart as the seed's crop keeps them (merge "crop")."""
+    sizes_by_chunk = {cid: n for part in sizes for cid, n in part.items()}
+    shared = {row[0]: row[4] for part in borders for row in part if row[4] is not None}
+    if shared:
+        reps = shared_vertex_reps(shared) if config.merge == "zip" else {}
+        return MergePlan(plan_layout(sizes_by_chunk, reps, []), [], len(reps), {})
+    curves = {cid: seams for part in borders for cid, seams, _, _, _ in part}
+    folds = [((cid, u), (cid, v)) for part in borders for cid, _, _, f, _ in part
+             for u, v in f]
     positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
@@ -609,7 +655,7 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
         left_open(rows, curves, reps, strips, border_uses)
         for row in rows:
             row["weld_tolerance"] = tolerance
-    layout = plan_layout({cid: n for part in sizes for cid, n in part.items()}, reps, strips)
+    layout = plan_layout(sizes_by_chunk, reps, strips)
     used = {v for tri in strips for v in tri}
     positions = {layout.global_index(*v): p for v, p in positions.items() if v in used}
     return MergePlan(layout, rows, len(reps), positions)
@@ -621,7 +667,7 @@ def close_seams(curves, borders, config, cell: float, lines):
     nx, ny = config.grid
     corners: dict = {}
     for part in borders:
-        for _, _, chunk_corners, _ in part:
+        for _, _, chunk_corners, _, _ in part:
             for key, vertices in chunk_corners.items():
                 corners.setdefault(key, set()).update(vertices)
     tolerance = config.seam_tolerance or 4.0 * cell

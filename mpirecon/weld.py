@@ -151,3 +151,22 @@ def left_open(rows: list[dict], curves, reps: dict[Vertex, Vertex], strips,
             on_both = [r for r in rows_of.get(u, []) if r in rows_of.get(v, [])]
             if on_both:
                 rows[on_both[0]]["open_strip_edges"] += 1
+
+
+def shared_vertex_reps(shared: dict) -> dict:
+    """Rank 0: for chunks cut from one mesh, ``shared[chunk] = (local indices, indices in the
+    mesh)`` of their vertices that other chunks may use too; returns the welds (chunk, local)
+    -> (chunk, local): each vertex of the mesh that several chunks hold becomes the one of
+    the lowest chunk. Exact: the same vertex of the same mesh, no tolerance."""
+    rows = [(np.full(len(local), cid, np.int64), np.asarray(local, np.int64),
+             np.asarray(ids, np.int64)) for cid, (local, ids) in shared.items() if len(local)]
+    if not rows:
+        return {}
+    cids, locals_, ids = (np.concatenate(col) for col in zip(*rows))
+    order = np.lexsort((cids, ids))
+    cids, locals_, ids = cids[order], locals_[order], ids[order]
+    first = np.r_[True, ids[1:] != ids[:-1]]
+    rep = np.maximum.accumulate(np.where(first, np.arange(len(ids)), 0))
+    welded = np.flatnonzero(~first)
+    return {(int(cids[k]), int(locals_[k])): (int(cids[rep[k]]), int(locals_[rep[k]]))
+            for k in welded}

@@ -15,7 +15,8 @@ STAMP="$VENV/.mpirecon-bootstrap-v1"
 say() { echo "[bootstrap] $*"; }
 
 if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstrap.sh ]] \
-        && command -v mpirun >/dev/null; then
+        && command -v mpirun >/dev/null \
+        && [[ -x build/poissonrecon/PoissonReconClient || "${MPIRECON_SKIP_APT:-0}" == 1 ]]; then
     exit 0  # everything installed by an earlier run
 fi
 command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.9 or newer"; exit 1; }
@@ -91,5 +92,13 @@ say "installing mpirecon and its dependencies"
 "$PY" -m pip install -q --no-build-isolation -e ".[test]"
 "$PY" -c 'import open3d, laspy, lazrs, mpi4py, h5py' \
     || { say "an import failed after install"; exit 1; }
+# the distributed Poisson solver's programs (--solver distributed): about 2 minutes, once
+if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
+    if [[ "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
+        say "building PoissonReconServer/PoissonReconClient failed"; exit 1
+    fi
+    say "warning: PoissonReconServer/PoissonReconClient not built (g++ with Boost, zlib, libpng"
+    say "and libjpeg headers needed); --solver distributed is unavailable, the rest works"
+fi
 touch "$STAMP"
 say "done: $("$PY" -c 'import mpi4py, h5py, open3d, numpy; print("mpi4py", mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi, "| open3d", open3d.__version__, "| numpy", numpy.__version__)')"

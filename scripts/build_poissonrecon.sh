@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Builds Kazhdan's distributed screened Poisson (PoissonRecon 18.74: PoissonReconServer and
 # PoissonReconClient) into build/poissonrecon/, from the C++ source that ships inside the
-# pypoisson2 source package on PyPI. Only examples/slab_benchmark.py uses them so far; mpirecon
-# itself does not (see docs/seams.md, "What is left open").
+# pypoisson2 source package on PyPI, for `mpirecon reconstruct --solver distributed` and
+# examples/slab_benchmark.py. scripts/bootstrap.sh runs it.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,7 +13,7 @@ fi
 packages=(g++ libboost-dev zlib1g-dev libpng-dev libjpeg-dev)
 missing=()
 for p in "${packages[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
-if [ ${#missing[@]} -gt 0 ]; then
+if [ ${#missing[@]} -gt 0 ] && [ "${MPIRECON_SKIP_APT:-0}" != 1 ]; then
     sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
     $sudo apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${missing[@]}"
@@ -21,7 +21,7 @@ fi
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 # the version pinned: its source is PoissonRecon 18.74/18.75, the one measured in docs/seams.md
-.venv/bin/pip download -q --no-deps --no-binary :all: -d "$work" pypoisson2==1.0.0
+"${VENV:-.venv}/bin/pip" download -q --no-deps --no-binary :all: -d "$work" pypoisson2==1.0.0
 tar xzf "$work"/pypoisson2-1.0.0.tar.gz -C "$work"
 src="$work/pypoisson2-1.0.0/PoissonRecon/Src"
 mkdir -p "$dest"

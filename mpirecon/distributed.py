@@ -1,0 +1,436 @@
+"""Stage 1 by one distributed screened Poisson solve (``--solver distributed``).
+
+Open3D's Poisson solves each chunk on its own, and two independent solves disagree near their
+seam by about a cell wherever one looks (docs/seams.md). Here all ranks solve one Poisson
+problem together, with Kazhdan and Hoppe's distributed solver (PoissonReconServer on rank 0,
+one PoissonReconClient per rank; slabs along x kept consistent by the solver itself):
+
+    every rank: its chunks' points (core boxes only, so each point once) with normals
+                estimated over the padded box -> one points file (MPI-IO, offsets from an
+                exclusive scan) in a temporary directory that all ranks see
+    rank 0: the server; every rank: a client -> one mesh of the whole extent
+    every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
+                densities, the support trim and the colours of its points
+
+The chunks then go through stage 2 like any other (one density threshold, exact clipping at
+the core box, zipping: the two sides of a seam are cuts of the same mesh and meet exactly).
+
+The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
+its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
+that cube's corner (about a millimetre 10 km from it). A failed or lost client loses the
+whole solve: the run fails on every rank (no per-chunk failure, resume or chunk jobs).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .chunk import ChunkResult, ChunkSurface, chunk_normals, colours_of
+from .collective import raise_if_any
+from .errors import ChunkError, InputError
+from .filters import apply_filters
+from .mesh import Mesh, manifold_triangles, vertex_normals
+from .quality import edge_use_counts
+from .poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, client_command, find_programs,
+                           point_records, points_header, read_server_mesh, server_address,
+                           server_command, slab_starts)
+from .store import StoreReader
+from .surface import Lattice, lattice_cube, lattice_margin, support_mask
+
+log = logging.getLogger(__name__)
+
+LISTEN_SECONDS = 120   # the server must say where it listens within this
+POLL_SECONDS = 0.25    # how often the ranks agree on the state of their processes
+WRITE_PIECE = 1 << 28  # bytes per MPI-IO write: no 2 GiB count limit
+
+
+def solver_lattice(bbox, cell: float, origin) -> Lattice:
+    """The solver's cube: the lattice cube of the run's extent (as Open3D's chunks place
+    theirs, on the lattice through ``origin`` with cells of ``cell``)."""
+    lo, hi = np.asarray(bbox[:3], float), np.asarray(bbox[3:], float)
+    extent = float(np.max(hi - lo))
+    return lattice_cube(np.stack([lo, hi]), cell, origin, lattice_margin(extent, cell))
+
+
+def anchor_records(lattice: Lattice) -> np.ndarray:
+    """Two points at opposite corners of the cube: with --scale 1 the solver's cube is then
+    exactly the lattice cube. The support trim removes the little surface they make."""
+    corners = np.array([[0.0, 0.0, 0.0], [lattice.side] * 3])
+    return point_records(corners, np.tile([0.0, 0.0, 1.0], (2, 1)))
+
+
+def slab_boundaries_x(log_text: str, lattice: Lattice) -> list[float]:
+    """x of the boundaries between the solver's slabs, from its log and its cube."""
+    step = lattice.side / 2 ** PARTITION_DEPTH
+    return [lattice.corner[0] + b * step for b in slab_starts(log_text)]
+
+
+def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: float, origin,
+                         support: float, store_corner, scratch: str, notes: dict,
+                         t0: float):
+    """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
+    ``notes`` receives the solve's figures (for the report). Raises the same error on every
+    rank when any part fails."""
+    error = None
+    try:
+        programs = find_programs()
+    except Exception as exc:  # noqa: BLE001 - agreed on below
+        error = exc
+    raise_if_any(comm, error)
+    lattice = solver_lattice(meta.bbox, cell, origin)
+    corner = np.asarray(lattice.corner)
+    work = _shared_temp_dir(comm, scratch)
+    reader = StoreReader(meta, comm)
+    try:
+        started = time.perf_counter()
+        records, empty, error = [], [], None
+        try:
+            records, empty = _oriented_points(reader, my_chunks, config, threads, store_corner,
+                                              corner, meta)
+        except Exception as exc:  # noqa: BLE001 - agreed on below
+            error = exc
+        raise_if_any(comm, error)
+        points = os.path.join(work, "points.ply")
+        total = _write_points(comm, points, records, lattice)
+        del records
+        normals_seconds = time.perf_counter() - started
+        done = {r.chunk.id for r in empty}
+        todo = [c for c in my_chunks if c.id not in done]
+        if total == 0:  # nothing anywhere: every chunk is empty, no solve
+            return empty, [], reader.bytes_read
+        out = os.path.join(work, "mesh.ply")
+        solve_start = time.perf_counter()
+        server_log = _solve(comm, programs, points, out, work, lattice, config, threads)
+        solve_seconds = time.perf_counter() - solve_start
+        boundaries = slab_boundaries_x(server_log, lattice)
+        notes["distributed_solve"] = {
+            "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
+            "cube_side": lattice.side, "slabs": comm.Get_size(),
+            "slab_boundaries_x": [round(x, 4) for x in boundaries],
+            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3)}
+        if comm.Get_rank() == 0:
+            log.info("distributed Poisson: %d points, depth %d, %d slabs (boundaries at x = %s), "
+                     "solved in %.1f s", total, lattice.depth, comm.Get_size(),
+                     ", ".join(f"{x:.2f}" for x in boundaries), solve_seconds)
+        surfaces = []
+        try:
+            surfaces = _cut_surfaces(out, reader, todo, config, corner, support, store_corner,
+                                     meta, lattice, cell, t0)
+        except Exception as exc:  # noqa: BLE001 - agreed on below
+            error = exc
+        raise_if_any(comm, error)
+        chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
+        return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
+                reader.bytes_read)
+    finally:
+        reader.close()  # collective: reached on every rank, failed or not
+        comm.Barrier()  # nobody reads the solver's files any more
+        if comm.Get_rank() == 0:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _shared_temp_dir(comm, scratch: str) -> str:
+    """Collective: a new directory under ``scratch`` (which every rank must see), made by
+    rank 0; checked to be visible on every rank."""
+    made, error = None, None
+    if comm.Get_rank() == 0:
+        try:
+            made = tempfile.mkdtemp(prefix=".mpirecon-solve-", dir=scratch)
+        except OSError as exc:
+            error = InputError(f"{scratch}: cannot make the distributed solve's temporary "
+                               f"directory there: {exc}")
+    made, error = comm.bcast((made, error), root=0)
+    if error is not None:
+        raise error
+    seen = None if os.path.isdir(made) else InputError(
+        f"{made}: the distributed solve's temporary directory is not visible on this rank; "
+        "give --solver-dir a directory that all nodes share")
+    try:
+        raise_if_any(comm, seen)
+    except InputError:
+        if comm.Get_rank() == 0:
+            shutil.rmtree(made, ignore_errors=True)
+        raise
+    return made
+
+
+def _read_chunk(reader, chunk, config, store_corner):
+    return apply_filters(reader.read_box(chunk.padded), config.filters, store_corner)
+
+
+def _too_few(chunk, cloud, config, meta) -> ChunkResult | None:
+    need = max(config.min_points, config.normals.k)
+    if len(cloud) >= need:
+        return None
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+    return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud), 0.0,
+                       message=f"{len(cloud)} points, fewer than {need}")
+
+
+def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta):
+    """This rank's points as solver records (each chunk's core points, with normals estimated
+    over its padded box so that both sides of a seam see the same neighbourhoods), and the
+    chunks too sparse to mesh."""
+    records, empty = [], []
+    for chunk in my_chunks:
+        cloud = _read_chunk(reader, chunk, config, store_corner)
+        sparse = _too_few(chunk, cloud, config, meta)
+        if sparse is not None:
+            empty.append(sparse)
+            continue
+        normals = chunk_normals(cloud, config, threads)
+        core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+        records.append(point_records(cloud.xyz[core] - corner, normals[core]))
+    return records, empty
+
+
+def _write_points(comm, path: str, records, lattice: Lattice) -> int:
+    """Collective: every rank's records into one PLY (rank 0's first, after the anchors), by
+    MPI-IO at offsets from an exclusive scan. Returns the number of data points."""
+    from mpi4py import MPI
+
+    mine = np.concatenate(records) if records else np.zeros(0, POINT_DTYPE)
+    if comm.Get_rank() == 0:
+        mine = np.concatenate([anchor_records(lattice), mine])
+    count = len(mine)
+    total = comm.allreduce(count)
+    before = comm.exscan(count) or 0  # every rank calls it; rank 0 gets None
+    header = points_header(total)
+    raw = mine.view(np.uint8).reshape(-1)
+    offset = len(header) + before * mine.dtype.itemsize
+    error = None
+    fh = MPI.File.Open(comm, path, MPI.MODE_WRONLY | MPI.MODE_CREATE)
+    try:
+        if comm.Get_rank() == 0:
+            fh.Write_at(0, np.frombuffer(header, np.uint8))
+        for start in range(0, len(raw), WRITE_PIECE):
+            fh.Write_at(offset + start, raw[start:start + WRITE_PIECE])
+    except Exception as exc:  # noqa: BLE001 - agreed on below
+        error = InputError(f"{path}: cannot write the points for the distributed solve: {exc}")
+    finally:
+        fh.Close()  # collective
+    raise_if_any(comm, error)
+    return total - 2
+
+
+def _die_with_parent() -> None:
+    """In the child: killed when the rank that started it dies (mpirun killing a job must
+    not leave solver processes behind). Linux only; elsewhere a no-op."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _start(cmd, log_path: str, threads: int):
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+    with open(log_path, "wb") as fh:
+        return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+
+
+def _tail(path: str, chars: int = 2000) -> str:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read().decode("utf-8", "replace")[-chars:]
+    except OSError:
+        return ""
+
+
+def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
+           threads: int) -> str:
+    """Collective: the server on rank 0 and a client on every rank until the server has
+    written ``out``; returns the server's log. The ranks agree every POLL_SECONDS on the
+    state of their processes, so a client or server that fails (or a solve past
+    --chunk-timeout) stops every process on every rank and fails the run everywhere."""
+    server_exe, client_exe = programs
+    rank = comm.Get_rank()
+    # one thread: the solver's own serial mode, in which its sums run in one order and two
+    # runs give the same mesh (with OpenMP, even on one thread, a few triangles differ)
+    server, error, address = None, None, None
+    server_log = os.path.join(work, "server.log")
+    pc = config.poisson
+    if rank == 0:
+        try:
+            server = _start(server_command(
+                server_exe, points, work, out, comm.Get_size(), depth=lattice.depth,
+                samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
+                base_depth=min(pc.full_depth, lattice.depth), linear_fit=pc.linear_fit,
+                serial=threads == 1), server_log, threads)
+            address = _wait_for_address(server, server_log)
+        except Exception as exc:  # noqa: BLE001 - agreed on below
+            error = exc if isinstance(exc, ChunkError) else ChunkError(
+                f"cannot start the Poisson server: {exc}")
+    address, error = comm.bcast((address, error), root=0)
+    if error is not None:
+        _stop([server])
+        raise error
+    client_log = os.path.join(work, f"client-{rank}.log")
+    client, cannot = None, ""
+    try:
+        client = _start(client_command(client_exe, *address, serial=threads == 1),
+                        client_log, threads)
+    except OSError as exc:  # reported in the agreed state below
+        cannot = f"cannot start the client on rank {rank}: {exc}"
+    mine = [p for p in (server, client) if p is not None]
+    deadline = time.monotonic() + config.chunk_timeout if config.chunk_timeout else None
+    try:
+        while True:
+            state = cannot or _state(rank, server, server_log, client, client_log, deadline)
+            states = comm.allgather(state)
+            failed = [s for s in states if s not in ("running", "done")]
+            if failed:
+                raise ChunkError(f"the distributed Poisson solve failed: {failed[0]}")
+            if all(s == "done" for s in states):
+                break
+            time.sleep(POLL_SECONDS)
+    finally:
+        _stop(mine)
+    text = comm.bcast(_tail(server_log, 1 << 20) if rank == 0 else None, root=0)
+    missing = comm.bcast(rank == 0 and not os.path.exists(out), root=0)
+    if missing:
+        raise ChunkError(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
+    return text
+
+
+def _wait_for_address(server, log_path: str) -> tuple[str, int]:
+    deadline = time.monotonic() + LISTEN_SECONDS
+    while time.monotonic() < deadline:
+        found = server_address(_tail(log_path, 1 << 16))
+        if found:
+            return found
+        if server.poll() is not None:
+            raise ChunkError(f"the Poisson server stopped ({server.returncode}) before "
+                             f"listening: {_tail(log_path)}")
+        time.sleep(0.05)
+    raise ChunkError(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
+                     f"{_tail(log_path)}")
+
+
+def _state(rank, server, server_log, client, client_log, deadline) -> str:
+    """'running', 'done', or what went wrong, for this rank's processes."""
+    if deadline is not None and time.monotonic() > deadline:
+        return "past --chunk-timeout"
+    code = client.poll()
+    if code not in (None, 0):
+        return f"the client on rank {rank} exited with {code}: {_tail(client_log)}"
+    if server is not None:
+        scode = server.poll()
+        if scode not in (None, 0):
+            return f"the server exited with {scode}: {_tail(server_log)}"
+        if scode is None:
+            return "running"
+    return "running" if code is None else "done"
+
+
+def _stop(processes) -> None:
+    for proc in processes:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, meta,
+                  lattice, cell, t0):
+    """Each chunk's surface: the solver's mesh cut to its padded box (vertex order kept, so
+    two chunks cut an edge they share alike), with its densities, the vertices within the
+    support radius of its points, and the colours of the nearest points."""
+    vertices, densities, triangles = read_server_mesh(path)
+    x = vertices[:, 0].astype(np.float64) + corner[0]
+    y = vertices[:, 1].astype(np.float64) + corner[1]
+    out = []
+    for chunk in chunks:
+        began = time.perf_counter()
+        cloud = _read_chunk(reader, chunk, config, store_corner)
+        inside = chunk.padded.contains(x, y)
+        tri = triangles[inside[triangles].all(axis=1)] if len(triangles) else triangles
+        points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+        if len(tri) == 0:
+            out.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
+                                                     meta.attributes), "empty", points,
+                                   len(cloud), time.perf_counter() - began,
+                                   message="the solve's surface does not reach this chunk"))
+            continue
+        mesh, density, ids = cut_triangles(vertices, densities, tri, corner)
+        mesh.colors = _colours(mesh.vertices, cloud, meta.rgb_max)
+        keep = support_mask(mesh.vertices, cloud.xyz[:, :2], support)
+        counted = chunk.core.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
+        surface = ChunkSurface(chunk, mesh, density, keep, points, len(cloud),
+                               time.perf_counter() - began,
+                               {"depth": lattice.depth, "support_radius": float(support),
+                                "cell": float(cell)}, counted=counted, ids=ids)
+        surface.started = began - t0
+        out.append(surface)
+    return out
+
+
+def cut_triangles(vertices, densities, triangles, corner):
+    """The part of the shared mesh made of ``triangles``: its vertices in their order in the
+    shared mesh (float64, ``corner`` added back), its densities, and each vertex's index in
+    the shared mesh."""
+    used = np.zeros(len(vertices), dtype=bool)
+    used[np.asarray(triangles).ravel()] = True
+    index = np.cumsum(used) - 1
+    xyz = np.asarray(vertices[used], dtype=np.float64) + np.asarray(corner, dtype=np.float64)
+    return (Mesh(xyz, index[triangles].astype(np.int64)),
+            np.asarray(densities[used], dtype=np.float64), np.flatnonzero(used))
+
+
+def _colours(xyz: np.ndarray, cloud, rgb_max: int) -> np.ndarray | None:
+    """The colour of each vertex's nearest input point (the distributed solver carries no
+    colours itself)."""
+    colours = colours_of(cloud, rgb_max)
+    if colours is None or len(cloud) == 0:
+        return None
+    _, nearest = cKDTree(cloud.xyz).query(xyz, k=1)
+    return np.clip(np.rint(colours[nearest] * 255), 0, 255).astype(np.uint8)
+
+
+def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResult:
+    """Stage 2 of a surface cut from the shared mesh: trimmed as finish_chunk trims (density,
+    support, then edges with more than two triangles), then the triangles whose centroid lies
+    in the core box, whole: every triangle of the shared mesh goes to one chunk, and the
+    vertices at the cut are the shared mesh's own, which the merge makes one
+    (weld.shared_vertex_reps). Normals are taken before the cut, over the padded box, so a
+    vertex at the cut has the same normal in both chunks."""
+    start = time.perf_counter()
+    chunk, mesh = surface.chunk, surface.mesh
+    alive = (surface.densities >= threshold) & surface.keep
+    tri = mesh.triangles[alive[mesh.triangles].all(axis=1)]
+    manifold = manifold_triangles(mesh.vertices, tri)
+    tri = tri[manifold]
+    normals = vertex_normals(mesh.vertices, tri)
+    centroid = mesh.vertices[tri].mean(axis=1)
+    mine = chunk.core.contains(centroid[:, 0], centroid[:, 1])
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[tri[mine].ravel()] = True
+    index = np.cumsum(used) - 1
+    cut = Mesh(mesh.vertices[used], index[tri[mine]].astype(np.int64),
+               mesh.colors[used] if mesh.colors is not None else None, normals[used])
+    # a vertex that another chunk's triangles use too lies on an open edge of this part (the
+    # fan around it changes hands at such an edge); the data's own borders come along, and
+    # simply find no partner
+    edges, uses = edge_use_counts(cut.triangles)
+    shared = np.unique(edges[uses == 1])
+    seconds = surface.seconds + time.perf_counter() - start
+    log.info("chunk %d: %d points read, poisson (distributed), %d triangles, %.1f s", chunk.id,
+             surface.points_read, cut.n_triangles, seconds)
+    details = surface.details
+    return ChunkResult(chunk, cut, "done" if cut.n_triangles else "empty", surface.points,
+                       surface.points_read, seconds, depth=details.get("depth"),
+                       support_radius=details.get("support_radius"),
+                       density_threshold=float(threshold), cell_width=details.get("cell"),
+                       parameters={"non_manifold_triangles_removed": int((~manifold).sum())},
+                       started=surface.started, surface_seconds=surface.seconds,
+                       shared=(shared, surface.ids[used][shared]))

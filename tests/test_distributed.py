@@ -1,0 +1,243 @@
+"""--solver distributed without the solver: chunks cut from one shared mesh and merged on
+their shared vertices (synthetic meshes), the solver's file formats and log lines, finding the
+programs, and the configurations refused."""
+
+import os
+
+import numpy as np
+import pytest
+
+from mpirecon.assemble import finalize_part, plan_layout
+from mpirecon.chunk import ChunkSurface
+from mpirecon.config import PoissonConfig, ReconstructionConfig
+from mpirecon.distributed import (anchor_records, cut_triangles, finish_shared,
+                                  slab_boundaries_x, solver_lattice)
+from mpirecon.errors import ConfigError, InputError
+from mpirecon.grid import make_grid
+from mpirecon.mesh import Mesh, drop_vertices, edge_manifold
+from mpirecon.poissonrecon import (POINT_DTYPE, find_programs, points_header,
+                                   polygons_to_triangles, read_server_mesh, server_address,
+                                   slab_starts, write_points_ply)
+from mpirecon.quality import edge_use_counts
+from mpirecon.weld import shared_vertex_reps
+
+from test_mesh import grid_mesh
+from test_seams import sphere
+
+
+def chunk_surfaces(mesh, densities, chunks):
+    """What distributed_surfaces makes of a shared mesh: each chunk's padded-box cut."""
+    out = []
+    for c in chunks:
+        inside = c.padded.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
+        tri = mesh.triangles[inside[mesh.triangles].all(axis=1)]
+        cut, dens, ids = cut_triangles(mesh.vertices, densities, tri, np.zeros(3))
+        out.append(ChunkSurface(c, cut, dens, np.ones(cut.n_vertices, bool), 0, 0, 0.0, {},
+                                ids=ids))
+    return out
+
+
+def merged(results, merge="zip"):
+    """The merged mesh as the pipeline lays it out (welds from the shared vertices)."""
+    shared = {r.chunk.id: r.shared for r in results}
+    reps = shared_vertex_reps(shared) if merge == "zip" else {}
+    layout = plan_layout({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles)
+                          for r in results}, reps, [])
+    parts = [finalize_part(r.mesh, layout.parts[r.chunk.id])
+             for r in sorted(results, key=lambda r: r.chunk.id)]
+    return Mesh(np.concatenate([p.vertices for p in parts]),
+                np.concatenate([p.triangles for p in parts])), len(reps)
+
+
+def triangle_set(mesh):
+    return {tuple(sorted(map(tuple, mesh.vertices[t].round(9).tolist())))
+            for t in mesh.triangles}
+
+
+def open_edges(mesh):
+    _, counts = edge_use_counts(mesh.triangles)
+    return int((counts == 1).sum())
+
+
+def test_plane_cut_in_four_merges_back_into_the_same_mesh():
+    plane = grid_mesh(n=24, size=12.0)
+    densities = np.ones(plane.n_vertices)
+    chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
+    results = [finish_shared(s, None, 0.5) for s in chunk_surfaces(plane, densities, chunks)]
+    assert all(r.mesh.n_triangles > 0 for r in results)
+    out, welded = merged(results)
+    assert out.n_vertices == plane.n_vertices and welded > 0
+    assert triangle_set(out) == triangle_set(plane)
+    assert open_edges(out) == open_edges(plane) == 4 * 24   # only the outer border
+    # every triangle went to exactly one chunk
+    assert sum(r.mesh.n_triangles for r in results) == plane.n_triangles
+
+
+def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh():
+    plane = grid_mesh(n=30, size=15.0)
+    densities = np.random.default_rng(3).uniform(0, 1, plane.n_vertices)
+    chunks = make_grid((0.0, 0.0, 15.0, 15.0), 3, 2, 0.1)
+    results = [finish_shared(s, None, 0.3) for s in chunk_surfaces(plane, densities, chunks)]
+    out, _ = merged(results)
+    expect = edge_manifold(drop_vertices(plane, densities >= 0.3))[0]
+    assert triangle_set(out) == triangle_set(expect)
+    assert open_edges(out) == open_edges(expect)
+
+
+@pytest.mark.parametrize("overlap", [0.25, 0.05])
+def test_sphere_cut_in_two_is_watertight(overlap):
+    # 0.05: triangles at the cut reach beyond the padded boxes; the welds still find them
+    ball = sphere(20)
+    chunks = make_grid((-1.0, -1.0, 1.0, 1.0), 2, 1, overlap)
+    results = [finish_shared(s, None, 0.5)
+               for s in chunk_surfaces(ball, np.ones(ball.n_vertices), chunks)]
+    out, _ = merged(results)
+    _, counts = edge_use_counts(out.triangles)
+    assert (counts == 2).all()                       # closed and edge-manifold
+    assert out.n_vertices == ball.n_vertices
+    if overlap < 0.25:
+        return
+    # the normals at the cut are taken over both sides: equal in the two chunks
+    left, right = results
+    on_left = {tuple(v): n for v, n in zip(left.mesh.vertices.round(9).tolist(),
+                                           left.mesh.normals.tolist())}
+    common = [(on_left[tuple(v)], n) for v, n in zip(right.mesh.vertices.round(9).tolist(),
+                                                     right.mesh.normals.tolist())
+              if tuple(v) in on_left]
+    assert len(common) > 10
+    np.testing.assert_allclose([a for a, _ in common], [b for _, b in common])
+
+
+def test_merge_crop_keeps_the_cut_vertices_apart():
+    plane = grid_mesh(n=24, size=12.0)
+    chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
+    results = [finish_shared(s, None, 0.5)
+               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)]
+    out, welded = merged(results, merge="crop")
+    assert welded == 0 and out.n_vertices > plane.n_vertices
+    assert open_edges(out) > open_edges(plane)       # the seed's cracks
+
+
+def test_shared_vertex_reps_weld_onto_the_lowest_chunk():
+    shared = {2: (np.array([0, 5]), np.array([100, 7])),
+              0: (np.array([3, 4]), np.array([7, 8])),
+              1: (np.array([9]), np.array([7])),
+              3: (np.array([1]), np.array([55]))}       # held by nobody else: stays
+    reps = shared_vertex_reps(shared)
+    assert reps == {(1, 9): (0, 3), (2, 5): (0, 3)}
+    assert shared_vertex_reps({}) == {}
+
+
+def test_solver_cube_is_the_lattice_cube_and_slab_boundaries_follow():
+    lattice = solver_lattice((10.0, 20.0, 0.0, 110.0, 70.0, 5.0), 0.25, (0.0, 0.0, 0.0))
+    assert lattice.cell == 0.25
+    lo = np.array(lattice.corner)
+    assert (lo <= [10.0, 20.0, 0.0]).all() and (lo + lattice.side >= [110.0, 70.0, 5.0]).all()
+    assert np.allclose(np.round(lo / 0.25), lo / 0.25)          # on the lattice
+    anchors = anchor_records(lattice)
+    assert anchors["x"].tolist() == [0.0, np.float32(lattice.side)]
+    log = ("Connected to process: 1 / 2\nConnected to process: 2 / 2\n"
+           "Range[ 0 ]: [ 0 , 13 )\nRange[ 1 ]: [ 13 , 32 )\n"
+           "Range[ 0 ]: [ 0 , 17 )\nRange[ 1 ]: [ 9 , 32 )\n")
+    assert slab_starts(log) == [13]
+    assert slab_boundaries_x(log, lattice) == [lo[0] + 13 * lattice.side / 32]
+    assert slab_starts("no partition") == []
+
+
+def test_server_address_line():
+    assert server_address("Running\nServer Address: 10.1.2.3:45678\n") == ("10.1.2.3", 45678)
+    assert server_address("Server Address: \n") is None
+
+
+def polygon_ply(path, vertices, density, polygons):
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"element vertex {len(vertices)}\n"
+              "property float x\nproperty float y\nproperty float z\nproperty float value\n"
+              f"element face {len(polygons)}\nproperty list int int vertex_indices\n"
+              "end_header\n")
+    rows = np.column_stack([vertices, density]).astype("<f4")
+    ints = np.concatenate([[len(p), *p] for p in polygons]).astype("<i4")
+    with open(path, "wb") as fh:
+        fh.write(header.encode())
+        fh.write(rows.tobytes())
+        fh.write(ints.tobytes())
+
+
+def test_polygons_are_fanned_and_keep_their_edges(tmp_path):
+    # a quad and a pentagon sharing the edge 1-2, and a triangle
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2.5, 0.5, 0],
+                  [2, 1, 0], [5, 5, 0], [6, 5, 0], [5, 6, 0]], dtype=float)
+    polygons = [[0, 1, 2, 3], [1, 4, 5, 6, 2], [7, 8, 9]]
+    path = str(tmp_path / "mesh.ply")
+    polygon_ply(path, v, np.arange(10.0), polygons)
+    vertices, density, triangles = read_server_mesh(path)
+    np.testing.assert_allclose(vertices, v)
+    np.testing.assert_allclose(density, np.arange(10.0))
+    assert len(triangles) == 2 + 3 + 1
+    edges, counts = edge_use_counts(triangles)
+    open_set = {tuple(e) for e in edges[counts == 1]}
+    polygon_edges = {tuple(sorted((p[i], p[(i + 1) % len(p)])))
+                     for p in polygons for i in range(len(p))}
+    assert open_set == polygon_edges - {(1, 2)}     # 1-2 is shared by quad and pentagon
+
+
+def test_triangles_only_take_the_fast_path():
+    ints = np.array([3, 0, 1, 2, 3, 2, 1, 3], dtype="<i4")
+    np.testing.assert_array_equal(polygons_to_triangles(ints, 2), [[0, 1, 2], [2, 1, 3]])
+
+
+@pytest.mark.parametrize("header, body, pattern", [
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
+     b"property float y\nproperty float z\nelement face 0\n"
+     b"property list int int vertex_indices\nend_header\n", b"", "expected x y z value"),
+    (b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n", b"", "binary_little_endian"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+     b"property float y\nproperty float z\nproperty float value\nelement face 0\n"
+     b"property list int int vertex_indices\nend_header\n", b"\0" * 20, "too short"),
+    (b"not a ply", b"", "not a PLY"),
+])
+def test_bad_solver_output_is_refused(tmp_path, header, body, pattern):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(header + body)
+    with pytest.raises(InputError, match=pattern):
+        read_server_mesh(str(path))
+
+
+def test_a_face_past_the_vertices_is_refused(tmp_path):
+    path = str(tmp_path / "mesh.ply")
+    polygon_ply(path, np.zeros((3, 3)), np.zeros(3), [[0, 1, 7]])
+    with pytest.raises(InputError, match="not there"):
+        read_server_mesh(path)
+
+
+def test_points_round_trip_through_the_ply_writer(tmp_path):
+    xyz = np.random.default_rng(1).uniform(0, 100, (50, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (50, 1))
+    path = str(tmp_path / "points.ply")
+    write_points_ply(path, xyz, normals)
+    data = open(path, "rb").read()
+    assert data.startswith(points_header(50))
+    rows = np.frombuffer(data[len(points_header(50)):], dtype=POINT_DTYPE)
+    np.testing.assert_allclose(np.column_stack([rows["x"], rows["y"], rows["z"]]), xyz,
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.column_stack([rows["nx"], rows["ny"], rows["nz"]]), normals)
+
+
+def test_programs_found_in_the_named_directory_or_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
+    monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
+    with pytest.raises(ConfigError, match="build_poissonrecon.sh"):
+        find_programs()
+    for exe in ("PoissonReconServer", "PoissonReconClient"):
+        (tmp_path / exe).write_text("#!/bin/sh\n")
+        os.chmod(tmp_path / exe, 0o755)
+    assert find_programs() == (str(tmp_path / "PoissonReconServer"),
+                               str(tmp_path / "PoissonReconClient"))
+
+
+def test_the_distributed_solver_is_for_poisson_only():
+    with pytest.raises(ConfigError, match="Poisson solver"):
+        ReconstructionConfig(method="bpa",
+                             poisson=PoissonConfig(solver="distributed")).validate()
+    with pytest.raises(ConfigError, match="--solver must be one of"):
+        PoissonConfig(solver="petsc").validate()

@@ -1,0 +1,150 @@
+"""--solver distributed end to end under mpirun: the seam figures on the Montpellier example
+(with the real PoissonReconServer and PoissonReconClient that scripts/bootstrap.sh builds),
+and failures of the solver's processes (stand-in programs) ending the run on every rank with
+no output left behind."""
+
+import glob
+import json
+import os
+import stat
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import REPO, run_mpirecon
+
+from mpirecon.mesh import read_mesh
+from mpirecon.quality import seam_lines
+from mpirecon.store import read_meta
+
+RESOLUTION = 0.4  # the example block at depth 9: a solve takes seconds, not minutes
+
+
+def distributed_run(store, out, grid, n, extra=()):
+    report = out.replace(".ply", ".json")
+    proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", grid, "--solver",
+                         "distributed", "--resolution", str(RESOLUTION), "--threads", "1",
+                         "--report", report, "-q", *extra], n=n, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.load(open(report))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ranks", [2, 1])
+def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path, ranks):
+    """2x2 against 1x1 at the same cell on the same ranks: open edges near the interior seam
+    lines at most 1.1x, non-manifold edges at most the single mesh's + 1%, the two meshes
+    within a fraction of a cell; every seam vertex one vertex; coordinates georeferenced."""
+    import sys
+
+    sys.path.insert(0, os.path.join(REPO, "examples"))
+    from benchlib import seam_comparison
+
+    single_path, chunked_path = str(tmp_path / "single.ply"), str(tmp_path / "chunked.ply")
+    single_report = distributed_run(montpellier_store, single_path, "1x1", ranks)
+    report = distributed_run(montpellier_store, chunked_path, "2x2", ranks)
+    solve = report["resolved"]["distributed_solve"]
+    assert solve["slabs"] == ranks and len(solve["slab_boundaries_x"]) == ranks - 1
+    meta = read_meta(montpellier_store)
+    chunked, single = read_mesh(chunked_path), read_mesh(single_path)
+    fig, ref, compared = seam_comparison(chunked, single, seam_lines(meta.bbox_xy, 2, 2),
+                                         RESOLUTION)
+    assert ref["boundary_edges_near_seams"] > 50   # the lines cross open ground and roofs
+    assert fig["boundary_edges_near_seams"] <= 1.1 * ref["boundary_edges_near_seams"], fig
+    assert fig["non_manifold_edges"] <= 1.01 * ref["non_manifold_edges"] + 0, fig
+    assert compared["distance_mean_cells"] < 1 and compared["distance_p95_cells"] < 3
+    q = report["quality"]
+    assert q["welded_vertices"] > 100 and q["open_edges_near_seams"] == \
+        fig["boundary_edges_near_seams"]
+    assert single_report["quality"]["welded_vertices"] == 0
+    # georeferenced: Montpellier's Lambert-93 coordinates, to the millimetre of the float32
+    # solver positions relative to the cube's corner
+    lo = np.array(meta.bbox[:2])
+    assert (chunked.vertices[:, :2].min(axis=0) > lo - 5).all()
+    assert chunked.vertices[:, 0].min() > 770_000 and chunked.vertices[:, 1].min() > 6_277_000
+    assert not glob.glob(str(tmp_path / ".mpirecon-solve-*"))  # its files are gone
+
+
+def fake_programs(directory, server_body, client_body):
+    """Stand-ins for the solver's two programs (shell scripts)."""
+    os.makedirs(directory, exist_ok=True)
+    for name, body in (("PoissonReconServer", server_body), ("PoissonReconClient", client_body)):
+        path = os.path.join(directory, name)
+        with open(path, "w") as fh:
+            fh.write("#!/bin/sh\n" + body + "\n")
+        os.chmod(path, os.stat(path).st_mode | stat.S_IEXEC)
+    return directory
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory):
+    d = tmp_path_factory.mktemp("small")
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0, 20, 8000), rng.uniform(0, 10, 8000)
+    np.save(d / "t.npy", np.column_stack([x, y, 0.3 * np.sin(x / 3)]))
+    store = str(d / "t.h5")
+    assert run_mpirecon(["ingest", str(d / "t.npy"), "-o", store]).returncode == 0
+    return store
+
+
+def run_with_fakes(store, tmp_path, server_body, client_body, extra=()):
+    env_dir = fake_programs(str(tmp_path / "bin"), server_body, client_body)
+    out = str(tmp_path / "mesh.ply")
+    os.environ["MPIRECON_POISSONRECON"] = env_dir
+    try:
+        proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--solver",
+                             "distributed", "--depth", "6", *extra], n=2, timeout=120)
+    finally:
+        del os.environ["MPIRECON_POISSONRECON"]
+    return proc, out
+
+
+def leftovers(tag):
+    found = subprocess.run(["pgrep", "-f", tag], capture_output=True, text=True)
+    return found.stdout.split()
+
+
+@pytest.mark.parametrize("server_body, client_body, pattern", [
+    # a client that fails while the server waits for it
+    ('echo "Server Address: 127.0.0.1:5"; exec sleep 301', 'echo "bad input"; exit 3',
+     "client on rank [01] exited with 3"),
+    # a server that dies before it listens
+    ('echo "cannot bind"; exit 4', "exec sleep 302", "stopped \\(4\\) before listening"),
+    # a server that fails after the clients are done
+    ('echo "Server Address: 127.0.0.1:5"; sleep 1; exit 6', "exit 0", "server exited with 6"),
+    # a server that says it is done but wrote nothing
+    ('echo "Server Address: 127.0.0.1:5"; exit 0', "exit 0", "wrote no mesh"),
+])
+def test_a_failing_solver_process_fails_every_rank_and_leaves_nothing(
+        small_store, tmp_path, server_body, client_body, pattern):
+    proc, out = run_with_fakes(small_store, tmp_path, server_body, client_body)
+    assert proc.returncode != 0
+    assert "distributed Poisson solve failed" in proc.stderr or "Poisson server" in \
+        proc.stderr or "wrote no mesh" in proc.stderr, proc.stderr[-2000:]
+    import re
+    assert re.search(pattern, proc.stderr), proc.stderr[-2000:]
+    assert not os.path.exists(out)
+    assert not [p for p in os.listdir(tmp_path) if p.startswith((".mpirecon-solve", "mesh"))]
+    assert not leftovers("sleep 30[12]")  # the processes were stopped with the run
+
+
+def test_a_solve_past_the_time_limit_is_stopped(small_store, tmp_path):
+    proc, out = run_with_fakes(small_store, tmp_path,
+                               'echo "Server Address: 127.0.0.1:5"; exec sleep 303',
+                               "exec sleep 303", extra=("--chunk-timeout", "3"))
+    assert proc.returncode != 0 and "past --chunk-timeout" in proc.stderr, proc.stderr[-2000:]
+    assert not os.path.exists(out) and not leftovers("sleep 303")
+
+
+@pytest.mark.parametrize("extra, pattern", [
+    (["--workdir", "W"], "--workdir, --resume and --chunks are not available"),
+    (["--method", "bpa"], "is a Poisson solver"),
+    (["--solver", "petsc"], "--solver must be one of"),
+])
+def test_options_the_distributed_solve_refuses(small_store, tmp_path, extra, pattern):
+    out = str(tmp_path / "mesh.ply")
+    args = ["reconstruct", small_store, "-o", out, "--solver", "distributed", *extra]
+    proc = run_mpirecon(args, n=2, timeout=60, cwd=str(tmp_path))
+    assert proc.returncode != 0 and pattern in proc.stderr, proc.stderr[-2000:]
+    assert not os.path.exists(out)
