@@ -41,7 +41,7 @@ from .errors import ChunkError, InputError
 from .filters import apply_filters
 from .mesh import Mesh, manifold_triangles, vertex_normals
 from .quality import edge_use_counts
-from .poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, client_command, find_programs,
+from .poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, PREFIX_ENV, client_command, find_programs,
                            point_records, points_header, read_server_mesh, server_address,
                            server_command, slab_starts)
 from .store import StoreReader
@@ -267,7 +267,8 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
                 server_exe, points, work, out, comm.Get_size(), depth=lattice.depth,
                 samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
                 base_depth=min(pc.full_depth, lattice.depth), linear_fit=pc.linear_fit,
-                serial=threads == 1), server_log, threads)
+                serial=threads == 1, address_prefix=os.environ.get(PREFIX_ENV)),
+                server_log, threads)
             address = _wait_for_address(server, server_log)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc if isinstance(exc, ChunkError) else ChunkError(

@@ -169,8 +169,7 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
 
     # one density threshold for all chunks, so neighbours trim alike at their seams
-    threshold = allreduce_quantile(comm, [s.densities if s.counted is None
-                                          else s.densities[s.counted] for s in surfaces
+    threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
                                           if s.densities is not None],
                                    config.poisson.density_quantile)
     try:
@@ -205,6 +204,13 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
         raise
     results.sort(key=lambda r: r.chunk.id)
     return results, bytes_read, threshold
+
+
+def _counted_densities(surface) -> np.ndarray:
+    """The densities that count towards the agreed threshold: all of a chunk's own solve (or
+    of one kept in the work directory), those in the core box of a cut of the shared mesh."""
+    counted = getattr(surface, "counted", None)
+    return surface.densities if counted is None else surface.densities[counted]
 
 
 def _surfaces_chunk_by_chunk(comm, meta, my_chunks, config, threads, cell, origin, support,

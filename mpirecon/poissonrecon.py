@@ -16,6 +16,7 @@ import numpy as np
 from .errors import ConfigError, InputError
 
 PROGRAMS_ENV = "MPIRECON_POISSONRECON"  # a directory holding the two programs
+PREFIX_ENV = "MPIRECON_SOLVER_ADDRESS_PREFIX"  # which of rank 0's addresses the clients use
 SERVER, CLIENT = "PoissonReconServer", "PoissonReconClient"
 REPO_BUILD = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                           "build", "poissonrecon")
@@ -71,9 +72,11 @@ def write_points_ply(path: str, xyz: np.ndarray, normals: np.ndarray) -> None:
 def server_command(server: str, points: str, temp_dir: str, out: str, clients: int, *,
                    depth: int, samples_per_node: float, point_weight: float, base_depth: int,
                    linear_fit: bool, scale: float = 1.0, port: int = 0,
-                   serial: bool = False) -> list[str]:
+                   serial: bool = False, address_prefix: str | None = None) -> list[str]:
     """The server's command line: slabs along x (--alignDir 0), densities in the output,
-    the partition and connections logged (--verbose 2, which slab_boundaries reads)."""
+    the partition and connections logged (--verbose 2, which slab_starts reads).
+    ``address_prefix``: the server announces its first address that starts so (a node with
+    several networks: the one the other nodes reach)."""
     cmd = [server, "--in", points, "--tempDir", temp_dir, "--out", out, "--count", str(clients),
            "--port", str(port), "--depth", str(depth), "--scale", repr(float(scale)),
            "--samplesPerNode", repr(float(samples_per_node)),
@@ -81,6 +84,8 @@ def server_command(server: str, points: str, temp_dir: str, out: str, clients: i
            "--alignDir", "0", "--density", "--verbose", "2"]
     if linear_fit:
         cmd.append("--linearFit")
+    if address_prefix:
+        cmd += ["--prefix", address_prefix]
     if serial:
         cmd += ["--parallel", SERIAL_PARALLEL_TYPE]
     return cmd

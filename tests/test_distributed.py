@@ -241,3 +241,21 @@ def test_the_distributed_solver_is_for_poisson_only():
                              poisson=PoissonConfig(solver="distributed")).validate()
     with pytest.raises(ConfigError, match="--solver must be one of"):
         PoissonConfig(solver="petsc").validate()
+
+
+def test_server_and_client_command_lines():
+    from mpirecon.poissonrecon import client_command, server_command
+
+    cmd = server_command("S", "p.ply", "tmp", "m.ply", 3, depth=10, samples_per_node=1.5,
+                         point_weight=2.0, base_depth=5, linear_fit=True, serial=True,
+                         address_prefix="10.1.")
+    joined = " ".join(cmd)
+    for part in ("--in p.ply", "--tempDir tmp", "--out m.ply", "--count 3", "--depth 10",
+                 "--scale 1.0", "--alignDir 0", "--density", "--verbose 2", "--linearFit",
+                 "--parallel 2", "--prefix 10.1.", "--port 0"):
+        assert part in joined, part
+    assert "--prefix" not in server_command("S", "p", "t", "m", 1, depth=8,
+                                            samples_per_node=1.5, point_weight=2.0,
+                                            base_depth=5, linear_fit=False)
+    assert client_command("C", "h", 7) == ["C", "--address", "h", "--port", "7"]
+    assert client_command("C", "h", 7, serial=True)[-2:] == ["--parallel", "2"]
