@@ -26,6 +26,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -110,14 +111,16 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
             return empty, [], reader.bytes_read
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
-        server_log = _solve(comm, programs, points, out, work, lattice, config, threads)
+        server_log, solver_peak = _solve(comm, programs, points, out, work, lattice, config,
+                                         threads)
         solve_seconds = time.perf_counter() - solve_start
         boundaries = slab_boundaries_x(server_log, lattice)
         notes["distributed_solve"] = {
             "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
             "cube_side": lattice.side, "slabs": comm.Get_size(),
             "slab_boundaries_x": [round(x, 4) for x in boundaries],
-            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3)}
+            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
+            "solver_peak_rss_bytes": int(solver_peak)}
         if comm.Get_rank() == 0:
             log.info("distributed Poisson: %d points, depth %d, %d slabs (boundaries at x = %s), "
                      "solved in %.1f s", total, lattice.depth, comm.Get_size(),
@@ -249,11 +252,12 @@ def _tail(path: str, chars: int = 2000) -> str:
 
 
 def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
-           threads: int) -> str:
+           threads: int) -> tuple[str, int]:
     """Collective: the server on rank 0 and a client on every rank until the server has
-    written ``out``; returns the server's log. The ranks agree every POLL_SECONDS on the
-    state of their processes, so a client or server that fails (or a solve past
-    --chunk-timeout) stops every process on every rank and fails the run everywhere."""
+    written ``out``; returns the server's log and the largest solver process's peak memory
+    (bytes). The ranks agree every POLL_SECONDS on the state of their processes, so a client
+    or server that fails (or a solve past --chunk-timeout) stops every process on every rank
+    and fails the run everywhere."""
     server_exe, client_exe = programs
     rank = comm.Get_rank()
     # one thread: the solver's own serial mode, in which its sums run in one order and two
@@ -298,11 +302,20 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
             time.sleep(POLL_SECONDS)
     finally:
         _stop(mine)
+    # the solver's memory is not the ranks': the largest process it ran, over all ranks
+    notes_peak = comm.allreduce(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
+                                op=_max_op())
     text = comm.bcast(_tail(server_log, 1 << 20) if rank == 0 else None, root=0)
     missing = comm.bcast(rank == 0 and not os.path.exists(out), root=0)
     if missing:
         raise ChunkError(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
-    return text
+    return text, notes_peak
+
+
+def _max_op():
+    from mpi4py import MPI
+
+    return MPI.MAX
 
 
 def _wait_for_address(server, log_path: str) -> tuple[str, int]:

@@ -46,6 +46,7 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path, r
     report = distributed_run(montpellier_store, chunked_path, "2x2", ranks)
     solve = report["resolved"]["distributed_solve"]
     assert solve["slabs"] == ranks and len(solve["slab_boundaries_x"]) == ranks - 1
+    assert solve["solver_peak_rss_bytes"] > 10 * 2**20 and solve["seconds_solve"] > 0
     meta = read_meta(montpellier_store)
     chunked, single = read_mesh(chunked_path), read_mesh(single_path)
     fig, ref, compared = seam_comparison(chunked, single, seam_lines(meta.bbox_xy, 2, 2),
