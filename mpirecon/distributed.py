@@ -51,6 +51,7 @@ from .surface import Lattice, lattice_cube, lattice_margin, support_mask
 log = logging.getLogger(__name__)
 
 LISTEN_SECONDS = 120   # the server must say where it listens within this
+CONNECT_ENV = "MPIRECON_SOLVER_CONNECT_SECONDS"  # ... and see every client within this
 POLL_SECONDS = 0.25    # how often the ranks agree on the state of their processes
 WRITE_PIECE = 1 << 28  # bytes per MPI-IO write: no 2 GiB count limit
 
@@ -290,9 +291,12 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
         cannot = f"cannot start the client on rank {rank}: {exc}"
     mine = [p for p in (server, client) if p is not None]
     deadline = time.monotonic() + config.chunk_timeout if config.chunk_timeout else None
+    waiting = _ConnectionWatch(server_log, comm.Get_size(), address) if rank == 0 else None
     try:
         while True:
             state = cannot or _state(rank, server, server_log, client, client_log, deadline)
+            if state == "running" and waiting is not None:
+                state = waiting.state()
             states = comm.allgather(state)
             failed = [s for s in states if s not in ("running", "done")]
             if failed:
@@ -330,6 +334,36 @@ def _wait_for_address(server, log_path: str) -> tuple[str, int]:
         time.sleep(0.05)
     raise ChunkError(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
                      f"{_tail(log_path)}")
+
+
+class _ConnectionWatch:
+    """Rank 0: a client that cannot reach the server retries for ever (a firewall, the wrong
+    network), so the server must see every client connect within connect_seconds()."""
+
+    def __init__(self, server_log: str, clients: int, address):
+        self.log, self.clients, self.address = server_log, clients, address
+        self.deadline = time.monotonic() + connect_seconds()
+        self.connected = False
+
+    def state(self) -> str:
+        if self.connected:
+            return "running"
+        seen = _tail(self.log, 1 << 20).count("Connected to process:")
+        self.connected = seen >= self.clients
+        if self.connected or time.monotonic() < self.deadline:
+            return "running"
+        host, port = self.address
+        return (f"{seen} of {self.clients} clients reached the server at {host}:{port} within "
+                f"{connect_seconds():g} s (the nodes must reach rank 0's node over TCP; on "
+                f"several networks set {PREFIX_ENV} to the one they share)")
+
+
+def connect_seconds() -> float:
+    """How long the clients may take to connect: $MPIRECON_SOLVER_CONNECT_SECONDS or 120."""
+    try:
+        return float(os.environ.get(CONNECT_ENV, "120"))
+    except ValueError:
+        return 120.0
 
 
 def _state(rank, server, server_log, client, client_log, deadline) -> str:

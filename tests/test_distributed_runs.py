@@ -89,15 +89,17 @@ def small_store(tmp_path_factory):
     return store
 
 
-def run_with_fakes(store, tmp_path, server_body, client_body, extra=()):
+def run_with_fakes(store, tmp_path, server_body, client_body, extra=(), env=None):
     env_dir = fake_programs(str(tmp_path / "bin"), server_body, client_body)
     out = str(tmp_path / "mesh.ply")
-    os.environ["MPIRECON_POISSONRECON"] = env_dir
+    settings = {"MPIRECON_POISSONRECON": env_dir, **(env or {})}
+    os.environ.update(settings)
     try:
         proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--solver",
                              "distributed", "--depth", "6", *extra], n=2, timeout=120)
     finally:
-        del os.environ["MPIRECON_POISSONRECON"]
+        for key in settings:
+            del os.environ[key]
     return proc, out
 
 
@@ -136,6 +138,18 @@ def test_a_solve_past_the_time_limit_is_stopped(small_store, tmp_path):
                                "exec sleep 303", extra=("--chunk-timeout", "3"))
     assert proc.returncode != 0 and "past --chunk-timeout" in proc.stderr, proc.stderr[-2000:]
     assert not os.path.exists(out) and not leftovers("sleep 303")
+
+
+def test_clients_that_cannot_reach_the_server_fail_the_run(small_store, tmp_path):
+    # the real client retries for ever when it cannot connect; the server never logs one
+    proc, out = run_with_fakes(small_store, tmp_path,
+                               'echo "Server Address: 10.255.255.1:9"; exec sleep 304',
+                               "exec sleep 304",
+                               env={"MPIRECON_SOLVER_CONNECT_SECONDS": "3"})
+    assert proc.returncode != 0, proc.stderr[-2000:]
+    assert "0 of 2 clients reached the server at 10.255.255.1:9" in proc.stderr
+    assert "MPIRECON_SOLVER_ADDRESS_PREFIX" in proc.stderr
+    assert not os.path.exists(out) and not leftovers("sleep 304")
 
 
 @pytest.mark.parametrize("extra, pattern", [
