@@ -176,6 +176,18 @@ def _refuse_collinear(xyz: np.ndarray) -> None:
         raise ChunkError(f"the chunk's {len(xyz)} points are collinear: no surface to mesh")
 
 
+def too_few_points(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
+                   with_colours: bool) -> ChunkResult | None:
+    """A chunk with too few points to mesh (fewer than the minimum, or than the normals'
+    neighbours) as a ChunkResult "empty"; None when it has enough."""
+    need = max(config.min_points, config.normals.k)
+    if len(cloud) >= need:
+        return None
+    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+    return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud), 0.0,
+                       message=f"{len(cloud)} points, fewer than {need}")
+
+
 def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                   threads: int = 1, rgb_max: int = 0, cell: float | None = None,
                   lattice_origin=None, support_radius: float | None = None,
@@ -186,13 +198,12 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
     the store's median point spacing, from which ball radii and alpha follow when not given
     (this chunk's own spacing when None)."""
     start = time.perf_counter()
-    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
     with_colours = cloud.rgb is not None and rgb_max > 0
-    if len(cloud) < max(config.min_points, config.normals.k):
-        return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud),
-                           time.perf_counter() - start,
-                           message=f"{len(cloud)} points, fewer than "
-                                   f"{max(config.min_points, config.normals.k)}")
+    sparse = too_few_points(chunk, cloud, config, with_colours)
+    if sparse is not None:
+        sparse.seconds = time.perf_counter() - start
+        return sparse
+    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
     _refuse_collinear(cloud.xyz)
     normals = chunk_normals(cloud, config, threads)
     colours_in = colours_of(cloud, rgb_max)

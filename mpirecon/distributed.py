@@ -12,8 +12,9 @@ one PoissonReconClient per rank; slabs along x kept consistent by the solver its
     every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
                 densities, the support trim and the colours of its points
 
-The chunks then go through stage 2 like any other (one density threshold, exact clipping at
-the core box, zipping: the two sides of a seam are cuts of the same mesh and meet exactly).
+Stage 2 (finish_shared) trims with the one density threshold like any chunk, then keeps the
+triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
+one mesh's own, and the merge makes them one vertex again (weld.shared_vertex_reps).
 
 The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
 its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
@@ -36,11 +37,11 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .chunk import ChunkResult, ChunkSurface, chunk_normals, colours_of
+from .chunk import ChunkResult, ChunkSurface, chunk_normals, colours_of, too_few_points
 from .collective import raise_if_any
 from .errors import ChunkError, InputError
 from .filters import apply_filters
-from .mesh import Mesh, manifold_triangles, vertex_normals
+from .mesh import Mesh, keep_triangles, manifold_triangles, used_vertices, vertex_normals
 from .quality import edge_use_counts
 from .poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, PREFIX_ENV, client_command, find_programs,
                            point_records, points_header, read_server_mesh, server_address,
@@ -172,16 +173,6 @@ def _read_chunk(reader, chunk, config, store_corner):
     return apply_filters(reader.read_box(chunk.padded), config.filters, store_corner)
 
 
-def _too_few(chunk, cloud, config, meta) -> ChunkResult | None:
-    need = max(config.min_points, config.normals.k)
-    if len(cloud) >= need:
-        return None
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
-    return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud), 0.0,
-                       message=f"{len(cloud)} points, fewer than {need}")
-
-
 def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta):
     """This rank's points as solver records (each chunk's core points, with normals estimated
     over its padded box so that both sides of a seam see the same neighbourhoods), and the
@@ -189,7 +180,8 @@ def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, m
     records, empty = [], []
     for chunk in my_chunks:
         cloud = _read_chunk(reader, chunk, config, store_corner)
-        sparse = _too_few(chunk, cloud, config, meta)
+        sparse = too_few_points(chunk, cloud, config,
+                                meta.rgb_max > 0 and "rgb" in meta.attributes)
         if sparse is not None:
             empty.append(sparse)
             continue
@@ -259,6 +251,8 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
     (bytes). The ranks agree every POLL_SECONDS on the state of their processes, so a client
     or server that fails (or a solve past --chunk-timeout) stops every process on every rank
     and fails the run everywhere."""
+    from mpi4py import MPI
+
     server_exe, client_exe = programs
     rank = comm.Get_rank()
     # one thread: the solver's own serial mode, in which its sums run in one order and two
@@ -307,19 +301,13 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
     finally:
         _stop(mine)
     # the solver's memory is not the ranks': the largest process it ran, over all ranks
-    notes_peak = comm.allreduce(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
-                                op=_max_op())
+    solver_peak = comm.allreduce(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
+                                 op=MPI.MAX)
     text = comm.bcast(_tail(server_log, 1 << 20) if rank == 0 else None, root=0)
     missing = comm.bcast(rank == 0 and not os.path.exists(out), root=0)
     if missing:
         raise ChunkError(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
-    return text, notes_peak
-
-
-def _max_op():
-    from mpi4py import MPI
-
-    return MPI.MAX
+    return text, solver_peak
 
 
 def _wait_for_address(server, log_path: str) -> tuple[str, int]:
@@ -427,9 +415,7 @@ def cut_triangles(vertices, densities, triangles, corner):
     """The part of the shared mesh made of ``triangles``: its vertices in their order in the
     shared mesh (float64, ``corner`` added back), its densities, and each vertex's index in
     the shared mesh."""
-    used = np.zeros(len(vertices), dtype=bool)
-    used[np.asarray(triangles).ravel()] = True
-    index = np.cumsum(used) - 1
+    used, index = used_vertices(len(vertices), triangles)
     xyz = np.asarray(vertices[used], dtype=np.float64) + np.asarray(corner, dtype=np.float64)
     return (Mesh(xyz, index[triangles].astype(np.int64)),
             np.asarray(densities[used], dtype=np.float64), np.flatnonzero(used))
@@ -461,11 +447,8 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
     normals = vertex_normals(mesh.vertices, tri)
     centroid = mesh.vertices[tri].mean(axis=1)
     mine = chunk.core.contains(centroid[:, 0], centroid[:, 1])
-    used = np.zeros(mesh.n_vertices, dtype=bool)
-    used[tri[mine].ravel()] = True
-    index = np.cumsum(used) - 1
-    cut = Mesh(mesh.vertices[used], index[tri[mine]].astype(np.int64),
-               mesh.colors[used] if mesh.colors is not None else None, normals[used])
+    cut = keep_triangles(Mesh(mesh.vertices, tri, mesh.colors, normals), mine)
+    used, _ = used_vertices(mesh.n_vertices, tri[mine])  # which of the shared mesh's ids
     # a vertex that another chunk's triangles use too lies on an open edge of this part (the
     # fan around it changes hands at such an edge); the data's own borders come along, and
     # simply find no partner

@@ -38,12 +38,18 @@ def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
     """The mesh with only the triangles where ``keep`` is true, and only the vertices they use
     (renumbered, in their original order)."""
     triangles = mesh.triangles[keep]
-    used = np.zeros(mesh.n_vertices, dtype=bool)
-    used[triangles.ravel()] = True
-    new_index = np.cumsum(used) - 1
+    used, new_index = used_vertices(mesh.n_vertices, triangles)
     colors = mesh.colors[used] if mesh.colors is not None else None
     normals = mesh.normals[used] if mesh.normals is not None else None
     return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors, normals)
+
+
+def used_vertices(n_vertices: int, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``n_vertices`` the triangles use, and each one's index among those (in the
+    original order)."""
+    used = np.zeros(n_vertices, dtype=bool)
+    used[np.asarray(triangles).ravel()] = True
+    return used, np.cumsum(used) - 1
 
 
 def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -153,7 +153,7 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     ``stage_one_only`` the stage-1 outcomes and no threshold. ``t0``: the run's start, from
     which each chunk's start is timed (the report's timeline)."""
     t0 = time.perf_counter() if t0 is None else t0
-    if config.method == "poisson" and config.poisson.solver == "distributed":
+    if config.poisson.solver == "distributed":  # validate(): poisson only
         results, surfaces, bytes_read = distributed_surfaces(
             comm, meta, my_chunks, config, threads, cell, origin, support, store_corner,
             files.scratch, files.notes, t0)
