@@ -164,7 +164,7 @@ def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
     return finish_chunk(surface, config, threshold)
 
 
-def _refuse_collinear(xyz: np.ndarray) -> None:
+def refuse_collinear(xyz: np.ndarray) -> None:
     """Points on one line (a wire, a survey line) bound no surface; every method would make
     up one. Flat but two-dimensional clouds (a roof) are fine."""
     sample = xyz[:: max(1, len(xyz) // 20_000)]
@@ -204,7 +204,7 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
         sparse.seconds = time.perf_counter() - start
         return sparse
     points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
-    _refuse_collinear(cloud.xyz)
+    refuse_collinear(cloud.xyz)
     normals = chunk_normals(cloud, config, threads)
     colours_in = colours_of(cloud, rgb_max)
     if spacing is None and config.method != "poisson":  # radii and alpha follow from it

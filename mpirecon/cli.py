@@ -116,11 +116,17 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--full-depth", type=_positive_int, default=5)
     rec.add_argument("--scale", type=_number, default=1.1)
     rec.add_argument("--linear-fit", action="store_true")
-    rec.add_argument("--solver", default="open3d",
-                     help="open3d: Open3D's Poisson, one solve per chunk (default); "
-                          "distributed: one solve over all chunks by PoissonRecon's server "
-                          "(rank 0) and clients (every rank), built by "
-                          "scripts/build_poissonrecon.sh")
+    rec.add_argument("--solver", default="auto",
+                     help="distributed: one Poisson solve over all chunks by PoissonRecon's "
+                          "server (rank 0) and clients (the ranks), built by "
+                          "scripts/build_poissonrecon.sh: seamless; open3d: Open3D's Poisson, "
+                          "one solve per chunk; auto (default): distributed, unless the run "
+                          "has --workdir or --chunks or the programs are missing, and open3d "
+                          "if the distributed solve fails")
+    rec.add_argument("--solver-slabs", type=_positive_int, default=None,
+                     help="--solver distributed: slabs along x, one client each, taken by the "
+                          "ranks in turn (default: one per chunk, at most 32); not the number "
+                          "of ranks, so the mesh does not depend on it")
     rec.add_argument("--solver-dir", default=None,
                      help="--solver distributed: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
@@ -332,7 +338,8 @@ def config_from_args(args):
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
                               linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
-                              support_radius=args.support_radius, solver=args.solver),
+                              support_radius=args.support_radius, solver=args.solver,
+                              slabs=args.solver_slabs),
     ).validate()
 
 

@@ -13,7 +13,7 @@ from .errors import ConfigError
 
 METHODS = ("poisson", "bpa", "alpha")
 MERGES = ("zip", "crop")
-SOLVERS = ("open3d", "distributed")
+SOLVERS = ("auto", "open3d", "distributed")
 ON_CHUNK_ERROR = ("skip", "fail")
 SPLITS = ("uniform", "balanced", "cost")
 ORIENTATIONS = ("+z", "sensor", "tangent")
@@ -117,8 +117,11 @@ class PoissonConfig:
     density_quantile: float = 0.02    # trim vertices below this quantile of Poisson density
     support_radius: float | None = None  # trim vertices farther (x-y) from the data; None: auto
     support_spacings: float = 4.0     # auto support radius = this x median point spacing
-    solver: str = "open3d"            # open3d: one solve per chunk; distributed: one solve
-    #                                   over all chunks by PoissonRecon's server and clients
+    solver: str = "auto"              # open3d: one solve per chunk; distributed: one solve
+    #                                   over all chunks by PoissonRecon's server and clients;
+    #                                   auto: distributed where the run can use it
+    #                                   (distributed.choose_solver)
+    slabs: int | None = None          # distributed: slabs along x; None: one per chunk
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
@@ -144,6 +147,9 @@ class PoissonConfig:
             raise ConfigError(f"--support-radius must be positive, got {self.support_radius}")
         if not (self.support_spacings > 0):
             raise ConfigError("support spacings must be positive")
+        if self.slabs is not None and not (1 <= self.slabs <= MAX_SLABS):
+            raise ConfigError(f"--solver-slabs must be between 1 and {MAX_SLABS}, got "
+                              f"{self.slabs}")
         if self.solver not in SOLVERS:
             raise ConfigError(f"--solver must be one of {', '.join(SOLVERS)}, got "
                               f"{self.solver!r}")
@@ -156,6 +162,7 @@ class PoissonConfig:
 
 
 DEFAULT_DEPTH = 9
+MAX_SLABS = 32  # the distributed solver's partitions along x (its --pDepth 5): a slab is whole ones
 
 
 @dataclass(frozen=True)

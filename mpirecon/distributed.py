@@ -6,15 +6,21 @@ problem together, with Kazhdan and Hoppe's distributed solver (PoissonReconServe
 one PoissonReconClient per rank; slabs along x kept consistent by the solver itself):
 
     every rank: its chunks' points (core boxes only, so each point once) with normals
-                estimated over the padded box -> one points file (MPI-IO, offsets from an
-                exclusive scan) in a temporary directory that all ranks see
-    rank 0: the server; every rank: a client -> one mesh of the whole extent
+                estimated over the padded box -> one points file (MPI-IO, chunk after chunk
+                in id order, whichever rank holds them) in a temporary directory that all
+                ranks see
+    rank 0: the server; the ranks in turn: one client per slab -> one mesh of the whole extent
     every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
                 densities, the support trim and the colours of its points
 
 Stage 2 (finish_shared) trims with the one density threshold like any chunk, then keeps the
 triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
 one mesh's own, and the merge makes them one vertex again (weld.shared_vertex_reps).
+
+The number of slabs is the number of chunks (at most the solver's 32 partitions that the data
+spans along x), or --solver-slabs; not the number of ranks: the points file and the solve are
+then the same on any number of ranks, and with one thread per rank (the solver's serial mode)
+so is the mesh, to the byte.
 
 The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
 its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
@@ -37,12 +43,15 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .chunk import ChunkResult, ChunkSurface, chunk_normals, colours_of, too_few_points
+from .chunk import (ChunkResult, ChunkSurface, chunk_normals, colours_of, refuse_collinear,
+                    too_few_points)
 from .collective import raise_if_any
-from .errors import ChunkError, InputError
+from .errors import ChunkError, ConfigError, InputError
 from .filters import apply_filters
+from .grid import Box
 from .mesh import Mesh, keep_triangles, manifold_triangles, used_vertices, vertex_normals
 from .quality import edge_use_counts
+from .progress import Progress
 from .poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, PREFIX_ENV, client_command, find_programs,
                            point_records, points_header, read_server_mesh, server_address,
                            server_command, slab_starts)
@@ -51,10 +60,55 @@ from .surface import Lattice, lattice_cube, lattice_margin, support_mask
 
 log = logging.getLogger(__name__)
 
+
+class SolveFailed(ChunkError):
+    """The distributed solve itself failed (its processes, its files), not the data: raised
+    on every rank alike; --solver auto then solves the chunks one by one instead."""
+
 LISTEN_SECONDS = 120   # the server must say where it listens within this
 CONNECT_ENV = "MPIRECON_SOLVER_CONNECT_SECONDS"  # ... and see every client within this
 POLL_SECONDS = 0.25    # how often the ranks agree on the state of their processes
+SAY_SECONDS = 30       # how often rank 0 logs that the solve is still going
 WRITE_PIECE = 1 << 28  # bytes per MPI-IO write: no 2 GiB count limit
+
+
+def choose_solver(comm, config, per_chunk_only: str | None):
+    """Collective. What ``--solver auto`` (the default) means for this run: the distributed
+    solve (seamless, docs/seams.md) where it can run, else Open3D's solves chunk by chunk:
+    when the run keeps chunks one by one (``per_chunk_only`` says why: a work directory, chunk
+    jobs) or the solver's programs are not found on every rank. Returns (the configuration
+    with the solver named, what the report says: asked, used, why, and whether a failed
+    distributed solve falls back to the chunk-by-chunk one). Other methods: unchanged, None."""
+    import dataclasses
+
+    from mpi4py import MPI
+
+    asked = config.poisson.solver
+    if config.method != "poisson":
+        return config, None
+    used, why = asked, "asked for"
+    if asked == "auto":
+        try:
+            find_programs()
+            found = True
+        except ConfigError:
+            found = False
+        found = comm.allreduce(found, op=MPI.LAND)
+        if per_chunk_only:
+            used, why = "open3d", per_chunk_only
+        elif not found:
+            used, why = "open3d", ("PoissonRecon's programs are not built on every rank "
+                                   "(scripts/build_poissonrecon.sh): the seams are not "
+                                   "seamless")
+        else:
+            used, why = "distributed", "one solve over all chunks: seamless"
+        if comm.Get_rank() == 0:
+            (log.warning if not found and not per_chunk_only else log.info)(
+                "--solver auto: %s (%s)", used, why)
+    choice = {"asked": asked, "used": used, "why": why,
+              "falls_back": asked == "auto" and used == "distributed"}
+    return dataclasses.replace(config, poisson=dataclasses.replace(config.poisson,
+                                                                   solver=used)), choice
 
 
 def solver_lattice(bbox, cell: float, origin) -> Lattice:
@@ -70,6 +124,24 @@ def anchor_records(lattice: Lattice) -> np.ndarray:
     exactly the lattice cube. The support trim removes the little surface they make."""
     corners = np.array([[0.0, 0.0, 0.0], [lattice.side] * 3])
     return point_records(corners, np.tile([0.0, 0.0, 1.0], (2, 1)))
+
+
+def slab_count(config, n_chunks: int, bbox, lattice: Lattice) -> int:
+    """How many slabs the solve cuts the cube into: --solver-slabs, or one per chunk; at most
+    the solver's partitions (1/2^PARTITION_DEPTH of the cube each) that the data spans along
+    x, since a slab is a whole number of them. Never the number of ranks, so that the mesh does
+    not depend on it."""
+    step = lattice.side / 2 ** PARTITION_DEPTH
+    first = np.floor((bbox[0] - lattice.corner[0]) / step)
+    last = np.ceil((bbox[3] - lattice.corner[0]) / step)
+    spanned = max(1, int(last - first))
+    wanted = config.poisson.slabs if config.poisson.slabs is not None else n_chunks
+    return max(1, min(wanted, spanned))
+
+
+def slabs_of_rank(slabs: int, rank: int, size: int) -> list[int]:
+    """The slabs whose clients this rank runs: every size-th, from its own rank on."""
+    return list(range(rank, slabs, size))
 
 
 def slab_boundaries_x(log_text: str, lattice: Lattice) -> list[float]:
@@ -106,6 +178,7 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         points = os.path.join(work, "points.ply")
         total = _write_points(comm, points, records, lattice)
         del records
+        slabs = slab_count(config, comm.allreduce(len(my_chunks)), meta.bbox, lattice)
         normals_seconds = time.perf_counter() - started
         done = {r.chunk.id for r in empty}
         todo = [c for c in my_chunks if c.id not in done]
@@ -114,25 +187,30 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
         server_log, solver_peak = _solve(comm, programs, points, out, work, lattice, config,
-                                         threads)
+                                         threads, slabs)
         solve_seconds = time.perf_counter() - solve_start
         boundaries = slab_boundaries_x(server_log, lattice)
         notes["distributed_solve"] = {
             "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
-            "cube_side": lattice.side, "slabs": comm.Get_size(),
+            "cube_side": lattice.side, "slabs": slabs,
             "slab_boundaries_x": [round(x, 4) for x in boundaries],
             "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
             "solver_peak_rss_bytes": int(solver_peak)}
         if comm.Get_rank() == 0:
             log.info("distributed Poisson: %d points, depth %d, %d slabs (boundaries at x = %s), "
-                     "solved in %.1f s", total, lattice.depth, comm.Get_size(),
+                     "solved in %.1f s", total, lattice.depth, slabs,
                      ", ".join(f"{x:.2f}" for x in boundaries), solve_seconds)
         surfaces = []
+        progress = Progress(comm, comm.allreduce(len(my_chunks)))
+        for _ in empty:
+            progress.chunk_done(0)
         try:
             surfaces = _cut_surfaces(out, reader, todo, config, corner, support, store_corner,
-                                     meta, lattice, cell, t0)
+                                     meta, lattice, cell, t0, progress)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
+        finally:
+            progress.finish()  # every rank, before the next collective
         raise_if_any(comm, error)
         chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
         return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
@@ -152,17 +230,17 @@ def _shared_temp_dir(comm, scratch: str) -> str:
         try:
             made = tempfile.mkdtemp(prefix=".mpirecon-solve-", dir=scratch)
         except OSError as exc:
-            error = InputError(f"{scratch}: cannot make the distributed solve's temporary "
+            error = SolveFailed(f"{scratch}: cannot make the distributed solve's temporary "
                                f"directory there: {exc}")
     made, error = comm.bcast((made, error), root=0)
     if error is not None:
         raise error
-    seen = None if os.path.isdir(made) else InputError(
+    seen = None if os.path.isdir(made) else SolveFailed(
         f"{made}: the distributed solve's temporary directory is not visible on this rank; "
         "give --solver-dir a directory that all nodes share")
     try:
         raise_if_any(comm, seen)
-    except InputError:
+    except SolveFailed:
         if comm.Get_rank() == 0:
             shutil.rmtree(made, ignore_errors=True)
         raise
@@ -174,10 +252,10 @@ def _read_chunk(reader, chunk, config, store_corner):
 
 
 def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta):
-    """This rank's points as solver records (each chunk's core points, with normals estimated
-    over its padded box so that both sides of a seam see the same neighbourhoods), and the
-    chunks too sparse to mesh."""
-    records, empty = [], []
+    """This rank's points as solver records, {chunk id: records} (each chunk's core points,
+    with normals estimated over its padded box so that both sides of a seam see the same
+    neighbourhoods), and the chunks too sparse (or degenerate) to mesh."""
+    records, empty = {}, []
     for chunk in my_chunks:
         cloud = _read_chunk(reader, chunk, config, store_corner)
         sparse = too_few_points(chunk, cloud, config,
@@ -185,39 +263,63 @@ def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, m
         if sparse is not None:
             empty.append(sparse)
             continue
+        try:  # what no solve can mesh fails this chunk, as with the chunk-by-chunk solver
+            refuse_collinear(cloud.xyz)
+        except ChunkError as exc:
+            if config.on_chunk_error == "fail":
+                raise ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}): "
+                                 f"{exc}") from None
+            log.error("chunk %d failed: %s", chunk.id, exc)
+            empty.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
+                                                       meta.attributes), "failed", 0,
+                                     len(cloud), 0.0, message=str(exc)))
+            continue
         normals = chunk_normals(cloud, config, threads)
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
-        records.append(point_records(cloud.xyz[core] - corner, normals[core]))
+        records[chunk.id] = point_records(cloud.xyz[core] - corner, normals[core])
     return records, empty
 
 
-def _write_points(comm, path: str, records, lattice: Lattice) -> int:
-    """Collective: every rank's records into one PLY (rank 0's first, after the anchors), by
-    MPI-IO at offsets from an exclusive scan. Returns the number of data points."""
+def point_offsets(counts: dict[int, int], anchors: int = 2) -> dict[int, int]:
+    """Where each chunk's records begin in the points file (in records): the anchors first,
+    then the chunks in id order, so that the file does not depend on which rank holds which."""
+    offsets, at = {}, anchors
+    for chunk_id in sorted(counts):
+        offsets[chunk_id], at = at, at + counts[chunk_id]
+    return offsets
+
+
+def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:
+    """Collective: every rank's records into one PLY, the anchors then each chunk's in id
+    order (point_offsets), by MPI-IO. Returns the number of data points."""
     from mpi4py import MPI
 
-    mine = np.concatenate(records) if records else np.zeros(0, POINT_DTYPE)
+    counts = {}
+    for part in comm.allgather({cid: len(r) for cid, r in records.items()}):
+        counts.update(part)
+    offsets = point_offsets(counts)
+    total = sum(counts.values())
+    header = points_header(total + 2)
+    size = POINT_DTYPE.itemsize
+    pieces = [(offsets[cid], r) for cid, r in records.items()]
     if comm.Get_rank() == 0:
-        mine = np.concatenate([anchor_records(lattice), mine])
-    count = len(mine)
-    total = comm.allreduce(count)
-    before = comm.exscan(count) or 0  # every rank calls it; rank 0 gets None
-    header = points_header(total)
-    raw = mine.view(np.uint8).reshape(-1)
-    offset = len(header) + before * mine.dtype.itemsize
+        pieces.insert(0, (0, anchor_records(lattice)))
     error = None
     fh = MPI.File.Open(comm, path, MPI.MODE_WRONLY | MPI.MODE_CREATE)
     try:
         if comm.Get_rank() == 0:
             fh.Write_at(0, np.frombuffer(header, np.uint8))
-        for start in range(0, len(raw), WRITE_PIECE):
-            fh.Write_at(offset + start, raw[start:start + WRITE_PIECE])
+        for first, part in pieces:
+            raw = np.ascontiguousarray(part).view(np.uint8).reshape(-1)
+            offset = len(header) + first * size
+            for start in range(0, len(raw), WRITE_PIECE):
+                fh.Write_at(offset + start, raw[start:start + WRITE_PIECE])
     except Exception as exc:  # noqa: BLE001 - agreed on below
-        error = InputError(f"{path}: cannot write the points for the distributed solve: {exc}")
+        error = SolveFailed(f"{path}: cannot write the points for the distributed solve: {exc}")
     finally:
         fh.Close()  # collective
     raise_if_any(comm, error)
-    return total - 2
+    return total
 
 
 def _die_with_parent() -> None:
@@ -245,12 +347,13 @@ def _tail(path: str, chars: int = 2000) -> str:
 
 
 def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
-           threads: int) -> tuple[str, int]:
-    """Collective: the server on rank 0 and a client on every rank until the server has
-    written ``out``; returns the server's log and the largest solver process's peak memory
-    (bytes). The ranks agree every POLL_SECONDS on the state of their processes, so a client
-    or server that fails (or a solve past --chunk-timeout) stops every process on every rank
-    and fails the run everywhere."""
+           threads: int, slabs: int) -> tuple[str, int]:
+    """Collective: the server on rank 0 and one client per slab, the ranks taking them in
+    turn (slabs_of_rank), until the server has written ``out``; returns the server's log and
+    the largest solver process's peak memory (bytes). The ranks agree every POLL_SECONDS on
+    the state of their processes, so a client or server that fails (or a solve past
+    --chunk-timeout) stops every process on every rank and fails the run everywhere. A
+    rank's threads are shared among its clients."""
     from mpi4py import MPI
 
     server_exe, client_exe = programs
@@ -263,51 +366,66 @@ def _solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, c
     if rank == 0:
         try:
             server = _start(server_command(
-                server_exe, points, work, out, comm.Get_size(), depth=lattice.depth,
+                server_exe, points, work, out, slabs, depth=lattice.depth,
                 samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
                 base_depth=min(pc.full_depth, lattice.depth), linear_fit=pc.linear_fit,
                 serial=threads == 1, address_prefix=os.environ.get(PREFIX_ENV)),
                 server_log, threads)
             address = _wait_for_address(server, server_log)
         except Exception as exc:  # noqa: BLE001 - agreed on below
-            error = exc if isinstance(exc, ChunkError) else ChunkError(
+            error = exc if isinstance(exc, SolveFailed) else SolveFailed(
                 f"cannot start the Poisson server: {exc}")
     address, error = comm.bcast((address, error), root=0)
     if error is not None:
         _stop([server])
         raise error
-    client_log = os.path.join(work, f"client-{rank}.log")
-    client, cannot = None, ""
-    try:
-        client = _start(client_command(client_exe, *address, serial=threads == 1),
-                        client_log, threads)
-    except OSError as exc:  # reported in the agreed state below
-        cannot = f"cannot start the client on rank {rank}: {exc}"
-    mine = [p for p in (server, client) if p is not None]
+    mine = slabs_of_rank(slabs, rank, comm.Get_size())
+    clients, cannot = [], ""
+    for k in mine:
+        log_path = os.path.join(work, f"client-{k}.log")
+        try:
+            clients.append((_start(client_command(client_exe, *address, serial=threads == 1),
+                                   log_path, max(1, threads // len(mine))), log_path))
+        except OSError as exc:  # reported in the agreed state below
+            cannot = f"cannot start a client on rank {rank}: {exc}"
+            break
+    processes = [server] + [c for c, _ in clients]
     deadline = time.monotonic() + config.chunk_timeout if config.chunk_timeout else None
-    waiting = _ConnectionWatch(server_log, comm.Get_size(), address) if rank == 0 else None
+    waiting = _ConnectionWatch(server_log, slabs, address) if rank == 0 else None
+    started, said = time.monotonic(), time.monotonic()
+    if rank == 0:
+        log.info("distributed Poisson: solving with %d slabs (server %s:%d)", slabs, *address)
     try:
         while True:
-            state = cannot or _state(rank, server, server_log, client, client_log, deadline)
+            if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
+                said = time.monotonic()
+                log.info("distributed Poisson: solving for %.0f s; the server says: %s",
+                         said - started, _last_line(server_log))
+            state = cannot or _state(rank, server, server_log, clients, deadline)
             if state == "running" and waiting is not None:
                 state = waiting.state()
             states = comm.allgather(state)
             failed = [s for s in states if s not in ("running", "done")]
             if failed:
-                raise ChunkError(f"the distributed Poisson solve failed: {failed[0]}")
+                raise SolveFailed(f"the distributed Poisson solve failed: {failed[0]}")
             if all(s == "done" for s in states):
                 break
             time.sleep(POLL_SECONDS)
     finally:
-        _stop(mine)
+        _stop(processes)
     # the solver's memory is not the ranks': the largest process it ran, over all ranks
     solver_peak = comm.allreduce(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
                                  op=MPI.MAX)
     text = comm.bcast(_tail(server_log, 1 << 20) if rank == 0 else None, root=0)
     missing = comm.bcast(rank == 0 and not os.path.exists(out), root=0)
     if missing:
-        raise ChunkError(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
+        raise SolveFailed(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
     return text, solver_peak
+
+
+def _last_line(path: str) -> str:
+    lines = [ln.strip() for ln in _tail(path, 4000).splitlines() if ln.strip()]
+    return lines[-1][:160] if lines else "(nothing yet)"
 
 
 def _wait_for_address(server, log_path: str) -> tuple[str, int]:
@@ -317,10 +435,10 @@ def _wait_for_address(server, log_path: str) -> tuple[str, int]:
         if found:
             return found
         if server.poll() is not None:
-            raise ChunkError(f"the Poisson server stopped ({server.returncode}) before "
+            raise SolveFailed(f"the Poisson server stopped ({server.returncode}) before "
                              f"listening: {_tail(log_path)}")
         time.sleep(0.05)
-    raise ChunkError(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
+    raise SolveFailed(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
                      f"{_tail(log_path)}")
 
 
@@ -354,20 +472,22 @@ def connect_seconds() -> float:
         return 120.0
 
 
-def _state(rank, server, server_log, client, client_log, deadline) -> str:
-    """'running', 'done', or what went wrong, for this rank's processes."""
+def _state(rank, server, server_log, clients, deadline) -> str:
+    """'running', 'done', or what went wrong, for this rank's processes (the server, on rank
+    0, and the (process, log) of each of its clients)."""
     if deadline is not None and time.monotonic() > deadline:
         return "past --chunk-timeout"
-    code = client.poll()
-    if code not in (None, 0):
-        return f"the client on rank {rank} exited with {code}: {_tail(client_log)}"
+    codes = [client.poll() for client, _ in clients]
+    for code, (_, log_path) in zip(codes, clients):
+        if code not in (None, 0):
+            return f"a client on rank {rank} exited with {code}: {_tail(log_path)}"
     if server is not None:
         scode = server.poll()
         if scode not in (None, 0):
             return f"the server exited with {scode}: {_tail(server_log)}"
         if scode is None:
             return "running"
-    return "running" if code is None else "done"
+    return "running" if None in codes else "done"
 
 
 def _stop(processes) -> None:
@@ -378,11 +498,14 @@ def _stop(processes) -> None:
 
 
 def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, meta,
-                  lattice, cell, t0):
+                  lattice, cell, t0, progress):
     """Each chunk's surface: the solver's mesh cut to its padded box (vertex order kept, so
     two chunks cut an edge they share alike), with its densities, the vertices within the
     support radius of its points, and the colours of the nearest points."""
-    vertices, densities, triangles = read_server_mesh(path)
+    try:
+        vertices, densities, triangles = read_server_mesh(path)
+    except InputError as exc:
+        raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
     x = vertices[:, 0].astype(np.float64) + corner[0]
     y = vertices[:, 1].astype(np.float64) + corner[1]
     out = []
@@ -397,6 +520,7 @@ def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, m
                                                      meta.attributes), "empty", points,
                                    len(cloud), time.perf_counter() - began,
                                    message="the solve's surface does not reach this chunk"))
+            progress.chunk_done(len(cloud))
             continue
         mesh, density, ids = cut_triangles(vertices, densities, tri, corner)
         mesh.colors = _colours(mesh.vertices, cloud, meta.rgb_max)
@@ -405,9 +529,11 @@ def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, m
         surface = ChunkSurface(chunk, mesh, density, keep, points, len(cloud),
                                time.perf_counter() - began,
                                {"depth": lattice.depth, "support_radius": float(support),
-                                "cell": float(cell)}, counted=counted, ids=ids)
+                                "cell": float(cell), "extent_xy": tuple(meta.bbox_xy)},
+                               counted=counted, ids=ids)
         surface.started = began - t0
         out.append(surface)
+        progress.chunk_done(len(cloud))
     return out
 
 
@@ -434,10 +560,10 @@ def _colours(xyz: np.ndarray, cloud, rgb_max: int) -> np.ndarray | None:
 def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResult:
     """Stage 2 of a surface cut from the shared mesh: trimmed as finish_chunk trims (density,
     support, then edges with more than two triangles), then the triangles whose centroid lies
-    in the core box, whole: every triangle of the shared mesh goes to one chunk, and the
-    vertices at the cut are the shared mesh's own, which the merge makes one
-    (weld.shared_vertex_reps). Normals are taken before the cut, over the padded box, so a
-    vertex at the cut has the same normal in both chunks."""
+    in the core box, whole (at the run's outer sides only those wholly inside them): every
+    triangle of the shared mesh goes to one chunk, and the vertices at the cut are the shared
+    mesh's own, which the merge makes one (weld.shared_vertex_reps). Normals are taken before
+    the cut, over the padded box, so a vertex at the cut has the same normal in both chunks."""
     start = time.perf_counter()
     chunk, mesh = surface.chunk, surface.mesh
     alive = (surface.densities >= threshold) & surface.keep
@@ -447,6 +573,11 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
     normals = vertex_normals(mesh.vertices, tri)
     centroid = mesh.vertices[tri].mean(axis=1)
     mine = chunk.core.contains(centroid[:, 0], centroid[:, 1])
+    extent = surface.details.get("extent_xy")
+    if extent is not None:  # the run's outer sides: nothing past them (whole triangles)
+        inside = Box(*extent, closed_x=True, closed_y=True).contains(mesh.vertices[:, 0],
+                                                                     mesh.vertices[:, 1])
+        mine &= inside[tri].all(axis=1)
     cut = keep_triangles(Mesh(mesh.vertices, tri, mesh.colors, normals), mine)
     used, _ = used_vertices(mesh.n_vertices, tri[mine])  # which of the shared mesh's ids
     # a vertex that another chunk's triangles use too lies on an open edge of this part (the

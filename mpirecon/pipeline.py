@@ -33,7 +33,7 @@ from .chunk import ChunkResult, ChunkSurface, finish_chunk, seam_vertex_mask, su
 from .chunklog import chunk_log
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
-from .distributed import distributed_surfaces, finish_shared
+from .distributed import SolveFailed, choose_solver, distributed_surfaces, finish_shared
 from .errors import ChunkError, ConfigError, InputError, MpireconError
 from .faults import inject as inject_fault
 from .filters import apply_filters, clip_extent
@@ -50,7 +50,8 @@ from .stitch import stitch_grid
 from .timelimit import run_with_time_limit
 from .tiles import prepare_tile_dir, write_tile_index, write_tiles
 from .weld import (WELD_FRACTION, apply_welds, border_edge_uses, left_open, plan_welds,
-                   seam_positions, shared_vertex_reps, weld_candidates)
+                   seam_positions, shared_seam_rows, shared_vertex_reps,
+                   weld_candidates)
 from .workdir import KeptSurface, WorkDir, config_hash, keep_mesh
 from . import store as point_store
 from .store import StoreReader, read_meta
@@ -133,7 +134,8 @@ class ChunkFiles:
     """Where a run keeps and finds its chunks: the work directory (with the configuration's
     hash), whether finished chunks are taken from it (resume, merge) and whether only taken
     (merge: nothing is computed), the per-chunk log directory; for a distributed solve the
-    directory that all ranks see for its files, and what the solve reports."""
+    directory that all ranks see for its files, whether a failed distributed solve falls back
+    to the chunk-by-chunk one (--solver auto), and what the solve reports."""
 
     workdir: WorkDir | None = None
     digest: str = ""
@@ -141,7 +143,19 @@ class ChunkFiles:
     load_only: bool = False
     log_dir: str | None = None
     scratch: str = "."
+    falls_back: bool = False
     notes: dict = dataclasses.field(default_factory=dict)
+
+
+def _fall_back(comm, notes: dict, exc: Exception) -> None:
+    """--solver auto: the distributed solve failed (on every rank), so the chunks are solved
+    one by one instead; said in the log and in the report (resolved.solver)."""
+    reason = str(exc).splitlines()[0][:500] if str(exc) else type(exc).__name__
+    notes["solver"] = dict(notes.get("solver") or {}, used="open3d", fell_back_because=reason)
+    notes.pop("distributed_solve", None)
+    if comm.Get_rank() == 0:
+        log.warning("the distributed solve failed (%s); solving the chunks one by one "
+                    "instead (seams as --solver open3d)", reason)
 
 
 def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
@@ -154,9 +168,17 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     which each chunk's start is timed (the report's timeline)."""
     t0 = time.perf_counter() if t0 is None else t0
     if config.poisson.solver == "distributed":  # validate(): poisson only
-        results, surfaces, bytes_read = distributed_surfaces(
-            comm, meta, my_chunks, config, threads, cell, origin, support, store_corner,
-            files.scratch, files.notes, t0)
+        try:
+            results, surfaces, bytes_read = distributed_surfaces(
+                comm, meta, my_chunks, config, threads, cell, origin, support, store_corner,
+                files.scratch, files.notes, t0)
+        except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
+            if not files.falls_back:
+                raise
+            _fall_back(comm, files.notes, exc)
+            results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
+                comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
+                store_corner, files, t0)
     else:
         results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
             comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
@@ -366,12 +388,22 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
         raise ConfigError("--resume needs --workdir (where the finished chunks are kept)")
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
+        config, solver = choose_solver(comm, config, _chunk_by_chunk_only(workdir, chunks))
         return _reconstruct(store, output, config, comm, report_path, tiles,
                             _RunFiles(workdir, resume, chunks, log_dir, merge_only=False,
                                       solver_dir=solver_dir or os.path.dirname(
-                                          os.path.abspath(output or "."))))
+                                          os.path.abspath(output or ".")), solver=solver))
     finally:
         comm.Free()
+
+
+def _chunk_by_chunk_only(workdir, chunks) -> str | None:
+    """Why this run must solve its chunks one by one (--solver auto then means open3d)."""
+    if chunks is not None:
+        return "--chunks: a chunk job solves its chunks alone"
+    if workdir is not None:
+        return "--workdir keeps and resumes chunks solved one by one"
+    return None
 
 
 def merge(workdir: str, output: str, comm, report_path: str | None = None,
@@ -401,6 +433,7 @@ class _RunFiles:
     log_dir: str | None
     merge_only: bool
     solver_dir: str = "."
+    solver: dict | None = None  # choose_solver's account, for the report
 
 
 def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles):
@@ -428,7 +461,10 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
 
     meta, digest = on_root(comm, check_inputs)
     files = ChunkFiles(workdir, digest, reuse=run.resume, load_only=run.merge_only,
-                       log_dir=None if run.merge_only else log_dir, scratch=run.solver_dir)
+                       log_dir=None if run.merge_only else log_dir, scratch=run.solver_dir,
+                       falls_back=bool(run.solver and run.solver["falls_back"]))
+    if run.solver is not None:
+        files.notes["solver"] = {k: v for k, v in run.solver.items() if k != "falls_back"}
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
     if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
         x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
@@ -568,8 +604,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                  "the seam planes), %d non-manifold edges, %d connected components, %d seam "
                  "vertices welded; largest seam gap before closing %.3g",
                  quality["open_edges"], quality["open_edges_near_seams"],
-                 sum(row["open_border_edges"] + row["open_strip_edges"]
-                     for row in seam_rows),
+                 sum(row.get("open_border_edges", 0) + row.get("open_strip_edges", 0)
+                     for row in seam_rows),  # a distributed solve's rows: no seam planes
                  quality["non_manifold_edges"], quality["components"],
                  quality["welded_vertices"],
                  max([row["largest_gap"] for row in seam_rows], default=0.0))
@@ -643,7 +679,8 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
     shared = {row[0]: row[4] for part in borders for row in part if row[4] is not None}
     if shared:
         reps = shared_vertex_reps(shared) if config.merge == "zip" else {}
-        return MergePlan(plan_layout(sizes_by_chunk, reps, []), [], len(reps), {})
+        return MergePlan(plan_layout(sizes_by_chunk, reps, []),
+                         shared_seam_rows(reps, config.grid[0], lines), len(reps), {})
     curves = {cid: seams for part in borders for cid, seams, _, _, _ in part}
     folds = [((cid, u), (cid, v)) for part in borders for cid, _, _, f, _ in part
              for u, v in f]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .grid import column_lines
 from .seams import SIDE_AXIS, SeamCurves, strip_edge_uses
 
 Vertex = tuple[int, int]  # (chunk id, local vertex index)
@@ -170,3 +171,27 @@ def shared_vertex_reps(shared: dict) -> dict:
     welded = np.flatnonzero(~first)
     return {(int(cids[k]), int(locals_[k])): (int(cids[rep[k]]), int(locals_[rep[k]]))
             for k in welded}
+
+
+def shared_seam_rows(reps: dict, nx: int, lines) -> list[dict]:
+    """Rank 0: the seam rows of chunks cut from one mesh (shared_vertex_reps' welds): per pair
+    of chunks that share vertices, how many were made one, and on which seam (axis "x" or
+    "y" and where; "corner" for chunks that touch at a point). Nothing was apart before the
+    weld (the same vertex of the same mesh), so the largest gap is 0 by construction."""
+    pairs: dict[tuple[int, int], int] = {}
+    for (cid, _), (rep, _) in reps.items():
+        key = (min(cid, rep), max(cid, rep))
+        pairs[key] = pairs.get(key, 0) + 1
+    xs, ys = lines
+    rows = []
+    for (a, b), count in sorted(pairs.items()):
+        (ia, ja), (ib, jb) = divmod(a, nx)[::-1], divmod(b, nx)[::-1]  # (ix, iy) of each
+        axis, at = "corner", None
+        if abs(ia - ib) == 1 and (ja == jb or np.asarray(ys).ndim == 2):
+            axis, at = "x", float(xs[max(ia, ib)])
+        elif ia == ib and abs(ja - jb) == 1:
+            axis, at = "y", float(column_lines(ys, ia)[max(ja, jb)])
+        rows.append({"chunks": [a, b], "axis": axis, "at": at, "welded_vertices": count,
+                     "largest_gap": 0.0, "strip_triangles": 0,
+                     "closed_by": "one solve: the chunks hold the same vertices"})
+    return rows

@@ -10,12 +10,14 @@ import pytest
 from mpirecon.assemble import finalize_part, plan_layout
 from mpirecon.chunk import ChunkSurface
 from mpirecon.config import PoissonConfig, ReconstructionConfig
-from mpirecon.distributed import (anchor_records, cut_triangles, finish_shared,
-                                  slab_boundaries_x, solver_lattice)
+from mpirecon.config import MAX_SLABS
+from mpirecon.distributed import (anchor_records, choose_solver, cut_triangles, finish_shared,
+                                  point_offsets, slab_boundaries_x, slab_count, slabs_of_rank,
+                                  solver_lattice)
 from mpirecon.errors import ConfigError, InputError
 from mpirecon.grid import make_grid
 from mpirecon.mesh import Mesh, drop_vertices, edge_manifold
-from mpirecon.poissonrecon import (POINT_DTYPE, find_programs, points_header,
+from mpirecon.poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, find_programs, points_header,
                                    polygons_to_triangles, read_server_mesh, server_address,
                                    slab_starts, write_points_ply)
 from mpirecon.quality import edge_use_counts
@@ -259,3 +261,87 @@ def test_server_and_client_command_lines():
                                             base_depth=5, linear_fit=False)
     assert client_command("C", "h", 7) == ["C", "--address", "h", "--port", "7"]
     assert client_command("C", "h", 7, serial=True)[-2:] == ["--parallel", "2"]
+
+
+def test_slabs_are_one_per_chunk_never_one_per_rank():
+    bbox = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
+    lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
+    auto = ReconstructionConfig()
+    assert slab_count(auto, 9, bbox, lattice) == 9
+    assert slab_count(auto, 1, bbox, lattice) == 1
+    assert slab_count(auto, 400, bbox, lattice) <= 2 ** PARTITION_DEPTH == MAX_SLABS
+    three = ReconstructionConfig(poisson=PoissonConfig(slabs=3))
+    assert slab_count(three, 9, bbox, lattice) == 3
+    # a strip 5 wide in a cube about 100 wide spans two of the 32 partitions: two slabs at most
+    strip = (0.0, 0.0, 0.0, 5.0, 100.0, 5.0)
+    assert slab_count(auto, 9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0))) == 2
+    with pytest.raises(ConfigError, match="--solver-slabs"):
+        PoissonConfig(slabs=MAX_SLABS + 1).validate()
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 5])
+@pytest.mark.parametrize("slabs", [1, 4, 9])
+def test_every_slab_has_one_client_on_one_rank(size, slabs):
+    taken = [slabs_of_rank(slabs, r, size) for r in range(size)]
+    assert sorted(k for t in taken for k in t) == list(range(slabs))
+    assert max(map(len, taken)) - min(map(len, taken)) <= 1  # the ranks share them evenly
+
+
+def test_points_file_holds_the_chunks_in_id_order_whoever_holds_them():
+    one_rank = point_offsets({0: 5, 1: 0, 2: 7, 3: 1})
+    two_ranks = point_offsets({**{2: 7, 0: 5}, **{3: 1, 1: 0}})  # gathered in rank order
+    assert one_rank == two_ranks == {0: 2, 1: 7, 2: 7, 3: 14}  # after the two anchors
+
+
+def test_solver_auto_is_distributed_where_the_run_can_use_it(tmp_path, monkeypatch):
+    from mpi4py import MPI
+
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
+    monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
+    auto = ReconstructionConfig()
+    config, choice = choose_solver(MPI.COMM_SELF, auto, None)  # no programs
+    assert config.poisson.solver == "open3d" and "not built" in choice["why"]
+    assert choice["asked"] == "auto" and not choice["falls_back"]
+    for exe in ("PoissonReconServer", "PoissonReconClient"):
+        (tmp_path / exe).write_text("#!/bin/sh\n")
+        os.chmod(tmp_path / exe, 0o755)
+    config, choice = choose_solver(MPI.COMM_SELF, auto, None)
+    assert config.poisson.solver == "distributed" and choice["falls_back"]
+    config, choice = choose_solver(MPI.COMM_SELF, auto, "--workdir keeps chunks")
+    assert config.poisson.solver == "open3d" and choice["why"] == "--workdir keeps chunks"
+    asked = ReconstructionConfig(poisson=PoissonConfig(solver="distributed"))
+    config, choice = choose_solver(MPI.COMM_SELF, asked, None)
+    assert config.poisson.solver == "distributed" and not choice["falls_back"]
+    bpa = ReconstructionConfig(method="bpa")
+    assert choose_solver(MPI.COMM_SELF, bpa, None) == (bpa, None)
+
+
+def test_seam_rows_name_each_pair_of_chunks_and_its_welds():
+    from mpirecon.weld import shared_seam_rows
+
+    plane = grid_mesh(n=24, size=12.0)
+    chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
+    results = [finish_shared(s, None, 0.5)
+               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)]
+    reps = shared_vertex_reps({r.chunk.id: r.shared for r in results})
+    rows = shared_seam_rows(reps, 2, (np.array([0.0, 6.0, 12.0]), np.array([0.0, 6.0, 12.0])))
+    sides = {tuple(r["chunks"]): (r["axis"], r["at"]) for r in rows}
+    assert sides[(0, 1)] == sides[(2, 3)] == ("x", 6.0)
+    assert sides[(0, 2)] == sides[(1, 3)] == ("y", 6.0)
+    assert set(sides) <= {(0, 1), (2, 3), (0, 2), (1, 3), (0, 3), (1, 2)}
+    assert all(sides[p][0] == "corner" for p in sides if p in ((0, 3), (1, 2)))
+    assert sum(r["welded_vertices"] for r in rows) == len(reps)
+    assert all(r["largest_gap"] == 0.0 and r["welded_vertices"] > 0 for r in rows)
+
+
+def test_nothing_reaches_past_the_runs_outer_sides():
+    plane = grid_mesh(n=24, size=12.0)
+    chunks = make_grid((1.0, 1.0, 11.0, 11.0), 2, 1, 0.1)  # a --bbox inside the mesh
+    surfaces = chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)
+    for s in surfaces:
+        s.details["extent_xy"] = (1.0, 1.0, 11.0, 11.0)
+    results = [finish_shared(s, None, 0.5) for s in surfaces]
+    out, welded = merged(results)
+    assert welded > 0 and out.n_triangles > 0.5 * plane.n_triangles
+    assert out.vertices[:, :2].min() >= 1.0 and out.vertices[:, :2].max() <= 11.0
+    assert open_edges(out) == open_edges(grid_mesh(n=20, size=10.0))  # no crack at x = 6

@@ -31,21 +31,27 @@ def distributed_run(store, out, grid, n, extra=()):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("ranks", [2, 1])
-def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path, ranks):
-    """2x2 against 1x1 at the same cell on the same ranks: open edges near the interior seam
-    lines at most 1.1x, non-manifold edges at most the single mesh's + 1%, the two meshes
-    within a fraction of a cell; every seam vertex one vertex; coordinates georeferenced."""
+def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
+    """2x2 against 1x1 at the same cell: open edges near the interior seam lines at most 1.1x,
+    non-manifold edges at most the single mesh's + 1%, the two meshes within a fraction of a
+    cell; every seam vertex one vertex; coordinates georeferenced. With 2 ranks and with 1:
+    one slab per chunk whatever the ranks, so the same bytes."""
     import sys
 
     sys.path.insert(0, os.path.join(REPO, "examples"))
     from benchlib import seam_comparison
 
     single_path, chunked_path = str(tmp_path / "single.ply"), str(tmp_path / "chunked.ply")
-    single_report = distributed_run(montpellier_store, single_path, "1x1", ranks)
-    report = distributed_run(montpellier_store, chunked_path, "2x2", ranks)
+    single_report = distributed_run(montpellier_store, single_path, "1x1", 2)
+    report = distributed_run(montpellier_store, chunked_path, "2x2", 2)
+    one_rank_path = str(tmp_path / "one-rank.ply")
+    one_rank = distributed_run(montpellier_store, one_rank_path, "2x2", 1)
+    with open(chunked_path, "rb") as a, open(one_rank_path, "rb") as b:
+        assert a.read() == b.read()
+    assert one_rank["ranks_used"] == 1
     solve = report["resolved"]["distributed_solve"]
-    assert solve["slabs"] == ranks and len(solve["slab_boundaries_x"]) == ranks - 1
+    assert solve["slabs"] == 4 and len(solve["slab_boundaries_x"]) == 3
+    assert single_report["resolved"]["distributed_solve"]["slabs"] == 1
     assert solve["solver_peak_rss_bytes"] > 10 * 2**20 and solve["seconds_solve"] > 0
     meta = read_meta(montpellier_store)
     chunked, single = read_mesh(chunked_path), read_mesh(single_path)
@@ -89,14 +95,15 @@ def small_store(tmp_path_factory):
     return store
 
 
-def run_with_fakes(store, tmp_path, server_body, client_body, extra=(), env=None):
+def run_with_fakes(store, tmp_path, server_body, client_body, extra=(), env=None,
+                   solver=("--solver", "distributed")):
     env_dir = fake_programs(str(tmp_path / "bin"), server_body, client_body)
     out = str(tmp_path / "mesh.ply")
     settings = {"MPIRECON_POISSONRECON": env_dir, **(env or {})}
     os.environ.update(settings)
     try:
-        proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--solver",
-                             "distributed", "--depth", "6", *extra], n=2, timeout=120)
+        proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", *solver,
+                             "--depth", "6", *extra], n=2, timeout=120)
     finally:
         for key in settings:
             del os.environ[key]
@@ -150,6 +157,31 @@ def test_clients_that_cannot_reach_the_server_fail_the_run(small_store, tmp_path
     assert "0 of 2 clients reached the server at 10.255.255.1:9" in proc.stderr
     assert "MPIRECON_SOLVER_ADDRESS_PREFIX" in proc.stderr
     assert not os.path.exists(out) and not leftovers("sleep 304")
+
+
+def test_the_default_falls_back_to_chunk_by_chunk_when_the_solve_fails(small_store, tmp_path):
+    """--solver auto (the default): a failed distributed solve costs its seams, not the run;
+    the mesh is then the one --solver open3d makes, and the report says why."""
+    report = str(tmp_path / "r.json")
+    proc, out = run_with_fakes(small_store, tmp_path,
+                               'echo "Server Address: 127.0.0.1:5"; exec sleep 305',
+                               'echo "bad input"; exit 3', solver=(),
+                               extra=("--report", report, "--threads", "1"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "solving the chunks one by one instead" in proc.stderr
+    solver = json.load(open(report))["resolved"]["solver"]
+    assert solver["asked"] == "auto" and solver["used"] == "open3d"
+    assert "exited with 3" in solver["fell_back_because"]
+    assert "distributed_solve" not in json.load(open(report))["resolved"]
+    assert not leftovers("sleep 305")
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".mpirecon-solve")]
+    per_chunk = str(tmp_path / "open3d.ply")
+    plain = run_mpirecon(["reconstruct", small_store, "-o", per_chunk, "--grid", "2x1",
+                          "--solver", "open3d", "--depth", "6", "--threads", "1"], n=2,
+                         timeout=120)
+    assert plain.returncode == 0, plain.stderr[-2000:]
+    with open(out, "rb") as a, open(per_chunk, "rb") as b:
+        assert a.read() == b.read()
 
 
 @pytest.mark.parametrize("extra, pattern", [

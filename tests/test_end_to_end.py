@@ -68,8 +68,10 @@ def test_one_and_two_ranks_give_the_same_mesh(runs):
 
 
 @pytest.mark.slow
-def test_seams_are_stitched(runs, montpellier_store, tmp_path):
-    """The default merge closes most of the cracks that cropping leaves along the seams."""
+def test_seams_are_seamless_and_cropping_is_not(runs, montpellier_store, tmp_path):
+    """The default (one distributed solve, cut into the chunks and welded back) leaves a
+    fraction of the open edges that cropping the same chunks leaves along the seams; its seam
+    rows count the vertices made one, with nothing apart before (gap 0)."""
     from mpirecon.quality import seam_figures, seam_lines
 
     crop = str(tmp_path / "crop.ply")
@@ -77,21 +79,62 @@ def test_seams_are_stitched(runs, montpellier_store, tmp_path):
                          "--depth", DEPTH, "--threads", "1", "--merge", "crop"], n=2)
     assert proc.returncode == 0, proc.stderr[-3000:]
     seams = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
-    stitched = seam_figures(read_mesh(runs[2][0]), seams)
+    seamless = seam_figures(read_mesh(runs[2][0]), seams)
     cropped = seam_figures(read_mesh(crop), seams)
+    assert seamless["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
+    assert seamless["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
+    report = runs[2][1]
+    rows = report["seams"]
+    sides = sorted((r["axis"], tuple(r["chunks"])) for r in rows if r["axis"] != "corner")
+    assert sides == [("x", (0, 1)), ("x", (2, 3)), ("y", (0, 2)), ("y", (1, 3))]
+    assert all(r["welded_vertices"] > 100 and r["largest_gap"] == 0 for r in rows
+               if r["axis"] != "corner")
+    assert sum(r["welded_vertices"] for r in rows) == report["quality"]["welded_vertices"]
+    assert report["totals"]["seam_triangles"] == 0  # no strips: nothing to close
+
+
+@pytest.mark.slow
+def test_chunk_by_chunk_seams_are_zipped(montpellier_store, tmp_path):
+    """--solver open3d (what runs with a work directory use): each chunk solved alone, clipped
+    at its box and zipped to its neighbours; the strips close most of the cracks that cropping
+    leaves, and the report's rows say what stays open on the seam planes."""
+    from mpirecon.quality import seam_figures, seam_lines
+
+    made = {}
+    for merge in ("zip", "crop"):
+        mesh, report = str(tmp_path / f"{merge}.ply"), str(tmp_path / f"{merge}.json")
+        proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--grid", GRID,
+                             "--depth", DEPTH, "--threads", "1", "--solver", "open3d",
+                             "--merge", merge, "--report", report, "-q"], n=2, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        made[merge] = (read_mesh(mesh), json.load(open(report)))
+    seams = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)
+    stitched = seam_figures(made["zip"][0], seams)
+    cropped = seam_figures(made["crop"][0], seams)
     assert stitched["boundary_edges_near_seams"] * 5 < cropped["boundary_edges_near_seams"]
     assert stitched["non_manifold_edges"] <= cropped["non_manifold_edges"] * 1.1 + 10
-    rows = runs[2][1]["seams"]
+    mesh, report = made["zip"]
+    rows = report["seams"]
     assert len(rows) == 4 and all(s["strip_triangles"] > 100 for s in rows)
     assert all(0 < s["largest_gap"] <= s["tolerance"] for s in rows)
+    # strips are counted per seam before welding; welding collapses many of them
+    seam = report["totals"]["seam_triangles"]
+    assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"]) + seam
+    assert seam == report["quality"]["strip_triangles"] > 0
+    assert sum(s["strip_triangles"] for s in rows) > seam
     # what the rows say stays open on the seam planes is what the file has there
-    mesh = read_mesh(runs[2][0])
     edges, uses = edge_use_counts(mesh.triangles)
     ends = mesh.vertices[edges[uses == 1]]
     on_plane = np.zeros(len(ends), dtype=bool)
     for axis, at, _, _ in seams:
         on_plane |= (ends[:, :, int(axis)] == at).all(axis=1)
     assert on_plane.sum() == sum(s["open_border_edges"] + s["open_strip_edges"] for s in rows)
+    # welded: most vertices on the seam planes are shared by the two chunks, not doubled
+    xs, ys = seams[seams[:, 0] == 0, 1], seams[seams[:, 0] == 1, 1]
+    seam_xyz = mesh.vertices[np.isin(mesh.vertices[:, 0], xs) | np.isin(mesh.vertices[:, 1], ys)]
+    welded = report["quality"]["welded_vertices"]
+    assert welded > 0.3 * len(seam_xyz)
+    assert len(seam_xyz) - len(np.unique(seam_xyz, axis=0)) <= 0.01 * welded
 
 
 @pytest.mark.slow
@@ -133,11 +176,12 @@ def test_report_follows_the_contract(runs):
     assert sum(c["points"] for c in report["chunks"]) == 405_937
     assert [r["rank"] for r in report["ranks"]] == [0, 1]
     assert all(r["peak_rss_bytes"] > 0 and r["seconds"] > 0 for r in report["ranks"])
-    seam = report["totals"]["seam_triangles"]
-    assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"]) + seam
-    # strips are counted per seam before welding; welding collapses many of them
-    assert seam == report["quality"]["strip_triangles"] > 0
-    assert sum(s["strip_triangles"] for s in report["seams"]) > seam
+    assert report["totals"]["triangles"] == sum(c["triangles"] for c in report["chunks"])
+    assert report["resolved"]["solver"] == {"asked": "auto", "used": "distributed",
+                                            "why": "one solve over all chunks: seamless"}
+    solve = report["resolved"]["distributed_solve"]
+    assert solve["points"] == 405_937 and solve["slabs"] == 4  # one per chunk, not per rank
+    assert len(solve["slab_boundaries_x"]) == 3 and solve["solver_peak_rss_bytes"] > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)
     assert 0.1 < report["resolved"]["cell"] < 0.2  # depth 9 for an 82.5 m chunk
@@ -162,15 +206,21 @@ def test_report_quality_is_the_written_mesh(runs, montpellier_store):
     assert q["open_edges_near_seams"] == direct["boundary_edges_near_seams"]
     assert q["non_manifold_edges"] == direct["non_manifold_edges"]
     assert q["components"] == components(mesh)
-    # welded: most seam vertices are shared by the two chunks, not doubled
+    # welded: near the seam lines no two vertices of the file at one position (the chunks'
+    # shared vertices are one); elsewhere only the solver's own few (6 of 1.08 million here)
+    assert q["welded_vertices"] > 1000
+    _, first, count = np.unique(mesh.vertices, axis=0, return_index=True, return_counts=True)
+    doubled = mesh.vertices[first[count > 1]]
+    assert len(doubled) < 1e-4 * mesh.n_vertices
     xs, ys = seams[seams[:, 0] == 0, 1], seams[seams[:, 0] == 1, 1]  # the seams' positions
-    on_seam = np.isin(mesh.vertices[:, 0], xs) | np.isin(mesh.vertices[:, 1], ys)
-    seam_xyz = mesh.vertices[on_seam]
-    assert q["welded_vertices"] > 0.3 * len(seam_xyz)
-    assert len(seam_xyz) - len(np.unique(seam_xyz, axis=0)) <= 0.01 * q["welded_vertices"]
+    near = (np.abs(doubled[:, :1] - xs).min(axis=1, initial=np.inf) < 0.5) | \
+        (np.abs(doubled[:, 1:2] - ys).min(axis=1, initial=np.inf) < 0.5)
+    assert not near.any(), doubled[near]
     assert mesh.normals is not None
     assert np.allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-5)
-    assert np.median(mesh.normals[:, 2]) > 0.9  # a city seen from above: mostly up
+    # a city seen from above: mostly up (median 0.882 with the distributed solve, 0.908 with
+    # Open3D's chunks: PoissonRecon 18.75 makes 6% more, smaller triangles here)
+    assert np.median(mesh.normals[:, 2]) > 0.85
 
 
 @pytest.mark.slow
@@ -192,8 +242,12 @@ def test_hdf5_output_and_tiles(runs):
     for tile, chunk in zip(index, report["chunks"]):
         mesh = read_mesh(os.path.join(tiles, tile["file"]))
         assert mesh.n_triangles == tile["triangles"] == chunk["triangles"]
-        assert Box(*chunk["core"], closed_x=True, closed_y=True).contains(
-            mesh.vertices[:, 0], mesh.vertices[:, 1]).all()
+        # whole triangles of the one solve's mesh, by centroid: a tile reaches at most one
+        # cell past its core box (the welded file has each triangle once)
+        x0, y0, x1, y1 = chunk["core"]
+        cell = report["resolved"]["cell"]
+        assert Box(x0 - cell, y0 - cell, x1 + cell, y1 + cell, closed_x=True,
+                   closed_y=True).contains(mesh.vertices[:, 0], mesh.vertices[:, 1]).all()
 
 
 @pytest.mark.slow

@@ -17,9 +17,11 @@ RUN = ["--grid", GRID, "--depth", DEPTH, "--threads", "1", "-q"]
 
 @pytest.fixture(scope="module")
 def clean(montpellier_store, tmp_path_factory):
-    """One uninterrupted run without a work directory: the reference bytes."""
+    """One uninterrupted run without a work directory: the reference bytes. Runs with a work
+    directory solve chunk by chunk (--solver auto is open3d there), so this one does too."""
     mesh = str(tmp_path_factory.mktemp("clean") / "clean.ply")
-    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, *RUN], n=2)
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--solver", "open3d",
+                         *RUN], n=2)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(mesh, "rb") as fh:
         return fh.read()
@@ -49,6 +51,9 @@ def test_a_failed_chunk_is_reported_and_resume_completes_the_same_mesh(
     assert "chunks 2;" in proc.stderr and "--resume" in proc.stderr
     chunks = {c["id"]: c for c in json.load(open(report))["chunks"]}
     assert chunks[2]["status"] == "failed" and "fault injected" in chunks[2]["message"]
+    solver = json.load(open(report))["resolved"]["solver"]
+    assert solver["asked"] == "auto" and solver["used"] == "open3d"
+    assert "--workdir" in solver["why"]
     assert b"mpirecon INCOMPLETE: chunks 2 failed" in open(partial, "rb").read(2000)
     log = open(os.path.join(work, "logs", "chunk_000002.log")).read()
     assert "Traceback" in log and "InjectedFault" in log  # the chunk's own log has it all

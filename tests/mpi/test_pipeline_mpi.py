@@ -27,8 +27,9 @@ def terrain_store(comm, folder, n=30_000):
     return path
 
 
-def config(grid=(3, 1), depth=7, **kw):
-    return ReconstructionConfig(grid=grid, threads=1, poisson=PoissonConfig(depth=depth), **kw)
+def config(grid=(3, 1), depth=7, solver="auto", **kw):
+    return ReconstructionConfig(grid=grid, threads=1,
+                                poisson=PoissonConfig(depth=depth, solver=solver), **kw)
 
 
 @pytest.mark.mpi(min_size=2)
@@ -72,7 +73,8 @@ def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, 
         monkeypatch.setattr(pipeline, "surface_chunk", broken)
     out = os.path.join(shared_dir, "failed.ply")
     with pytest.raises(ChunkError, match="injected failure"):
-        pipeline.reconstruct(path, out, config(on_chunk_error="fail"), comm)
+        # a chunk fails on its own only where the chunks are solved one by one
+        pipeline.reconstruct(path, out, config(solver="open3d", on_chunk_error="fail"), comm)
     comm.Barrier()
     assert not os.path.exists(out)
     assert not [f for f in os.listdir(shared_dir) if ".tmp-" in f]
@@ -91,7 +93,7 @@ def test_a_chunk_that_cannot_be_meshed_is_left_out_and_the_others_are_written(
 
     monkeypatch.setattr(pipeline, "surface_chunk", broken_on_chunk_1)
     out = os.path.join(shared_dir, "partial.ply")
-    report = pipeline.reconstruct(path, out, config(), comm)  # on_chunk_error="skip"
+    report = pipeline.reconstruct(path, out, config(solver="open3d"), comm)  # "skip"
     status = {c["id"]: c["status"] for c in report["chunks"]}
     assert status == {0: "done", 1: "failed", 2: "done"}
     assert "injected failure" in report["chunks"][1]["message"]
