@@ -124,9 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "has --workdir or --chunks or the programs are missing, and open3d "
                           "if the distributed solve fails")
     rec.add_argument("--solver-slabs", type=_positive_int, default=None,
-                     help="--solver distributed: slabs along x, one client each, taken by the "
-                          "ranks in turn (default: one per chunk, at most 32); not the number "
-                          "of ranks, so the mesh does not depend on it")
+                     help="distributed solve: slabs along x, one client each, taken by the "
+                          "ranks in turn (default: one per rank, at most 32); the mesh depends "
+                          "on the slabs, not on the ranks: give it to get the same mesh from "
+                          "any number of ranks")
     rec.add_argument("--solver-dir", default=None,
                      help="--solver distributed: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
@@ -231,6 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
     pla.add_argument("--with-workdir", action="store_true",
                      help="plan for a run with --workdir (finished chunks wait on disk, so a "
                           "rank needs its largest chunk's memory, not the sum)")
+    pla.add_argument("--solver", default="auto", choices=("auto", "open3d", "distributed"),
+                     help="the Poisson solver to plan for (default auto: distributed, or "
+                          "open3d with --with-workdir, as reconstruct picks where "
+                          "scripts/build_poissonrecon.sh has built the programs)")
+    pla.add_argument("--solver-slabs", type=_positive_int, default=None,
+                     help="the distributed solve's slabs (default: one per rank)")
     pla.add_argument("--json", default=None, help="also write the plan as JSON here")
     pla.add_argument("--plot", default=None, metavar="PNG",
                      help="draw the chunk grid over the point density, each chunk coloured by "

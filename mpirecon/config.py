@@ -121,7 +121,7 @@ class PoissonConfig:
     #                                   over all chunks by PoissonRecon's server and clients;
     #                                   auto: distributed where the run can use it
     #                                   (distributed.choose_solver)
-    slabs: int | None = None          # distributed: slabs along x; None: one per chunk
+    slabs: int | None = None          # distributed: slabs along x; None: one per rank
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:

@@ -42,6 +42,15 @@ TRIANGLES_PER_CELL = 12.67  # untrimmed Poisson triangles per refined cell ...
 TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
+# The distributed solve's own processes (--solver distributed): a PoissonReconClient's peak is
+# a fixed part plus its share of the cube's surface cells (the store cells' covered x-y area /
+# cell^2, not saturated: the solver refines to the finest depth wherever the surface is), the
+# server's about fixed. Measured per process (/usr/bin/time) on 2026-12-14: PoissonRecon 18.75,
+# serial, the Montpellier example 1x1 with 1, 2, 4, 8 slabs at 0.4 m and 1, 2, 9 slabs at
+# 0.2 m: every client within 8% (docs/seams.md, "Memory").
+CLIENT_BASE = 265e6           # bytes: a client with almost nothing to solve
+CLIENT_PER_SURFACE_CELL = 1550.0  # bytes per surface cell of its slab
+SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -112,6 +121,26 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
         points, cells = covered_cells(chunk.padded, meta, counts)
         out.append(predict(points, cells * meta.cell_size ** 2, cell))
     return out
+
+
+def solve_client_peak(covered_area: float, cell: float, slabs: int) -> float:
+    """Predicted peak of one distributed-solve client: the cube's surface cells shared evenly
+    by the slabs (the solver balances them by points)."""
+    return CLIENT_BASE + CLIENT_PER_SURFACE_CELL * covered_area / cell ** 2 / max(slabs, 1)
+
+
+def solving_rank_peaks(clients: list[int], client_peak: float) -> list[float]:
+    """Each rank's predicted memory while the distributed solve runs: an idle rank, its
+    clients, and on rank 0 the server. No grid changes it; the ranks (one slab each) do."""
+    return [RSS_BASE + n * client_peak + (SERVER_PEAK if r == 0 else 0.0)
+            for r, n in enumerate(clients)]
+
+
+def distributed_rank_peaks(peaks: list[float], solving: list[float]) -> list[float]:
+    """Each rank's predicted peak with the distributed solve: the larger of its memory while
+    solving (solving_rank_peaks) and while cutting, which is at most what Open3D's solve of
+    its chunks would hold (``peaks``: the chunk-by-chunk prediction; docs/seams.md)."""
+    return [max(peak, during) for peak, during in zip(peaks, solving)]
 
 
 def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,

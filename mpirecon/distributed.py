@@ -17,10 +17,10 @@ Stage 2 (finish_shared) trims with the one density threshold like any chunk, the
 triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
 one mesh's own, and the merge makes them one vertex again (weld.shared_vertex_reps).
 
-The number of slabs is the number of chunks (at most the solver's 32 partitions that the data
-spans along x), or --solver-slabs; not the number of ranks: the points file and the solve are
-then the same on any number of ranks, and with one thread per rank (the solver's serial mode)
-so is the mesh, to the byte.
+The number of slabs is the number of ranks (at most the solver's 32 partitions that the data
+spans along x), or --solver-slabs. The points file does not depend on which rank holds which
+chunk, so with --solver-slabs the solve is the same on any number of ranks, and with one
+thread per rank (the solver's serial mode) so is the mesh, to the byte.
 
 The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
 its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
@@ -126,16 +126,16 @@ def anchor_records(lattice: Lattice) -> np.ndarray:
     return point_records(corners, np.tile([0.0, 0.0, 1.0], (2, 1)))
 
 
-def slab_count(config, n_chunks: int, bbox, lattice: Lattice) -> int:
-    """How many slabs the solve cuts the cube into: --solver-slabs, or one per chunk; at most
-    the solver's partitions (1/2^PARTITION_DEPTH of the cube each) that the data spans along
-    x, since a slab is a whole number of them. Never the number of ranks, so that the mesh does
-    not depend on it."""
+def slab_count(config, n_ranks: int, bbox, lattice: Lattice) -> int:
+    """How many slabs the solve cuts the cube into: --solver-slabs, or one per rank (each
+    client costs a fixed ~265 MB besides its share of the problem, so more clients than ranks
+    cost memory and time: docs/seams.md); at most the solver's partitions (1/2^PARTITION_DEPTH
+    of the cube each) that the data spans along x, since a slab is a whole number of them."""
     step = lattice.side / 2 ** PARTITION_DEPTH
     first = np.floor((bbox[0] - lattice.corner[0]) / step)
     last = np.ceil((bbox[3] - lattice.corner[0]) / step)
     spanned = max(1, int(last - first))
-    wanted = config.poisson.slabs if config.poisson.slabs is not None else n_chunks
+    wanted = config.poisson.slabs if config.poisson.slabs is not None else n_ranks
     return max(1, min(wanted, spanned))
 
 
@@ -178,7 +178,7 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         points = os.path.join(work, "points.ply")
         total = _write_points(comm, points, records, lattice)
         del records
-        slabs = slab_count(config, comm.allreduce(len(my_chunks)), meta.bbox, lattice)
+        slabs = slab_count(config, comm.Get_size(), meta.bbox, lattice)
         normals_seconds = time.perf_counter() - started
         done = {r.chunk.id for r in empty}
         todo = [c for c in my_chunks if c.id not in done]

@@ -17,9 +17,10 @@ import numpy as np
 from .chunk import lattice_cell
 from .config import ReconstructionConfig
 from .costmodel import (HELD_BYTES_PER_TRIANGLE, HELD_BYTES_PER_TRIANGLE_KEPT, ChunkCost,
-                        cell_seconds, chunk_costs, rank_peaks)
+                        cell_seconds, chunk_costs, covered_cells, distributed_rank_peaks,
+                        SERVER_PEAK, rank_peaks, solve_client_peak, solving_rank_peaks)
 from .errors import ConfigError
-from .grid import Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
+from .grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
 from .store import read_cell_offsets, sample_spacing_xy
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,7 @@ class RunPlan:
     spacing: float | None        # the store's 3-D point spacing (bpa, alpha)
     spacing_xy: float
     lines: tuple                 # the grid lines (xs, ys), borders included; ys 2-D for k-d
+    solve: dict | None = None    # the distributed solve: its slabs, a client's predicted peak
 
     def per_rank(self) -> list[list[Chunk]]:
         return [[c for c, o in zip(self.chunks, self.owners) if o == r]
@@ -79,8 +81,30 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> Ru
     costs = chunk_costs(meta, offsets, mine, cell)
     owners = assign_chunks([c.seconds for c in costs], n_ranks)
     held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
-    return RunPlan(mine, owners, costs, rank_peaks(costs, owners, n_ranks, held), n_ranks, cell,
-                   (meta.bbox[0], meta.bbox[1], meta.bbox[2]), 0.0, spacing, 0.0, lines)
+    peaks = rank_peaks(costs, owners, n_ranks, held)
+    origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
+    solve = None
+    if config.method == "poisson" and config.poisson.solver == "distributed":
+        peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks)
+    return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
+                   solve)
+
+
+def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
+    """The ranks' peaks with the distributed solve's processes (costmodel.solve_client_peak),
+    its slabs counted as the run counts them; and those two figures."""
+    from .distributed import slab_count, slabs_of_rank, solver_lattice
+
+    slabs = slab_count(config, n_ranks, meta.bbox, solver_lattice(meta.bbox, cell, origin))
+    x0, y0, x1, y1 = meta.bbox_xy
+    _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
+                             np.diff(offsets))
+    client = solve_client_peak(cells * meta.cell_size ** 2, cell, slabs)
+    clients = [len(slabs_of_rank(slabs, r, n_ranks)) for r in range(n_ranks)]
+    solving = solving_rank_peaks(clients, client)
+    return (distributed_rank_peaks(peaks, solving),
+            {"slabs": slabs, "client_peak_bytes": round(client),
+             "solving_peak_bytes": round(max(solving))})
 
 
 def _with_support(plan: RunPlan, meta, config) -> RunPlan:
@@ -141,6 +165,12 @@ def check_memory(plan: RunPlan, limit: float, force: bool, method: str) -> None:
     not predicted."""
     if method != "poisson" or plan.largest_peak <= limit:
         return
+    if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
+        message = _solving_too_big(plan, limit) + ", or --force"
+        if not force:
+            raise ConfigError(message)
+        log.warning("--force: %s", message)
+        return
     rank = max(range(plan.n_ranks), key=lambda r: plan.rank_peaks[r])
     biggest = max(range(len(plan.chunks)), key=lambda i: plan.costs[i].peak_rss)
     message = (f"the plan needs about {plan.largest_peak / 1e9:.2f} GB on rank {rank}, more "
@@ -200,6 +230,8 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
         tried.add((nx, ny))
         candidate = dataclasses.replace(config, grid=(nx, ny))
         plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept)
+        if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
+            raise ConfigError(_solving_too_big(plan, limit))
         if plan.largest_peak <= limit:
             return (nx, ny), _with_support(plan, meta, candidate)
     depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
@@ -207,6 +239,14 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
                   is None else "")
     raise ConfigError(f"no grid up to {largest}x{largest} fits {limit / 1e9:.2f} GB per rank"
                       f"{depth_note}")
+
+
+def _solving_too_big(plan: RunPlan, limit: float) -> str:
+    return (f"the distributed solve alone needs about "
+            f"{plan.solve['solving_peak_bytes'] / 1e9:.2f} GB on rank 0 ({plan.solve['slabs']} "
+            f"slabs, clients of about {plan.solve['client_peak_bytes'] / 1e9:.2f} GB, the "
+            f"server), more than the {limit / 1e9:.2f} GB per rank, whatever the grid: use "
+            "more ranks (one slab each), a coarser --resolution or --depth, or --solver open3d")
 
 
 def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None) -> str:
@@ -222,6 +262,14 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
                      f"{cost.seconds:>8.1f}")
     busy = [sum(c.seconds for c, o in zip(plan.costs, plan.owners) if o == r)
             for r in range(plan.n_ranks)]
+    if plan.solve is not None:
+        lines.append(f"distributed solve: {plan.solve['slabs']} slabs, a client about "
+                     f"{plan.solve['client_peak_bytes'] / 1e6:.0f} MB beside its rank (the "
+                     f"server about {SERVER_PEAK / 1e6:.0f} MB beside rank 0); the chunks' "
+                     "peaks and seconds are Open3D's (the cut stays below those peaks)")
+    else:
+        lines.append("chunk by chunk (Open3D's Poisson)" if config.method == "poisson"
+                     else f"chunk by chunk ({config.method})")
     lines.append(f"per rank: peak {' '.join(f'{p / 1e6:.0f}' for p in plan.rank_peaks)} MB; "
                  f"busy {' '.join(f'{b:.0f}' for b in busy)} s (one thread); makespan / mean "
                  f"busy {max(busy) / max(sum(busy) / len(busy), 1e-9):.2f}")
@@ -244,10 +292,15 @@ def plan_cli(args) -> None:
     from .store import read_meta
 
     meta = read_meta(args.store)
+    # what reconstruct's --solver auto picks where the programs are built: the distributed
+    # solve, unless the run keeps a work directory
+    solver = args.solver if args.solver != "auto" else (
+        "open3d" if args.with_workdir else "distributed")
     config = ReconstructionConfig(
         grid=parse_grid(args.grid) if args.grid else (1, 1), overlap=args.overlap,
         split=args.split,
-        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution)).validate()
+        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, solver=solver,
+                              slabs=args.solver_slabs)).validate()
     limit = args.max_memory_per_rank
     if limit is not None:
         import dataclasses
@@ -263,6 +316,7 @@ def plan_cli(args) -> None:
         with open(args.json, "w") as fh:
             json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": args.ranks,
                        "cell": plan.cell, "rank_peaks": plan.rank_peaks,
+                       "solver": solver, "distributed_solve": plan.solve,
                        "chunks": [dict(id=c.id, ix=c.ix, iy=c.iy, rank=o, **cost.as_dict())
                                   for c, o, cost in zip(plan.chunks, plan.owners,
                                                         plan.costs)]}, fh, indent=1)

@@ -263,15 +263,17 @@ def test_server_and_client_command_lines():
     assert client_command("C", "h", 7, serial=True)[-2:] == ["--parallel", "2"]
 
 
-def test_slabs_are_one_per_chunk_never_one_per_rank():
+def test_slabs_are_one_per_rank_unless_given():
     bbox = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
     lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
     auto = ReconstructionConfig()
     assert slab_count(auto, 9, bbox, lattice) == 9
     assert slab_count(auto, 1, bbox, lattice) == 1
-    assert slab_count(auto, 400, bbox, lattice) <= 2 ** PARTITION_DEPTH == MAX_SLABS
+    # 400 ranks: as many slabs as the cube's 32 partitions along x that the data spans (the
+    # cube is 128 wide with its margins, the data 100: 26)
+    assert slab_count(auto, 400, bbox, lattice) == 26 and 2 ** PARTITION_DEPTH == MAX_SLABS
     three = ReconstructionConfig(poisson=PoissonConfig(slabs=3))
-    assert slab_count(three, 9, bbox, lattice) == 3
+    assert slab_count(three, 9, bbox, lattice) == slab_count(three, 1, bbox, lattice) == 3
     # a strip 5 wide in a cube about 100 wide spans two of the 32 partitions: two slabs at most
     strip = (0.0, 0.0, 0.0, 5.0, 100.0, 5.0)
     assert slab_count(auto, 9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0))) == 2

@@ -34,8 +34,8 @@ def distributed_run(store, out, grid, n, extra=()):
 def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     """2x2 against 1x1 at the same cell: open edges near the interior seam lines at most 1.1x,
     non-manifold edges at most the single mesh's + 1%, the two meshes within a fraction of a
-    cell; every seam vertex one vertex; coordinates georeferenced. With 2 ranks and with 1:
-    one slab per chunk whatever the ranks, so the same bytes."""
+    cell; every seam vertex one vertex; coordinates georeferenced. With 1 rank and the 2-rank
+    run's two slabs: the same bytes."""
     import sys
 
     sys.path.insert(0, os.path.join(REPO, "examples"))
@@ -45,13 +45,14 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     single_report = distributed_run(montpellier_store, single_path, "1x1", 2)
     report = distributed_run(montpellier_store, chunked_path, "2x2", 2)
     one_rank_path = str(tmp_path / "one-rank.ply")
-    one_rank = distributed_run(montpellier_store, one_rank_path, "2x2", 1)
+    one_rank = distributed_run(montpellier_store, one_rank_path, "2x2", 1,
+                               extra=("--solver-slabs", "2"))
     with open(chunked_path, "rb") as a, open(one_rank_path, "rb") as b:
         assert a.read() == b.read()
     assert one_rank["ranks_used"] == 1
     solve = report["resolved"]["distributed_solve"]
-    assert solve["slabs"] == 4 and len(solve["slab_boundaries_x"]) == 3
-    assert single_report["resolved"]["distributed_solve"]["slabs"] == 1
+    assert solve["slabs"] == 2 and len(solve["slab_boundaries_x"]) == 1  # one per rank
+    assert one_rank["resolved"]["distributed_solve"]["slabs"] == 2
     assert solve["solver_peak_rss_bytes"] > 10 * 2**20 and solve["seconds_solve"] > 0
     meta = read_meta(montpellier_store)
     chunked, single = read_mesh(chunked_path), read_mesh(single_path)

@@ -3,6 +3,7 @@ per rank, `mpirecon plan`, and reconstruct's refusal of a plan that does not fit
 point is read."""
 
 import json
+import re
 
 import pytest
 
@@ -64,7 +65,9 @@ def test_force_runs_a_plan_that_does_not_fit(montpellier_store, tmp_path):
     assert proc.returncode == 2 and "--force" in proc.stderr and "per rank" in proc.stderr
     proc = run_mpirecon(args + ["--force"], n=2, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "--force: the plan needs about" in proc.stderr
+    # the default's distributed solve alone is over 100 MB (Open3D's chunks, without the
+    # programs, would be too)
+    assert re.search("--force: the (distributed solve alone|plan) needs about", proc.stderr)
 
 
 @pytest.mark.slow
@@ -88,6 +91,7 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
                          "--ranks", "2", "--json", js, "--plot", png], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
+    assert "distributed solve: 2 slabs, a client about" in proc.stdout
     plan = json.load(open(js))
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
     assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])
@@ -96,8 +100,15 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     image = imread(png)
     assert image.shape[0] > 300 and image.shape[1] > 300 and image.std() > 0.05
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
-                         "--resolution", "0.1", "--ranks", "2"], timeout=120)
+                         "--resolution", "0.1", "--ranks", "2", "--solver", "open3d"],
+                        timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
+    # the distributed solve's clients do not shrink with the grid: said at once
+    proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
+                         "--resolution", "0.1", "--ranks", "2"], timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "the distributed solve alone needs about" in proc.stderr
+    assert "whatever the grid: use more ranks" in proc.stderr
 
 
 def test_cost_split_evens_out_predicted_time_on_an_uneven_cloud(tmp_path):
@@ -143,3 +154,35 @@ def test_peak_rss_is_the_process_own_not_its_parents():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert int(out) < 200e6
+
+
+def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
+    """With the distributed solve a rank's peak is the larger of Open3D's chunk prediction and
+    an idle rank plus its clients (and the server on rank 0); clients share the cube's surface
+    cells by slab, so more slabs make each one smaller but not below its fixed part."""
+    from mpirecon.costmodel import CLIENT_BASE, RSS_BASE, SERVER_PEAK
+    from mpirecon.plan import make_plan
+
+    meta = read_meta(montpellier_store)
+
+    def plan(solver, slabs=None, grid=(3, 3)):
+        config = ReconstructionConfig(grid=grid, poisson=PoissonConfig(
+            resolution=0.2, solver=solver, slabs=slabs)).validate()
+        return make_plan(meta, config, 2)
+
+    per_chunk = plan("open3d")
+    assert per_chunk.solve is None
+    two, nine = plan("distributed"), plan("distributed", slabs=9)
+    assert two.solve["slabs"] == 2 and nine.solve["slabs"] == 9
+    assert CLIENT_BASE < nine.solve["client_peak_bytes"] < two.solve["client_peak_bytes"]
+    # rank 0 runs slabs 0, 2, 4, 6, 8 and the server: five clients
+    assert nine.rank_peaks[0] == pytest.approx(
+        RSS_BASE + 5 * nine.solve["client_peak_bytes"] + SERVER_PEAK)
+    assert nine.rank_peaks[1] == pytest.approx(RSS_BASE + 4 * nine.solve["client_peak_bytes"])
+    # 1x1: rank 0's chunk outweighs its client; rank 1 has only its client
+    single = plan("distributed", grid=(1, 1))
+    open3d_single = plan("open3d", grid=(1, 1))
+    assert single.rank_peaks[0] == open3d_single.rank_peaks[0]
+    assert single.rank_peaks[1] == pytest.approx(RSS_BASE + single.solve["client_peak_bytes"])
+    # measured on this block at 0.2 m (docs/seams.md): clients of 546 / 540 MB with 2 slabs
+    assert abs(two.solve["client_peak_bytes"] / 543e6 - 1) < 0.1
