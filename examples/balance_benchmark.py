@@ -55,7 +55,9 @@ def run(store, grid, split, ranks, resolution, folder):
     start = time.perf_counter()
     proc = run_mpirecon(ranks, "reconstruct", store, "-o", os.path.join(folder, "m.ply"),
                         "--grid", grid, "--split", split, "--resolution", resolution,
-                        "--threads", 1, "--report", report, "-q", capture_output=True,
+                        "--threads", 1, "--report", report, "-q",
+                        # the chunk-by-chunk solve, whose balance this measures
+                        "--solver", "open3d", capture_output=True,
                         text=True)
     wall = time.perf_counter() - start
     if proc.returncode != 0:

@@ -124,7 +124,9 @@ def main(argv=None):
         report_path = os.path.join(work, "recon.json")
         run_mpirecon(2, "-q", "reconstruct", stores[2], "-o", os.path.join(work, "city.ply"),
                      "--grid", "4x4", "--depth", "6", "--threads", 1, "--report", report_path,
-                     check=True)
+                     # one read per chunk (the distributed solve reads each twice: once for
+                     # the solve's points, once to trim its cut: docs/seams.md)
+                     "--solver", "open3d", check=True)
         report = json.load(open(report_path))
         reads = []
         for r in report["ranks"]:

@@ -29,7 +29,10 @@ def run(store, work, ranks, grid, resolution, threads, workdir=False):
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     run_mpirecon(ranks, "-q", "reconstruct", store, "-o", out, "--grid", grid, "--resolution",
-                 resolution, "--threads", threads, "--report", report_path, *extra, check=True)
+                 resolution, "--threads", threads, "--report", report_path,
+                 # the chunk-by-chunk solve (docs/performance.md); the distributed one's time
+                 # and memory against it: examples/solver_benchmark.py
+                 "--solver", "open3d", *extra, check=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

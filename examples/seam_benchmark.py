@@ -1,11 +1,14 @@
 """Seam benchmark: chunked meshes against one single-chunk mesh at the same finest cell size.
 
-For each grid and each merge method (the default stitching "zip" and the seed's "crop"), runs
-``mpirecon reconstruct`` under mpirun, then measures on the merged PLY:
+For each grid and each merge method (the default "zip" and the seed's "crop"), runs
+``mpirecon reconstruct`` under mpirun (the default solver: one distributed solve; with
+``--extra "--solver open3d"`` the chunks solved alone, clipped and zipped), then measures on the
+merged PLY:
   - open boundary edges whose midpoint lies within 0.5 m of an interior seam line, against
-    the single-chunk mesh's count near the same lines (target: at most 1.1x); of them, those
-    on the seam planes that zipping left open (the report's per-seam open_border_edges and
-    open_strip_edges); the rest are the chunks' own hole borders near the lines,
+    the single-chunk mesh's count near the same lines (target: at most 1.1x); of them, with
+    chunks solved alone, those on the seam planes that zipping left open (the report's
+    per-seam open_border_edges and open_strip_edges); the rest are the chunks' own hole
+    borders near the lines,
   - non-manifold edges (target: no more than the single-chunk mesh's plus 1%),
   - the distance between the two meshes, in cell widths (targets: mean < 1, p95 < 3).
 Prints a table and writes JSON.
@@ -90,17 +93,24 @@ def main(argv=None):
             "single_boundary_edges_near_seams": ref["boundary_edges_near_seams"],
             "single_non_manifold_edges": ref["non_manifold_edges"], **compared,
             "largest_seam_gap": max([s["largest_gap"] for s in report["seams"]], default=0),
-            # of the near-seam open edges, those on the seam planes that zipping left
+            # of the near-seam open edges, those on the seam planes that zipping left (chunks
+            # solved alone; a distributed solve's cut has no seam planes)
             "open_on_seam_planes": (sum(s["open_border_edges"] + s["open_strip_edges"]
-                                        for s in report["seams"]) if merge == "zip" else None),
+                                        for s in report["seams"])
+                                    if merge == "zip" and all("open_border_edges" in s
+                                                              for s in report["seams"])
+                                    else None),
+            "solver": report["resolved"].get("solver", {}).get("used", "-"),
             "welded_vertices": report["quality"].get("welded_vertices", 0),
             "components": report["quality"].get("components"),
         })
-    head = ["grid", "split", "merge", "near_seams", "on_planes", "single", "ratio", "nonmanif",
-            "single_nm", "dist_mean", "dist_p95", "max_gap_m", "welded", "components", "seconds"]
+    head = ["grid", "split", "merge", "solver", "near_seams", "on_planes", "single", "ratio",
+            "nonmanif", "single_nm", "dist_mean", "dist_p95", "max_gap_m", "welded",
+            "components", "seconds"]
     print(f"single chunk: {single.n_triangles} triangles, {single_components} components, "
           f"{t_single:.1f} s, cell {cell} m, {args.ranks} ranks")
-    print_table(head, [[r["grid"], r["split"], r["merge"], r["boundary_edges_near_seams"],
+    print_table(head, [[r["grid"], r["split"], r["merge"], r["solver"],
+                        r["boundary_edges_near_seams"],
                         "-" if r["open_on_seam_planes"] is None else r["open_on_seam_planes"],
                         r["single_boundary_edges_near_seams"], r["near_seam_ratio"],
                         r["non_manifold_edges"], r["single_non_manifold_edges"],

@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "on the slabs, not on the ranks: give it to get the same mesh from "
                           "any number of ranks")
     rec.add_argument("--solver-dir", default=None,
-                     help="--solver distributed: directory for its temporary files, seen by "
+                     help="distributed solve: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
     rec.add_argument("--trim-quantile", type=_number, default=0.02,
                      help="trim vertices below this quantile of Poisson density (default 0.02)")

@@ -600,13 +600,13 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
             if c["status"] == "failed":
                 log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
                           c["message"])
-        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line, %d of them on "
-                 "the seam planes), %d non-manifold edges, %d connected components, %d seam "
-                 "vertices welded; largest seam gap before closing %.3g",
-                 quality["open_edges"], quality["open_edges_near_seams"],
-                 sum(row.get("open_border_edges", 0) + row.get("open_strip_edges", 0)
-                     for row in seam_rows),  # a distributed solve's rows: no seam planes
-                 quality["non_manifold_edges"], quality["components"],
+        zipped = all("open_border_edges" in row for row in seam_rows)  # else: one solve, cut
+        on_planes = (f", {sum(r['open_border_edges'] + r['open_strip_edges'] for r in seam_rows)}"
+                     " of them on the seam planes" if zipped else "")
+        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line%s), %d non-manifold "
+                 "edges, %d connected components, %d seam vertices welded; largest seam gap "
+                 "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
+                 on_planes, quality["non_manifold_edges"], quality["components"],
                  quality["welded_vertices"],
                  max([row["largest_gap"] for row in seam_rows], default=0.0))
         return report
