@@ -88,27 +88,30 @@ def choose_solver(comm, config, per_chunk_only: str | None):
         return config, None
     used, why = asked, "asked for"
     if asked == "auto":
-        try:
-            find_programs()
-            found = True
-        except ConfigError:
-            found = False
-        found = comm.allreduce(found, op=MPI.LAND)
+        say = log.info
         if per_chunk_only:
             used, why = "open3d", per_chunk_only
-        elif not found:
+        elif comm.allreduce(_programs_found(), op=MPI.LAND):
+            used, why = "distributed", "one solve over all chunks: seamless"
+        else:
             used, why = "open3d", ("PoissonRecon's programs are not built on every rank "
                                    "(scripts/build_poissonrecon.sh): the seams are not "
                                    "seamless")
-        else:
-            used, why = "distributed", "one solve over all chunks: seamless"
+            say = log.warning
         if comm.Get_rank() == 0:
-            (log.warning if not found and not per_chunk_only else log.info)(
-                "--solver auto: %s (%s)", used, why)
+            say("--solver auto: %s (%s)", used, why)
     choice = {"asked": asked, "used": used, "why": why,
               "falls_back": asked == "auto" and used == "distributed"}
     return dataclasses.replace(config, poisson=dataclasses.replace(config.poisson,
                                                                    solver=used)), choice
+
+
+def _programs_found() -> bool:
+    try:
+        find_programs()
+        return True
+    except ConfigError:
+        return False
 
 
 def solver_lattice(bbox, cell: float, origin) -> Lattice:

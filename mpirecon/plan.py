@@ -19,6 +19,7 @@ from .config import ReconstructionConfig
 from .costmodel import (HELD_BYTES_PER_TRIANGLE, HELD_BYTES_PER_TRIANGLE_KEPT, ChunkCost,
                         cell_seconds, chunk_costs, covered_cells, distributed_rank_peaks,
                         SERVER_PEAK, rank_peaks, solve_client_peak, solving_rank_peaks)
+from .distributed import slab_count, slabs_of_rank, solver_lattice
 from .errors import ConfigError
 from .grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
 from .store import read_cell_offsets, sample_spacing_xy
@@ -93,8 +94,6 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> Ru
 def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
     """The ranks' peaks with the distributed solve's processes (costmodel.solve_client_peak),
     its slabs counted as the run counts them; and those two figures."""
-    from .distributed import slab_count, slabs_of_rank, solver_lattice
-
     slabs = slab_count(config, n_ranks, meta.bbox, solver_lattice(meta.bbox, cell, origin))
     x0, y0, x1, y1 = meta.bbox_xy
     _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
