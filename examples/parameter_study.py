@@ -27,7 +27,7 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-BUNNY = os.path.join(os.path.dirname(REPO), "shared", "data", "bunny", "bunny.ply")
+BUNNY = os.path.join(REPO, "tests", "data", "bunny.ply")
 
 # (method, parameter, values); radii, clustering and alpha in point spacings or percent
 SWEEPS = {
@@ -57,7 +57,7 @@ def load(dataset: str, cache: str):
     from mpirecon.normals import (estimate_normals, orient_consistent_tangent_planes,
                                   orient_towards_direction)
     from mpirecon.readers import read_points
-    from mpirecon.surface import point_spacing
+    from mpirecon.spacing import cloud_spacing
 
     if dataset == "montpellier":
         tiles = os.path.join(REPO, "examples", "data", "montpellier")
@@ -68,7 +68,7 @@ def load(dataset: str, cache: str):
     else:
         xyz = read_points(BUNNY).xyz
         normals = orient_consistent_tangent_planes(xyz, estimate_normals(xyz, 16), 16)
-    spacing = point_spacing(xyz)
+    spacing = cloud_spacing(xyz, dims=3)
     np.savez(path, xyz=xyz, normals=normals, spacing=spacing)
     return xyz, normals, spacing
 

@@ -7,7 +7,7 @@
 and raises the same MpireconError on every rank when the run fails.
 """
 
-__version__ = "0.2.0"  # in the work directory hash: chunks of another version are redone
+__version__ = "0.3.0"  # in the work directory hash: chunks of another version are redone
 
 __all__ = ["reconstruct", "ReconstructionConfig", "PoissonConfig", "NormalsConfig",
            "BallPivotingConfig", "AlphaConfig", "MpireconError"]

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import DEFAULT_DEPTH, ReconstructionConfig
+from .coverage import chunk_coverage, probe_points
 from .errors import ChunkError
+from .filters import duplicate_tolerance, merge_duplicates
 from .grid import Chunk
 from .clip import clip_to_box
 from .mesh import (Mesh, crop_to_box, drop_vertices, edge_manifold, keep_triangles,
@@ -27,9 +29,10 @@ from .quality import edge_use_counts
 from .readers import PointCloud
 from .seams import directed_boundary_edges, seam_curves
 from .stitch import neighbour_sides
-from .surface import (ALPHA_SPACINGS, RADII_SPACINGS, alpha_shape, ball_pivoting,
-                      cell_for_depth, density_threshold, lattice_cube, lattice_margin,
-                      median_spacing_xy, point_spacing, poisson, support_mask)
+from .spacing import cloud_spacing
+from .surface import (ALPHA_SPACINGS, RADII_SPACINGS, alpha_shape, auto_support_radius,
+                      ball_pivoting, cell_for_depth, density_threshold, lattice_cube,
+                      lattice_margin, poisson, support_mask)
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +60,12 @@ class ChunkResult:
     # a cut of one shared mesh (distributed solve): its vertices that other chunks' triangles
     # also use, as (local indices, indices in the shared mesh); None for a chunk's own solve
     shared: tuple | None = None
+    # coverage.chunk_coverage: how many of the chunk's probe points its mesh covers
+    coverage: dict | None = None
 
     def summary(self, rank: int) -> dict:
+        covered = self.coverage or {}
+        fraction = (covered["covered"] / covered["probes"] if covered.get("probes") else None)
         return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
                 "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
                 "points": self.points, "points_read": self.points_read,
@@ -69,7 +76,10 @@ class ChunkResult:
                 **self.parameters, "message": self.message,
                 "started": None if self.started is None else round(self.started, 3),
                 "surface_seconds": None if self.surface_seconds is None
-                else round(self.surface_seconds, 3), "reused": self.reused}
+                else round(self.surface_seconds, 3), "reused": self.reused,
+                "coverage": None if fraction is None else round(fraction, 4),
+                "coverage_probes": covered.get("probes"),
+                "coverage_covered": covered.get("covered")}
 
 
 def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
@@ -129,6 +139,7 @@ class ChunkSurface:
     # cut from one shared mesh counts only those in its core box, so each vertex counts once
     counted: np.ndarray | None = None
     ids: np.ndarray | None = None  # a cut of one shared mesh: each vertex's index in it
+    probes: np.ndarray | None = None  # an even sample of the core points (coverage.py)
 
     def summary(self, rank: int) -> dict:
         return surface_summary(self, rank, self.mesh.n_vertices, self.mesh.n_triangles)
@@ -150,12 +161,13 @@ def surface_summary(surface, rank: int, n_vertices: int, n_triangles: int) -> di
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                threads: int = 1, rgb_max: int = 0, cell: float | None = None,
                lattice_origin=None, support_radius: float | None = None,
-               spacing: float | None = None) -> ChunkResult:
+               spacing: float | None = None,
+               duplicate_tolerance: float | None = None) -> ChunkResult:
     """Mesh one chunk on its own (the density quantile of its own vertices). The pipeline runs
     the two stages itself, with one density threshold for all chunks."""
     surface = surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max, cell=cell,
                             lattice_origin=lattice_origin, support_radius=support_radius,
-                            spacing=spacing)
+                            spacing=spacing, duplicate_tolerance=duplicate_tolerance)
     if isinstance(surface, ChunkResult):
         return surface
     threshold = None
@@ -188,28 +200,53 @@ def too_few_points(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig
                        message=f"{len(cloud)} points, fewer than {need}")
 
 
+def without_duplicates(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
+                       tolerance: float | None, with_colours: bool):
+    """The chunk's points without their duplicates (filters.merge_duplicates) and how many of
+    its core points went (each point is in one core box: the counts add up over the run); a
+    ChunkResult "empty" instead when too few distinct points are left. ``tolerance`` None:
+    from this chunk's own spacing."""
+    if tolerance is None:
+        tolerance = duplicate_tolerance(config.filters, cloud_spacing(cloud.xyz))
+    thinned, dropped = merge_duplicates(cloud, tolerance)
+    core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+    merged = int((dropped & core).sum())
+    sparse = too_few_points(chunk, thinned, config, with_colours)
+    if sparse is not None:
+        sparse.points, sparse.points_read = int(core.sum()), len(cloud)
+        sparse.message += f" once {int(dropped.sum())} duplicates of other points are left out"
+        return sparse, merged
+    return thinned, merged
+
+
 def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                   threads: int = 1, rgb_max: int = 0, cell: float | None = None,
                   lattice_origin=None, support_radius: float | None = None,
-                  spacing: float | None = None):
+                  spacing: float | None = None, duplicate_tolerance: float | None = None):
     """Stage 1: normals and the method's surface (a ChunkSurface), or a ChunkResult "empty".
     With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson runs on the
     global lattice of that cell width; otherwise its cube fits this chunk alone. ``spacing``:
-    the store's median point spacing, from which ball radii and alpha follow when not given
-    (this chunk's own spacing when None)."""
+    the store's 3-D point spacing, from which ball radii and alpha follow when not given;
+    ``duplicate_tolerance``: points this close to an earlier one are left out (filters.py).
+    Either is this chunk's own when None."""
     start = time.perf_counter()
     with_colours = cloud.rgb is not None and rgb_max > 0
     sparse = too_few_points(chunk, cloud, config, with_colours)
     if sparse is not None:
         sparse.seconds = time.perf_counter() - start
         return sparse
-    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+    core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+    points, probes, points_read = int(core.sum()), probe_points(cloud.xyz[core]), len(cloud)
     refuse_collinear(cloud.xyz)
+    cloud, merged = without_duplicates(chunk, cloud, config, duplicate_tolerance, with_colours)
+    if isinstance(cloud, ChunkResult):
+        cloud.seconds = time.perf_counter() - start
+        return cloud
     normals = chunk_normals(cloud, config, threads)
     colours_in = colours_of(cloud, rgb_max)
     if spacing is None and config.method != "poisson":  # radii and alpha follow from it
-        spacing = point_spacing(cloud.xyz)
-    details: dict = {}
+        spacing = cloud_spacing(cloud.xyz, dims=3)
+    details: dict = {"duplicates_merged": merged}
     densities = keep = None
     if config.method == "poisson":
         mesh, densities, keep = _poisson_chunk(cloud, normals, colours_in, config, threads, cell,
@@ -233,8 +270,10 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
     log.debug("chunk %d: %d points read, %s surface of %d triangles before trimming, %.1f s",
               chunk.id, len(cloud), config.method, mesh.n_triangles,
               time.perf_counter() - start)
-    return ChunkSurface(chunk, mesh, densities, keep, points, len(cloud),
-                        time.perf_counter() - start, details)
+    if config.method != "poisson":  # radii and alpha follow from it, and the coverage radius
+        details["point_spacing"] = float(spacing)
+    return ChunkSurface(chunk, mesh, densities, keep, points, points_read,
+                        time.perf_counter() - start, details, probes=probes)
 
 
 def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
@@ -259,6 +298,8 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
         mesh = crop_to_box(mesh, chunk.core)
     # from the clipped triangles: the method's own normals would be those of the uncut surface
     mesh.normals = vertex_normals(mesh.vertices, mesh.triangles)
+    coverage = chunk_coverage(mesh.vertices, surface.probes,
+                              details.get("cell") or details.get("point_spacing"))
     seconds = surface.seconds + time.perf_counter() - start
     log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id,
              surface.points_read, config.method, mesh.n_triangles, seconds)
@@ -268,10 +309,11 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
                        cell_width=details.get("cell"), seams=seams, corners=corners,
                        folds=folds,
                        parameters={**{k: v for k, v in details.items()
-                                      if k in ("radii", "alpha")},
+                                      if k in ("radii", "alpha", "point_spacing",
+                                               "duplicates_merged")},
                                    "non_manifold_triangles_removed": removed},
                        started=surface.started, reused=surface.reused,
-                       surface_seconds=surface.seconds)
+                       surface_seconds=surface.seconds, coverage=coverage)
 
 
 def _as_mesh(surface, with_colours: bool) -> Mesh:
@@ -298,7 +340,7 @@ def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_or
     mesh = _as_mesh(surface, colours_in is not None)
     radius = support_radius or pc.support_radius
     if radius is None:  # called alone: this chunk's own spacing decides
-        radius = pc.support_spacings * median_spacing_xy(cloud.xyz[:, :2])
+        radius = auto_support_radius(pc.support_spacings, cloud_spacing(cloud.xyz), cell)
     keep = support_mask(mesh.vertices, cloud.xyz[:, :2], radius)
     details.update(depth=lattice.depth, support_radius=float(radius), cell=float(cell))
     return mesh, surface.densities, keep

@@ -2,9 +2,10 @@
 thread variables, and turns errors into exit statuses.
 
 Exit statuses: 0 every chunk done; 3 partial (some chunks failed: the others are written and
-the output is marked incomplete); 4 nothing done (every chunk with points failed); 2 bad input
-or configuration (the message says which file or flag), nothing written; 1 an unexpected
-internal error (with a traceback).
+the output is marked incomplete); 4 nothing done (every chunk with points failed); 5 the mesh
+covers less of its input than --min-coverage (written, marked incomplete); 2 bad input or
+configuration (the message says which file or flag), nothing written; 1 an unexpected internal
+error (with a traceback).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import logging
 import os
 import sys
 
-from .errors import ChunkError, ConfigError, MpireconError, NothingDoneError
+from .config import MIN_COVERAGE
+from .errors import ChunkError, ConfigError, LowCoverageError, MpireconError, NothingDoneError
 
 
 def _positive_int(text: str) -> int:
@@ -135,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="trim vertices below this quantile of Poisson density (default 0.02)")
     rec.add_argument("--support-radius", type=_number, default=None,
                      help="trim vertices farther than this (x-y) from any input point "
-                          "(default: 4 x the median point spacing of the chunk)")
+                          "(default: 4 x the store's x-y point spacing, at least 1.5 cells)")
     rec.add_argument("--knn", type=_positive_int, default=16,
                      help="neighbours for normal estimation (default 16)")
     rec.add_argument("--normals", default="knn", dest="neighbourhood",
@@ -149,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--sensor", type=_triple, default=None, metavar="X,Y,Z",
                      help="sensor or camera position for --orient sensor")
     rec.add_argument("--ball-radius", type=_number_list, default=None, metavar="R[,R...]",
-                     help="bpa: ball radii (default 1.5, 3 and 6 x the median point spacing)")
+                     help="bpa: ball radii (default 1.5, 3 and 6 x the point spacing)")
     rec.add_argument("--clustering-radius", type=_number, default=0.0, metavar="PERCENT",
                      help="bpa: merge points closer than this percentage of the smallest "
                           "radius before pivoting (default 0: none)")
@@ -159,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--fill-holes", type=_number, default=None, metavar="SIZE",
                      help="bpa: close holes whose border is shorter than SIZE")
     rec.add_argument("--alpha", type=_number, default=None,
-                     help="alpha: the alpha radius (default 3 x the median point spacing)")
+                     help="alpha: the alpha radius (default 3 x the point spacing)")
     rec.add_argument("--reestimate-normals", action="store_true",
                      help="estimate normals even when the store carries them")
     rec.add_argument("--threads", type=_positive_int, default=None,
@@ -178,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mesh only this x-y box of the store")
     rec.add_argument("--voxel", type=_number, default=None, metavar="SIZE",
                      help="decimate: one point per voxel of SIZE (quick previews)")
+    rec.add_argument("--duplicate-tolerance", type=_number, default=None, metavar="D",
+                     help="leave out points closer than D (3-D) to another point: exact and "
+                          "near duplicates (default: a tenth of the point spacing; 0: keep "
+                          "every point)")
     rec.add_argument("--weld-tolerance", type=_number, default=None,
                      help="seam vertices of two chunks at most this far apart become one "
                           "vertex (default: a tenth of the finest cell width; 0: no welding)")
@@ -195,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "rank (4GB, 512MiB; default: the node's memory / its ranks)")
     rec.add_argument("--force", action="store_true",
                      help="run even when the plan is predicted not to fit the memory")
+    rec.add_argument("--min-coverage", type=_number, default=MIN_COVERAGE, metavar="FRACTION",
+                     help="fail (exit status 5, output marked incomplete) when the mesh covers "
+                          "less than this fraction of the input points (within 3 cells of a "
+                          f"vertex; default {MIN_COVERAGE:g}; 0: never)")
     rec.add_argument("--report", default=None, help="write the JSON report here")
     rec.add_argument("--workdir", default=None, metavar="DIR",
                      help="keep every chunk's surface and status in DIR (for --resume, "
@@ -264,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also write one PLY per chunk and an index tiles.json into DIR")
     mer.add_argument("--threads", type=_positive_int, default=None,
                      help="threads per rank (default: node cores / ranks on the node)")
+    mer.add_argument("--min-coverage", type=_number, default=None, metavar="FRACTION",
+                     help="as reconstruct's (default: the run's own)")
     ev = sub.add_parser("evaluate", parents=[common],
                         help="distances from a store's points to a mesh, and edges")
     ev.add_argument("mesh", help="mesh (.ply or .h5)")
@@ -331,7 +343,7 @@ def config_from_args(args):
         threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
         weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
         chunk_timeout=args.chunk_timeout, max_memory_per_rank=args.max_memory_per_rank,
-        force=args.force,
+        force=args.force, min_coverage=args.min_coverage,
         normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
                               radius=args.normal_radius, orient=args.orient,
                               sensor=args.sensor, reestimate=args.reestimate_normals),
@@ -340,7 +352,8 @@ def config_from_args(args):
                                fill_holes=args.fill_holes),
         alpha=AlphaConfig(alpha=args.alpha),
         filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
-                            bbox=args.bbox, voxel=args.voxel),
+                            bbox=args.bbox, voxel=args.voxel,
+                            duplicate_tolerance=args.duplicate_tolerance),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
@@ -487,6 +500,7 @@ def _run_reconstruct(args) -> int:
                              chunks=args.chunks, log_dir=args.log_dir,
                              solver_dir=args.solver_dir)
         _raise_if_chunks_failed(report, args.output, args.workdir)
+        _raise_if_coverage_too_low(report, args.output)
         return 0
 
     return _on_every_rank(comm, work)
@@ -509,8 +523,9 @@ def _run_merge(args) -> int:
 
     def work() -> int:
         report = merge(args.workdir, args.output, comm, report_path=args.report,
-                       tiles=args.tiles, threads=args.threads)
+                       tiles=args.tiles, threads=args.threads, min_coverage=args.min_coverage)
         _raise_if_chunks_failed(report, args.output, args.workdir, merging=True)
+        _raise_if_coverage_too_low(report, args.output)
         return 0
 
     return _on_every_rank(comm, work)
@@ -532,3 +547,14 @@ def _raise_if_chunks_failed(report: dict, output, workdir, merging=False) -> Non
     raise error(f"{len(failed)} of {len(report['chunks'])} chunks could not be meshed "
                 f"(chunks {ids}; chunk {failed[0]['id']}: {failed[0]['message']}); "
                 f"{what}{hint}")
+
+
+def _raise_if_coverage_too_low(report: dict, output) -> None:
+    coverage = report.get("coverage") or {}
+    if not coverage.get("too_low"):
+        return
+    raise LowCoverageError(
+        f"the mesh covers only {100 * coverage['fraction']:.1f}% of the input points (fewer "
+        f"than --min-coverage {coverage['min_coverage']:g}): {output} is written but marked "
+        "incomplete; see the log and the report's chunks (coverage) for where the surface was "
+        "lost, and give --min-coverage 0 if this is expected")

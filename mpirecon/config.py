@@ -89,6 +89,9 @@ class PointFilter:
     drop_classes: tuple[int, ...] | None = None  # classes to drop (e.g. noise: 7, 18)
     bbox: tuple[float, float, float, float] | None = None  # xmin ymin xmax ymax
     voxel: float | None = None                   # keep one point per voxel of this size
+    # points closer than this (3-D) to an earlier point are left out; None: a tenth of the
+    # point spacing (filters.DUPLICATE_SPACINGS); 0: every point is kept
+    duplicate_tolerance: float | None = None
 
     def validate(self) -> None:
         for name, classes in (("--keep-classes", self.keep_classes),
@@ -103,6 +106,10 @@ class PointFilter:
             raise ConfigError(f"--bbox must be XMIN,YMIN,XMAX,YMAX with min < max, got "
                               f"{self.bbox}")
         _positive(self.voxel, "--voxel")
+        if self.duplicate_tolerance is not None and not (self.duplicate_tolerance >= 0 and
+                                                         math.isfinite(self.duplicate_tolerance)):
+            raise ConfigError(f"--duplicate-tolerance must be 0 or more, got "
+                              f"{self.duplicate_tolerance}")
 
 
 @dataclass(frozen=True)
@@ -116,7 +123,7 @@ class PoissonConfig:
     linear_fit: bool = False
     density_quantile: float = 0.02    # trim vertices below this quantile of Poisson density
     support_radius: float | None = None  # trim vertices farther (x-y) from the data; None: auto
-    support_spacings: float = 4.0     # auto support radius = this x median point spacing
+    support_spacings: float = 4.0     # auto support radius = this x the x-y point spacing
     solver: str = "auto"              # open3d: one solve per chunk; distributed: one solve
     #                                   over all chunks by PoissonRecon's server and clients;
     #                                   auto: distributed where the run can use it
@@ -162,6 +169,9 @@ class PoissonConfig:
 
 
 DEFAULT_DEPTH = 9
+# a run whose mesh covers less of its input points fails (exit 5): docs/reliability.md has the
+# coverage of honest meshes (0.97 and more) and of a trim that removed the surface (near 0)
+MIN_COVERAGE = 0.5
 MAX_SLABS = 32  # the distributed solver's partitions along x (its --pDepth 5): a slab is whole ones
 
 
@@ -182,6 +192,7 @@ class ReconstructionConfig:
     chunk_timeout: float | None = None  # seconds for one chunk's surface; None: no limit
     max_memory_per_rank: float | None = None  # bytes; None: the node's memory / its ranks
     force: bool = False             # run a plan predicted not to fit that memory
+    min_coverage: float = MIN_COVERAGE  # fail (exit 5) a mesh covering less of its input
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
@@ -216,6 +227,8 @@ class ReconstructionConfig:
                               f"got {self.on_chunk_error!r}")
         _positive(self.chunk_timeout, "--chunk-timeout")
         _positive(self.max_memory_per_rank, "--max-memory-per-rank")
+        if not (0.0 <= self.min_coverage <= 1.0):
+            raise ConfigError(f"--min-coverage must be between 0 and 1, got {self.min_coverage}")
         if self.min_points < 3:
             raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()

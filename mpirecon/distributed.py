@@ -44,8 +44,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .chunk import (ChunkResult, ChunkSurface, chunk_normals, colours_of, refuse_collinear,
-                    too_few_points)
+                    too_few_points, without_duplicates)
 from .collective import raise_if_any
+from .coverage import chunk_coverage, probe_points
 from .errors import ChunkError, ConfigError, InputError
 from .filters import apply_filters
 from .grid import Box
@@ -154,8 +155,8 @@ def slab_boundaries_x(log_text: str, lattice: Lattice) -> list[float]:
 
 
 def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: float, origin,
-                         support: float, store_corner, scratch: str, notes: dict,
-                         t0: float):
+                         support: float, duplicates: float, store_corner, scratch: str,
+                         notes: dict, t0: float):
     """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
     ``notes`` receives the solve's figures (for the report). Raises the same error on every
     rank when any part fails."""
@@ -173,8 +174,8 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         started = time.perf_counter()
         records, empty, error = [], [], None
         try:
-            records, empty = _oriented_points(reader, my_chunks, config, threads, store_corner,
-                                              corner, meta)
+            records, empty, merged = _oriented_points(reader, my_chunks, config, threads,
+                                                      store_corner, corner, meta, duplicates)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         raise_if_any(comm, error)
@@ -209,7 +210,7 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
             progress.chunk_done(0)
         try:
             surfaces = _cut_surfaces(out, reader, todo, config, corner, support, store_corner,
-                                     meta, lattice, cell, t0, progress)
+                                     meta, lattice, cell, t0, progress, merged)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         finally:
@@ -254,15 +255,17 @@ def _read_chunk(reader, chunk, config, store_corner):
     return apply_filters(reader.read_box(chunk.padded), config.filters, store_corner)
 
 
-def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta):
+def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta,
+                     duplicates: float):
     """This rank's points as solver records, {chunk id: records} (each chunk's core points,
-    with normals estimated over its padded box so that both sides of a seam see the same
-    neighbourhoods), and the chunks too sparse (or degenerate) to mesh."""
-    records, empty = {}, []
+    without their duplicates, with normals estimated over its padded box so that both sides
+    of a seam see the same neighbourhoods), the chunks too sparse (or degenerate) to mesh,
+    and {chunk id: duplicates left out}."""
+    records, empty, merged = {}, [], {}
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
     for chunk in my_chunks:
         cloud = _read_chunk(reader, chunk, config, store_corner)
-        sparse = too_few_points(chunk, cloud, config,
-                                meta.rgb_max > 0 and "rgb" in meta.attributes)
+        sparse = too_few_points(chunk, cloud, config, with_colours)
         if sparse is not None:
             empty.append(sparse)
             continue
@@ -273,14 +276,18 @@ def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, m
                 raise ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}): "
                                  f"{exc}") from None
             log.error("chunk %d failed: %s", chunk.id, exc)
-            empty.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
-                                                       meta.attributes), "failed", 0,
+            empty.append(ChunkResult(chunk, Mesh.empty(with_colours), "failed", 0,
                                      len(cloud), 0.0, message=str(exc)))
+            continue
+        cloud, merged[chunk.id] = without_duplicates(chunk, cloud, config, duplicates,
+                                                     with_colours)
+        if isinstance(cloud, ChunkResult):
+            empty.append(cloud)
             continue
         normals = chunk_normals(cloud, config, threads)
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         records[chunk.id] = point_records(cloud.xyz[core] - corner, normals[core])
-    return records, empty
+    return records, empty, merged
 
 
 def point_offsets(counts: dict[int, int], anchors: int = 2) -> dict[int, int]:
@@ -501,10 +508,11 @@ def _stop(processes) -> None:
 
 
 def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, meta,
-                  lattice, cell, t0, progress):
+                  lattice, cell, t0, progress, merged):
     """Each chunk's surface: the solver's mesh cut to its padded box (vertex order kept, so
     two chunks cut an edge they share alike), with its densities, the vertices within the
-    support radius of its points, and the colours of the nearest points."""
+    support radius of its points, and the colours of the nearest points. ``merged``: the
+    duplicates each chunk left out of the solve (for the report)."""
     try:
         vertices, densities, triangles = read_server_mesh(path)
     except InputError as exc:
@@ -517,7 +525,8 @@ def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, m
         cloud = _read_chunk(reader, chunk, config, store_corner)
         inside = chunk.padded.contains(x, y)
         tri = triangles[inside[triangles].all(axis=1)] if len(triangles) else triangles
-        points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+        core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+        points = int(core.sum())
         if len(tri) == 0:
             out.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
                                                      meta.attributes), "empty", points,
@@ -532,8 +541,9 @@ def _cut_surfaces(path, reader, chunks, config, corner, support, store_corner, m
         surface = ChunkSurface(chunk, mesh, density, keep, points, len(cloud),
                                time.perf_counter() - began,
                                {"depth": lattice.depth, "support_radius": float(support),
-                                "cell": float(cell), "extent_xy": tuple(meta.bbox_xy)},
-                               counted=counted, ids=ids)
+                                "cell": float(cell), "extent_xy": tuple(meta.bbox_xy),
+                                "duplicates_merged": merged.get(chunk.id, 0)},
+                               counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]))
         surface.started = began - t0
         out.append(surface)
         progress.chunk_done(len(cloud))
@@ -582,6 +592,7 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
                                                                      mesh.vertices[:, 1])
         mine &= inside[tri].all(axis=1)
     cut = keep_triangles(Mesh(mesh.vertices, tri, mesh.colors, normals), mine)
+    coverage = chunk_coverage(cut.vertices, surface.probes, surface.details.get("cell"))
     used, _ = used_vertices(mesh.n_vertices, tri[mine])  # which of the shared mesh's ids
     # a vertex that another chunk's triangles use too lies on an open edge of this part (the
     # fan around it changes hands at such an edge); the data's own borders come along, and
@@ -596,6 +607,7 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
                        surface.points_read, seconds, depth=details.get("depth"),
                        support_radius=details.get("support_radius"),
                        density_threshold=float(threshold), cell_width=details.get("cell"),
-                       parameters={"non_manifold_triangles_removed": int((~manifold).sum())},
+                       parameters={"non_manifold_triangles_removed": int((~manifold).sum()),
+                                   "duplicates_merged": details.get("duplicates_merged", 0)},
                        started=surface.started, surface_seconds=surface.seconds,
-                       shared=(shared, surface.ids[used][shared]))
+                       shared=(shared, surface.ids[used][shared]), coverage=coverage)

@@ -25,6 +25,13 @@ class ChunkError(MpireconError):
     exit_status = 3
 
 
+class LowCoverageError(MpireconError):
+    """The mesh was written but covers far less of the input than it should (coverage.py):
+    marked incomplete, and the run does not say success."""
+
+    exit_status = 5
+
+
 class NothingDoneError(ChunkError):
     """Every chunk with points failed: no part of the mesh could be made."""
 

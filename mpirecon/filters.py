@@ -1,10 +1,19 @@
-"""Filters applied to the points as each chunk reads them: by classification, and decimation
-to a minimum spacing for quick previews. (The x-y box filter narrows the run's extent
-instead: pipeline.)
+"""Filters applied to the points as each chunk reads them: by classification, decimation to a
+minimum spacing for quick previews, and the merging of duplicates. (The x-y box filter narrows
+the run's extent instead: pipeline.)
 
 Decimation keeps, in every voxel of a grid anchored at the store's minimum corner, the first
 point in store order. Two chunks reading the same overlap keep the same points, so decimation
 does not open seams; kept points are input points, with their attributes.
+
+Duplicates: real surveys carry exact copies of points and points a coordinate step from
+another (overlapping flight strips, re-projected tiles). They add nothing to the surface, but
+they weigh twice in the normals and in Poisson's solve, which refines its octree where they
+are: 50% of near-duplicates gave 20% more surface area on a synthetic survey (docs/
+reliability.md). A point within the duplicate tolerance (3-D) of a point that comes before it
+in coordinate order (x, then y, then z) is left out before the normals: which points stay
+depends on the points alone, not on their order in the files; the report counts them per
+chunk.
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ import numpy as np
 from .config import PointFilter
 from .errors import InputError
 from .readers import PointCloud
+from .spacing import DUPLICATE_SPACINGS, near_duplicates
 
 
 def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
@@ -35,6 +45,26 @@ def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
         return cloud
     kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
     return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept)
+
+
+def duplicate_tolerance(flt: PointFilter, spacing_xy: float) -> float:
+    """--duplicate-tolerance, or DUPLICATE_SPACINGS x the store's x-y point spacing (robust to
+    the duplicates themselves); 0 keeps every point."""
+    if flt.duplicate_tolerance is not None:
+        return flt.duplicate_tolerance
+    return DUPLICATE_SPACINGS * spacing_xy
+
+
+def merge_duplicates(cloud: PointCloud, tolerance: float) -> tuple[PointCloud, np.ndarray]:
+    """The cloud without every point that lies within ``tolerance`` (3-D) of a kept point
+    before it in coordinate order, and which points were left out (a mask over the cloud).
+    Kept points are input points, with their attributes, in their order."""
+    drop = near_duplicates(cloud.xyz, tolerance)
+    if not drop.any():
+        return cloud, drop
+    keep = ~drop
+    kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept), drop
 
 
 def clip_extent(bbox_xy, flt: PointFilter):

@@ -33,6 +33,7 @@ from .chunk import ChunkResult, ChunkSurface, finish_chunk, seam_vertex_mask, su
 from .chunklog import chunk_log
 from .collective import allreduce_quantile, on_root, raise_if_any
 from .config import ReconstructionConfig
+from .coverage import COVERAGE_CELLS, PROBES, weighted_sums
 from .distributed import SolveFailed, choose_solver, distributed_surfaces, finish_shared
 from .errors import ChunkError, ConfigError, InputError, MpireconError
 from .faults import inject as inject_fault
@@ -159,7 +160,7 @@ def _fall_back(comm, notes: dict, exc: Exception) -> None:
 
 
 def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-                 store_corner, files: ChunkFiles, stage_one_only=False, t0=None):
+                 duplicates, store_corner, files: ChunkFiles, stage_one_only=False, t0=None):
     """Collective. This rank's chunks, read and meshed in two stages with one density threshold
     agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
     "fail", the run fails on every rank). Stage 1 is taken from the work directory where it is
@@ -170,19 +171,19 @@ def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, 
     if config.poisson.solver == "distributed":  # validate(): poisson only
         try:
             results, surfaces, bytes_read = distributed_surfaces(
-                comm, meta, my_chunks, config, threads, cell, origin, support, store_corner,
-                files.scratch, files.notes, t0)
+                comm, meta, my_chunks, config, threads, cell, origin, support, duplicates,
+                store_corner, files.scratch, files.notes, t0)
         except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
             if not files.falls_back:
                 raise
             _fall_back(comm, files.notes, exc)
             results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
                 comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-                store_corner, files, t0)
+                duplicates, store_corner, files, t0)
     else:
         results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
             comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-            store_corner, files, t0)
+            duplicates, store_corner, files, t0)
     rank = comm.Get_rank()
     with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
     spill = files.workdir is not None
@@ -236,7 +237,7 @@ def _counted_densities(surface) -> np.ndarray:
 
 
 def _surfaces_chunk_by_chunk(comm, meta, my_chunks, config, threads, cell, origin, support,
-                             spacing, store_corner, files: ChunkFiles, t0):
+                             spacing, duplicates, store_corner, files: ChunkFiles, t0):
     """Collective. Stage 1 chunk by chunk, each surface solved on its own points (Open3D's
     Poisson, ball pivoting or alpha shapes): (results, surfaces, bytes read)."""
     rank = comm.Get_rank()
@@ -279,7 +280,7 @@ def _surfaces_chunk_by_chunk(comm, meta, my_chunks, config, threads, cell, origi
                         return surface_chunk(chunk, cloud, config, threads=threads,
                                              rgb_max=meta.rgb_max, cell=cell,
                                              lattice_origin=origin, support_radius=support,
-                                             spacing=spacing)
+                                             spacing=spacing, duplicate_tolerance=duplicates)
 
                     got = run_with_time_limit(work, config.chunk_timeout, f"chunk {chunk.id}",
                                               scratch=files.workdir.chunk_dir
@@ -407,7 +408,8 @@ def _chunk_by_chunk_only(workdir, chunks) -> str | None:
 
 
 def merge(workdir: str, output: str, comm, report_path: str | None = None,
-          tiles: str | None = None, threads: int | None = None) -> dict:
+          tiles: str | None = None, threads: int | None = None,
+          min_coverage: float | None = None) -> dict:
     """Merge the chunks kept in ``workdir`` (by runs with --chunks or --workdir) into
     ``output``, seamlessly, with the configuration they were made with; chunks that are not
     done there are reported failed and the output marked incomplete. Collective."""
@@ -417,6 +419,8 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
         store, config = on_root(comm, lambda: WorkDir(workdir).run_config()[:2])
         if threads is not None:
             config = dataclasses.replace(config, threads=threads)
+        if min_coverage is not None:
+            config = dataclasses.replace(config, min_coverage=min_coverage).validate()
         return _reconstruct(store, output, config, comm, report_path, tiles,
                             _RunFiles(workdir, True, None, None, merge_only=True))
     finally:
@@ -483,11 +487,12 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
 
     plan = on_root(comm, planned, broadcast=False)
     my_chunks = comm.scatter(plan.per_rank() if rank == 0 else None, root=0)
-    cell, origin, support, spacing, lines = comm.bcast(
-        (plan.cell, plan.origin, plan.support, plan.spacing, plan.lines) if rank == 0 else None,
-        root=0)
+    cell, origin, support, spacing, spacing_xy, duplicates, lines = comm.bcast(
+        (plan.cell, plan.origin, plan.support, plan.spacing, plan.spacing_xy, plan.duplicates,
+         plan.lines) if rank == 0 else None, root=0)
     resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
-                "point_spacing": spacing, "threads_per_rank": threads,
+                "point_spacing": spacing, "point_spacing_xy": spacing_xy,
+                "duplicate_tolerance": duplicates, "threads_per_rank": threads,
                 "extent_xy": list(meta.bbox_xy),
                 "grid_lines": {"x": np.asarray(lines[0], float).tolist(),
                                "y": np.asarray(lines[1], float).tolist()},
@@ -499,28 +504,31 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
         resolved["predicted_rank_peaks"] = [round(p) for p in plan.rank_peaks]
     if rank == 0:
         log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
-                 "cell %.4g (%s), support radius %.3g", meta.point_count, *config.grid,
-                 len(plan.chunks), size, threads, config.method, cell,
+                 "cell %.4g (%s), point spacing %.3g (x-y), support radius %.3g, duplicate "
+                 "tolerance %.3g", meta.point_count, *config.grid, len(plan.chunks), size,
+                 threads, config.method, cell,
                  config.poisson.effective_depth_rule if config.method == "poisson"
-                 else "point spacing", support)
+                 else "point spacing", spacing_xy, support, duplicates)
 
     if run.chunks is not None:  # an independent chunk job: stage 1 into the work directory
         got, _, _ = _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin,
-                                 support, spacing, store_corner, files, stage_one_only=True,
-                                 t0=t0)
+                                 support, spacing, duplicates, store_corner, files,
+                                 stage_one_only=True, t0=t0)
         return _chunk_job_report(comm, got, store, config, meta, resolved, report_path,
                                  workdir, t0)
 
     _warn_once_without_mpi_h5py(rank)
     results, bytes_read, threshold = _mesh_chunks(comm, meta, my_chunks, config, threads, cell,
-                                                  origin, support, spacing, store_corner, files,
-                                                  t0=t0)
+                                                  origin, support, spacing, duplicates,
+                                                  store_corner, files, t0=t0)
     resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
     resolved.update(files.notes)
     peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
 
+    mine = [r.summary(rank) for r in results]
+    coverage = _run_coverage(comm, mine, config.min_coverage)
     try:  # with a work directory the finished meshes wait in W/merge until written
-        summaries = comm.gather([r.summary(rank) for r in results], root=0)
+        summaries = comm.gather(mine, root=0)
         borders = comm.gather([(r.chunk.id, r.seams, r.corners, r.folds, r.shared)
                                for r in results], root=0)
         sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles)
@@ -539,6 +547,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
         if failed:  # the mesh is written, but must not look complete
             comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} "
                                "failed (see the report)")
+        if coverage["too_low"]:
+            comments.insert(0, f"mpirecon INCOMPLETE: {_coverage_words(coverage)}")
         tile_rows = None
         if tiles:
             tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
@@ -549,7 +559,10 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                             with_colours,
                             {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
                              "merge": config.merge, "method": config.method,
-                             "failed_chunks": np.array(failed, dtype=np.int64)})
+                             "failed_chunks": np.array(failed, dtype=np.int64),
+                             "coverage": np.nan if coverage["fraction"] is None
+                             else coverage["fraction"],
+                             "coverage_too_low": coverage["too_low"]})
         else:
             write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
                              with_colours, comments=comments)
@@ -579,7 +592,8 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=n_vertices, mesh_triangles=n_triangles,
                               seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta,
-                              seams=seam_rows, resolved=resolved, quality=quality)
+                              seams=seam_rows, resolved=resolved, quality=quality,
+                              coverage=coverage)
         if report_path:
             try:
                 write_report(report_path, report)
@@ -600,6 +614,7 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
             if c["status"] == "failed":
                 log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
                           c["message"])
+        _log_coverage(report["chunks"], coverage)
         zipped = all("open_border_edges" in row for row in seam_rows)  # else: one solve, cut
         on_planes = (f", {sum(r['open_border_edges'] + r['open_strip_edges'] for r in seam_rows)}"
                      " of them on the seam planes" if zipped else "")
@@ -612,6 +627,40 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
         return report
 
     return on_root(comm, finish)
+
+
+def _run_coverage(comm, summaries, minimum: float) -> dict:
+    """Collective: how much of the run's input its mesh covers (coverage.py), on every rank
+    (the outputs of a run that covers too little are marked incomplete)."""
+    covered, points = comm.allreduce(np.array(weighted_sums(summaries)))
+    fraction = float(covered / points) if points > 0 else None
+    return {"fraction": None if fraction is None else round(fraction, 4),
+            "points": int(points), "probes_per_chunk": PROBES, "radius_cells": COVERAGE_CELLS,
+            "min_coverage": minimum,
+            "too_low": fraction is not None and fraction < minimum}
+
+
+def _coverage_words(coverage: dict) -> str:
+    return (f"the mesh covers {100 * coverage['fraction']:.1f}% of the input points (less "
+            f"than --min-coverage {coverage['min_coverage']:g})")
+
+
+def _log_coverage(chunks, coverage: dict) -> None:
+    """Rank 0: the run's coverage, loudly when too low (with the chunks that cover least)."""
+    if coverage["fraction"] is None:
+        return
+    if not coverage["too_low"]:
+        log.info("the mesh covers %.1f%% of the input points (within %g cells of a vertex)",
+                 100 * coverage["fraction"], coverage["radius_cells"])
+        return
+    worst = sorted((c for c in chunks if c.get("coverage") is not None and c["points"]),
+                   key=lambda c: c["coverage"])[:3]
+    log.error("%s: nearly nothing of the input was meshed. The support trim or the density "
+              "trim may have removed the surface (resolved.support_radius, --support-radius, "
+              "--trim-quantile). Chunks covering least: %s. Give --min-coverage 0 if this is "
+              "expected", _coverage_words(coverage),
+              ", ".join(f"{c['id']} ({100 * c['coverage']:.1f}% of {c['points']} points)"
+                        for c in worst) or "none measured")
 
 
 def _final_parts(results, my_plans, config, lines) -> tuple[LazyParts, list[dict]]:

@@ -21,8 +21,10 @@ from .costmodel import (HELD_BYTES_PER_TRIANGLE, HELD_BYTES_PER_TRIANGLE_KEPT, C
                         SERVER_PEAK, rank_peaks, solve_client_peak, solving_rank_peaks)
 from .distributed import slab_count, slabs_of_rank, solver_lattice
 from .errors import ConfigError
+from .filters import duplicate_tolerance
 from .grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
-from .store import read_cell_offsets, sample_spacing_xy
+from .store import read_cell_offsets, sample_spacing
+from .surface import auto_support_radius
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +40,10 @@ class RunPlan:
     origin: tuple                # the lattice's origin, the same for all chunks
     support: float               # the support radius, the same for all chunks
     spacing: float | None        # the store's 3-D point spacing (bpa, alpha)
-    spacing_xy: float
+    spacing_xy: float            # ... and its x-y spacing (spacing.py)
     lines: tuple                 # the grid lines (xs, ys), borders included; ys 2-D for k-d
     solve: dict | None = None    # the distributed solve: its slabs, a client's predicted peak
+    duplicates: float = 0.0      # points closer than this to an earlier one are left out
 
     def per_rank(self) -> list[list[Chunk]]:
         return [[c for c, o in zip(self.chunks, self.owners) if o == r]
@@ -77,7 +80,7 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> Ru
     mine = chunks if selected is None else select_chunks(chunks, selected)
     spacing = None
     if config.method != "poisson":  # no lattice: seams and welds scale with the point spacing
-        spacing = sample_spacing_xy(meta, dims=3)
+        spacing = sample_spacing(meta, dims=3)
         cell = spacing if spacing > 0 else cell
     costs = chunk_costs(meta, offsets, mine, cell)
     owners = assign_chunks([c.seconds for c in costs], n_ranks)
@@ -107,12 +110,14 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
 
 
 def _with_support(plan: RunPlan, meta, config) -> RunPlan:
-    """The plan with the store's point spacing sampled and the one support radius set."""
-    plan.spacing_xy = sample_spacing_xy(meta)
+    """The plan with the store's point spacing sampled, and the one support radius and
+    duplicate tolerance set."""
+    plan.spacing_xy = sample_spacing(meta)
+    plan.duplicates = duplicate_tolerance(config.filters, plan.spacing_xy)
     support = config.poisson.support_radius
     if support is None:  # one support radius for all chunks: neighbours trim alike
-        support = (config.poisson.support_spacings * plan.spacing_xy if plan.spacing_xy > 0
-                   else 2.0 * plan.cell)
+        support = auto_support_radius(config.poisson.support_spacings, plan.spacing_xy,
+                                      plan.cell)
     plan.support = support
     return plan
 

@@ -27,7 +27,7 @@ def peak_rss_bytes() -> int:
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
                  mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
-                 store_meta, seams=(), resolved=None, quality=None) -> dict:
+                 store_meta, seams=(), resolved=None, quality=None, coverage=None) -> dict:
     chunks = sorted(chunks, key=lambda c: c["id"])
     return {
         "mpirecon_version": __version__,
@@ -43,6 +43,8 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         "seams": list(seams),
         # the merged mesh's own figures (quality.merged_quality)
         "quality": quality or {},
+        # how much of the input the mesh covers (coverage.py; pipeline._run_coverage)
+        "coverage": coverage or {},
         "ranks": sorted(ranks, key=lambda r: r["rank"]),
         "totals": {"points": sum(c["points"] for c in chunks),
                    "points_read": sum(c["points_read"] for c in chunks),
@@ -53,6 +55,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
                    "vertices": mesh_vertices, "triangles": mesh_triangles,
                    # the seam strips and corner fills: triangles between chunks
                    "seam_triangles": mesh_triangles - sum(c["triangles"] for c in chunks),
+                   "coverage": (coverage or {}).get("fraction"),
                    "seconds": round(seconds, 3)},
     }
 

@@ -267,25 +267,24 @@ def read_cell_offsets(meta: StoreMeta) -> np.ndarray:
     return offsets
 
 
-def sample_spacing_xy(meta: StoreMeta, slices: int = 32, slice_len: int = 4096,
-                      dims: int = 2) -> float:
-    """Median horizontal (``dims`` 3: 3-D) nearest-neighbour spacing of the points, from ``slices``
-    evenly spaced runs of consecutive (so cell-sorted, neighbouring) points: a few hundred
-    kilobytes read, the same figure whichever rank or grid asks."""
+def sample_spacing(meta: StoreMeta, dims: int = 2) -> float:
+    """The store's point spacing (x-y with ``dims`` 2, 3-D with 3), robust to duplicates and
+    to uneven density (spacing.py): measured on square patches of cells centred on occupied
+    cells spread evenly over the occupied area, a few hundred kilobytes read, the same figure
+    whichever rank or grid asks."""
     import h5py
-    from scipy.spatial import cKDTree
 
-    n = meta.point_count
-    starts = np.unique(np.linspace(0, max(n - slice_len, 0), slices).astype(np.int64))
-    medians = []
+    from .spacing import patch_blocks, spacing_of_patches
+
+    offsets = read_cell_offsets(meta)
+    ncx, ncy = meta.cell_shape
+    blocks = patch_blocks(np.diff(offsets).reshape(ncy, ncx))
     with h5py.File(meta.path, "r") as f:
         xyz = f["points/xyz"]
-        for start in starts:
-            xy = xyz[start:start + slice_len, :dims]
-            if len(xy) < 3:
-                continue
-            dist, _ = cKDTree(xy).query(xy, k=2)
-            positive = dist[:, 1][dist[:, 1] > 0]
-            if len(positive):
-                medians.append(np.median(positive))
-    return float(np.median(medians)) if medians else 0.0
+
+        def patch(block):
+            x0, x1, y0, y1 = block
+            return np.concatenate([xyz[offsets[y * ncx + x0]:offsets[y * ncx + x1]]
+                                   for y in range(y0, y1)])
+
+        return spacing_of_patches((patch(b) for b in blocks), dims)

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import ChunkError
+from .spacing import cloud_spacing
 
 
 @dataclass
@@ -137,26 +138,15 @@ def support_mask(vertices: np.ndarray, support_xy: np.ndarray, radius: float) ->
     return dist <= radius
 
 
-def median_spacing_xy(xy: np.ndarray, sample: int = 20_000) -> float:
-    """Median horizontal distance from a point to its nearest neighbour (on a fixed subsample
-    so that the figure is deterministic and cheap)."""
-    if len(xy) < 2:
-        return 0.0
-    step = max(1, len(xy) // sample)
-    probe = xy[::step]
-    dist, _ = cKDTree(xy).query(probe, k=2)
-    positive = dist[:, 1][dist[:, 1] > 0]
-    return float(np.median(positive)) if len(positive) else 0.0
+SUPPORT_MIN_CELLS = 1.5  # the support radius is never below this many finest cells
 
 
-def point_spacing(xyz: np.ndarray, sample: int = 20_000) -> float:
-    """Median 3-D distance from a point to its nearest neighbour (deterministic subsample)."""
-    if len(xyz) < 2:
-        return 0.0
-    step = max(1, len(xyz) // sample)
-    dist, _ = cKDTree(xyz).query(xyz[::step], k=2)
-    positive = dist[:, 1][dist[:, 1] > 0]
-    return float(np.median(positive)) if len(positive) else 0.0
+def auto_support_radius(spacings: float, spacing_xy: float, cell: float) -> float:
+    """The support radius when none is given: ``spacings`` x the x-y point spacing
+    (spacing.py), and never less than SUPPORT_MIN_CELLS cells: Poisson's iso-surface rounds
+    off features by about a cell, so a radius below that would eat the surface's own edges
+    whatever the spacing estimate says."""
+    return max(spacings * spacing_xy, SUPPORT_MIN_CELLS * cell)
 
 
 # ---- ball pivoting -------------------------------------------------------------------------------
@@ -277,7 +267,7 @@ def alpha_shape(xyz: np.ndarray, colors: np.ndarray | None, alpha: float) -> Sur
     # Qhull is slow on exactly coplanar input (a synthetic or quantised flat roof: minutes for
     # 50k points) and refuses exactly cospherical input; like its 'QJ' option, the points are
     # joggled by 1e-3 of their spacing, deterministically, and the vertices snapped back below
-    spacing = point_spacing(local) or 1e-9 * float(np.ptp(local))
+    spacing = cloud_spacing(local, dims=3) or 1e-9 * float(np.ptp(local))
     jitter = np.random.default_rng(0).uniform(-1, 1, local.shape) * 1e-3 * spacing
     try:
         mesh = _open3d_alpha(local + jitter, alpha)

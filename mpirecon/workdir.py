@@ -35,7 +35,8 @@ from .errors import ConfigError, InputError
 from .mesh import Mesh
 
 # Settings that change how a run goes but not what it computes stay out of the hash.
-NOT_HASHED = ("threads", "on_chunk_error", "chunk_timeout", "max_memory_per_rank", "force")
+NOT_HASHED = ("threads", "on_chunk_error", "chunk_timeout", "max_memory_per_rank", "force",
+              "min_coverage")
 
 
 def config_hash(config: ReconstructionConfig, meta) -> str:
@@ -213,6 +214,8 @@ class WorkDir:
                 arrays["colors"] = got.mesh.colors
             if got.densities is not None:
                 arrays["densities"], arrays["keep"] = got.densities, got.keep
+            if got.probes is not None:
+                arrays["probes"] = got.probes
             _write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
             status.update(status="done", details=got.details, vertices=got.mesh.n_vertices,
                           triangles=got.mesh.n_triangles)
@@ -244,7 +247,7 @@ class WorkDir:
         mesh = Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"))
         return ChunkSurface(chunk, mesh, arrays.get("densities"), arrays.get("keep"),
                             status["points"], status["points_read"], status["seconds"],
-                            status.get("details", {}))
+                            status.get("details", {}), probes=arrays.get("probes"))
 
 
 @dataclass

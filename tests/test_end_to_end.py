@@ -183,7 +183,10 @@ def test_report_follows_the_contract(runs):
     assert report["resolved"]["solver"] == {"asked": "auto", "used": "distributed",
                                             "why": "one solve over all chunks: seamless"}
     solve = report["resolved"]["distributed_solve"]
-    assert solve["points"] == 405_937 and solve["slabs"] == 2  # one per rank
+    # the solve takes every point but the duplicates each chunk left out (exact copies here)
+    merged = sum(c["duplicates_merged"] for c in report["chunks"])
+    assert 0 < merged < 100
+    assert solve["points"] == 405_937 - merged and solve["slabs"] == 2  # one per rank
     assert len(solve["slab_boundaries_x"]) == 1 and solve["solver_peak_rss_bytes"] > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)

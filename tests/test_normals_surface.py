@@ -5,8 +5,8 @@ from mpirecon.errors import ChunkError
 from mpirecon.normals import estimate_normals, orient_towards_direction
 from mpirecon.quality import point_to_mesh_distances
 from mpirecon.mesh import Mesh
-from mpirecon.surface import (cell_for_depth, lattice_cube, median_spacing_xy, poisson,
-                              support_mask)
+from mpirecon.surface import (SUPPORT_MIN_CELLS, auto_support_radius, cell_for_depth,
+                              lattice_cube, poisson, support_mask)
 
 from conftest import plane_cloud
 
@@ -64,7 +64,14 @@ def test_support_mask_keeps_only_vertices_near_data():
     data = np.array([[0.0, 0.0], [1.0, 0.0]])
     verts = np.array([[0.0, 0.3, 5.0], [0.5, 0.0, -3.0], [3.0, 0.0, 0.0]])
     assert support_mask(verts, data, 0.5).tolist() == [True, True, False]
-    assert median_spacing_xy(np.array([[0.0, 0], [0.2, 0], [0.4, 0]])) == pytest.approx(0.2)
+
+
+def test_automatic_support_radius_is_four_spacings_but_never_below_the_cell():
+    assert auto_support_radius(4.0, 0.1, 0.05) == pytest.approx(0.4)
+    # a spacing estimate far below the cell (what duplicates once made of it) cannot take
+    # the radius under what the lattice resolves
+    assert auto_support_radius(4.0, 0.01, 0.6) == pytest.approx(SUPPORT_MIN_CELLS * 0.6)
+    assert auto_support_radius(4.0, 0.0, 0.6) == pytest.approx(SUPPORT_MIN_CELLS * 0.6)
 
 
 def test_poisson_recovers_a_noisy_plane_at_georeferenced_coordinates():

@@ -1,4 +1,4 @@
-"""A closed object, not a 2.5-D scene: the Stanford bunny (../shared/data/bunny) with normals
+"""A closed object, not a 2.5-D scene: the Stanford bunny (tests/data/bunny.ply) with normals
 oriented by consistent tangent planes, meshed as one chunk and as chunks, under mpirun -n 2."""
 
 import json
@@ -12,12 +12,11 @@ from mpirecon.mesh import read_mesh
 from mpirecon.quality import point_to_mesh_distances
 from mpirecon.readers import read_points
 
-BUNNY = os.path.join(os.path.dirname(REPO), "shared", "data", "bunny", "bunny.ply")
+BUNNY = os.path.join(REPO, "tests", "data", "bunny.ply")
 
 
 @pytest.fixture(scope="module")
 def bunny(tmp_path_factory):
-    assert os.path.exists(BUNNY), f"{BUNNY}: the shared data must sit beside the checkout"
     out = tmp_path_factory.mktemp("bunny")
     store = str(out / "bunny.h5")
     proc = run_mpirecon(["ingest", BUNNY, "-o", store])

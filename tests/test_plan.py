@@ -47,7 +47,7 @@ def test_refused_before_any_point_is_read(montpellier_store, tmp_path, monkeypat
 
     def no_points(*args, **kwargs):
         raise AssertionError("a point was read")
-    monkeypatch.setattr(mpirecon.plan, "sample_spacing_xy", no_points)
+    monkeypatch.setattr(mpirecon.plan, "sample_spacing", no_points)
     monkeypatch.setattr(mpirecon.store.StoreReader, "read_box", no_points)
     config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(resolution=0.1),
                                   max_memory_per_rank=200e6)

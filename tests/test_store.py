@@ -5,7 +5,7 @@ import pytest
 from mpirecon.errors import InputError, StoreError
 from mpirecon.grid import Box, make_grid
 from mpirecon.readers import read_points
-from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta, sample_spacing_xy
+from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta, sample_spacing
 
 
 def test_montpellier_store_attributes(montpellier_store, montpellier_files):
@@ -129,4 +129,4 @@ def test_sampled_spacing_of_a_regular_grid(tmp_path):
     xyz = np.column_stack([gx.ravel() + 770000, gy.ravel() + 6e6, np.zeros(gx.size)])
     np.save(tmp_path / "g.npy", xyz)
     meta = ingest([str(tmp_path / "g.npy")], str(tmp_path / "s.h5"))
-    assert sample_spacing_xy(meta) == pytest.approx(0.5, rel=1e-6)
+    assert sample_spacing(meta) == pytest.approx(0.5, rel=1e-6)

@@ -14,7 +14,7 @@ from mpirecon.store import ingest, read_meta
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TILES = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier", "*.laz")))
-AUTZEN = os.path.join(os.path.dirname(REPO), "shared", "data", "autzen", "autzen_trim.laz")
+AUTZEN = os.path.join(REPO, "tests", "data", "autzen_trim.laz")
 
 
 def datasets(path):

@@ -1,0 +1,153 @@
+"""Issue 18: a survey with duplicates gives the mesh it gives without them, and a run whose mesh
+covers far less than its input says so (exit status 5, outputs marked incomplete)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_mpirecon
+from mpirecon.coverage import (chunk_coverage, chunk_fraction, covered_probes, probe_points,
+                               weighted_sums)
+from mpirecon.mesh import read_mesh
+from mpirecon.quality import mesh_to_mesh
+from mpirecon.store import ingest
+from synthetic import survey, with_duplicates
+
+
+def test_probes_are_an_even_deterministic_sample():
+    xyz = np.arange(30_000, dtype=float).reshape(-1, 3)
+    probes = probe_points(xyz, 100)
+    assert len(probes) == 100 and np.array_equal(probes, probe_points(xyz, 100))
+    assert probes[0, 0] == 0 and probes[-1, 0] == xyz[-1, 0]
+    assert len(probe_points(xyz[:10], 100)) == 10
+
+
+def test_a_probe_is_covered_within_the_radius_of_a_vertex():
+    vertices = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    probes = np.array([[0.5, 0, 0], [10, 0.9, 0], [5.0, 0, 0], [0, 0, 3]])
+    assert covered_probes(vertices, probes, 1.0) == 2
+    assert covered_probes(np.zeros((0, 3)), probes, 1.0) == 0
+    assert chunk_coverage(vertices, probes, 0.5) == {"probes": 4, "covered": 2, "radius": 1.5}
+    assert chunk_coverage(vertices, None, 0.5) is None
+
+
+def test_the_run_weighs_each_chunk_by_its_points():
+    rows = [{"points": 1000, "status": "done", "coverage_probes": 100, "coverage_covered": 90},
+            {"points": 3000, "status": "done", "coverage_probes": 100, "coverage_covered": 10},
+            {"points": 500, "status": "empty"},           # no surface: none of it covered
+            {"points": 0, "status": "failed"},            # reported on its own
+            {"points": 200, "status": "done"}]            # kept by an older version
+    assert [chunk_fraction(r) for r in rows] == [0.9, 0.1, 0.0, None, None]
+    covered, points = weighted_sums(rows)
+    assert points == 4500 and covered == pytest.approx(900 + 300)
+
+
+CELL = 0.64   # the synthetic survey at --depth 7 on a 2x2 grid: the finest cell (metres)
+
+
+@pytest.fixture(scope="module")
+def surveys(tmp_path_factory):
+    """Stores of the synthetic survey (about 1 point per m^2) without and with duplicates."""
+    out = tmp_path_factory.mktemp("surveys")
+    clean = survey()
+    clouds = {"clean": clean,
+              # issue 18's survey: half its points have a twin 1 cm away, 4% are exact copies
+              "issue": with_duplicates(with_duplicates(clean, 0.5, "near", seed=3), 0.04,
+                                       "exact", seed=4)}
+    for kind in ("exact", "near", "z"):
+        for share in (0.05, 0.5):
+            clouds[f"{kind}{int(100 * share)}"] = with_duplicates(clean, share, kind)
+    stores = {}
+    for name, xyz in clouds.items():
+        np.save(out / f"{name}.npy", xyz)
+        ingest([str(out / f"{name}.npy")], str(out / f"{name}.h5"))
+        stores[name] = str(out / f"{name}.h5")
+    return out, stores
+
+
+_MADE: dict = {}
+
+
+def _mesh(surveys, name, *extra):
+    """The survey ``name`` meshed on a 2x2 grid at depth 7 (once per arguments)."""
+    out, stores = surveys
+    key = (name, *extra)
+    if key not in _MADE:
+        stem = out / "-".join(k.strip("-") for k in key)
+        mesh, report = f"{stem}.ply", f"{stem}.json"
+        proc = run_mpirecon(["reconstruct", stores[name], "-o", mesh, "--grid", "2x2",
+                             "--depth", "7", "--threads", "1", "--report", report, *extra])
+        _MADE[key] = (proc, mesh, report)
+    return _MADE[key]
+
+
+def _area(mesh):
+    v = mesh.vertices[mesh.triangles]
+    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum()
+
+
+# Within these the meshes are "the same": moving every point of the clean survey 1 cm in a
+# random direction changes its mesh by 0.13 m mean and 0.76 m p95 (one way), 4% of its area.
+SAME = {"area": 0.05, "mean_cells": 0.25, "p95_cells": 1.5, "triangles": 0.06, "coverage": 0.005}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,solver", [("exact5", "auto"), ("near5", "auto"), ("z5", "auto"),
+                                         ("exact50", "auto"), ("near50", "auto"),
+                                         ("z50", "auto"), ("issue", "auto"),
+                                         ("issue", "open3d")])
+def test_duplicates_leave_the_mesh_as_it_is(surveys, name, solver):
+    proc, mesh, report = _mesh(surveys, "clean", "--solver", solver)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    clean, clean_report = read_mesh(str(mesh)), json.load(open(report))
+    proc, mesh, report = _mesh(surveys, name, "--solver", solver)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    dirty, dirty_report = read_mesh(str(mesh)), json.load(open(report))
+    assert abs(_area(dirty) / _area(clean) - 1) < SAME["area"]
+    assert abs(dirty.n_triangles / clean.n_triangles - 1) < SAME["triangles"]
+    for a, b in ((dirty, clean), (clean, dirty)):
+        d = mesh_to_mesh(a, b)
+        assert d.mean() < SAME["mean_cells"] * CELL and np.quantile(d, 0.95) < \
+            SAME["p95_cells"] * CELL, (d.mean(), np.quantile(d, 0.95))
+    assert dirty_report["coverage"]["fraction"] > clean_report["coverage"]["fraction"] - \
+        SAME["coverage"]
+    # the support radius and the spacing did not shrink with the duplicates
+    assert dirty_report["resolved"]["support_radius"] == pytest.approx(
+        clean_report["resolved"]["support_radius"], rel=0.03)
+    merged = sum(c["duplicates_merged"] for c in dirty_report["chunks"])
+    extra = dirty_report["store_summary"]["points"] - clean_report["store_summary"]["points"]
+    assert merged >= 0.95 * extra
+
+
+@pytest.mark.slow
+def test_a_mesh_that_covers_nearly_nothing_fails_loudly(surveys):
+    # the support radius that duplicates once made of this survey's spacing (4 cm): the trim
+    # removes nearly the whole surface
+    proc, mesh, report = _mesh(surveys, "clean", "--support-radius", "0.04")
+    assert proc.returncode == 5, proc.stderr[-2000:]
+    assert "covers only" in proc.stderr and "--min-coverage 0" in proc.stderr
+    figures = json.load(open(report))
+    assert figures["coverage"]["too_low"] and figures["coverage"]["fraction"] < 0.05
+    with open(mesh, "rb") as fh:
+        assert b"comment mpirecon INCOMPLETE: the mesh covers" in fh.read(2000)
+    # what the user says is expected is not an error
+    proc, mesh, report = _mesh(surveys, "clean", "--support-radius", "0.04",
+                               "--min-coverage", "0")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with open(mesh, "rb") as fh:
+        assert b"INCOMPLETE" not in fh.read(2000)
+
+
+@pytest.mark.slow
+def test_an_hdf5_mesh_that_covers_too_little_says_so(surveys):
+    import h5py
+
+    out, stores = surveys
+    mesh = out / "low.h5"
+    proc = run_mpirecon(["reconstruct", stores["clean"], "-o", str(mesh), "--grid", "2x2",
+                         "--depth", "7", "--support-radius", "0.04", "--solver", "open3d"],
+                        n=2)
+    assert proc.returncode == 5, proc.stderr[-2000:]
+    with h5py.File(mesh) as f:
+        assert bool(f.attrs["coverage_too_low"]) and f.attrs["coverage"] < 0.05
