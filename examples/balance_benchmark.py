@@ -29,8 +29,10 @@ sys.path.insert(0, REPO)
 
 
 def uneven_store(folder: str) -> str:
-    from mpirecon.grid import Box
-    from mpirecon.store import StoreReader, ingest, read_meta
+    from mpirecon.geometry.grid import Box
+    from mpirecon.store.format import read_meta
+    from mpirecon.store.ingest import ingest
+    from mpirecon.store.reader import StoreReader
 
     meta = read_meta(example_store(folder))
     x0, y0, x1, y1 = meta.bbox_xy

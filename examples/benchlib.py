@@ -30,7 +30,7 @@ def run_mpirecon(ranks: int, *args: str, **kwargs) -> subprocess.CompletedProces
 def example_store(folder: str) -> str:
     """The six Montpellier tiles ingested into FOLDER/montpellier.h5."""
     sys.path.insert(0, REPO)
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     store = os.path.join(folder, "montpellier.h5")
     ingest(EXAMPLE_TILES, store)
@@ -43,7 +43,8 @@ def seam_comparison(mesh, reference, seams, cell: float) -> tuple[dict, dict, di
     import numpy as np
 
     sys.path.insert(0, REPO)
-    from mpirecon.quality import mesh_to_mesh, seam_figures
+    from mpirecon.geometry.distance import mesh_to_mesh
+    from mpirecon.merge.quality import seam_figures
 
     fig, ref = seam_figures(mesh, seams), seam_figures(reference, seams)
     d_ab = mesh_to_mesh(mesh, reference) / cell

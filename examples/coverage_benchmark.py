@@ -32,8 +32,9 @@ DATA = os.path.join(REPO, "tests", "data")
 
 
 def stores(work: str) -> dict:
-    from mpirecon.store import ingest
     from synthetic import survey, with_duplicates
+
+    from mpirecon.store.ingest import ingest
 
     made = {"montpellier": example_store(work)}
     for name, path in (("autzen", os.path.join(DATA, "autzen_trim.laz")),

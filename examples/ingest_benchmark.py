@@ -22,7 +22,6 @@ import tempfile
 import time
 
 import numpy as np
-
 from benchlib import EXAMPLE_TILES, REPO, run_mpirecon
 
 

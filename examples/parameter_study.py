@@ -54,10 +54,13 @@ def load(dataset: str, cache: str):
     if os.path.exists(path):
         d = np.load(path)
         return d["xyz"], d["normals"], float(d["spacing"])
-    from mpirecon.normals import (estimate_normals, orient_consistent_tangent_planes,
-                                  orient_towards_direction)
-    from mpirecon.readers import read_points
-    from mpirecon.spacing import cloud_spacing
+    from mpirecon.geometry.spacing import cloud_spacing
+    from mpirecon.store.inputs import read_points
+    from mpirecon.surface.normals import (
+        estimate_normals,
+        orient_consistent_tangent_planes,
+        orient_towards_direction,
+    )
 
     if dataset == "montpellier":
         tiles = os.path.join(REPO, "examples", "data", "montpellier")
@@ -75,16 +78,16 @@ def load(dataset: str, cache: str):
 
 def holes(triangles: np.ndarray) -> int:
     """Boundary loops (and open boundary chains) of a mesh: its holes, the outer border too."""
-    from mpirecon.seams import chains_from_edges, directed_boundary_edges
+    from mpirecon.geometry.topology import chains_from_edges, directed_boundary_edges
 
     return len(chains_from_edges(directed_boundary_edges(triangles)))
 
 
 def run_one(spec: dict) -> dict:
     """In a child process: one method with one parameter value; time and peak memory."""
-    from mpirecon.surface import alpha_shape, ball_pivoting, poisson
-
     import open3d  # noqa: F401 - imported before the baseline: its own memory is not the method's
+
+    from mpirecon.surface.methods import alpha_shape, ball_pivoting, poisson
 
     xyz, normals, spacing = load(spec["dataset"], spec["cache"])
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

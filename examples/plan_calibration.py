@@ -27,9 +27,9 @@ sys.path.insert(0, REPO)
 
 
 def measure(store, grid, resolution, work_root):
-    from mpirecon.costmodel import chunk_costs
-    from mpirecon.grid import make_grid, parse_grid
-    from mpirecon.store import read_cell_offsets, read_meta
+    from mpirecon.geometry.grid import make_grid, parse_grid
+    from mpirecon.planning.costmodel import chunk_costs
+    from mpirecon.store.format import read_cell_offsets, read_meta
 
     meta = read_meta(store)
     nx, ny = parse_grid(grid)
@@ -58,7 +58,7 @@ def measure(store, grid, resolution, work_root):
 
 
 def refined(rows, cells_per_point):
-    from mpirecon.costmodel import refined_cells
+    from mpirecon.planning.costmodel import refined_cells
 
     return np.array([refined_cells(r["points"], r["covered_area"], r["resolution"],
                                    cells_per_point) for r in rows])

@@ -21,7 +21,6 @@ import time
 from benchlib import REPO, example_store, run_mpirecon
 
 
-
 def run(store, work, ranks, grid, resolution, threads, workdir=False):
     out = os.path.join(work, f"mesh-{ranks}-{grid}-{threads}-{int(workdir)}.ply")
     report_path = out.replace(".ply", ".json")

@@ -33,12 +33,12 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from mpirecon.grid import interior_seams, parse_grid  # noqa: E402
-from mpirecon.mesh import read_mesh  # noqa: E402
-from mpirecon.quality import seam_lines  # noqa: E402
-from mpirecon.store import read_meta  # noqa: E402
-from benchlib import (example_store, print_table, run_mpirecon, seam_comparison,  # noqa: E402
-                      write_json)
+from benchlib import example_store, print_table, run_mpirecon, seam_comparison, write_json  # noqa: E402
+
+from mpirecon.geometry.grid import interior_seams, parse_grid  # noqa: E402
+from mpirecon.merge.quality import seam_lines  # noqa: E402
+from mpirecon.output.read import read_mesh  # noqa: E402
+from mpirecon.store.format import read_meta  # noqa: E402
 
 
 def run(store, out, grid, merge, resolution, ranks, threads=1, split="uniform", extra=()):

@@ -30,15 +30,24 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchlib import example_store, print_table, seam_comparison, write_json  # noqa: E402
+
 from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
 from mpirecon.errors import ConfigError  # noqa: E402
-from mpirecon.grid import Box  # noqa: E402
-from mpirecon.mesh import Mesh, drop_vertices, edge_manifold  # noqa: E402
-from mpirecon.poissonrecon import (PARTITION_DEPTH, client_command, find_programs,  # noqa: E402
-                                   read_server_mesh, server_address, server_command,
-                                   slab_starts, write_points_ply)
-from mpirecon.store import StoreReader, read_meta  # noqa: E402
-from benchlib import example_store, print_table, seam_comparison, write_json  # noqa: E402
+from mpirecon.geometry.grid import Box  # noqa: E402
+from mpirecon.geometry.mesh import Mesh, drop_vertices, edge_manifold  # noqa: E402
+from mpirecon.poissonrecon.programs import (  # noqa: E402
+    PARTITION_DEPTH,
+    client_command,
+    find_programs,
+    read_server_mesh,
+    server_address,
+    server_command,
+    slab_starts,
+    write_points_ply,
+)
+from mpirecon.store.format import read_meta  # noqa: E402
+from mpirecon.store.reader import StoreReader  # noqa: E402
 
 SCALE = 1.1           # the server's default --scale: its cube is 1.1 times the largest extent
 
@@ -114,7 +123,7 @@ def main(argv=None):
         find_programs()
     except ConfigError as exc:
         sys.exit(str(exc))
-    from mpirecon.normals import estimate_normals, orient_towards_direction
+    from mpirecon.surface.normals import estimate_normals, orient_towards_direction
 
     work = tempfile.mkdtemp(prefix="mpirecon-slabs-")
     store = args.store or example_store(work)

@@ -16,7 +16,7 @@ __all__ = ["reconstruct", "ReconstructionConfig", "PoissonConfig", "NormalsConfi
 def __getattr__(name):
     # lazy: importing the package must not initialise MPI or load Open3D
     if name == "reconstruct":
-        from .pipeline import reconstruct
+        from .run.pipeline import reconstruct
         return reconstruct
     if name in ("ReconstructionConfig", "PoissonConfig", "NormalsConfig", "BallPivotingConfig",
                 "AlphaConfig"):

@@ -15,6 +15,11 @@ class InputError(MpireconError):
     """An input file is missing, unreadable or unsupported, or holds no usable point."""
 
 
+class OutputError(MpireconError):
+    """An output cannot be written: its directory is missing or not writable, the disk is full,
+    a file of the same name is a directory. Nothing that looks complete is left."""
+
+
 class StoreError(InputError):
     """Not a valid mpirecon point store (a missing dataset or attribute, a wrong version)."""
 
@@ -36,3 +41,20 @@ class NothingDoneError(ChunkError):
     """Every chunk with points failed: no part of the mesh could be made."""
 
     exit_status = 4
+
+
+class SolveFailed(ChunkError):
+    """The distributed solve itself failed (its processes, its files), not the data: raised
+    on every rank alike; --solver auto then solves the chunks one by one instead."""
+
+
+class ChunkTimeout(ChunkError):
+    """A chunk's surface took longer than --chunk-timeout (its child process was killed)."""
+
+
+class ChildFailed(ChunkError):
+    """The work raised in the child; carries the child's traceback text."""
+
+    def __init__(self, message: str, traceback_text: str):
+        super().__init__(message)
+        self.traceback_text = traceback_text

@@ -23,7 +23,7 @@ def montpellier_files():
 
 @pytest.fixture(scope="session")
 def montpellier_store(tmp_path_factory, montpellier_files):
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     path = str(tmp_path_factory.mktemp("store") / "montpellier.h5")
     ingest(montpellier_files, path)

@@ -6,7 +6,6 @@ import time
 import h5py
 import numpy as np
 import pytest
-
 from conftest import run_mpirecon
 
 
@@ -141,7 +140,7 @@ def test_evaluate_prints_the_figures(tmp_path):
 def line_and_plane_store(tmp_path):
     """A noisy plane over x 0..8 and, over x 12..20, points on one straight line: the second
     chunk of a 2x1 grid is collinear."""
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     rng = np.random.default_rng(0)
     plane = np.column_stack([rng.uniform(0, 8, 6000), rng.uniform(0, 10, 6000),

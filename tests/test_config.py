@@ -1,7 +1,12 @@
 import pytest
 
-from mpirecon.config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PoissonConfig,
-                             ReconstructionConfig)
+from mpirecon.config import (
+    AlphaConfig,
+    BallPivotingConfig,
+    NormalsConfig,
+    PoissonConfig,
+    ReconstructionConfig,
+)
 from mpirecon.errors import ConfigError
 
 

@@ -5,14 +5,19 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import run_mpirecon
-from mpirecon.coverage import (chunk_coverage, chunk_fraction, covered_probes, probe_points,
-                               weighted_sums)
-from mpirecon.mesh import read_mesh
-from mpirecon.quality import mesh_to_mesh
-from mpirecon.store import ingest
 from synthetic import survey, with_duplicates
+
+from mpirecon.geometry.distance import mesh_to_mesh
+from mpirecon.output.read import read_mesh
+from mpirecon.store.ingest import ingest
+from mpirecon.surface.coverage import (
+    chunk_coverage,
+    chunk_fraction,
+    covered_probes,
+    probe_points,
+    weighted_sums,
+)
 
 
 def test_probes_are_an_even_deterministic_sample():

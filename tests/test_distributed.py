@@ -6,25 +6,38 @@ import os
 
 import numpy as np
 import pytest
-
-from mpirecon.assemble import finalize_part, plan_layout
-from mpirecon.chunk import ChunkSurface
-from mpirecon.config import PoissonConfig, ReconstructionConfig
-from mpirecon.config import MAX_SLABS
-from mpirecon.distributed import (anchor_records, choose_solver, cut_triangles, finish_shared,
-                                  point_offsets, slab_boundaries_x, slab_count, slabs_of_rank,
-                                  solver_lattice)
-from mpirecon.errors import ConfigError, InputError
-from mpirecon.grid import make_grid
-from mpirecon.mesh import Mesh, drop_vertices, edge_manifold
-from mpirecon.poissonrecon import (PARTITION_DEPTH, POINT_DTYPE, find_programs, points_header,
-                                   polygons_to_triangles, read_server_mesh, server_address,
-                                   slab_starts, write_points_ply)
-from mpirecon.quality import edge_use_counts
-from mpirecon.weld import shared_vertex_reps
-
 from test_mesh import grid_mesh
 from test_seams import sphere
+
+from mpirecon.config import MAX_SLABS, PoissonConfig, ReconstructionConfig
+from mpirecon.errors import ConfigError, InputError
+from mpirecon.geometry.grid import make_grid
+from mpirecon.geometry.mesh import Mesh, drop_vertices, edge_manifold
+from mpirecon.geometry.topology import edge_use_counts
+from mpirecon.merge.layout import finalize_part, plan_layout
+from mpirecon.merge.weld import shared_vertex_reps
+from mpirecon.poissonrecon.cut import cut_triangles, finish_shared
+from mpirecon.poissonrecon.programs import (
+    PARTITION_DEPTH,
+    POINT_DTYPE,
+    find_programs,
+    points_header,
+    polygons_to_triangles,
+    read_server_mesh,
+    server_address,
+    slab_starts,
+    write_points_ply,
+)
+from mpirecon.poissonrecon.slabs import (
+    anchor_records,
+    point_offsets,
+    slab_boundaries_x,
+    slab_count,
+    slabs_of_rank,
+    solver_lattice,
+)
+from mpirecon.poissonrecon.solve import choose_solver
+from mpirecon.surface.chunk import ChunkSurface
 
 
 def chunk_surfaces(mesh, densities, chunks):
@@ -225,6 +238,13 @@ def test_points_round_trip_through_the_ply_writer(tmp_path):
     np.testing.assert_allclose(np.column_stack([rows["nx"], rows["ny"], rows["nz"]]), normals)
 
 
+def test_the_programs_are_looked_for_in_the_checkouts_build_folder():
+    from conftest import REPO
+    from mpirecon.poissonrecon.programs import REPO_BUILD
+
+    assert REPO_BUILD == os.path.join(REPO, "build", "poissonrecon")
+
+
 def test_programs_found_in_the_named_directory_or_refused(tmp_path, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
     monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
@@ -246,7 +266,7 @@ def test_the_distributed_solver_is_for_poisson_only():
 
 
 def test_server_and_client_command_lines():
-    from mpirecon.poissonrecon import client_command, server_command
+    from mpirecon.poissonrecon.programs import client_command, server_command
 
     cmd = server_command("S", "p.ply", "tmp", "m.ply", 3, depth=10, samples_per_node=1.5,
                          point_weight=2.0, base_depth=5, linear_fit=True, serial=True,
@@ -319,7 +339,7 @@ def test_solver_auto_is_distributed_where_the_run_can_use_it(tmp_path, monkeypat
 
 
 def test_seam_rows_name_each_pair_of_chunks_and_its_welds():
-    from mpirecon.weld import shared_seam_rows
+    from mpirecon.merge.weld import shared_seam_rows
 
     plane = grid_mesh(n=24, size=12.0)
     chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)

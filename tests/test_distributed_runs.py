@@ -11,12 +11,11 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from conftest import REPO, run_mpirecon
 
-from mpirecon.mesh import read_mesh
-from mpirecon.quality import seam_lines
-from mpirecon.store import read_meta
+from mpirecon.merge.quality import seam_lines
+from mpirecon.output.read import read_mesh
+from mpirecon.store.format import read_meta
 
 RESOLUTION = 0.4  # the example block at depth 9: a solve takes seconds, not minutes
 

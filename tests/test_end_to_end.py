@@ -5,12 +5,14 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import run_mpirecon
-from mpirecon.grid import Box
-from mpirecon.mesh import read_mesh
-from mpirecon.quality import edge_use_counts, evaluate
-from mpirecon.store import StoreReader, read_meta
+
+from mpirecon.geometry.distance import evaluate
+from mpirecon.geometry.grid import Box
+from mpirecon.geometry.topology import edge_use_counts
+from mpirecon.output.read import read_mesh
+from mpirecon.store.format import read_meta
+from mpirecon.store.reader import StoreReader
 
 GRID, DEPTH = "2x2", "9"
 # Tile 77050_627755 holds no point beyond this x (a real gap in the block, see PROVENANCE.md)
@@ -75,7 +77,7 @@ def test_seams_are_seamless_and_cropping_is_not(runs, montpellier_store, tmp_pat
     """The default (one distributed solve, cut into the chunks and welded back) leaves a
     fraction of the open edges that cropping the same chunks leaves along the seams; its seam
     rows count the vertices made one, with nothing apart before (gap 0)."""
-    from mpirecon.quality import seam_figures, seam_lines
+    from mpirecon.merge.quality import seam_figures, seam_lines
 
     crop = str(tmp_path / "crop.ply")
     proc = run_mpirecon(["reconstruct", montpellier_store, "-o", crop, "--grid", GRID,
@@ -101,7 +103,7 @@ def test_chunk_by_chunk_seams_are_zipped(montpellier_store, tmp_path):
     """--solver open3d (what runs with a work directory use): each chunk solved alone, clipped
     at its box and zipped to its neighbours; the strips close most of the cracks that cropping
     leaves, and the report's rows say what stays open on the seam planes."""
-    from mpirecon.quality import seam_figures, seam_lines
+    from mpirecon.merge.quality import seam_figures, seam_lines
 
     made = {}
     for merge in ("zip", "crop"):
@@ -145,8 +147,8 @@ def test_kd_split_is_balanced_and_its_seams_are_stitched(montpellier_store, tmp_
     """--split balanced, 3x3 on 2 ranks: each column has its own rows (T junctions on the
     column lines), every chunk holds about the same number of points, and the zipped seams
     leave a fraction of the open edges that cropping the same chunks leaves."""
-    from mpirecon.grid import interior_seams
-    from mpirecon.quality import seam_figures
+    from mpirecon.geometry.grid import interior_seams
+    from mpirecon.merge.quality import seam_figures
 
     figures = {}
     for merge in ("zip", "crop"):
@@ -199,9 +201,9 @@ def test_report_follows_the_contract(runs):
 def test_report_quality_is_the_written_mesh(runs, montpellier_store):
     """The figures the run reports (put together from per-chunk pieces) are those of the file."""
     import numpy as np
-
-    from mpirecon.quality import seam_figures, seam_lines
     from test_weld import components
+
+    from mpirecon.merge.quality import seam_figures, seam_lines
 
     mesh = read_mesh(runs[2][0])
     seams = seam_lines(read_meta(montpellier_store).bbox_xy, 2, 2)

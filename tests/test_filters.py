@@ -5,13 +5,13 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import run_mpirecon
+
 from mpirecon.config import PointFilter
 from mpirecon.errors import ConfigError, InputError
-from mpirecon.filters import apply_filters, clip_extent
-from mpirecon.mesh import read_mesh
-from mpirecon.readers import PointCloud
+from mpirecon.output.read import read_mesh
+from mpirecon.store.filters import apply_filters, clip_extent
+from mpirecon.store.inputs import PointCloud
 
 
 def cloud(n=10_000, seed=0):

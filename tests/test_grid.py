@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from mpirecon.errors import ConfigError
-from mpirecon.grid import Box, assign_chunks, bounding_box, make_grid, parse_grid
+from mpirecon.geometry.grid import Box, assign_chunks, bounding_box, make_grid, parse_grid
 
 
 def test_parse_grid():
@@ -82,7 +82,7 @@ def _chunk_counts(chunks, x, y):
 def test_balanced_split_gives_equal_chunks_on_skewed_data():
     """Density falling off exponentially in x and as a normal bump in y (a city centre
     towards one side): uniform chunks differ tenfold, balanced ones by under 10%."""
-    from mpirecon.grid import balanced_lines
+    from mpirecon.geometry.grid import balanced_lines
 
     rng = np.random.default_rng(0)
     n, size, cell = 400_000, 1000.0, 2.0
@@ -102,7 +102,7 @@ def test_balanced_split_gives_equal_chunks_on_skewed_data():
 
 
 def test_balanced_split_of_empty_stretches_and_one_dense_district():
-    from mpirecon.grid import balanced_lines
+    from mpirecon.geometry.grid import balanced_lines
 
     counts = np.zeros((10, 10), dtype=np.int64)
     counts[7, 8] = 1000  # every point in one cell
@@ -121,7 +121,7 @@ def test_kd_split_equalises_a_density_that_rows_and_columns_cannot():
     """One dense district in a corner over a sparse city (not a product of an x and a y
     profile): lines shared by whole rows and columns leave the district's chunks far heavier;
     the k-d split (each column cut at its own quantiles) gives every chunk the same share."""
-    from mpirecon.grid import balanced_lines, column_lines, interior_seams
+    from mpirecon.geometry.grid import balanced_lines, column_lines, interior_seams
 
     rng = np.random.default_rng(1)
     n, size, cell = 300_000, 1000.0, 2.0

@@ -11,14 +11,13 @@ import time
 import h5py
 import numpy as np
 import pytest
-
 from conftest import mpi_env, run_mpirecon
 
 MESH_ARGS = ["--threads", "1", "--depth", "7", "-q"]
 
 
 def make_store(tmp_path, name, xyz):
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     np.save(tmp_path / f"{name}.npy", np.asarray(xyz, dtype=np.float64))
     path = str(tmp_path / f"{name}.h5")
@@ -86,7 +85,7 @@ def test_huge_coordinates_and_tiny_extents_mesh(tmp_path, name, scale, offset):
     store, out, report = make_store(tmp_path, name, xyz), tmp_path / "m.ply", tmp_path / "r.json"
     proc = reconstruct(store, out, "--grid", "2x2", report=report)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    from mpirecon.mesh import read_mesh
+    from mpirecon.output.read import read_mesh
 
     mesh = read_mesh(str(out))
     assert mesh.n_triangles > 2000
@@ -139,7 +138,7 @@ def _scramble_index(path):
 def test_broken_stores_are_refused_on_every_rank(tmp_path, mutate, pattern):
     xyz = plane(2000, 0, 10, 0, 10)
     np.save(tmp_path / "p.npy", xyz)
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     store = str(tmp_path / "s.h5")
     ingest([str(tmp_path / "p.npy")], store)

@@ -8,7 +8,6 @@ import shlex
 import subprocess
 
 import pytest
-
 from conftest import REPO, mpi_env
 
 LSF = os.path.join(REPO, "jobs", "lsf", "reconstruct.lsf")

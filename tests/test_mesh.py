@@ -1,8 +1,10 @@
 import numpy as np
 
-from mpirecon.grid import make_grid
-from mpirecon.mesh import (Mesh, concatenate, crop_to_box, drop_vertices, read_mesh, write_ply)
-from mpirecon.quality import boundary_edges, non_manifold_edge_count
+from mpirecon.geometry.grid import make_grid
+from mpirecon.geometry.mesh import Mesh, concatenate, crop_to_box, drop_vertices
+from mpirecon.geometry.topology import boundary_edges, non_manifold_edge_count
+from mpirecon.output.ply import write_ply
+from mpirecon.output.read import read_mesh
 
 
 def grid_mesh(n=10, size=10.0, origin=(0.0, 0.0)):
@@ -76,8 +78,8 @@ def test_edge_figures_of_a_grid():
 
 
 def test_edge_manifold_removes_the_smallest_triangles_at_a_crowded_edge():
-    from mpirecon.mesh import edge_manifold
-    from mpirecon.quality import edge_use_counts
+    from mpirecon.geometry.mesh import edge_manifold
+    from mpirecon.geometry.topology import edge_use_counts
 
     # four triangles on the edge (0, 1): fins of heights 1, 2, 3, 4; and a separate good pair
     v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 2], [0.5, -3, 0], [0.5, 0, -4],

@@ -5,12 +5,17 @@ true surface to the nearest triangle), against bounds stated per method."""
 import numpy as np
 import pytest
 
-from mpirecon.chunk import mesh_chunk
-from mpirecon.config import (AlphaConfig, BallPivotingConfig, NormalsConfig, PoissonConfig,
-                             ReconstructionConfig)
-from mpirecon.grid import make_grid
-from mpirecon.quality import point_to_mesh_distances
-from mpirecon.readers import PointCloud
+from mpirecon.config import (
+    AlphaConfig,
+    BallPivotingConfig,
+    NormalsConfig,
+    PoissonConfig,
+    ReconstructionConfig,
+)
+from mpirecon.geometry.distance import point_to_mesh_distances
+from mpirecon.geometry.grid import make_grid
+from mpirecon.store.inputs import PointCloud
+from mpirecon.surface.chunk import mesh_chunk
 
 
 def sphere_points(n, seed, radius=1.0):
@@ -202,7 +207,7 @@ def test_exactly_coplanar_points_alpha_refuses_the_others_mesh():
 def test_small_holes_are_filled_on_request():
     """A plane with a 0.3 m round hole in its points: pivoting leaves the hole open; with
     --fill-holes 3 (border length) it is closed."""
-    from mpirecon.quality import boundary_edges
+    from mpirecon.geometry.topology import boundary_edges
 
     xyz, normals = plane_points(20_000, 11, noise=0.0)
     keep = np.hypot(xyz[:, 0] - 5, xyz[:, 1] - 5) > 0.3

@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
+from conftest import plane_cloud
 
 from mpirecon.errors import ChunkError
-from mpirecon.normals import estimate_normals, orient_towards_direction
-from mpirecon.quality import point_to_mesh_distances
-from mpirecon.mesh import Mesh
-from mpirecon.surface import (SUPPORT_MIN_CELLS, auto_support_radius, cell_for_depth,
-                              lattice_cube, poisson, support_mask)
-
-from conftest import plane_cloud
+from mpirecon.geometry.distance import point_to_mesh_distances
+from mpirecon.geometry.mesh import Mesh
+from mpirecon.surface.lattice import cell_for_depth, lattice_cube
+from mpirecon.surface.methods import poisson
+from mpirecon.surface.normals import estimate_normals, orient_towards_direction
+from mpirecon.surface.trim import SUPPORT_MIN_CELLS, auto_support_radius, support_mask
 
 
 def test_plane_normals_point_up_after_orientation():

@@ -6,11 +6,11 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import REPO, run_mpirecon
-from mpirecon.mesh import read_mesh
-from mpirecon.quality import point_to_mesh_distances
-from mpirecon.readers import read_points
+
+from mpirecon.geometry.distance import point_to_mesh_distances
+from mpirecon.output.read import read_mesh
+from mpirecon.store.inputs import read_points
 
 BUNNY = os.path.join(REPO, "tests", "data", "bunny.ply")
 

@@ -6,12 +6,12 @@ import json
 import re
 
 import pytest
-
 from conftest import run_mpirecon
+
 from mpirecon.config import PoissonConfig, ReconstructionConfig
 from mpirecon.errors import ConfigError
-from mpirecon.plan import choose_grid, parse_memory
-from mpirecon.store import read_meta
+from mpirecon.planning.plan import choose_grid, parse_memory
+from mpirecon.store.format import read_meta
 
 
 @pytest.mark.parametrize("text,value", [("4GB", 4e9), ("4G", 4e9), ("512MiB", 512 * 2**20),
@@ -41,14 +41,14 @@ def test_the_grid_chosen_fits_and_more_memory_needs_fewer_chunks(montpellier_sto
 def test_refused_before_any_point_is_read(montpellier_store, tmp_path, monkeypatch):
     from mpi4py import MPI
 
-    import mpirecon.plan
-    import mpirecon.store
+    import mpirecon.planning.plan
+    import mpirecon.store.reader
     from mpirecon import reconstruct
 
     def no_points(*args, **kwargs):
         raise AssertionError("a point was read")
-    monkeypatch.setattr(mpirecon.plan, "sample_spacing", no_points)
-    monkeypatch.setattr(mpirecon.store.StoreReader, "read_box", no_points)
+    monkeypatch.setattr(mpirecon.planning.plan, "sample_spacing", no_points)
+    monkeypatch.setattr(mpirecon.store.reader.StoreReader, "read_box", no_points)
     config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(resolution=0.1),
                                   max_memory_per_rank=200e6)
     out = tmp_path / "m.ply"
@@ -116,7 +116,7 @@ def test_cost_split_evens_out_predicted_time_on_an_uneven_cloud(tmp_path):
     equalises points, the cost split the predicted seconds (points and covered area)."""
     import numpy as np
 
-    from mpirecon.store import ingest
+    from mpirecon.store.ingest import ingest
 
     rng = np.random.default_rng(0)
     dense = rng.uniform(0, 100, (200_000, 2))
@@ -130,7 +130,7 @@ def test_cost_split_evens_out_predicted_time_on_an_uneven_cloud(tmp_path):
     for split in ("uniform", "balanced", "cost"):
         config = ReconstructionConfig(grid=(2, 2), split=split,
                                       poisson=PoissonConfig(resolution=0.5))
-        from mpirecon.plan import make_plan
+        from mpirecon.planning.plan import make_plan
 
         plan = make_plan(meta, config, 4)
         seconds = np.array([c.seconds for c in plan.costs])
@@ -150,7 +150,7 @@ def test_peak_rss_is_the_process_own_not_its_parents():
     import numpy as np
 
     ballast = np.ones(400_000_000 // 8)  # noqa: F841 - the parent's memory
-    code = "from mpirecon.report import peak_rss_bytes; print(peak_rss_bytes())"
+    code = "from mpirecon.output.report import peak_rss_bytes; print(peak_rss_bytes())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert int(out) < 200e6
@@ -160,8 +160,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     """With the distributed solve a rank's peak is the larger of Open3D's chunk prediction and
     an idle rank plus its clients (and the server on rank 0); clients share the cube's surface
     cells by slab, so more slabs make each one smaller but not below its fixed part."""
-    from mpirecon.costmodel import CLIENT_BASE, RSS_BASE, SERVER_PEAK
-    from mpirecon.plan import make_plan
+    from mpirecon.planning.costmodel import CLIENT_BASE, RSS_BASE, SERVER_PEAK
+    from mpirecon.planning.plan import make_plan
 
     meta = read_meta(montpellier_store)
 

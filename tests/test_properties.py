@@ -5,14 +5,13 @@ produce out-of-range indices or degenerate triangles."""
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from mpirecon.clip import clip_to_box
-from mpirecon.costmodel import rank_peaks, predict
-from mpirecon.grid import Box, assign_chunks, make_grid
-from mpirecon.mesh import Mesh, crop_to_box
-
 from test_mesh import grid_mesh
 from test_weld import SEAMS_2X2, stitch
+
+from mpirecon.geometry.clip import clip_to_box
+from mpirecon.geometry.grid import Box, assign_chunks, make_grid
+from mpirecon.geometry.mesh import Mesh, crop_to_box
+from mpirecon.planning.costmodel import predict, rank_peaks
 
 SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])

@@ -8,7 +8,6 @@ import os
 import subprocess
 
 import pytest
-
 from conftest import REPO, mpi_env, run_mpirecon
 
 GRID, DEPTH = "2x2", "7"

@@ -2,14 +2,14 @@
 
 import numpy as np
 import pytest
-
-from mpirecon.clip import clip_half_space, clip_to_box
-from mpirecon.grid import Box, make_grid
-from mpirecon.mesh import Mesh, concatenate
-from mpirecon.quality import boundary_edges, non_manifold_edge_count
-from mpirecon.seams import chains_from_edges, fill_corner_holes, seam_curves, zip_seam
-
 from test_mesh import grid_mesh
+
+from mpirecon.geometry.borders import seam_curves
+from mpirecon.geometry.clip import clip_half_space, clip_to_box
+from mpirecon.geometry.grid import Box, make_grid
+from mpirecon.geometry.mesh import Mesh, concatenate
+from mpirecon.geometry.topology import boundary_edges, chains_from_edges, non_manifold_edge_count
+from mpirecon.merge.seams import fill_corner_holes, zip_seam
 
 
 def area(mesh):
@@ -118,7 +118,7 @@ def test_gaps_beyond_tolerance_stay_open():
 def _kd_plane(lines, tessellations, z_step=0.01):
     """A plane over (0, 0)-(10, 10) cut by a k-d grid (2 columns, each with its own rows),
     every chunk with its own tessellation and height; its seams as the pipeline finds them."""
-    from mpirecon.chunk import seam_borders
+    from mpirecon.geometry.borders import seam_borders
 
     chunks = make_grid((0.0, 0.0, 10.0, 10.0), 2, 2, 0.1, lines)
     parts, curves, corners = [], {}, {}
@@ -139,7 +139,7 @@ def test_kd_grid_with_t_junctions_is_stitched_without_inner_holes(rows):
     """Where a column's row line meets the column line between two of the other column's
     chunks (a T junction of a k-d split), the column seam is zipped as one (both of the left
     column's chunks against both of the right's) and the small hole at the T is filled."""
-    from mpirecon.stitch import stitch_grid
+    from mpirecon.merge.stitch import stitch_grid
 
     lines = (np.array([0.0, 5.0, 10.0]), np.array([[0.0, rows[0], 10.0], [0.0, rows[1], 10.0]]))
     chunks, parts, curves, corners = _kd_plane(lines, [10, 7, 13, 9])

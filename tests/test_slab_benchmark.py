@@ -5,7 +5,6 @@ import os
 import sys
 
 import numpy as np
-
 from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "examples"))

@@ -4,13 +4,19 @@ and to uneven density, equal to the nearest-neighbour spacing on clean samplings
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-
-from mpirecon.filters import merge_duplicates
-from mpirecon.readers import PointCloud
-from mpirecon.spacing import (cloud_spacing, near_duplicates, patch_blocks, sampling_scale,
-                              spacing_of_patches)
-from mpirecon.store import ingest, sample_spacing
 from synthetic import with_duplicates
+
+from mpirecon.geometry.spacing import (
+    cloud_spacing,
+    near_duplicates,
+    patch_blocks,
+    sampling_scale,
+    spacing_of_patches,
+)
+from mpirecon.store.filters import merge_duplicates
+from mpirecon.store.ingest import ingest
+from mpirecon.store.inputs import PointCloud
+from mpirecon.store.reader import sample_spacing
 
 
 def random_plane(n=40_000, size=200.0, seed=0):

@@ -3,9 +3,11 @@ import numpy as np
 import pytest
 
 from mpirecon.errors import InputError, StoreError
-from mpirecon.grid import Box, make_grid
-from mpirecon.readers import read_points
-from mpirecon.store import FORMAT_VERSION, StoreReader, ingest, read_meta, sample_spacing
+from mpirecon.geometry.grid import Box, make_grid
+from mpirecon.store.format import FORMAT_VERSION, read_meta
+from mpirecon.store.ingest import ingest
+from mpirecon.store.inputs import read_points
+from mpirecon.store.reader import StoreReader, sample_spacing
 
 
 def test_montpellier_store_attributes(montpellier_store, montpellier_files):

@@ -3,18 +3,25 @@ figures put together from per-chunk pieces, on synthetic meshes."""
 
 import numpy as np
 import pytest
-
-from mpirecon.assemble import finalize_part, global_indices, plan_layout
-from mpirecon.clip import clip_to_box
-from mpirecon.grid import Box, interior_seams, make_grid
-from mpirecon.mesh import Mesh, concatenate, keep_triangles
-from mpirecon.quality import edge_use_counts, merged_quality, part_quality
-from mpirecon.seams import fill_corner_holes, seam_curves, zip_seam
-from mpirecon.weld import (apply_welds, border_edge_uses, left_open, plan_welds,
-                           seam_positions, weld_candidates)
-
 from test_mesh import grid_mesh
 from test_seams import orientation_flips, sphere
+
+from mpirecon.geometry.borders import seam_curves
+from mpirecon.geometry.clip import clip_to_box
+from mpirecon.geometry.grid import Box, interior_seams, make_grid
+from mpirecon.geometry.mesh import Mesh, concatenate, keep_triangles
+from mpirecon.geometry.topology import edge_use_counts
+from mpirecon.merge.layout import finalize_part, global_indices, plan_layout
+from mpirecon.merge.quality import merged_quality, part_quality
+from mpirecon.merge.seams import fill_corner_holes, zip_seam
+from mpirecon.merge.weld import (
+    apply_welds,
+    border_edge_uses,
+    left_open,
+    plan_welds,
+    seam_positions,
+    weld_candidates,
+)
 
 SEAMS_2X2 = [(0, 1, "xmax", "xmin"), (2, 3, "xmax", "xmin"), (0, 2, "ymax", "ymin"),
              (1, 3, "ymax", "ymin")]
@@ -66,7 +73,7 @@ def pieces_of(parts, layout, on_seam_of, seams):
 
 
 def direct_figures(mesh, seams):
-    from mpirecon.quality import seam_figures
+    from mpirecon.merge.quality import seam_figures
 
     f = seam_figures(mesh, seams)
     return {"open_edges": f["boundary_edges"],
@@ -192,7 +199,7 @@ def test_merged_figures_from_pieces_equal_the_whole_mesh(same, weld):
 def test_a_strip_never_takes_a_third_triangle_on_a_folded_seam_edge():
     """Where a chunk's surface folds along its seam plane, an edge lying in the plane has two
     of the chunk's own triangles; chunk.seam_folds finds it and apply_welds keeps strips off."""
-    from mpirecon.chunk import seam_folds
+    from mpirecon.geometry.borders import seam_folds
 
     chunk = make_grid((0.0, 0.0, 10.0, 10.0), 2, 1, 0.1)[0]  # core x up to 5, xmax a seam
     # a roof triangle and a wall triangle hanging down from the same edge on x = 5

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from mpirecon import collective
-from mpirecon.collective import on_root, raise_if_any, recv_array, send_array
+from mpirecon.parallel import collective
 from mpirecon.errors import InputError, MpireconError
+from mpirecon.parallel.collective import on_root, raise_if_any, recv_array, send_array
 
 
 @pytest.mark.mpi(min_size=2)
@@ -41,7 +41,7 @@ def test_arrays_travel_in_pieces(comm, monkeypatch):
 def test_quantile_over_ranks_does_not_depend_on_the_split(comm):
     from mpi4py import MPI
 
-    from mpirecon.collective import allreduce_quantile
+    from mpirecon.parallel.collective import allreduce_quantile
 
     values = np.random.default_rng(3).gamma(2.0, 3.0, 100_000)
     pieces = np.array_split(values, 7)  # rank r holds pieces r, r + size, ... (some none)

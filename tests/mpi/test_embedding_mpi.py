@@ -5,13 +5,12 @@ import os
 
 import pytest
 from mpi4py import MPI
+from test_pipeline_mpi import terrain_store
 
 from mpirecon import ReconstructionConfig, reconstruct
 from mpirecon.config import PoissonConfig
 from mpirecon.errors import InputError
-from mpirecon.mesh import read_mesh
-
-from test_pipeline_mpi import terrain_store
+from mpirecon.output.read import read_mesh
 
 
 def config(grid=(2, 1)):

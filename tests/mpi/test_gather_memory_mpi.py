@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from mpirecon.assemble import plan_layout
-from mpirecon.gather import write_merged_ply
-from mpirecon.mesh import Mesh, read_mesh
+from mpirecon.geometry.mesh import Mesh
+from mpirecon.merge.layout import plan_layout
+from mpirecon.output.ply import write_merged_ply
+from mpirecon.output.read import read_mesh
 
 
 def chunk_mesh(cid: int, n: int = 60_000) -> Mesh:
@@ -64,7 +65,7 @@ def test_rank0_holds_one_remote_chunk_at_a_time(comm, shared_dir):
 def test_hdf5_mesh_equals_ply(comm, shared_dir, monkeypatch, parallel_io):
     """The HDF5 mesh (each rank writing its rows through MPI-IO, or rank 0 receiving them when
     h5py has no MPI) holds exactly what the PLY holds, strips included."""
-    import mpirecon.mesh_h5 as mesh_h5
+    import mpirecon.output.mesh_h5 as mesh_h5
 
     if not parallel_io:
         monkeypatch.setattr(mesh_h5, "mpio_available", lambda: False)
@@ -95,10 +96,11 @@ def test_hdf5_mesh_equals_ply(comm, shared_dir, monkeypatch, parallel_io):
 
 def _lazy_parts(comm, directory, n_chunks, n=60_000):
     """This rank's chunks (every size-th), each waiting on disk, made into parts on demand."""
-    from mpirecon.chunk import ChunkResult
-    from mpirecon.grid import make_grid
-    from mpirecon.held import LazyParts, loaded
-    from mpirecon.workdir import keep_mesh
+    from mpirecon.geometry.grid import make_grid
+    from mpirecon.geometry.mesh import loaded
+    from mpirecon.run.held import LazyParts
+    from mpirecon.run.workdir import keep_mesh
+    from mpirecon.surface.chunk import ChunkResult
 
     grid = make_grid((0.0, 0.0, float(n_chunks), 1.0), n_chunks, 1, 0.05)
     results = [ChunkResult(grid[cid], keep_mesh(chunk_mesh(cid, n), directory, cid), "done", 0, 0,
@@ -149,7 +151,7 @@ def test_every_rank_holds_one_chunk_when_they_wait_on_disk(comm, shared_dir):
 def test_a_part_that_cannot_be_made_fails_the_write_on_every_rank(comm, shared_dir):
     """A damaged waiting file on the last rank: that rank says so instead of sending, rank 0
     stops writing, every rank raises the same error, no mesh appears, nothing hangs."""
-    from mpirecon.errors import InputError
+    from mpirecon.errors import OutputError
 
     directory = os.path.join(shared_dir, "broken")
     results, parts = _lazy_parts(comm, directory, 6, n=500)
@@ -161,7 +163,7 @@ def test_a_part_that_cannot_be_made_fails_the_write_on_every_rank(comm, shared_d
     layout = (plan_layout({c: n for part in sizes for c, n in part.items()}, {}, [])
               if comm.rank == 0 else None)
     out = os.path.join(shared_dir, "broken.ply")
-    with pytest.raises(InputError) as caught:
+    with pytest.raises(OutputError) as caught:
         write_merged_ply(comm, out, parts, layout, with_colours=False, with_normals=False)
     messages = comm.allgather(str(caught.value))
     assert len(set(messages)) == 1 and "unreadable" in messages[0], messages

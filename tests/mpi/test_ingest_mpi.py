@@ -10,7 +10,8 @@ import pytest
 from mpi4py import MPI
 
 from mpirecon.errors import InputError
-from mpirecon.store import ingest, read_meta
+from mpirecon.store.format import read_meta
+from mpirecon.store.ingest import ingest
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TILES = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier", "*.laz")))
@@ -152,7 +153,7 @@ def test_bad_inputs_fail_on_every_rank_and_leave_nothing(comm, shared_dir):
 
 @pytest.mark.mpi(min_size=2)
 def test_without_mpi_h5py_rank0_writes_the_same_store(comm, shared_dir, monkeypatch):
-    import mpirecon.ingest as ingest_module
+    import mpirecon.store.ingest as ingest_module
 
     monkeypatch.setattr(ingest_module, "mpio_available", lambda: False)
     serial = os.path.join(shared_dir, "rank0.h5")

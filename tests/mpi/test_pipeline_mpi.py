@@ -3,12 +3,14 @@ import os
 import numpy as np
 import pytest
 
-from mpirecon import pipeline
 from mpirecon.config import PoissonConfig, ReconstructionConfig
 from mpirecon.errors import ChunkError
-from mpirecon.grid import make_grid
-from mpirecon.mesh import read_mesh
-from mpirecon.store import StoreReader, ingest, read_meta
+from mpirecon.geometry.grid import make_grid
+from mpirecon.output.read import read_mesh
+from mpirecon.run import pipeline
+from mpirecon.store.format import read_meta
+from mpirecon.store.ingest import ingest
+from mpirecon.store.reader import StoreReader
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -123,7 +125,7 @@ def test_more_ranks_than_chunks(comm, shared_dir):
 @pytest.mark.mpi(min_size=2)
 def test_montpellier_on_the_world(comm, shared_dir):
     """The example data in-process on every rank: a mesh close to the points."""
-    from mpirecon.quality import point_to_mesh_distances
+    from mpirecon.geometry.distance import point_to_mesh_distances
 
     tiles = sorted(os.path.join(REPO, "examples", "data", "montpellier", f)
                    for f in os.listdir(os.path.join(REPO, "examples", "data", "montpellier"))
@@ -147,12 +149,14 @@ def test_montpellier_on_the_world(comm, shared_dir):
 
 @pytest.mark.mpi(min_size=2)
 def test_without_mpi_h5py_each_rank_reads_on_its_own(comm, shared_dir, monkeypatch, caplog):
-    from mpirecon import store as point_store
+    import mpirecon.store.reader
 
     path = terrain_store(comm, shared_dir)
     with_mpio = os.path.join(shared_dir, "mpio.ply")
     pipeline.reconstruct(path, with_mpio, config(), comm)
-    monkeypatch.setattr(point_store, "mpio_available", lambda: False)
+    # what the reader opens the store with, and what the pipeline warns about
+    monkeypatch.setattr(mpirecon.store.reader, "mpio_available", lambda: False)
+    monkeypatch.setattr(pipeline, "mpio_available", lambda: False)
     monkeypatch.setattr(pipeline, "_warned_no_mpi_h5py", False)
     serial = os.path.join(shared_dir, "serial.ply")
     with caplog.at_level("WARNING", logger="mpirecon"):

@@ -1,0 +1,57 @@
+"""What the subcommands share: argument types that say what they expected, and a parser that
+raises instead of exiting (so that every rank reports through one path)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import ConfigError
+
+
+def positive_int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def number_list(text: str) -> tuple[float, ...]:
+    return tuple(number(part) for part in text.split(",") if part.strip())
+
+
+def int_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 7,18, got {text!r}") from None
+
+
+def memory(text: str) -> float:
+    from ..planning.plan import parse_memory
+
+    try:
+        return parse_memory(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def triple(text: str) -> tuple[float, float, float]:
+    values = number_list(text)
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
+    return values
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that raises instead of exiting, so every rank reports through one path."""
+
+    def error(self, message):
+        raise ConfigError(f"{self.prog}: {message}")
+

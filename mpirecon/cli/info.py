@@ -1,0 +1,66 @@
+"""`mpirecon info STORE.h5`: what a point store holds, from its attributes and cell index."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..store.format import FORMAT_VERSION, read_cell_offsets, read_meta
+
+
+def cell_histogram(counts: np.ndarray) -> list[tuple[str, int]]:
+    """Cells by how many points they hold: empty, 1-9, 10-99, ... (decades)."""
+    rows = [("empty", int((counts == 0).sum()))]
+    top = int(counts.max()) if len(counts) else 0
+    lo = 1
+    while lo <= max(top, 1):
+        hi = lo * 10
+        rows.append((f"{lo}-{hi - 1}", int(((counts >= lo) & (counts < hi)).sum())))
+        lo = hi
+    return rows
+
+
+def describe(path: str) -> str:
+    meta = read_meta(path)
+    counts = np.diff(read_cell_offsets(meta))
+    b = meta.bbox
+    lines = [f"{path}: mpirecon point store, format version {FORMAT_VERSION}",
+             f"points        {meta.point_count:,}",
+             f"bounding box  x {b[0]:.3f} .. {b[3]:.3f}  ({b[3] - b[0]:.3f})",
+             f"              y {b[1]:.3f} .. {b[4]:.3f}  ({b[4] - b[1]:.3f})",
+             f"              z {b[2]:.3f} .. {b[5]:.3f}  ({b[5] - b[2]:.3f})",
+             f"attributes    xyz (float64), {', '.join(meta.attributes) or 'no others'}"
+             + ("  (RGB fields all zero: meshes get no colour)"
+                if "rgb" in meta.attributes and meta.rgb_max == 0 else ""),
+             f"cell grid     {meta.cell_shape[0]} x {meta.cell_shape[1]} cells of "
+             f"{meta.cell_size:.4g}, origin ({meta.cell_origin[0]:.3f}, "
+             f"{meta.cell_origin[1]:.3f}); {int((counts > 0).sum()):,} cells hold points, "
+             f"at most {int(counts.max()):,} in one",
+             "crs           " + (" ".join(meta.crs.split())[:160] + (" ..." if len(meta.crs) > 160
+                                                                     else "")
+                                 if meta.crs else "(none recorded)"),
+             f"sources       {len(meta.sources)} file(s)"]
+    for s in meta.sources:
+        dropped = s.get("dropped_non_finite", 0)
+        lines.append(f"  {s['path']}: {s['points']:,} points"
+                     + (f", {dropped:,} non-finite dropped" if dropped else ""))
+    lines.append("points per cell:")
+    width = max(len(label) for label, _ in cell_histogram(counts))
+    peak = max(n for _, n in cell_histogram(counts)) or 1
+    for label, n in cell_histogram(counts):
+        lines.append(f"  {label:>{width}} {n:>9,} {'#' * int(round(40 * n / peak))}")
+    return "\n".join(lines)
+
+
+def print_info(path: str) -> None:
+    print(describe(path))
+
+
+def run(args) -> None:
+    print_info(args.store)
+
+
+def add_parser(sub, common) -> None:
+    """The ``info`` subcommand and its flags."""
+    info = sub.add_parser("info", parents=[common], help="describe a point store")
+    info.add_argument("store", help="point store (HDF5)")
+

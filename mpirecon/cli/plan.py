@@ -1,0 +1,122 @@
+"""``mpirecon plan``: the plan of a run printed (and as JSON, and drawn), before any point is
+read."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+from ..config import PoissonConfig, ReconstructionConfig
+from ..geometry.grid import parse_grid
+from ..planning.costmodel import SERVER_PEAK
+from ..planning.plan import RunPlan, choose_grid, make_plan
+from ..store.format import read_meta
+from .args import memory, number, positive_int
+
+
+def run(args) -> None:
+    plan_cli(args)
+
+
+def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None) -> str:
+    lines = [f"grid {config.grid[0]}x{config.grid[1]} ({config.split}), {len(plan.chunks)} "
+             f"chunks on "
+             f"{plan.n_ranks} ranks, finest cell {plan.cell:.4g} "
+             f"({config.poisson.effective_depth_rule}), predicted by mpirecon.costmodel",
+             f"{'chunk':>5} {'ix,iy':>6} {'rank':>4} {'points':>10} {'peak MB':>8} "
+             f"{'triangles':>10} {'seconds':>8}"]
+    for chunk, owner, cost in zip(plan.chunks, plan.owners, plan.costs):
+        lines.append(f"{chunk.id:>5} {f'{chunk.ix},{chunk.iy}':>6} {owner:>4} {cost.points:>10} "
+                     f"{cost.peak_rss / 1e6:>8.0f} {cost.triangles:>10.0f} "
+                     f"{cost.seconds:>8.1f}")
+    busy = [sum(c.seconds for c, o in zip(plan.costs, plan.owners) if o == r)
+            for r in range(plan.n_ranks)]
+    if plan.solve is not None:
+        lines.append(f"distributed solve: {plan.solve['slabs']} slabs, a client about "
+                     f"{plan.solve['client_peak_bytes'] / 1e6:.0f} MB beside its rank (the "
+                     f"server about {SERVER_PEAK / 1e6:.0f} MB beside rank 0); the chunks' "
+                     "peaks and seconds are Open3D's (the cut stays below those peaks)")
+    else:
+        lines.append("chunk by chunk (Open3D's Poisson)" if config.method == "poisson"
+                     else f"chunk by chunk ({config.method})")
+    lines.append(f"per rank: peak {' '.join(f'{p / 1e6:.0f}' for p in plan.rank_peaks)} MB; "
+                 f"busy {' '.join(f'{b:.0f}' for b in busy)} s (one thread); makespan / mean "
+                 f"busy {max(busy) / max(sum(busy) / len(busy), 1e-9):.2f}")
+    total = sum(c.triangles for c in plan.costs)
+    lines.append(f"total: {sum(c.points for c in plan.costs)} points read, about {total:.3g} "
+                 f"triangles before trimming, {sum(busy):.0f} CPU s")
+    if limit is not None and math.isfinite(limit):
+        verdict = "fits" if plan.largest_peak <= limit else "does NOT fit"
+        lines.append(f"largest rank peak {plan.largest_peak / 1e9:.2f} GB {verdict} "
+                     f"{limit / 1e9:.2f} GB per rank")
+    return "\n".join(lines)
+
+
+def plan_cli(args) -> None:
+    """``mpirecon plan``: print the plan (and write its JSON and picture on request)."""
+    meta = read_meta(args.store)
+    # what reconstruct's --solver auto picks where the programs are built: the distributed
+    # solve, unless the run keeps a work directory
+    solver = args.solver if args.solver != "auto" else (
+        "open3d" if args.with_workdir else "distributed")
+    config = ReconstructionConfig(
+        grid=parse_grid(args.grid) if args.grid else (1, 1), overlap=args.overlap,
+        split=args.split,
+        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, solver=solver,
+                              slabs=args.solver_slabs)).validate()
+    limit = args.max_memory_per_rank
+    if limit is not None:
+        grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir)
+        config = dataclasses.replace(config, grid=grid)
+        print(f"chosen: --grid {grid[0]}x{grid[1]} (the fewest chunks that fit "
+              f"{limit / 1e9:.2f} GB per rank on {args.ranks} ranks)")
+    else:
+        plan = make_plan(meta, config, args.ranks, kept=args.with_workdir)
+    print(format_plan(plan, config, limit))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": args.ranks,
+                       "cell": plan.cell, "rank_peaks": plan.rank_peaks,
+                       "solver": solver, "distributed_solve": plan.solve,
+                       "chunks": [dict(id=c.id, ix=c.ix, iy=c.iy, rank=o, **cost.as_dict())
+                                  for c, o, cost in zip(plan.chunks, plan.owners,
+                                                        plan.costs)]}, fh, indent=1)
+    if args.plot:
+        from ..output.pictures import plot_plan
+
+        plot_plan(meta, plan, args.plot)
+        print(f"wrote {args.plot}")
+
+
+def add_parser(sub, common) -> None:
+    """The ``plan`` subcommand and its flags."""
+    pla = sub.add_parser("plan", parents=[common],
+                         help="predict per chunk its points, peak memory, triangles and time; "
+                              "choose the grid for a memory per rank")
+    pla.add_argument("store", help="point store (HDF5)")
+    where = pla.add_mutually_exclusive_group()
+    where.add_argument("--grid", default=None, help="chunks along x and y, NXxNY")
+    where.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
+                       help="choose the grid with the fewest chunks that fits SIZE per rank")
+    cell = pla.add_mutually_exclusive_group()
+    cell.add_argument("--depth", type=positive_int, default=None)
+    cell.add_argument("--resolution", type=number, default=None)
+    pla.add_argument("--overlap", type=number, default=0.05)
+    pla.add_argument("--split", default="uniform",
+                     help="uniform (default), balanced or cost")
+    pla.add_argument("--ranks", type=positive_int, default=1,
+                     help="ranks to plan for (default 1)")
+    pla.add_argument("--with-workdir", action="store_true",
+                     help="plan for a run with --workdir (finished chunks wait on disk, so a "
+                          "rank needs its largest chunk's memory, not the sum)")
+    pla.add_argument("--solver", default="auto", choices=("auto", "open3d", "distributed"),
+                     help="the Poisson solver to plan for (default auto: distributed, or "
+                          "open3d with --with-workdir, as reconstruct picks where "
+                          "scripts/build_poissonrecon.sh has built the programs)")
+    pla.add_argument("--solver-slabs", type=positive_int, default=None,
+                     help="the distributed solve's slabs (default: one per rank)")
+    pla.add_argument("--json", default=None, help="also write the plan as JSON here")
+    pla.add_argument("--plot", default=None, metavar="PNG",
+                     help="draw the chunk grid over the point density, each chunk coloured by "
+                          "its predicted cost and labelled with its rank")

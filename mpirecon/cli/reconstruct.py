@@ -1,0 +1,262 @@
+"""``mpirecon reconstruct``: the store meshed on every rank; its flags (grouped as in the README),
+a --config file's defaults for them, the configuration they make, and the exit statuses of a
+run that failed in part."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..config import MIN_COVERAGE
+from ..errors import ConfigError, MpireconError
+from .args import int_list, memory, number, number_list, positive_int, triple
+from .common import (
+    on_every_rank,
+    print_error,
+    raise_if_chunks_failed,
+    raise_if_coverage_too_low,
+    set_openmp_threads,
+    setup_logging,
+)
+
+
+def add_parser(sub, common) -> None:
+    """The ``reconstruct`` subcommand and its flags."""
+    rec = sub.add_parser("reconstruct", parents=[common],
+                         help="mesh a point store on all MPI ranks")
+    rec.add_argument("store", help="point store made by 'mpirecon ingest'")
+    rec.add_argument("-o", "--output", default=None,
+                     help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
+                          "(HDF5, written in parallel)")
+    rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
+    rec.add_argument("--split", default="uniform",
+                     help="uniform: equal chunk widths (default); balanced: a k-d split, "
+                          "columns at point-count quantiles of x, then each column's rows at "
+                          "its own quantiles of y; cost: the same at quantiles of the "
+                          "predicted time (both from the cell index)")
+    rec.add_argument("--overlap", type=number, default=0.05,
+                     help="fraction of a chunk's width read beyond each side (default 0.05)")
+    rec.add_argument("--method", default="poisson",
+                     help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha "
+                          "(alpha shapes)")
+    size = rec.add_mutually_exclusive_group()
+    size.add_argument("--depth", type=positive_int, default=None,
+                      help="Poisson octree depth per chunk, 1..16 (default 9)")
+    size.add_argument("--resolution", type=number, default=None,
+                      help="finest Poisson cell width in store units (overrides depth)")
+    rec.add_argument("--samples-per-node", type=number, default=1.5)
+    rec.add_argument("--point-weight", type=number, default=2.0)
+    rec.add_argument("--full-depth", type=positive_int, default=5)
+    rec.add_argument("--scale", type=number, default=1.1)
+    rec.add_argument("--linear-fit", action="store_true")
+    rec.add_argument("--solver", default="auto",
+                     help="distributed: one Poisson solve over all chunks by PoissonRecon's "
+                          "server (rank 0) and clients (the ranks), built by "
+                          "scripts/build_poissonrecon.sh: seamless; open3d: Open3D's Poisson, "
+                          "one solve per chunk; auto (default): distributed, unless the run "
+                          "has --workdir or --chunks or the programs are missing, and open3d "
+                          "if the distributed solve fails")
+    rec.add_argument("--solver-slabs", type=positive_int, default=None,
+                     help="distributed solve: slabs along x, one client each, taken by the "
+                          "ranks in turn (default: one per rank, at most 32); the mesh depends "
+                          "on the slabs, not on the ranks: give it to get the same mesh from "
+                          "any number of ranks")
+    rec.add_argument("--solver-dir", default=None,
+                     help="distributed solve: directory for its temporary files, seen by "
+                          "every rank (default: the output's directory)")
+    rec.add_argument("--trim-quantile", type=number, default=0.02,
+                     help="trim vertices below this quantile of Poisson density (default 0.02)")
+    rec.add_argument("--support-radius", type=number, default=None,
+                     help="trim vertices farther than this (x-y) from any input point "
+                          "(default: 4 x the store's x-y point spacing, at least 1.5 cells)")
+    rec.add_argument("--knn", type=positive_int, default=16,
+                     help="neighbours for normal estimation (default 16)")
+    rec.add_argument("--normals", default="knn", dest="neighbourhood",
+                     help="neighbourhood for normals: knn (default), radius or hybrid "
+                          "(radius, at most --knn neighbours)")
+    rec.add_argument("--normal-radius", type=number, default=None,
+                     help="radius for --normals radius/hybrid")
+    rec.add_argument("--orient", default="+z",
+                     help="normal orientation: +z (aerial, default), sensor (towards "
+                          "--sensor) or tangent (consistent tangent planes, closed objects)")
+    rec.add_argument("--sensor", type=triple, default=None, metavar="X,Y,Z",
+                     help="sensor or camera position for --orient sensor")
+    rec.add_argument("--ball-radius", type=number_list, default=None, metavar="R[,R...]",
+                     help="bpa: ball radii (default 1.5, 3 and 6 x the point spacing)")
+    rec.add_argument("--clustering-radius", type=number, default=0.0, metavar="PERCENT",
+                     help="bpa: merge points closer than this percentage of the smallest "
+                          "radius before pivoting (default 0: none)")
+    rec.add_argument("--angle-threshold", type=number, default=None, metavar="DEGREES",
+                     help="bpa: reject triangles whose normal deviates more than this from "
+                          "their neighbours' (default: none)")
+    rec.add_argument("--fill-holes", type=number, default=None, metavar="SIZE",
+                     help="bpa: close holes whose border is shorter than SIZE")
+    rec.add_argument("--alpha", type=number, default=None,
+                     help="alpha: the alpha radius (default 3 x the point spacing)")
+    rec.add_argument("--reestimate-normals", action="store_true",
+                     help="estimate normals even when the store carries them")
+    rec.add_argument("--threads", type=positive_int, default=None,
+                     help="threads per rank (default: node cores / ranks on the node)")
+    rec.add_argument("--merge", default="zip",
+                     help="zip: clip chunks exactly at their boxes and stitch the seams "
+                          "(default); crop: keep triangles by centroid and concatenate")
+    rec.add_argument("--seam-tolerance", type=number, default=None,
+                     help="largest gap between two chunks' surfaces that the seam stitcher "
+                          "closes (default: 4 finest cell widths)")
+    rec.add_argument("--keep-classes", type=int_list, default=None, metavar="C[,C...]",
+                     help="use only points of these classes (e.g. 2,6: ground and buildings)")
+    rec.add_argument("--drop-classes", type=int_list, default=None, metavar="C[,C...]",
+                     help="leave out points of these classes (e.g. 7,18: noise)")
+    rec.add_argument("--bbox", type=number_list, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+                     help="mesh only this x-y box of the store")
+    rec.add_argument("--voxel", type=number, default=None, metavar="SIZE",
+                     help="decimate: one point per voxel of SIZE (quick previews)")
+    rec.add_argument("--duplicate-tolerance", type=number, default=None, metavar="D",
+                     help="leave out points closer than D (3-D) to another point: exact and "
+                          "near duplicates (default: a tenth of the point spacing; 0: keep "
+                          "every point)")
+    rec.add_argument("--weld-tolerance", type=number, default=None,
+                     help="seam vertices of two chunks at most this far apart become one "
+                          "vertex (default: a tenth of the finest cell width; 0: no welding)")
+    rec.add_argument("--tiles", default=None, metavar="DIR",
+                     help="also write one PLY per chunk and an index tiles.json into DIR")
+    rec.add_argument("--on-chunk-error", default="skip", choices=["skip", "fail"],
+                     help="skip (default): a chunk that cannot be meshed is reported and left "
+                          "out, the others are written (exit status 3, output marked "
+                          "incomplete); fail: the whole run stops, nothing is written")
+    rec.add_argument("--chunk-timeout", type=number, default=None, metavar="SECONDS",
+                     help="stop a chunk whose surface takes longer and report it failed "
+                          "(it then runs in a child process; default: no limit)")
+    rec.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
+                     help="refuse, before reading any point, a plan predicted to need more per "
+                          "rank (4GB, 512MiB; default: the node's memory / its ranks)")
+    rec.add_argument("--force", action="store_true",
+                     help="run even when the plan is predicted not to fit the memory")
+    rec.add_argument("--min-coverage", type=number, default=MIN_COVERAGE, metavar="FRACTION",
+                     help="fail (exit status 5, output marked incomplete) when the mesh covers "
+                          "less than this fraction of the input points (within 3 cells of a "
+                          f"vertex; default {MIN_COVERAGE:g}; 0: never)")
+    rec.add_argument("--report", default=None, help="write the JSON report here")
+    rec.add_argument("--workdir", default=None, metavar="DIR",
+                     help="keep every chunk's surface and status in DIR (for --resume, "
+                          "--chunks and 'mpirecon merge'); chunk logs go to DIR/logs")
+    rec.add_argument("--resume", action="store_true",
+                     help="take the chunks already finished in --workdir with the same "
+                          "configuration; redo failed and missing ones")
+    rec.add_argument("--chunks", type=int_list, default=None, metavar="ID[,ID...]",
+                     help="process only these chunks (id = row x columns + column, from 0) "
+                          "into --workdir, without -o: one job of a job array")
+    rec.add_argument("--log-dir", default=None, metavar="DIR",
+                     help="one log file per chunk in DIR (default with --workdir: its logs/)")
+    rec.add_argument("--config", default=None, metavar="RUN.toml",
+                     help="read flags from a TOML file: the same names as the flags (grid = "
+                          "\"4x4\", depth = 10, ball-radius = [0.2, 0.4], ...); flags given "
+                          "on the command line win")
+
+    return rec
+
+
+def parse_with_config_file(parser, argv):
+    """Parse the command line with ``parser`` (cli.main.build_parser's); a reconstruct --config
+    file supplies defaults for its flags, so that what the command line says wins."""
+    args = parser.parse_args(argv)
+    if getattr(args, "command", None) != "reconstruct" or not args.config:
+        return args
+    import tomllib
+
+    try:
+        with open(args.config, "rb") as fh:
+            values = tomllib.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"{args.config}: cannot read the configuration file: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{args.config}: not valid TOML: {exc}") from None
+    rec = parser.reconstruct_parser
+    by_dest = {a.dest: a for a in rec._actions}
+    defaults, unknown = {}, []
+    for key, value in values.items():
+        dest = key.replace("-", "_")
+        action = by_dest.get(dest)
+        if action is None or dest in ("help", "config", "store", "output"):
+            unknown.append(key)
+            continue
+        if isinstance(value, list):
+            value = tuple(value)
+        elif action.type is not None and not isinstance(value, bool):
+            try:  # the flag's own parsing: "4x4", numbers, lists given as strings
+                value = action.type(str(value)) if not isinstance(value, (int, float)) \
+                    else value
+            except argparse.ArgumentTypeError as exc:
+                raise ConfigError(f"{args.config}: {key}: {exc}") from None
+        defaults[dest] = value
+    # --depth and --resolution exclude each other: the one on the command line wins
+    for given, other in (("depth", "resolution"), ("resolution", "depth")):
+        if getattr(args, given) is not None:
+            defaults.pop(other, None)
+    if unknown:
+        raise ConfigError(f"{args.config}: unknown keys {', '.join(sorted(unknown))} (the keys "
+                          "are reconstruct's flag names; store and output stay on the command "
+                          "line)")
+    rec.set_defaults(**defaults)
+    return parser.parse_args(argv)
+
+
+def config_from_args(args):
+    from ..config import (
+        AlphaConfig,
+        BallPivotingConfig,
+        NormalsConfig,
+        PointFilter,
+        PoissonConfig,
+        ReconstructionConfig,
+    )
+    from ..geometry.grid import parse_grid
+
+    return ReconstructionConfig(
+        grid=parse_grid(args.grid), split=args.split, overlap=args.overlap, method=args.method,
+        threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
+        weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
+        chunk_timeout=args.chunk_timeout, max_memory_per_rank=args.max_memory_per_rank,
+        force=args.force, min_coverage=args.min_coverage,
+        normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
+                              radius=args.normal_radius, orient=args.orient,
+                              sensor=args.sensor, reestimate=args.reestimate_normals),
+        bpa=BallPivotingConfig(radii=args.ball_radius, clustering=args.clustering_radius,
+                               angle_threshold=args.angle_threshold,
+                               fill_holes=args.fill_holes),
+        alpha=AlphaConfig(alpha=args.alpha),
+        filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
+                            bbox=args.bbox, voxel=args.voxel,
+                            duplicate_tolerance=args.duplicate_tolerance),
+        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
+                              samples_per_node=args.samples_per_node,
+                              point_weight=args.point_weight, full_depth=args.full_depth,
+                              linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
+                              support_radius=args.support_radius, solver=args.solver,
+                              slabs=args.solver_slabs),
+    ).validate()
+
+
+def run(args) -> int:
+    try:
+        config = config_from_args(args)
+    except MpireconError as exc:  # same arguments on every rank: all fail here, no MPI yet
+        print_error(exc)
+        return exc.exit_status
+    set_openmp_threads(config.threads)
+
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
+    from ..run.pipeline import reconstruct
+
+    def work() -> int:
+        report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
+                             tiles=args.tiles, workdir=args.workdir, resume=args.resume,
+                             chunks=args.chunks, log_dir=args.log_dir,
+                             solver_dir=args.solver_dir)
+        raise_if_chunks_failed(report, args.output, args.workdir)
+        raise_if_coverage_too_low(report, args.output)
+        return 0
+
+    return on_every_rank(comm, work)

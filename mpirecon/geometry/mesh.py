@@ -1,0 +1,152 @@
+"""Triangle-mesh operations on numpy arrays: masking, cropping to a box, merging, vertex
+normals, PLY output."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Box
+
+
+@dataclass
+class Mesh:
+    vertices: np.ndarray              # (V, 3) float64
+    triangles: np.ndarray             # (F, 3) int64
+    colors: np.ndarray | None = None  # (V, 3) uint8
+    normals: np.ndarray | None = None  # (V, 3) float32, unit length
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.triangles)
+
+    @staticmethod
+    def empty(with_colors: bool = False) -> "Mesh":
+        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64),
+                    np.zeros((0, 3), dtype=np.uint8) if with_colors else None,
+                    np.zeros((0, 3), dtype=np.float32))
+
+
+def loaded(mesh) -> Mesh:
+    """The mesh itself, or the one that a holder of a mesh waiting elsewhere (on disk:
+    run/held.py) loads."""
+    return mesh if isinstance(mesh, Mesh) else mesh.load()
+
+
+def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
+    """The mesh with only the triangles where ``keep`` is true, and only the vertices they use
+    (renumbered, in their original order)."""
+    triangles = mesh.triangles[keep]
+    used, new_index = used_vertices(mesh.n_vertices, triangles)
+    colors = mesh.colors[used] if mesh.colors is not None else None
+    normals = mesh.normals[used] if mesh.normals is not None else None
+    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors, normals)
+
+
+def used_vertices(n_vertices: int, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``n_vertices`` the triangles use, and each one's index among those (in the
+    original order)."""
+    used = np.zeros(n_vertices, dtype=bool)
+    used[np.asarray(triangles).ravel()] = True
+    return used, np.cumsum(used) - 1
+
+
+def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    p = vertices[triangles]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def edge_manifold(mesh: Mesh) -> tuple[Mesh, int]:
+    """The mesh with no edge shared by more than two triangles, and how many triangles went:
+    at each such edge (in edge order) its smallest triangles go until two are left. Poisson's
+    iso-surface has a few hundred such edges on the example block; they would otherwise be
+    counted against the seams and trip up tools that need an edge-manifold mesh."""
+    keep = manifold_triangles(mesh.vertices, mesh.triangles)
+    if keep.all():
+        return mesh, 0
+    return keep_triangles(mesh, keep), int((~keep).sum())
+
+
+def manifold_triangles(vertices: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Which triangles edge_manifold keeps. The decisions depend on the vertices' order only
+    through the edges' order, so two meshes cut from one mesh with its vertex order kept
+    decide alike about every edge whose triangles both have."""
+    if len(t) == 0:
+        return np.ones(0, dtype=bool)
+    edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]  # one int64 per edge: fast
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
+    counts = np.diff(np.r_[starts, len(key)])
+    crowded = np.flatnonzero(counts > 2)
+    keep = np.ones(len(t), dtype=bool)
+    if len(crowded) == 0:
+        return keep
+    owner = np.tile(np.arange(len(t)), 3)
+    for g in crowded.tolist():  # in edge order; a removal only lowers other edges' counts
+        group = np.array([tri for tri in owner[order[starts[g]:starts[g] + counts[g]]].tolist()
+                          if keep[tri]], dtype=np.int64)
+        area = triangle_areas(vertices, t[group])
+        alive = [int(group[k]) for k in np.lexsort((group, area))]  # smallest first
+        for tri in alive[:max(0, len(alive) - 2)]:
+            keep[tri] = False
+    return keep
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted mean of the normals of the triangles around each vertex (the triangles'
+    winding gives the side), as unit float32 vectors; (0, 0, 1) where no triangle has area."""
+    normals = np.zeros((len(vertices), 3))
+    if len(triangles):
+        p = vertices[triangles]
+        # from edge vectors: products of raw Montpellier coordinates would cancel digits
+        face = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # length = 2 x area
+        for k in range(3):
+            np.add.at(normals, triangles[:, k], face)
+    length = np.linalg.norm(normals, axis=1)
+    flat = length == 0
+    normals[flat] = (0.0, 0.0, 1.0)
+    length[flat] = 1.0
+    return (normals / length[:, None]).astype(np.float32)
+
+
+def drop_vertices(mesh: Mesh, keep_vertex: np.ndarray) -> Mesh:
+    """Remove the vertices where ``keep_vertex`` is false and every triangle that uses one."""
+    keep = keep_vertex[mesh.triangles].all(axis=1) if mesh.n_triangles else np.zeros(0, bool)
+    return keep_triangles(mesh, keep)
+
+
+def crop_to_box(mesh: Mesh, box: Box) -> Mesh:
+    """Keep the triangles whose centroid lies in the box (half-open like the box itself), so
+    that the core boxes of a grid give every triangle of a shared surface to exactly one chunk."""
+    if mesh.n_triangles == 0:
+        return keep_triangles(mesh, np.zeros(0, dtype=bool))
+    centroid = mesh.vertices[mesh.triangles].mean(axis=1)
+    return keep_triangles(mesh, box.contains(centroid[:, 0], centroid[:, 1]))
+
+
+def concatenate(meshes: list[Mesh]) -> Mesh:
+    """One mesh from many: vertex indices of each part are shifted past the earlier parts."""
+    if not meshes:
+        return Mesh.empty()
+    with_colors = all(m.colors is not None for m in meshes)
+    with_normals = all(m.normals is not None for m in meshes)
+    shifts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return Mesh(np.concatenate([m.vertices for m in meshes]).reshape(-1, 3),
+                np.concatenate([m.triangles + s for m, s in zip(meshes, shifts)])
+                .reshape(-1, 3).astype(np.int64),
+                np.concatenate([m.colors for m in meshes]).reshape(-1, 3)
+                if with_colors else None,
+                np.concatenate([m.normals for m in meshes]).reshape(-1, 3)
+                if with_normals else None)
+
+
+# ---- binary PLY --------------------------------------------------------------------------------
+
+

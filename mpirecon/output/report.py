@@ -1,0 +1,75 @@
+"""The run report: per-chunk and per-rank figures, totals, and the configuration used."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import sys
+
+from .. import __version__
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far. On Linux the high-water mark of its own
+    memory (VmHWM): getrusage's ru_maxrss survives exec, so a process started by a big parent
+    (pytest, a workflow manager) would report the parent's peak as its own."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux, bytes on macOS
+    return int(peak if sys.platform == "darwin" else peak * 1024)
+
+
+def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
+                 mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
+                 store_meta, seams=(), resolved=None, quality=None, coverage=None) -> dict:
+    chunks = sorted(chunks, key=lambda c: c["id"])
+    return {
+        "mpirecon_version": __version__,
+        "store": os.path.abspath(store),
+        "output": os.path.abspath(output) if output else None,  # None: a chunk job
+        "ranks_used": n_ranks,
+        "configuration": config,
+        # what the configuration resolved to for this store and grid
+        "resolved": resolved or {},
+        "store_summary": {"points": store_meta.point_count, "bbox": list(store_meta.bbox),
+                          "crs": store_meta.crs[:200]},
+        "chunks": chunks,
+        "seams": list(seams),
+        # the merged mesh's own figures (quality.merged_quality)
+        "quality": quality or {},
+        # how much of the input the mesh covers (coverage.py; pipeline._run_coverage)
+        "coverage": coverage or {},
+        "ranks": sorted(ranks, key=lambda r: r["rank"]),
+        "totals": {"points": sum(c["points"] for c in chunks),
+                   "points_read": sum(c["points_read"] for c in chunks),
+                   "chunks": len(chunks),
+                   "chunks_done": sum(c["status"] == "done" for c in chunks),
+                   "chunks_empty": sum(c["status"] == "empty" for c in chunks),
+                   "chunks_failed": sum(c["status"] == "failed" for c in chunks),
+                   "vertices": mesh_vertices, "triangles": mesh_triangles,
+                   # the seam strips and corner fills: triangles between chunks
+                   "seam_triangles": mesh_triangles - sum(c["triangles"] for c in chunks),
+                   "coverage": (coverage or {}).get("fraction"),
+                   "seconds": round(seconds, 3)},
+    }
+
+
+def write_report(path: str, report: dict) -> None:
+    """Write the JSON report atomically (temporary name, then rename)."""
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(report, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+

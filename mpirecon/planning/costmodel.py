@@ -1,0 +1,156 @@
+"""What a chunk will cost, predicted before any point is read: its peak memory, its triangles
+and its time, from the store's cell index (points, and the x-y area the points cover) and the
+finest cell width.
+
+    surface cells  C = covered area / cell^2   (the finest cells an aerial surface crosses)
+    refined cells  S = C / (1 + C / (CELLS_PER_POINT x points))
+                   (Poisson's octree refines only where it has samples: below the point
+                   spacing a finer cell adds few nodes, so S saturates at about
+                   CELLS_PER_POINT x points)
+    peak RSS       = RSS_BASE + RSS_PER_POINT x points + RSS_PER_CELL x S
+    triangles      = TRIANGLES_PER_CELL x S'  (Poisson's surface before trimming; S' is S
+                                                with its own saturation constant)
+    seconds        = SECONDS_PER_POINT x points + SECONDS_PER_CELL x S   (one thread)
+
+The coefficients are least-squares fits to measurements of this code: every chunk of several
+grids and resolutions of the Montpellier example run alone in its own process, its peak RSS
+taken from the run's report (examples/plan_calibration.py prints the data, the fit and each
+chunk's error; docs/performance.md has them). RSS_BASE is the fixed cost of a rank (Python,
+numpy, Open3D, MPI, h5py loaded) plus what the fit cannot tell apart from it.
+
+Pure functions on numbers and the cell index; no MPI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.grid import Box
+from ..store.format import cell_block
+
+# Fitted by examples/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
+# resolutions 0.3, 0.2, 0.15 m) of the Montpellier example, one thread, Open3D 0.20, 2-core VM.
+# Peak RSS within 10.7% on every chunk (mean 3.9%; 11.1% predicting each grid x resolution
+# from the others); triangles mean 14%, time mean 11% (docs/performance.md).
+RSS_BASE = 194.8e6          # bytes: an idle rank (Python, numpy, Open3D, MPI, h5py) and more
+RSS_PER_POINT = 0.0         # bytes per point read (the fit, kept >= 0, puts it all in cells)
+RSS_PER_CELL = 6547.0       # bytes per refined cell
+CELLS_PER_POINT = 0.6677    # where the octree's refined cells saturate, per point
+TRIANGLES_PER_CELL = 12.67  # untrimmed Poisson triangles per refined cell ...
+TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
+SECONDS_PER_POINT = 1.954e-5
+SECONDS_PER_CELL = 1.363e-4
+# The distributed solve's own processes (--solver distributed): a PoissonReconClient's peak is
+# a fixed part plus its share of the cube's surface cells (the store cells' covered x-y area /
+# cell^2, not saturated: the solver refines to the finest depth wherever the surface is), the
+# server's about fixed. Measured per process (/usr/bin/time) on 2026-12-14: PoissonRecon 18.75,
+# serial, the Montpellier example 1x1 with 1, 2, 4, 8 slabs at 0.4 m and 1, 2, 9 slabs at
+# 0.2 m: every client within 8% (docs/seams.md, "Memory").
+CLIENT_BASE = 265e6           # bytes: a client with almost nothing to solve
+CLIENT_PER_SURFACE_CELL = 1550.0  # bytes per surface cell of its slab
+SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
+# A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
+# vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
+# a work directory only its densities wait in memory (half a vertex's float64).
+HELD_BYTES_PER_TRIANGLE = 0.5 * (24 + 8 + 1 + 3) + 24
+HELD_BYTES_PER_TRIANGLE_KEPT = 0.5 * 8
+
+
+@dataclass(frozen=True)
+class ChunkCost:
+    points: int
+    covered_area: float      # x-y area of the store cells with points under the padded box
+    surface_cells: float
+    peak_rss: float          # bytes
+    triangles: float
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return {"points": self.points, "covered_area": round(self.covered_area, 3),
+                "surface_cells": round(self.surface_cells), "peak_rss_bytes": round(self.peak_rss),
+                "triangles": round(self.triangles), "seconds": round(self.seconds, 2)}
+
+
+def covered_cells(box: Box, meta, counts: np.ndarray) -> tuple[int, int]:
+    """(points, store cells holding points) under ``box``, from the per-cell point counts
+    (row-major, cell_shape[0] across)."""
+    cells = cell_block(box, meta)
+    if cells is None:
+        return 0, 0
+    ix0, ix1, iy0, iy1 = cells
+    ncx, ncy = meta.cell_shape
+    block = counts.reshape(ncy, ncx)[iy0:iy1 + 1, ix0:ix1 + 1]
+    return int(block.sum()), int(np.count_nonzero(block))
+
+
+def refined_cells(points, covered_area, cell: float, cells_per_point: float = CELLS_PER_POINT):
+    """S of the module docstring; numbers or arrays (0 where there are no points or area)."""
+    points = np.asarray(points, dtype=float)
+    surface = np.asarray(covered_area, dtype=float) / cell ** 2
+    has = (points > 0) & (surface > 0)
+    refined = np.where(has, surface / (1.0 + surface / np.where(has, cells_per_point * points,
+                                                                 1.0)), 0.0)
+    return float(refined) if refined.ndim == 0 else refined
+
+
+def cell_seconds(counts: np.ndarray, store_cell: float, cell: float) -> np.ndarray:
+    """Predicted seconds of each store cell's points alone (counts per cell, any shape): the
+    weights of ``--split cost``. Per cell the saturation is that cell's own, so sums over a
+    chunk slightly overstate its sparse parts; the split only needs their order of size."""
+    counts = np.asarray(counts, dtype=float)
+    return (SECONDS_PER_POINT * counts
+            + SECONDS_PER_CELL * refined_cells(counts, store_cell ** 2, cell))
+
+
+def predict(points: int, covered_area: float, cell: float) -> ChunkCost:
+    surface = refined_cells(points, covered_area, cell)
+    return ChunkCost(points, covered_area, surface,
+                     RSS_BASE + RSS_PER_POINT * points + RSS_PER_CELL * surface,
+                     TRIANGLES_PER_CELL * refined_cells(points, covered_area, cell,
+                                                        TRIANGLE_CELLS_PER_POINT),
+                     SECONDS_PER_POINT * points + SECONDS_PER_CELL * surface)
+
+
+def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCost]:
+    """The predicted cost of every chunk (its padded box), from the cell index."""
+    counts = np.diff(offsets)
+    out = []
+    for chunk in chunks:
+        points, cells = covered_cells(chunk.padded, meta, counts)
+        out.append(predict(points, cells * meta.cell_size ** 2, cell))
+    return out
+
+
+def solve_client_peak(covered_area: float, cell: float, slabs: int) -> float:
+    """Predicted peak of one distributed-solve client: the cube's surface cells shared evenly
+    by the slabs (the solver balances them by points)."""
+    return CLIENT_BASE + CLIENT_PER_SURFACE_CELL * covered_area / cell ** 2 / max(slabs, 1)
+
+
+def solving_rank_peaks(clients: list[int], client_peak: float) -> list[float]:
+    """Each rank's predicted memory while the distributed solve runs: an idle rank, its
+    clients, and on rank 0 the server. No grid changes it; the ranks (one slab each) do."""
+    return [RSS_BASE + n * client_peak + (SERVER_PEAK if r == 0 else 0.0)
+            for r, n in enumerate(clients)]
+
+
+def distributed_rank_peaks(peaks: list[float], solving: list[float]) -> list[float]:
+    """Each rank's predicted peak with the distributed solve: the larger of its memory while
+    solving (solving_rank_peaks) and while cutting, which is at most what Open3D's solve of
+    its chunks would hold (``peaks``: the chunk-by-chunk prediction; docs/seams.md)."""
+    return [max(peak, during) for peak, during in zip(peaks, solving)]
+
+
+def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,
+               held_per_triangle: float = HELD_BYTES_PER_TRIANGLE) -> list[float]:
+    """Each rank's predicted peak: its chunks run one after the other in id order, each one's
+    Poisson on top of what the chunks it finished before hold until the merge."""
+    peaks = [0.0] * n_ranks
+    held = [0.0] * n_ranks
+    for i in range(len(costs)):
+        r = owners[i]
+        peaks[r] = max(peaks[r], costs[i].peak_rss + held[r])
+        held[r] += held_per_triangle * costs[i].triangles
+    return peaks

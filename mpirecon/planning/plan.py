@@ -1,0 +1,255 @@
+"""The plan of a run, made on rank 0 from the store's attributes and cell index before any
+point is read: the chunks, their predicted costs (costmodel), which rank owns each, the one
+Poisson lattice and support radius, and whether the largest chunk fits the memory per rank.
+``mpirecon plan`` prints it; ``reconstruct`` refuses a plan that does not fit (unless forced).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import ReconstructionConfig
+from ..errors import ConfigError
+from ..geometry.grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
+from ..poissonrecon.slabs import slab_count, slabs_of_rank, solver_lattice
+from ..store.filters import duplicate_tolerance
+from ..store.format import read_cell_offsets
+from ..store.reader import sample_spacing
+from ..surface.lattice import lattice_cell
+from ..surface.trim import auto_support_radius
+from .costmodel import (
+    HELD_BYTES_PER_TRIANGLE,
+    HELD_BYTES_PER_TRIANGLE_KEPT,
+    ChunkCost,
+    cell_seconds,
+    chunk_costs,
+    covered_cells,
+    distributed_rank_peaks,
+    rank_peaks,
+    solve_client_peak,
+    solving_rank_peaks,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunPlan:
+    chunks: list[Chunk]          # the chunks this run processes
+    owners: list[int]            # rank of each
+    costs: list[ChunkCost]       # predicted, of each
+    rank_peaks: list[float]      # predicted peak RSS of each rank (bytes)
+    n_ranks: int
+    cell: float                  # finest Poisson cell (or the point spacing: bpa, alpha)
+    origin: tuple                # the lattice's origin, the same for all chunks
+    support: float               # the support radius, the same for all chunks
+    spacing: float | None        # the store's 3-D point spacing (bpa, alpha)
+    spacing_xy: float            # ... and its x-y spacing (spacing.py)
+    lines: tuple                 # the grid lines (xs, ys), borders included; ys 2-D for k-d
+    solve: dict | None = None    # the distributed solve: its slabs, a client's predicted peak
+    duplicates: float = 0.0      # points closer than this to an earlier one are left out
+
+    def per_rank(self) -> list[list[Chunk]]:
+        return [[c for c, o in zip(self.chunks, self.owners) if o == r]
+                for r in range(self.n_ranks)]
+
+    @property
+    def largest_peak(self) -> float:
+        return max(self.rank_peaks, default=0.0)
+
+
+def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
+              memory_limit: float | None = None, force: bool = False,
+              kept: bool = False) -> RunPlan:
+    """The plan for ``n_ranks``; with ``selected`` (chunk ids) only those chunks; ``kept``: the
+    run has a work directory (finished surfaces wait there, not in memory). With
+    ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
+    from the cell index alone, before the point spacing is sampled from the store."""
+    plan = _index_plan(meta, config, n_ranks, read_cell_offsets(meta), selected, kept)
+    if memory_limit is not None:
+        check_memory(plan, memory_limit, force, config.method)
+    return _with_support(plan, meta, config)
+
+
+def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> RunPlan:
+    """The plan from the cell index: chunks, cell, costs, owners, peaks (no support radius)."""
+    uniform = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
+    # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk (of
+    # the uniform grid: the cell must not depend on the split, whose lines depend on the cell)
+    z_range = meta.bbox[5] - meta.bbox[2]
+    extent = max(max(c.padded.width, c.padded.height, z_range) for c in uniform)
+    cell = lattice_cell(extent, config)
+    lines = grid_lines_for(meta, config, offsets, cell)
+    chunks = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap, lines)
+    mine = chunks if selected is None else select_chunks(chunks, selected)
+    spacing = None
+    if config.method != "poisson":  # no lattice: seams and welds scale with the point spacing
+        spacing = sample_spacing(meta, dims=3)
+        cell = spacing if spacing > 0 else cell
+    costs = chunk_costs(meta, offsets, mine, cell)
+    owners = assign_chunks([c.seconds for c in costs], n_ranks)
+    held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
+    peaks = rank_peaks(costs, owners, n_ranks, held)
+    origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
+    solve = None
+    if config.method == "poisson" and config.poisson.solver == "distributed":
+        peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks)
+    return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
+                   solve)
+
+
+def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
+    """The ranks' peaks with the distributed solve's processes (costmodel.solve_client_peak),
+    its slabs counted as the run counts them; and those two figures."""
+    slabs = slab_count(config, n_ranks, meta.bbox, solver_lattice(meta.bbox, cell, origin))
+    x0, y0, x1, y1 = meta.bbox_xy
+    _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
+                             np.diff(offsets))
+    client = solve_client_peak(cells * meta.cell_size ** 2, cell, slabs)
+    clients = [len(slabs_of_rank(slabs, r, n_ranks)) for r in range(n_ranks)]
+    solving = solving_rank_peaks(clients, client)
+    return (distributed_rank_peaks(peaks, solving),
+            {"slabs": slabs, "client_peak_bytes": round(client),
+             "solving_peak_bytes": round(max(solving))})
+
+
+def _with_support(plan: RunPlan, meta, config) -> RunPlan:
+    """The plan with the store's point spacing sampled, and the one support radius and
+    duplicate tolerance set."""
+    plan.spacing_xy = sample_spacing(meta)
+    plan.duplicates = duplicate_tolerance(config.filters, plan.spacing_xy)
+    support = config.poisson.support_radius
+    if support is None:  # one support radius for all chunks: neighbours trim alike
+        support = auto_support_radius(config.poisson.support_spacings, plan.spacing_xy,
+                                      plan.cell)
+    plan.support = support
+    return plan
+
+
+def grid_lines_for(meta, config: ReconstructionConfig, offsets, cell: float):
+    """The grid lines of ``config.split``: evenly spaced, or a k-d split (grid.balanced_lines)
+    at quantiles of the store's cells inside the run's extent (meta.bbox_xy, narrowed by
+    --bbox), weighted by their points (balanced) or by their predicted seconds at this finest
+    cell (cost)."""
+    nx, ny = config.grid
+    if config.split == "uniform":
+        return grid_lines(meta.bbox_xy, nx, ny)
+    ncx, ncy = meta.cell_shape
+    counts = np.diff(offsets).reshape(ncy, ncx)
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    xmin, ymin, xmax, ymax = meta.bbox_xy
+    # cells whose centre lies outside the extent do not count (a --bbox run)
+    cx = x0 + cs * (np.arange(ncx) + 0.5)
+    cy = y0 + cs * (np.arange(ncy) + 0.5)
+    inside = np.outer((cy >= ymin - cs / 2) & (cy <= ymax + cs / 2),
+                      (cx >= xmin - cs / 2) & (cx <= xmax + cs / 2))
+    weights = np.where(inside, counts, 0)
+    if config.split == "cost":
+        weights = cell_seconds(weights, cs, cell)
+    return balanced_lines(weights, meta.cell_origin, cs, meta.bbox_xy, nx, ny)
+
+
+def select_chunks(chunks, ids):
+    bad = sorted(set(i for i in ids if not 0 <= i < len(chunks)))
+    if bad:
+        raise ConfigError(f"--chunks {','.join(map(str, bad))}: the grid has chunks 0 to "
+                          f"{len(chunks) - 1} (id = row x columns + column)")
+    wanted = set(ids)
+    return [c for c in chunks if c.id in wanted]
+
+
+def check_memory(plan: RunPlan, limit: float, force: bool, method: str) -> None:
+    """Refuse (ConfigError) a Poisson plan whose busiest rank is predicted to need more than
+    ``limit`` bytes, unless forced (then warn). The model is Poisson's; the other methods are
+    not predicted."""
+    if method != "poisson" or plan.largest_peak <= limit:
+        return
+    if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
+        message = _solving_too_big(plan, limit) + ", or --force"
+        if not force:
+            raise ConfigError(message)
+        log.warning("--force: %s", message)
+        return
+    rank = max(range(plan.n_ranks), key=lambda r: plan.rank_peaks[r])
+    biggest = max(range(len(plan.chunks)), key=lambda i: plan.costs[i].peak_rss)
+    message = (f"the plan needs about {plan.largest_peak / 1e9:.2f} GB on rank {rank}, more "
+               f"than the {limit / 1e9:.2f} GB per rank it may use (largest chunk "
+               f"{plan.chunks[biggest].id}: {plan.costs[biggest].points} points, about "
+               f"{plan.costs[biggest].triangles:.3g} triangles, "
+               f"{plan.costs[biggest].peak_rss / 1e9:.2f} GB); use a finer --grid, a coarser "
+               "--resolution or --depth, more ranks, --workdir (finished chunks then wait on "
+               "disk; see 'mpirecon plan --max-memory-per-rank'), or --force")
+    if not force:
+        raise ConfigError(message)
+    log.warning("--force: %s", message)
+
+
+def warn_if_finer_than_the_data(plan: RunPlan, method: str) -> None:
+    if method == "poisson" and plan.spacing_xy > 0 and plan.cell < 0.5 * plan.spacing_xy:
+        largest = max(plan.costs, key=lambda c: c.triangles)
+        log.warning("Poisson cell %.3g is finer than half the median point spacing %.3g: the "
+                    "largest chunk would make about %.3g triangles and need about %.1f GB; "
+                    "consider a coarser --resolution", plan.cell, plan.spacing_xy,
+                    largest.triangles, largest.peak_rss / 1e9)
+
+
+MEMORY = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*([kmgt]?)(i?)b?\s*$", re.IGNORECASE)
+
+
+def parse_memory(text: str) -> float:
+    """'4GB', '4G', '512MiB', '3.5e9' -> bytes (kB/MB/GB/TB decimal, KiB/MiB/GiB binary)."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    match = MEMORY.match(str(text))
+    if not match:
+        raise ConfigError(f"memory must look like 4GB, 512MB or 4GiB, got {text!r}")
+    value, unit, binary = float(match.group(1)), match.group(2).lower(), match.group(3)
+    power = " kmgt".index(unit) if unit else 0
+    return value * (1024 if binary else 1000) ** power
+
+
+def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
+                largest: int = 64, kept: bool = False):
+    """The grid with the fewest chunks (at least one per rank, cells of about square chunks)
+    whose plan fits ``limit`` bytes per rank; (grid, plan), or ConfigError when none up to
+    ``largest`` across does."""
+    import dataclasses
+
+    width, height = meta.bbox_xy[2] - meta.bbox_xy[0], meta.bbox_xy[3] - meta.bbox_xy[1]
+    aspect = width / height if height > 0 else 1.0
+    offsets = read_cell_offsets(meta)  # once for all the grids tried
+    tried = set()
+    for n in range(1, largest * largest + 1):  # n: chunks wanted
+        nx = max(1, round(math.sqrt(n * aspect)))
+        ny = max(1, math.ceil(n / nx))
+        if (nx, ny) in tried or nx > largest or ny > largest or nx * ny < n_ranks:
+            continue
+        tried.add((nx, ny))
+        candidate = dataclasses.replace(config, grid=(nx, ny))
+        plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept)
+        if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
+            raise ConfigError(_solving_too_big(plan, limit))
+        if plan.largest_peak <= limit:
+            return (nx, ny), _with_support(plan, meta, candidate)
+    depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
+                  "much memory per chunk: give --resolution)" if config.poisson.resolution
+                  is None else "")
+    raise ConfigError(f"no grid up to {largest}x{largest} fits {limit / 1e9:.2f} GB per rank"
+                      f"{depth_note}")
+
+
+def _solving_too_big(plan: RunPlan, limit: float) -> str:
+    return (f"the distributed solve alone needs about "
+            f"{plan.solve['solving_peak_bytes'] / 1e9:.2f} GB on rank 0 ({plan.solve['slabs']} "
+            f"slabs, clients of about {plan.solve['client_peak_bytes'] / 1e9:.2f} GB, the "
+            f"server), more than the {limit / 1e9:.2f} GB per rank, whatever the grid: use "
+            "more ranks (one slab each), a coarser --resolution or --depth, or --solver open3d")
+
+

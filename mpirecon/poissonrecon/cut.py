@@ -1,0 +1,129 @@
+"""The one mesh of the distributed solve, cut back into the chunks: each chunk's padded-box cut
+(stage 1, with its densities, support mask and colours) and its final part (stage 2: trimmed
+like any chunk, then the triangles whose centroid lies in its core box, whole)."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import InputError, SolveFailed
+from ..geometry.grid import Box
+from ..geometry.mesh import Mesh, keep_triangles, manifold_triangles, used_vertices, vertex_normals
+from ..geometry.topology import edge_use_counts
+from ..store.filters import read_chunk
+from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
+from ..surface.coverage import chunk_coverage, probe_points
+from ..surface.trim import support_mask
+from .programs import read_server_mesh
+
+log = logging.getLogger(__name__)
+
+
+def cut_surfaces(path, reader, chunks, config, corner, support, store_corner, meta,
+                  lattice, cell, t0, progress, merged):
+    """Each chunk's surface: the solver's mesh cut to its padded box (vertex order kept, so
+    two chunks cut an edge they share alike), with its densities, the vertices within the
+    support radius of its points, and the colours of the nearest points. ``merged``: the
+    duplicates each chunk left out of the solve (for the report)."""
+    try:
+        vertices, densities, triangles = read_server_mesh(path)
+    except InputError as exc:
+        raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
+    x = vertices[:, 0].astype(np.float64) + corner[0]
+    y = vertices[:, 1].astype(np.float64) + corner[1]
+    out = []
+    for chunk in chunks:
+        began = time.perf_counter()
+        cloud = read_chunk(reader, chunk, config.filters, store_corner)
+        inside = chunk.padded.contains(x, y)
+        tri = triangles[inside[triangles].all(axis=1)] if len(triangles) else triangles
+        core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+        points = int(core.sum())
+        if len(tri) == 0:
+            out.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
+                                                     meta.attributes), "empty", points,
+                                   len(cloud), time.perf_counter() - began,
+                                   message="the solve's surface does not reach this chunk"))
+            progress.chunk_done(len(cloud))
+            continue
+        mesh, density, ids = cut_triangles(vertices, densities, tri, corner)
+        mesh.colors = _colours(mesh.vertices, cloud, meta.rgb_max)
+        keep = support_mask(mesh.vertices, cloud.xyz[:, :2], support)
+        counted = chunk.core.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
+        surface = ChunkSurface(chunk, mesh, density, keep, points, len(cloud),
+                               time.perf_counter() - began,
+                               {"depth": lattice.depth, "support_radius": float(support),
+                                "cell": float(cell), "extent_xy": tuple(meta.bbox_xy),
+                                "duplicates_merged": merged.get(chunk.id, 0)},
+                               counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]))
+        surface.started = began - t0
+        out.append(surface)
+        progress.chunk_done(len(cloud))
+    return out
+
+
+def cut_triangles(vertices, densities, triangles, corner):
+    """The part of the shared mesh made of ``triangles``: its vertices in their order in the
+    shared mesh (float64, ``corner`` added back), its densities, and each vertex's index in
+    the shared mesh."""
+    used, index = used_vertices(len(vertices), triangles)
+    xyz = np.asarray(vertices[used], dtype=np.float64) + np.asarray(corner, dtype=np.float64)
+    return (Mesh(xyz, index[triangles].astype(np.int64)),
+            np.asarray(densities[used], dtype=np.float64), np.flatnonzero(used))
+
+
+def _colours(xyz: np.ndarray, cloud, rgb_max: int) -> np.ndarray | None:
+    """The colour of each vertex's nearest input point (the distributed solver carries no
+    colours itself)."""
+    colours = colours_of(cloud, rgb_max)
+    if colours is None or len(cloud) == 0:
+        return None
+    _, nearest = cKDTree(cloud.xyz).query(xyz, k=1)
+    return np.clip(np.rint(colours[nearest] * 255), 0, 255).astype(np.uint8)
+
+
+def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResult:
+    """Stage 2 of a surface cut from the shared mesh: trimmed as finish_chunk trims (density,
+    support, then edges with more than two triangles), then the triangles whose centroid lies
+    in the core box, whole (at the run's outer sides only those wholly inside them): every
+    triangle of the shared mesh goes to one chunk, and the vertices at the cut are the shared
+    mesh's own, which the merge makes one (weld.shared_vertex_reps). Normals are taken before
+    the cut, over the padded box, so a vertex at the cut has the same normal in both chunks."""
+    start = time.perf_counter()
+    chunk, mesh = surface.chunk, surface.mesh
+    alive = (surface.densities >= threshold) & surface.keep
+    tri = mesh.triangles[alive[mesh.triangles].all(axis=1)]
+    manifold = manifold_triangles(mesh.vertices, tri)
+    tri = tri[manifold]
+    normals = vertex_normals(mesh.vertices, tri)
+    centroid = mesh.vertices[tri].mean(axis=1)
+    mine = chunk.core.contains(centroid[:, 0], centroid[:, 1])
+    extent = surface.details.get("extent_xy")
+    if extent is not None:  # the run's outer sides: nothing past them (whole triangles)
+        inside = Box(*extent, closed_x=True, closed_y=True).contains(mesh.vertices[:, 0],
+                                                                     mesh.vertices[:, 1])
+        mine &= inside[tri].all(axis=1)
+    cut = keep_triangles(Mesh(mesh.vertices, tri, mesh.colors, normals), mine)
+    coverage = chunk_coverage(cut.vertices, surface.probes, surface.details.get("cell"))
+    used, _ = used_vertices(mesh.n_vertices, tri[mine])  # which of the shared mesh's ids
+    # a vertex that another chunk's triangles use too lies on an open edge of this part (the
+    # fan around it changes hands at such an edge); the data's own borders come along, and
+    # simply find no partner
+    edges, uses = edge_use_counts(cut.triangles)
+    shared = np.unique(edges[uses == 1])
+    seconds = surface.seconds + time.perf_counter() - start
+    log.info("chunk %d: %d points read, poisson (distributed), %d triangles, %.1f s", chunk.id,
+             surface.points_read, cut.n_triangles, seconds)
+    details = surface.details
+    return ChunkResult(chunk, cut, "done" if cut.n_triangles else "empty", surface.points,
+                       surface.points_read, seconds, depth=details.get("depth"),
+                       support_radius=details.get("support_radius"),
+                       density_threshold=float(threshold), cell_width=details.get("cell"),
+                       parameters={"non_manifold_triangles_removed": int((~manifold).sum()),
+                                   "duplicates_merged": details.get("duplicates_merged", 0)},
+                       started=surface.started, surface_seconds=surface.seconds,
+                       shared=(shared, surface.ids[used][shared]), coverage=coverage)

@@ -1,0 +1,273 @@
+"""Stage 1 by one distributed screened Poisson solve (``--solver distributed``).
+
+Open3D's Poisson solves each chunk on its own, and two independent solves disagree near their
+seam by about a cell wherever one looks (docs/seams.md). Here all ranks solve one Poisson
+problem together, with Kazhdan and Hoppe's distributed solver (PoissonReconServer on rank 0,
+one PoissonReconClient per rank; slabs along x kept consistent by the solver itself):
+
+    every rank: its chunks' points (core boxes only, so each point once) with normals
+                estimated over the padded box -> one points file (MPI-IO, chunk after chunk
+                in id order, whichever rank holds them) in a temporary directory that all
+                ranks see
+    rank 0: the server; the ranks in turn: one client per slab -> one mesh of the whole extent
+    every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
+                densities, the support trim and the colours of its points
+
+Stage 2 (finish_shared) trims with the one density threshold like any chunk, then keeps the
+triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
+one mesh's own, and the merge makes them one vertex again (weld.shared_vertex_reps).
+
+The number of slabs is the number of ranks (at most the solver's 32 partitions that the data
+spans along x), or --solver-slabs. The points file does not depend on which rank holds which
+chunk, so with --solver-slabs the solve is the same on any number of ranks, and with one
+thread per rank (the solver's serial mode) so is the mesh, to the byte.
+
+The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
+its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
+that cube's corner (about a millimetre 10 km from it). A failed or lost client loses the
+whole solve: the run fails on every rank (no per-chunk failure, resume or chunk jobs).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+import time
+
+import numpy as np
+
+from ..errors import ChunkError, ConfigError, SolveFailed
+from ..geometry.mesh import Mesh
+from ..parallel.collective import raise_if_any
+from ..parallel.progress import Progress
+from ..store.filters import read_chunk
+from ..store.reader import StoreReader
+from ..surface.chunk import (
+    ChunkResult,
+    ChunkSurface,
+    chunk_normals,
+    refuse_collinear,
+    too_few_points,
+    without_duplicates,
+)
+from ..surface.lattice import Lattice
+from .cut import cut_surfaces
+from .processes import solve
+from .programs import POINT_DTYPE, find_programs, point_records, points_header
+from .slabs import anchor_records, point_offsets, slab_boundaries_x, slab_count, solver_lattice
+
+log = logging.getLogger(__name__)
+
+
+WRITE_PIECE = 1 << 28  # bytes per MPI-IO write: no 2 GiB count limit
+
+
+def choose_solver(comm, config, per_chunk_only: str | None):
+    """Collective. What ``--solver auto`` (the default) means for this run: the distributed
+    solve (seamless, docs/seams.md) where it can run, else Open3D's solves chunk by chunk:
+    when the run keeps chunks one by one (``per_chunk_only`` says why: a work directory, chunk
+    jobs) or the solver's programs are not found on every rank. Returns (the configuration
+    with the solver named, what the report says: asked, used, why, and whether a failed
+    distributed solve falls back to the chunk-by-chunk one). Other methods: unchanged, None."""
+    import dataclasses
+
+    from mpi4py import MPI
+
+    asked = config.poisson.solver
+    if config.method != "poisson":
+        return config, None
+    used, why = asked, "asked for"
+    if asked == "auto":
+        say = log.info
+        if per_chunk_only:
+            used, why = "open3d", per_chunk_only
+        elif comm.allreduce(_programs_found(), op=MPI.LAND):
+            used, why = "distributed", "one solve over all chunks: seamless"
+        else:
+            used, why = "open3d", ("PoissonRecon's programs are not built on every rank "
+                                   "(scripts/build_poissonrecon.sh): the seams are not "
+                                   "seamless")
+            say = log.warning
+        if comm.Get_rank() == 0:
+            say("--solver auto: %s (%s)", used, why)
+    choice = {"asked": asked, "used": used, "why": why,
+              "falls_back": asked == "auto" and used == "distributed"}
+    return dataclasses.replace(config, poisson=dataclasses.replace(config.poisson,
+                                                                   solver=used)), choice
+
+
+def _programs_found() -> bool:
+    try:
+        find_programs()
+        return True
+    except ConfigError:
+        return False
+
+
+def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: float, origin,
+                         support: float, duplicates: float, store_corner, scratch: str,
+                         notes: dict, t0: float):
+    """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
+    ``notes`` receives the solve's figures (for the report). Raises the same error on every
+    rank when any part fails."""
+    error = None
+    try:
+        programs = find_programs()
+    except Exception as exc:  # noqa: BLE001 - agreed on below
+        error = exc
+    raise_if_any(comm, error)
+    lattice = solver_lattice(meta.bbox, cell, origin)
+    corner = np.asarray(lattice.corner)
+    work = _shared_temp_dir(comm, scratch)
+    reader = StoreReader(meta, comm)
+    try:
+        started = time.perf_counter()
+        records, empty, error = [], [], None
+        try:
+            records, empty, merged = _oriented_points(reader, my_chunks, config, threads,
+                                                      store_corner, corner, meta, duplicates)
+        except Exception as exc:  # noqa: BLE001 - agreed on below
+            error = exc
+        raise_if_any(comm, error)
+        points = os.path.join(work, "points.ply")
+        total = _write_points(comm, points, records, lattice)
+        del records
+        slabs = slab_count(config, comm.Get_size(), meta.bbox, lattice)
+        normals_seconds = time.perf_counter() - started
+        done = {r.chunk.id for r in empty}
+        todo = [c for c in my_chunks if c.id not in done]
+        if total == 0:  # nothing anywhere: every chunk is empty, no solve
+            return empty, [], reader.bytes_read
+        out = os.path.join(work, "mesh.ply")
+        solve_start = time.perf_counter()
+        server_log, solver_peak = solve(comm, programs, points, out, work, lattice, config,
+                                         threads, slabs)
+        solve_seconds = time.perf_counter() - solve_start
+        boundaries = slab_boundaries_x(server_log, lattice)
+        notes["distributed_solve"] = {
+            "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
+            "cube_side": lattice.side, "slabs": slabs,
+            "slab_boundaries_x": [round(x, 4) for x in boundaries],
+            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
+            "solver_peak_rss_bytes": int(solver_peak)}
+        if comm.Get_rank() == 0:
+            log.info("distributed Poisson: %d points, depth %d, %d slabs (boundaries at x = %s), "
+                     "solved in %.1f s", total, lattice.depth, slabs,
+                     ", ".join(f"{x:.2f}" for x in boundaries), solve_seconds)
+        surfaces = []
+        progress = Progress(comm, comm.allreduce(len(my_chunks)))
+        for _ in empty:
+            progress.chunk_done(0)
+        try:
+            surfaces = cut_surfaces(out, reader, todo, config, corner, support, store_corner,
+                                     meta, lattice, cell, t0, progress, merged)
+        except Exception as exc:  # noqa: BLE001 - agreed on below
+            error = exc
+        finally:
+            progress.finish()  # every rank, before the next collective
+        raise_if_any(comm, error)
+        chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
+        return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
+                reader.bytes_read)
+    finally:
+        reader.close()  # collective: reached on every rank, failed or not
+        comm.Barrier()  # nobody reads the solver's files any more
+        if comm.Get_rank() == 0:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _shared_temp_dir(comm, scratch: str) -> str:
+    """Collective: a new directory under ``scratch`` (which every rank must see), made by
+    rank 0; checked to be visible on every rank."""
+    made, error = None, None
+    if comm.Get_rank() == 0:
+        try:
+            made = tempfile.mkdtemp(prefix=".mpirecon-solve-", dir=scratch)
+        except OSError as exc:
+            error = SolveFailed(f"{scratch}: cannot make the distributed solve's temporary "
+                               f"directory there: {exc}")
+    made, error = comm.bcast((made, error), root=0)
+    if error is not None:
+        raise error
+    seen = None if os.path.isdir(made) else SolveFailed(
+        f"{made}: the distributed solve's temporary directory is not visible on this rank; "
+        "give --solver-dir a directory that all nodes share")
+    try:
+        raise_if_any(comm, seen)
+    except SolveFailed:
+        if comm.Get_rank() == 0:
+            shutil.rmtree(made, ignore_errors=True)
+        raise
+    return made
+
+
+def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta,
+                     duplicates: float):
+    """This rank's points as solver records, {chunk id: records} (each chunk's core points,
+    without their duplicates, with normals estimated over its padded box so that both sides
+    of a seam see the same neighbourhoods), the chunks too sparse (or degenerate) to mesh,
+    and {chunk id: duplicates left out}."""
+    records, empty, merged = {}, [], {}
+    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    for chunk in my_chunks:
+        cloud = read_chunk(reader, chunk, config.filters, store_corner)
+        sparse = too_few_points(chunk, cloud, config, with_colours)
+        if sparse is not None:
+            empty.append(sparse)
+            continue
+        try:  # what no solve can mesh fails this chunk, as with the chunk-by-chunk solver
+            refuse_collinear(cloud.xyz)
+        except ChunkError as exc:
+            if config.on_chunk_error == "fail":
+                raise ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}): "
+                                 f"{exc}") from None
+            log.error("chunk %d failed: %s", chunk.id, exc)
+            empty.append(ChunkResult(chunk, Mesh.empty(with_colours), "failed", 0,
+                                     len(cloud), 0.0, message=str(exc)))
+            continue
+        cloud, merged[chunk.id] = without_duplicates(chunk, cloud, config, duplicates,
+                                                     with_colours)
+        if isinstance(cloud, ChunkResult):
+            empty.append(cloud)
+            continue
+        normals = chunk_normals(cloud, config, threads)
+        core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+        records[chunk.id] = point_records(cloud.xyz[core] - corner, normals[core])
+    return records, empty, merged
+
+
+def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:
+    """Collective: every rank's records into one PLY, the anchors then each chunk's in id
+    order (point_offsets), by MPI-IO. Returns the number of data points."""
+    from mpi4py import MPI
+
+    counts = {}
+    for part in comm.allgather({cid: len(r) for cid, r in records.items()}):
+        counts.update(part)
+    offsets = point_offsets(counts)
+    total = sum(counts.values())
+    header = points_header(total + 2)
+    size = POINT_DTYPE.itemsize
+    pieces = [(offsets[cid], r) for cid, r in records.items()]
+    if comm.Get_rank() == 0:
+        pieces.insert(0, (0, anchor_records(lattice)))
+    error = None
+    fh = MPI.File.Open(comm, path, MPI.MODE_WRONLY | MPI.MODE_CREATE)
+    try:
+        if comm.Get_rank() == 0:
+            fh.Write_at(0, np.frombuffer(header, np.uint8))
+        for first, part in pieces:
+            raw = np.ascontiguousarray(part).view(np.uint8).reshape(-1)
+            offset = len(header) + first * size
+            for start in range(0, len(raw), WRITE_PIECE):
+                fh.Write_at(offset + start, raw[start:start + WRITE_PIECE])
+    except Exception as exc:  # noqa: BLE001 - agreed on below
+        error = SolveFailed(f"{path}: cannot write the points for the distributed solve: {exc}")
+    finally:
+        fh.Close()  # collective
+    raise_if_any(comm, error)
+    return total
+
+

@@ -1,0 +1,84 @@
+"""Filters applied to the points as each chunk reads them: by classification, decimation to a
+minimum spacing for quick previews, and the merging of duplicates. (The x-y box filter narrows
+the run's extent instead: pipeline.)
+
+Decimation keeps, in every voxel of a grid anchored at the store's minimum corner, the first
+point in store order. Two chunks reading the same overlap keep the same points, so decimation
+does not open seams; kept points are input points, with their attributes.
+
+Duplicates: real surveys carry exact copies of points and points a coordinate step from
+another (overlapping flight strips, re-projected tiles). They add nothing to the surface, but
+they weigh twice in the normals and in Poisson's solve, which refines its octree where they
+are: 50% of near-duplicates gave 20% more surface area on a synthetic survey (docs/
+reliability.md). A point within the duplicate tolerance (3-D) of a point that comes before it
+in coordinate order (x, then y, then z) is left out before the normals: which points stay
+depends on the points alone, not on their order in the files; the report counts them per
+chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import PointFilter
+from ..errors import InputError
+from ..geometry.spacing import DUPLICATE_SPACINGS, near_duplicates
+from .inputs import PointCloud
+
+
+def read_chunk(reader, chunk, flt: PointFilter, anchor) -> PointCloud:
+    """A chunk's points: its padded box read from the store, the filters applied."""
+    return apply_filters(reader.read_box(chunk.padded), flt, anchor)
+
+
+def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
+    keep = np.ones(len(cloud), dtype=bool)
+    if flt.keep_classes is not None or flt.drop_classes is not None:
+        if cloud.classification is None:
+            raise InputError("--keep-classes/--drop-classes: the store has no classification")
+        if flt.keep_classes is not None:
+            keep &= np.isin(cloud.classification, flt.keep_classes)
+        if flt.drop_classes is not None:
+            keep &= ~np.isin(cloud.classification, flt.drop_classes)
+    if flt.voxel is not None and keep.any():
+        rows = np.flatnonzero(keep)
+        keys = np.floor((cloud.xyz[rows] - np.asarray(anchor)) / flt.voxel).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        keep = np.zeros(len(cloud), dtype=bool)
+        keep[rows[np.sort(first)]] = True
+    if keep.all():
+        return cloud
+    kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept)
+
+
+def duplicate_tolerance(flt: PointFilter, spacing_xy: float) -> float:
+    """--duplicate-tolerance, or DUPLICATE_SPACINGS x the store's x-y point spacing (robust to
+    the duplicates themselves); 0 keeps every point."""
+    if flt.duplicate_tolerance is not None:
+        return flt.duplicate_tolerance
+    return DUPLICATE_SPACINGS * spacing_xy
+
+
+def merge_duplicates(cloud: PointCloud, tolerance: float) -> tuple[PointCloud, np.ndarray]:
+    """The cloud without every point that lies within ``tolerance`` (3-D) of a kept point
+    before it in coordinate order, and which points were left out (a mask over the cloud).
+    Kept points are input points, with their attributes, in their order."""
+    drop = near_duplicates(cloud.xyz, tolerance)
+    if not drop.any():
+        return cloud, drop
+    keep = ~drop
+    kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept), drop
+
+
+def clip_extent(bbox_xy, flt: PointFilter):
+    """The run's x-y extent: the store's, narrowed to --bbox."""
+    if flt.bbox is None:
+        return tuple(bbox_xy)
+    x0, y0 = max(bbox_xy[0], flt.bbox[0]), max(bbox_xy[1], flt.bbox[1])
+    x1, y1 = min(bbox_xy[2], flt.bbox[2]), min(bbox_xy[3], flt.bbox[3])
+    if not (x0 < x1 and y0 < y1):
+        raise InputError(f"--bbox {list(flt.bbox)} does not overlap the store's extent "
+                         f"{[round(v, 3) for v in bbox_xy]}")
+    return (x0, y0, x1, y1)

@@ -1,0 +1,323 @@
+"""Building the point store from many files on many ranks, in bounded memory.
+
+The input files are split over the ranks in contiguous blocks (rank r takes files
+[r*F/n, (r+1)*F/n)), balanced by file size. Each rank streams its files in batches of at most
+``batch`` points (laspy's chunked reader for LAS/LAZ; other formats are read whole, then
+sliced), three times:
+
+  1. statistics: finite-point bounding box, counts, attributes, CRS, largest RGB value;
+     reduced over all ranks, they fix the cell grid and the attributes every file has;
+  2. counts per cell; an exclusive scan over the ranks gives each rank, in every cell, the
+     first row for its points (after the points of the lower ranks' files);
+  3. the points: each batch sorted by cell (stable) and spilled to a temporary file beside the
+     output, then gathered back in windows of consecutive cells and written as long runs of
+     rows, every rank into the same file through MPI-IO (see _write_points).
+
+So within a cell the points keep the input order (file order, then point order), whatever the
+number of ranks: 1 and N ranks write identical stores. Peak memory per rank is a few batches
+plus two int64 arrays over the cells; it does not grow with the input. Without parallel h5py
+(or on one rank) rank 0 does all three passes over all files and the others wait.
+
+Non-finite points are dropped and counted per file. Files in different coordinate systems are
+refused unless ``allow_mixed_crs``. The store is written under a temporary name and renamed when
+complete; any error on any rank removes it and is raised on every rank.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numpy as np
+
+from ..errors import InputError
+from ..parallel.collective import raise_if_any
+from ..parallel.h5files import write_hdf5_atomically
+from .format import (
+    ATTRIBUTE_DTYPES,
+    FORMAT_VERSION,
+    StoreMeta,
+    cell_of,
+    choose_cell_grid,
+    mpio_available,
+)
+from .inputs import PointCloud, iter_batches
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BATCH = 1_000_000  # points per batch: about 60 MB of arrays at full attributes
+
+
+def split_files(inputs: list[str], n: int) -> list[list[int]]:
+    """Contiguous blocks of file indices, one per rank, balanced by file size."""
+    sizes = np.array([max(os.path.getsize(p), 1) if os.path.isfile(p) else 1 for p in inputs],
+                     dtype=np.float64)
+    edges = np.concatenate([[0.0], np.cumsum(sizes)])
+    bounds = np.searchsorted(edges, np.linspace(0, edges[-1], n + 1)[1:-1], side="left")
+    cuts = [0, *[int(b) for b in bounds], len(inputs)]
+    return [list(range(cuts[r], max(cuts[r], cuts[r + 1]))) for r in range(n)]
+
+
+def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
+           batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False) -> StoreMeta:
+    """Build the store from the input files. Collective on ``comm`` (None: this process
+    alone), which is duplicated so that ingest's messages never meet the caller's. Returns the
+    store's metadata on every rank; raises the same InputError on every rank on failure,
+    leaving no store behind."""
+    from mpi4py import MPI
+
+    comm = (MPI.COMM_SELF if comm is None else comm).Dup()
+    try:
+        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs)
+    finally:
+        comm.Free()
+
+
+def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMeta:
+    from mpi4py import MPI
+
+    if not inputs:
+        raise InputError("no input files given")
+    if batch < 1:
+        raise InputError(f"batch must be at least 1 point, got {batch}")
+    parallel = comm.Get_size() > 1 and mpio_available()
+    workers = comm.Get_size() if parallel else 1
+    rank = comm.Get_rank()
+    mine = split_files(inputs, workers)[rank] if rank < workers else []
+    active = rank < workers  # without MPI h5py only rank 0 reads and writes
+
+    stats, error = None, None
+    try:
+        _check_output_dir(output)
+        stats = [_file_stats(i, inputs[i], batch) for i in mine] if active else []
+    except InputError as exc:
+        error = exc
+    raise_if_any(comm, error)
+    meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs)
+
+    counts, error = None, None
+    n_cells = meta.cell_shape[0] * meta.cell_shape[1]
+    try:
+        counts = np.zeros(n_cells, dtype=np.int64)
+        if active:
+            for i in mine:
+                for cloud in _finite_batches(inputs[i], batch):
+                    counts += np.bincount(_cells(cloud, meta), minlength=n_cells)
+    except InputError as exc:
+        error = exc
+    raise_if_any(comm, error)
+    total = np.empty_like(counts)
+    comm.Allreduce(counts, total, op=MPI.SUM)
+    first_row = np.zeros_like(counts)  # this rank's first row in each cell, after lower ranks
+    comm.Exscan(counts, first_row, op=MPI.SUM)
+    if rank == 0:
+        first_row[:] = 0
+    offsets = np.concatenate([[0], np.cumsum(total)]).astype(np.int64)
+    first_row += offsets[:-1]
+    del total
+
+    _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
+           parallel, active)
+    return meta
+
+
+def _check_output_dir(output: str) -> None:
+    directory = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(directory):
+        raise InputError(f"{output}: output directory {directory} does not exist")
+    if not os.access(directory, os.W_OK):
+        raise InputError(f"{output}: output directory {directory} is not writable")
+
+
+def _finite_batches(path: str, batch: int):
+    for cloud in iter_batches(path, batch):
+        finite = np.isfinite(cloud.xyz).all(axis=1)
+        yield cloud if finite.all() else _subset(cloud, finite)
+
+
+def _subset(cloud: PointCloud, mask: np.ndarray) -> PointCloud:
+    kept = {name: arr[mask] for name, arr in cloud.attributes().items()}
+    return PointCloud(xyz=cloud.xyz[mask], crs=cloud.crs, **kept)
+
+
+def _file_stats(index: int, path: str, batch: int) -> dict:
+    """Pass 1 over one file."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    kept = dropped = rgb_max = 0
+    names, crs = None, ""
+    for cloud in iter_batches(path, batch):
+        crs = cloud.crs or crs
+        finite = np.isfinite(cloud.xyz).all(axis=1)
+        dropped += int((~finite).sum())
+        xyz = cloud.xyz[finite]
+        kept += len(xyz)
+        if len(xyz):
+            lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+        here = set(cloud.attributes())
+        names = here if names is None else names & here
+        if cloud.rgb is not None and len(cloud.rgb):
+            rgb_max = max(rgb_max, int(cloud.rgb[finite].max(initial=0)))
+    if dropped:
+        log.warning("%s: dropped %d points with NaN or infinite coordinates", path, dropped)
+    log.info("read %s: %d points", path, kept)
+    return {"index": index, "path": os.path.abspath(path), "points": kept,
+            "dropped_non_finite": dropped, "crs": crs, "lo": lo, "hi": hi,
+            "attributes": sorted(names or ()), "rgb_max": rgb_max}
+
+
+def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs):
+    """Every rank's file statistics put together: the store's metadata, the same everywhere."""
+    every = sorted((s for part in comm.allgather(stats) for s in part),
+                   key=lambda s: s["index"])
+    total = sum(s["points"] for s in every)
+    if total == 0:
+        raise InputError("the inputs hold no points: " + ", ".join(inputs))
+    crs_seen: dict = {}
+    for s in every:
+        if s["crs"]:
+            crs_seen.setdefault(s["crs"], []).append(s["path"])
+    if len(crs_seen) > 1 and not allow_mixed_crs:
+        raise InputError("inputs are in different coordinate systems: "
+                         + "; ".join(f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0]
+                                     for v in crs_seen.values())
+                         + " (--allow-mixed-crs to ingest them anyway)")
+    with_points = [s for s in every if s["points"]]
+    names = set.intersection(*(set(s["attributes"]) for s in with_points))
+    dropped = set.union(*(set(s["attributes"]) for s in with_points)) - names
+    if dropped and comm.Get_rank() == 0:
+        log.warning("attributes not present in every input are dropped: %s",
+                    ", ".join(sorted(dropped)))
+    lo = np.min([s["lo"] for s in with_points], axis=0)
+    hi = np.max([s["hi"] for s in with_points], axis=0)
+    bbox = np.concatenate([lo, hi])
+    origin, cs, shape = choose_cell_grid(bbox, cell_size)
+    attributes = tuple(sorted(names))
+    sources = tuple({k: s[k] for k in ("path", "points", "dropped_non_finite", "crs")}
+                    for s in every)
+    meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
+                     cell_origin=origin, cell_size=cs, cell_shape=shape,
+                     crs=next(iter(crs_seen), ""), attributes=attributes, sources=sources,
+                     rgb_max=max(s["rgb_max"] for s in every) if "rgb" in names else 0)
+    return meta, attributes
+
+
+def _cells(cloud: PointCloud, meta: StoreMeta) -> np.ndarray:
+    return cell_of(cloud.xyz[:, 0], cloud.xyz[:, 1], meta.cell_origin, meta.cell_size,
+                   meta.cell_shape)
+
+
+def _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
+           parallel, active):
+    """Pass 3: every active rank writes its points at their rows, into a file that appears
+    only when complete."""
+    def write(fh):
+        if active:
+            _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts)
+        return None
+
+    write_hdf5_atomically(
+        comm, output, parallel,
+        lambda fh: _create_layout(fh, meta, attributes, offsets,
+                                  write_index=comm.Get_rank() == 0),
+        write, "store")
+
+
+def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) -> None:
+    import json
+
+    n = meta.point_count
+    points = fh.create_group("points")
+    points.create_dataset("xyz", (n, 3), dtype="<f8")
+    for name in attributes:
+        width = (3,) if name in ("rgb", "normal") else ()
+        points.create_dataset(name, (n, *width), dtype=ATTRIBUTE_DTYPES[name])
+    index = fh.create_group("index").create_dataset("cell_offsets", (len(offsets),),
+                                                    dtype="<i8")
+    if write_index:  # the same offsets on every rank: one of them writes them
+        index[...] = offsets
+    fh.attrs["format_version"] = FORMAT_VERSION
+    fh.attrs["point_count"] = n
+    fh.attrs["bbox"] = np.asarray(meta.bbox)
+    fh.attrs["cell_origin"] = np.asarray(meta.cell_origin)
+    fh.attrs["cell_size"] = meta.cell_size
+    fh.attrs["cell_shape"] = np.asarray(meta.cell_shape, dtype=np.int64)
+    fh.attrs["crs"] = meta.crs
+    fh.attrs["sources"] = json.dumps(list(meta.sources))
+    fh.attrs["rgb_max"] = meta.rgb_max
+
+
+def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts):
+    """This rank's points into the store, in cell order. Input files are in scan order, so
+    a batch holds a few points of many cells: written as it comes, every cell would be a write
+    of its own. Instead each batch is sorted by cell and spilled to a temporary file next to
+    the output (an external sort: the spill is the size of this rank's share of the store);
+    then windows of consecutive cells holding at most ``batch`` of this rank's points are
+    gathered from every spilled run (in run order, so input order is kept within a cell) and
+    written as a few long runs of rows."""
+    import shutil
+    import tempfile
+
+    spill = tempfile.mkdtemp(prefix=".mpirecon-spill-",
+                             dir=os.path.dirname(os.path.abspath(output)))
+    try:
+        runs = []
+        for i in mine:
+            for cloud in _finite_batches(inputs[i], batch):
+                runs.append(_spill(spill, len(runs), cloud, _cells(cloud, meta), attributes))
+        ends = np.cumsum(counts)
+        c0 = 0
+        while c0 < len(counts):
+            # the next window: consecutive cells holding at most `batch` of this rank's points
+            c1 = int(np.searchsorted(ends, ends[c0 - 1] + batch if c0 else batch, "right"))
+            c1 = max(c1, c0 + 1)
+            window = _gather_window(runs, c0, c1, attributes)
+            if window is not None:
+                _write_sorted(fh, window, first_row, attributes)
+            c0 = c1
+    finally:
+        shutil.rmtree(spill, ignore_errors=True)
+
+
+def _spill(directory, k, cloud, cells, attributes) -> dict:
+    order = np.argsort(cells, kind="stable")
+    paths = {}
+    for name, arr in [("cells", cells), ("xyz", cloud.xyz)] + [
+            (n, getattr(cloud, n).astype(ATTRIBUTE_DTYPES[n])) for n in attributes]:
+        paths[name] = os.path.join(directory, f"run{k:06d}-{name}.npy")
+        np.save(paths[name], arr[order])
+    return paths
+
+
+def _gather_window(runs, c0: int, c1: int, attributes):
+    """Every spilled run's points in cells [c0, c1), sorted by cell; input order kept."""
+    parts = {name: [] for name in ("cells", "xyz", *attributes)}
+    for run in runs:
+        cells = np.load(run["cells"], mmap_mode="r")
+        a, b = np.searchsorted(cells, c0, "left"), np.searchsorted(cells, c1, "left")
+        if a == b:
+            continue
+        for name in parts:
+            parts[name].append(np.array(np.load(run[name], mmap_mode="r")[a:b]))
+    if not parts["cells"]:
+        return None
+    window = {name: np.concatenate(arrs) for name, arrs in parts.items()}
+    order = np.argsort(window["cells"], kind="stable")  # runs were in input order
+    return {name: arr[order] for name, arr in window.items()}
+
+
+def _write_sorted(fh, window: dict, row: np.ndarray, attributes) -> None:
+    """Points sorted by cell, written as runs of consecutive rows. ``row``: this rank's next
+    free row in every cell, advanced here. Consecutive cells whose rows follow on (no other
+    rank's points between them) are one write."""
+    sorted_cells = window["cells"]
+    starts = np.flatnonzero(np.r_[True, sorted_cells[1:] != sorted_cells[:-1]])
+    lengths = np.diff(np.r_[starts, len(sorted_cells)])
+    unique = sorted_cells[starts]
+    dest = row[unique]
+    row[unique] += lengths
+    joined = np.flatnonzero(np.r_[True, dest[1:] != dest[:-1] + lengths[:-1]])
+    run_end = np.r_[starts[joined[1:]], len(sorted_cells)]
+    for j, a, b in zip(joined, starts[joined], run_end):
+        first = int(dest[j])
+        for name in ("xyz", *attributes):
+            fh["points"][name][first:first + (b - a)] = window[name][a:b]

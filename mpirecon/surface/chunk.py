@@ -1,0 +1,347 @@
+"""Meshing one chunk from its points: normals, then Poisson on the shared lattice with trimming,
+ball pivoting or alpha shapes, then exact clipping at the core box with the seam polylines
+(merge "zip") or a centroid crop (merge "crop").
+
+No MPI here: a chunk is processed the same way whichever rank owns it, which is why the merged
+mesh does not depend on the number of ranks.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import ReconstructionConfig
+from ..errors import ChunkError
+from ..geometry.borders import seam_borders, seam_folds
+from ..geometry.clip import clip_to_box
+from ..geometry.grid import Chunk
+from ..geometry.mesh import (
+    Mesh,
+    crop_to_box,
+    drop_vertices,
+    edge_manifold,
+    keep_triangles,
+    vertex_normals,
+)
+from ..geometry.spacing import cloud_spacing
+from ..store.filters import duplicate_tolerance, merge_duplicates
+from ..store.inputs import PointCloud
+from .coverage import chunk_coverage, probe_points
+from .lattice import lattice_cell, lattice_cube, lattice_margin
+from .methods import ALPHA_SPACINGS, RADII_SPACINGS, alpha_shape, ball_pivoting, poisson
+from .normals import (
+    estimate_normals,
+    estimate_normals_radius,
+    orient_consistent_tangent_planes,
+    orient_towards_direction,
+    orient_towards_point,
+)
+from .trim import auto_support_radius, density_threshold, support_mask
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ChunkResult:
+    chunk: Chunk
+    mesh: Mesh
+    status: str            # "done" | "empty"
+    points: int            # points in the core box
+    points_read: int       # points in the padded box (what was meshed)
+    seconds: float
+    depth: int | None = None
+    support_radius: float | None = None
+    density_threshold: float | None = None
+    cell_width: float | None = None
+    message: str = ""
+    seams: dict = field(default_factory=dict)    # side -> SeamCurves (merge "zip")
+    corners: dict = field(default_factory=dict)  # interior grid corner -> {(chunk, vertex)}
+    folds: list = field(default_factory=list)    # seam-plane edges two own triangles use
+    parameters: dict = field(default_factory=dict)  # resolved method parameters (radii, alpha)
+    started: float | None = None   # seconds into the run when the rank began the chunk
+    reused: bool = False           # taken from the work directory, not computed by this run
+    surface_seconds: float | None = None  # of ``seconds``, stage 1 (normals and the method)
+    # a cut of one shared mesh (distributed solve): its vertices that other chunks' triangles
+    # also use, as (local indices, indices in the shared mesh); None for a chunk's own solve
+    shared: tuple | None = None
+    # coverage.chunk_coverage: how many of the chunk's probe points its mesh covers
+    coverage: dict | None = None
+
+    def summary(self, rank: int) -> dict:
+        covered = self.coverage or {}
+        fraction = (covered["covered"] / covered["probes"] if covered.get("probes") else None)
+        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
+                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
+                "points": self.points, "points_read": self.points_read,
+                "vertices": self.mesh.n_vertices, "triangles": self.mesh.n_triangles,
+                "seconds": round(self.seconds, 3), "status": self.status, "depth": self.depth,
+                "support_radius": self.support_radius,
+                "density_threshold": self.density_threshold, "cell_width": self.cell_width,
+                **self.parameters, "message": self.message,
+                "started": None if self.started is None else round(self.started, 3),
+                "surface_seconds": None if self.surface_seconds is None
+                else round(self.surface_seconds, 3), "reused": self.reused,
+                "coverage": None if fraction is None else round(fraction, 4),
+                "coverage_probes": covered.get("probes"),
+                "coverage_covered": covered.get("covered")}
+
+
+def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
+    """Input RGB scaled to [0, 1] (8-bit or 16-bit by the store's largest value), or None
+    when the store has no colour or only zeros (LiDAR tiles often carry blank RGB fields)."""
+    if cloud.rgb is None or rgb_max <= 0:
+        return None
+    return cloud.rgb.astype(np.float64) / (255.0 if rgb_max <= 255 else 65535.0)
+
+
+def chunk_normals(cloud: PointCloud, config: ReconstructionConfig, threads: int) -> np.ndarray:
+    """The points' normals: the store's when it carries them (unless re-estimation is asked
+    for), else PCA over the configured neighbourhood, oriented as configured. The chunk's whole
+    padded cloud is used, so both sides of a seam see the same neighbourhoods there."""
+    nc = config.normals
+    if cloud.normal is not None and not nc.reestimate:
+        normals = cloud.normal.astype(np.float64)
+        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    if nc.neighbourhood == "knn":
+        normals = estimate_normals(cloud.xyz, nc.k, workers=threads)
+    else:
+        normals = estimate_normals_radius(cloud.xyz, nc.radius,
+                                          nc.k if nc.neighbourhood == "hybrid" else None,
+                                          workers=threads)
+    if nc.orient == "sensor":
+        return orient_towards_point(cloud.xyz, normals, nc.sensor)
+    if nc.orient == "tangent":
+        return orient_consistent_tangent_planes(cloud.xyz, normals, nc.k)
+    return orient_towards_direction(normals)
+
+
+@dataclass
+class ChunkSurface:
+    """A chunk between its two stages: the method's surface, not yet trimmed by density nor
+    clipped. Poisson densities stay with it so the threshold can be agreed over all chunks."""
+
+    chunk: Chunk
+    mesh: Mesh
+    densities: np.ndarray | None   # Poisson only
+    keep: np.ndarray | None        # Poisson only: vertices within the support radius
+    points: int
+    points_read: int
+    seconds: float
+    details: dict
+    started: float | None = None
+    reused: bool = False
+    # the vertices whose densities count towards the agreed threshold (None: all); a surface
+    # cut from one shared mesh counts only those in its core box, so each vertex counts once
+    counted: np.ndarray | None = None
+    ids: np.ndarray | None = None  # a cut of one shared mesh: each vertex's index in it
+    probes: np.ndarray | None = None  # an even sample of the core points (coverage.py)
+
+    def summary(self, rank: int) -> dict:
+        return surface_summary(self, rank, self.mesh.n_vertices, self.mesh.n_triangles)
+
+
+def surface_summary(surface, rank: int, n_vertices: int, n_triangles: int) -> dict:
+    """As ChunkResult.summary, for a chunk whose surface is made but not yet trimmed and
+    clipped (an independent chunk job): its figures are those of the untrimmed surface."""
+    chunk = surface.chunk
+    return {"id": chunk.id, "ix": chunk.ix, "iy": chunk.iy, "rank": rank,
+            "core": chunk.core.as_list(), "padded": chunk.padded.as_list(),
+            "points": surface.points, "points_read": surface.points_read,
+            "vertices": n_vertices, "triangles": n_triangles,
+            "seconds": round(surface.seconds, 3), "status": "done", **surface.details,
+            "message": "", "reused": surface.reused,
+            "started": None if surface.started is None else round(surface.started, 3)}
+
+
+def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
+               threads: int = 1, rgb_max: int = 0, cell: float | None = None,
+               lattice_origin=None, support_radius: float | None = None,
+               spacing: float | None = None,
+               duplicate_tolerance: float | None = None) -> ChunkResult:
+    """Mesh one chunk on its own (the density quantile of its own vertices). The pipeline runs
+    the two stages itself, with one density threshold for all chunks."""
+    surface = surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max, cell=cell,
+                            lattice_origin=lattice_origin, support_radius=support_radius,
+                            spacing=spacing, duplicate_tolerance=duplicate_tolerance)
+    if isinstance(surface, ChunkResult):
+        return surface
+    threshold = None
+    if surface.densities is not None:
+        threshold = density_threshold(surface.densities, config.poisson.density_quantile)
+    return finish_chunk(surface, config, threshold)
+
+
+def refuse_collinear(xyz: np.ndarray) -> None:
+    """Points on one line (a wire, a survey line) bound no surface; every method would make
+    up one. Flat but two-dimensional clouds (a roof) are fine."""
+    sample = xyz[:: max(1, len(xyz) // 20_000)]
+    singular = np.linalg.svd(sample - sample.mean(axis=0), compute_uv=False)
+    if singular[0] == 0 and np.all(xyz == xyz[0]):
+        raise ChunkError(f"the chunk's {len(xyz)} points all lie at one position "
+                         f"{xyz[0].tolist()}: no surface to mesh")
+    if singular[1] <= 1e-6 * singular[0]:
+        raise ChunkError(f"the chunk's {len(xyz)} points are collinear: no surface to mesh")
+
+
+def too_few_points(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
+                   with_colours: bool) -> ChunkResult | None:
+    """A chunk with too few points to mesh (fewer than the minimum, or than the normals'
+    neighbours) as a ChunkResult "empty"; None when it has enough."""
+    need = max(config.min_points, config.normals.k)
+    if len(cloud) >= need:
+        return None
+    points = int(chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1]).sum())
+    return ChunkResult(chunk, Mesh.empty(with_colours), "empty", points, len(cloud), 0.0,
+                       message=f"{len(cloud)} points, fewer than {need}")
+
+
+def without_duplicates(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
+                       tolerance: float | None, with_colours: bool):
+    """The chunk's points without their duplicates (filters.merge_duplicates) and how many of
+    its core points went (each point is in one core box: the counts add up over the run); a
+    ChunkResult "empty" instead when too few distinct points are left. ``tolerance`` None:
+    from this chunk's own spacing."""
+    if tolerance is None:
+        tolerance = duplicate_tolerance(config.filters, cloud_spacing(cloud.xyz))
+    thinned, dropped = merge_duplicates(cloud, tolerance)
+    core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+    merged = int((dropped & core).sum())
+    sparse = too_few_points(chunk, thinned, config, with_colours)
+    if sparse is not None:
+        sparse.points, sparse.points_read = int(core.sum()), len(cloud)
+        sparse.message += f" once {int(dropped.sum())} duplicates of other points are left out"
+        return sparse, merged
+    return thinned, merged
+
+
+def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
+                  threads: int = 1, rgb_max: int = 0, cell: float | None = None,
+                  lattice_origin=None, support_radius: float | None = None,
+                  spacing: float | None = None, duplicate_tolerance: float | None = None):
+    """Stage 1: normals and the method's surface (a ChunkSurface), or a ChunkResult "empty".
+    With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson runs on the
+    global lattice of that cell width; otherwise its cube fits this chunk alone. ``spacing``:
+    the store's 3-D point spacing, from which ball radii and alpha follow when not given;
+    ``duplicate_tolerance``: points this close to an earlier one are left out (filters.py).
+    Either is this chunk's own when None."""
+    start = time.perf_counter()
+    with_colours = cloud.rgb is not None and rgb_max > 0
+    sparse = too_few_points(chunk, cloud, config, with_colours)
+    if sparse is not None:
+        sparse.seconds = time.perf_counter() - start
+        return sparse
+    core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
+    points, probes, points_read = int(core.sum()), probe_points(cloud.xyz[core]), len(cloud)
+    refuse_collinear(cloud.xyz)
+    cloud, merged = without_duplicates(chunk, cloud, config, duplicate_tolerance, with_colours)
+    if isinstance(cloud, ChunkResult):
+        cloud.seconds = time.perf_counter() - start
+        return cloud
+    normals = chunk_normals(cloud, config, threads)
+    colours_in = colours_of(cloud, rgb_max)
+    if spacing is None and config.method != "poisson":  # radii and alpha follow from it
+        spacing = cloud_spacing(cloud.xyz, dims=3)
+    details: dict = {"duplicates_merged": merged}
+    densities = keep = None
+    if config.method == "poisson":
+        mesh, densities, keep = _poisson_chunk(cloud, normals, colours_in, config, threads, cell,
+                                               lattice_origin, support_radius, details)
+    else:
+        if config.method == "bpa":
+            radii = config.bpa.radii or tuple(f * spacing for f in RADII_SPACINGS)
+            details["radii"] = [float(r) for r in radii]
+            surface = ball_pivoting(cloud.xyz, normals, colours_in, radii,
+                                    config.bpa.clustering, config.bpa.angle_threshold,
+                                    config.bpa.fill_holes)
+        else:
+            alpha = config.alpha.alpha or ALPHA_SPACINGS * spacing
+            details["alpha"] = float(alpha)
+            surface = alpha_shape(cloud.xyz, colours_in, alpha)
+        # only the input points that triangles use
+        mesh = keep_triangles(_as_mesh(surface, with_colours),
+                              np.ones(surface.n_triangles, dtype=bool))
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ChunkError(f"chunk {chunk.id}: {config.method} returned non-finite vertices")
+    log.debug("chunk %d: %d points read, %s surface of %d triangles before trimming, %.1f s",
+              chunk.id, len(cloud), config.method, mesh.n_triangles,
+              time.perf_counter() - start)
+    if config.method != "poisson":  # radii and alpha follow from it, and the coverage radius
+        details["point_spacing"] = float(spacing)
+    return ChunkSurface(chunk, mesh, densities, keep, points, points_read,
+                        time.perf_counter() - start, details, probes=probes)
+
+
+def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
+                 threshold: float | None) -> ChunkResult:
+    """Stage 2: trim (Poisson: density below ``threshold``, or outside the support), then clip
+    exactly at the core box with the seam polylines (merge "zip") or crop by centroid."""
+    start = time.perf_counter()
+    chunk, mesh, details = surface.chunk, surface.mesh, surface.details
+    if surface.densities is not None:
+        mesh = drop_vertices(mesh, (surface.densities >= threshold) & surface.keep)
+        details["density_threshold"] = float(threshold)
+    removed = 0
+    if config.method != "alpha":  # an alpha shape's inner faces are the method's own
+        # Poisson's iso-surface (and pivoting, rarely) can give an edge three triangles
+        mesh, removed = edge_manifold(mesh)
+    seams, corners, folds = {}, {}, []
+    if config.merge == "zip":
+        mesh = clip_to_box(mesh, chunk.core)
+        seams, corners = seam_borders(mesh, chunk, *config.grid)
+        folds = seam_folds(mesh, chunk, *config.grid)
+    else:
+        mesh = crop_to_box(mesh, chunk.core)
+    # from the clipped triangles: the method's own normals would be those of the uncut surface
+    mesh.normals = vertex_normals(mesh.vertices, mesh.triangles)
+    coverage = chunk_coverage(mesh.vertices, surface.probes,
+                              details.get("cell") or details.get("point_spacing"))
+    seconds = surface.seconds + time.perf_counter() - start
+    log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id,
+             surface.points_read, config.method, mesh.n_triangles, seconds)
+    return ChunkResult(chunk, mesh, "done", surface.points, surface.points_read, seconds,
+                       depth=details.get("depth"), support_radius=details.get("support_radius"),
+                       density_threshold=details.get("density_threshold"),
+                       cell_width=details.get("cell"), seams=seams, corners=corners,
+                       folds=folds,
+                       parameters={**{k: v for k, v in details.items()
+                                      if k in ("radii", "alpha", "point_spacing",
+                                               "duplicates_merged")},
+                                   "non_manifold_triangles_removed": removed},
+                       started=surface.started, reused=surface.reused,
+                       surface_seconds=surface.seconds, coverage=coverage)
+
+
+def _as_mesh(surface, with_colours: bool) -> Mesh:
+    colours = (np.clip(np.rint(surface.colors * 255), 0, 255).astype(np.uint8)
+               if with_colours and surface.colors is not None else None)
+    return Mesh(surface.vertices, surface.triangles, colours)
+
+
+def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_origin,
+                   support_radius, details):
+    """Screened Poisson on the shared lattice; its vertex densities, and which vertices lie
+    within the x-y support radius of the chunk's points."""
+    extent = float(np.max(np.ptp(cloud.xyz, axis=0)))
+    if cell is None:  # called alone: this chunk's own extent decides
+        cell = lattice_cell(extent, config)
+    if lattice_origin is None:
+        lattice_origin = cloud.xyz.min(axis=0)
+    lattice = lattice_cube(cloud.xyz, cell, lattice_origin, lattice_margin(extent, cell))
+    pc = config.poisson
+    surface = poisson(cloud.xyz, normals, colours_in, depth=lattice.depth,
+                      samples_per_node=pc.samples_per_node,
+                      point_weight=pc.point_weight, full_depth=pc.full_depth,
+                      linear_fit=pc.linear_fit, threads=threads, lattice=lattice)
+    mesh = _as_mesh(surface, colours_in is not None)
+    radius = support_radius or pc.support_radius
+    if radius is None:  # called alone: this chunk's own spacing decides
+        radius = auto_support_radius(pc.support_spacings, cloud_spacing(cloud.xyz), cell)
+    keep = support_mask(mesh.vertices, cloud.xyz[:, :2], radius)
+    details.update(depth=lattice.depth, support_radius=float(radius), cell=float(cell))
+    return mesh, surface.densities, keep
+
+

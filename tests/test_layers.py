@@ -1,0 +1,100 @@
+"""The package's layers: every module belongs to one, lower layers never import higher ones, and
+only the command line names MPI.COMM_WORLD or ends the process."""
+
+import ast
+import os
+import re
+
+from conftest import REPO
+
+PACKAGE = os.path.join(REPO, "mpirecon")
+# lowest first; a module may import its own layer and the ones before it (config and errors
+# are for everyone)
+LAYERS = ["errors", "config", "geometry", "parallel", "store", "surface", "merge",
+          "poissonrecon", "planning", "output", "run", "cli"]
+
+
+def modules():
+    for folder, _, files in os.walk(PACKAGE):
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(folder, name)
+                parts = os.path.relpath(path, PACKAGE)[:-3].split(os.sep)
+                yield path, parts
+
+
+def layer_of(parts: list[str]) -> str | None:
+    """The layer of a module given as its parts below mpirecon (None: the package itself)."""
+    head = parts[0]
+    return head if head in LAYERS else None
+
+
+def imported(path: str, parts: list[str]):
+    """(line, parts below mpirecon) of every mpirecon module this one imports."""
+    tree = ast.parse(open(path).read())
+    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - (node.level - 1)] if node.level > 1 else package
+                target = base + (node.module.split(".") if node.module else [])
+            elif node.module and node.module.split(".")[0] == "mpirecon":
+                target = node.module.split(".")[1:]
+            else:
+                continue
+            names = [a.name for a in node.names]
+            # "from . import x": x may be a module of the package
+            if not node.module:
+                for name in names:
+                    yield node.lineno, target + [name]
+            elif target:
+                yield node.lineno, target
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "mpirecon":
+                    yield node.lineno, alias.name.split(".")[1:]
+
+
+def test_every_module_is_in_a_layer():
+    loose = [os.path.relpath(p, REPO) for p, parts in modules()
+             if layer_of(parts) is None and parts[0] not in ("__init__", "__main__")]
+    assert loose == []
+
+
+def test_lower_layers_never_import_higher_ones():
+    wrong = []
+    for path, parts in modules():
+        own = layer_of(parts)
+        if own is None:  # the package's __init__ (the lazy public API) and __main__
+            continue
+        for line, target in imported(path, parts):
+            theirs = layer_of(target) if target else None
+            if theirs is None:
+                if target and target[0] == "__version__":
+                    continue  # the package's version
+                wrong.append(f"{os.path.relpath(path, REPO)}:{line} imports mpirecon.{target}")
+            elif LAYERS.index(theirs) > LAYERS.index(own):
+                wrong.append(f"{os.path.relpath(path, REPO)}:{line} ({own}) imports "
+                             f"{'.'.join(target)} ({theirs})")
+    assert wrong == []
+
+
+def test_the_test_sees_a_wrong_import(tmp_path):
+    """The check above is not vacuous: a geometry module that imports the pipeline is caught."""
+    path = tmp_path / "bad.py"
+    path.write_text("from ..run.pipeline import reconstruct\nfrom . import mesh\n")
+    found = list(imported(str(path), ["geometry", "bad"]))
+    assert found == [(1, ["run", "pipeline"]), (2, ["geometry", "mesh"])]
+    assert LAYERS.index(layer_of(found[0][1])) > LAYERS.index("geometry")
+
+
+def test_only_the_command_line_names_the_world_or_ends_the_process():
+    named = []
+    for path, parts in modules():
+        if parts[0] in ("cli", "__main__"):
+            continue
+        text = open(path).read()
+        for word in (r"(?<![A-Z_])COMM_WORLD", r"\.Abort\(", r"sys\.exit\(", r"MPI\.Finalize"):
+            if re.search(word, text):
+                named.append(f"{os.path.relpath(path, REPO)}: {word}")
+    assert named == []
