@@ -4,22 +4,32 @@
     report = reconstruct("city.h5", "city.ply", ReconstructionConfig(grid=(6, 6)), comm)
 
 ``reconstruct`` runs on any communicator (it duplicates it), returns the report on every rank
-and raises the same MpireconError on every rank when the run fails.
+and raises the same MpireconError on every rank when the run fails. ``merge`` makes the mesh of
+a work directory's chunks. The package only logs to ``logging.getLogger("mpirecon")`` (a
+NullHandler: nothing is printed unless the application configures logging).
+
+The layers, lowest first (each imports only those before it; tests/test_layers.py):
+errors, config, atomic; geometry/, parallel/, store/, surface/, merge/, poissonrecon/,
+planning/, output/, run/, cli/.
 """
+
+import logging as _logging
 
 __version__ = "0.3.0"  # in the work directory hash: chunks of another version are redone
 
-__all__ = ["reconstruct", "ReconstructionConfig", "PoissonConfig", "NormalsConfig",
-           "BallPivotingConfig", "AlphaConfig", "MpireconError"]
+__all__ = ["reconstruct", "merge", "ReconstructionConfig", "PoissonConfig", "NormalsConfig",
+           "BallPivotingConfig", "AlphaConfig", "PointFilter", "MpireconError"]
+
+_logging.getLogger(__name__).addHandler(_logging.NullHandler())
 
 
 def __getattr__(name):
     # lazy: importing the package must not initialise MPI or load Open3D
-    if name == "reconstruct":
-        from .run.pipeline import reconstruct
-        return reconstruct
+    if name in ("reconstruct", "merge"):
+        from .run import pipeline
+        return getattr(pipeline, name)
     if name in ("ReconstructionConfig", "PoissonConfig", "NormalsConfig", "BallPivotingConfig",
-                "AlphaConfig"):
+                "AlphaConfig", "PointFilter"):
         from . import config
         return getattr(config, name)
     if name == "MpireconError":

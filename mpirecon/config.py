@@ -1,12 +1,14 @@
 """Every parameter of a run, in frozen dataclasses, validated once before any collective call.
 
-Validation raises ConfigError with a message that names the parameter; since every rank parses
-the same arguments, every rank raises the same error before it communicates.
+Validation raises ConfigError with a message that names the parameter (the API's field, the
+command line's flag when the command line says it: ``refusal``); since every rank parses the
+same arguments, every rank raises the same error before it communicates.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import asdict, dataclass, field
 
 from .errors import ConfigError
@@ -20,9 +22,42 @@ ORIENTATIONS = ("+z", "sensor", "tangent")
 NEIGHBOURHOODS = ("knn", "radius", "hybrid")
 
 
+# the command line's flag -> the field of the Python API that it sets
+FIELDS = {
+    "--grid": "grid", "--split": "split", "--overlap": "overlap", "--method": "method",
+    "--threads": "threads", "--merge": "merge", "--seam-tolerance": "seam_tolerance",
+    "--weld-tolerance": "weld_tolerance", "--on-chunk-error": "on_chunk_error",
+    "--chunk-timeout": "chunk_timeout", "--solve-timeout": "solve_timeout",
+    "--max-memory-per-rank": "max_memory_per_rank", "--min-coverage": "min_coverage",
+    "--knn": "normals.k", "--normals": "normals.neighbourhood",
+    "--normal-radius": "normals.radius", "--orient": "normals.orient",
+    "--sensor": "normals.sensor", "--ball-radius": "bpa.radii",
+    "--clustering-radius": "bpa.clustering", "--angle-threshold": "bpa.angle_threshold",
+    "--fill-holes": "bpa.fill_holes", "--alpha": "alpha.alpha",
+    "--keep-classes": "filters.keep_classes", "--drop-classes": "filters.drop_classes",
+    "--bbox": "filters.bbox", "--voxel": "filters.voxel",
+    "--duplicate-tolerance": "filters.duplicate_tolerance", "--depth": "poisson.depth",
+    "--resolution": "poisson.resolution", "--scale": "poisson.scale",
+    "--samples-per-node": "poisson.samples_per_node", "--point-weight": "poisson.point_weight",
+    "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
+    "--support-radius": "poisson.support_radius", "--solver": "poisson.solver",
+    "--solver-slabs": "poisson.slabs",
+    # reconstruct()'s own arguments
+    "--workdir": "workdir", "--resume": "resume", "--chunks": "chunks",
+}
+FLAG = re.compile(r"--[a-z][a-z-]*")
+
+
+def refusal(text: str) -> ConfigError:
+    """The ConfigError for ``text``, a sentence that names the command line's flags: the
+    command line says it so, the Python API with its field names instead."""
+    return ConfigError(FLAG.sub(lambda m: FIELDS.get(m.group(), m.group()), text),
+                       flag_message=text)
+
+
 def _positive(value, name: str) -> None:
     if value is not None and not (value > 0 and math.isfinite(value)):
-        raise ConfigError(f"{name} must be a positive number, got {value}")
+        raise refusal(f"{name} must be a positive number, got {value}")
 
 
 @dataclass(frozen=True)
@@ -36,19 +71,19 @@ class NormalsConfig:
 
     def validate(self) -> None:
         if not (3 <= self.k <= 1000):
-            raise ConfigError(f"--knn must be between 3 and 1000, got {self.k}")
+            raise refusal(f"--knn must be between 3 and 1000, got {self.k}")
         if self.neighbourhood not in NEIGHBOURHOODS:
-            raise ConfigError(f"--normals must be one of {', '.join(NEIGHBOURHOODS)}, got "
+            raise refusal(f"--normals must be one of {', '.join(NEIGHBOURHOODS)}, got "
                               f"{self.neighbourhood!r}")
         if self.neighbourhood != "knn" and self.radius is None:
-            raise ConfigError(f"--normals {self.neighbourhood} needs --normal-radius")
+            raise refusal(f"--normals {self.neighbourhood} needs --normal-radius")
         _positive(self.radius, "--normal-radius")
         if self.orient not in ORIENTATIONS:
-            raise ConfigError(f"--orient must be one of {', '.join(ORIENTATIONS)}, got "
+            raise refusal(f"--orient must be one of {', '.join(ORIENTATIONS)}, got "
                               f"{self.orient!r}")
         if self.orient == "sensor" and (self.sensor is None or len(self.sensor) != 3
                                         or not all(map(math.isfinite, self.sensor))):
-            raise ConfigError("--orient sensor needs --sensor X,Y,Z")
+            raise refusal("--orient sensor needs --sensor X,Y,Z")
 
 
 @dataclass(frozen=True)
@@ -61,14 +96,14 @@ class BallPivotingConfig:
     def validate(self) -> None:
         if self.radii is not None:
             if not self.radii:
-                raise ConfigError("--ball-radius needs at least one radius")
+                raise refusal("--ball-radius needs at least one radius")
             for r in self.radii:
                 _positive(r, "--ball-radius")
         if not (0 <= self.clustering < 100) or not math.isfinite(self.clustering):
-            raise ConfigError(f"--clustering-radius must be in [0, 100) percent, got "
+            raise refusal(f"--clustering-radius must be in [0, 100) percent, got "
                               f"{self.clustering}")
         if self.angle_threshold is not None and not (0 < self.angle_threshold <= 180):
-            raise ConfigError(f"--angle-threshold must be in (0, 180] degrees, got "
+            raise refusal(f"--angle-threshold must be in (0, 180] degrees, got "
                               f"{self.angle_threshold}")
         _positive(self.fill_holes, "--fill-holes")
 
@@ -98,17 +133,17 @@ class PointFilter:
                               ("--drop-classes", self.drop_classes)):
             if classes is not None and not all(0 <= c <= 255 and float(c).is_integer()
                                                for c in classes):
-                raise ConfigError(f"{name} must be classes 0..255, got {list(classes)}")
+                raise refusal(f"{name} must be classes 0..255, got {list(classes)}")
         if self.bbox is not None and (len(self.bbox) != 4 or not all(map(math.isfinite,
                                                                         self.bbox))
                                       or not (self.bbox[0] < self.bbox[2]
                                               and self.bbox[1] < self.bbox[3])):
-            raise ConfigError(f"--bbox must be XMIN,YMIN,XMAX,YMAX with min < max, got "
+            raise refusal(f"--bbox must be XMIN,YMIN,XMAX,YMAX with min < max, got "
                               f"{self.bbox}")
         _positive(self.voxel, "--voxel")
         if self.duplicate_tolerance is not None and not (self.duplicate_tolerance >= 0 and
                                                          math.isfinite(self.duplicate_tolerance)):
-            raise ConfigError(f"--duplicate-tolerance must be 0 or more, got "
+            raise refusal(f"--duplicate-tolerance must be 0 or more, got "
                               f"{self.duplicate_tolerance}")
 
 
@@ -116,7 +151,7 @@ class PointFilter:
 class PoissonConfig:
     depth: int | None = None          # octree depth per chunk ...
     resolution: float | None = None   # ... or the finest cell width in store units (metres)
-    scale: float = 1.1
+    scale: float = 1.1                # the Poisson cube: this many times the extent it covers
     samples_per_node: float = 1.5
     point_weight: float = 2.0
     full_depth: int = 5
@@ -127,38 +162,38 @@ class PoissonConfig:
     solver: str = "auto"              # open3d: one solve per chunk; distributed: one solve
     #                                   over all chunks by PoissonRecon's server and clients;
     #                                   auto: distributed where the run can use it
-    #                                   (distributed.choose_solver)
+    #                                   (poissonrecon/solve.choose_solver)
     slabs: int | None = None          # distributed: slabs along x; None: one per rank
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
-            raise ConfigError("--depth and --resolution are mutually exclusive; give one")
+            raise refusal("--depth and --resolution are mutually exclusive; give one")
         if self.depth is not None and not (1 <= self.depth <= 16):
-            raise ConfigError(f"--depth must be between 1 and 16, got {self.depth}")
+            raise refusal(f"--depth must be between 1 and 16, got {self.depth}")
         if self.resolution is not None and not (self.resolution > 0
                                                 and math.isfinite(self.resolution)):
-            raise ConfigError(f"--resolution must be a positive number, got {self.resolution}")
+            raise refusal(f"--resolution must be a positive number, got {self.resolution}")
         if not (1.0 <= self.scale <= 4.0):
-            raise ConfigError(f"--scale must be between 1 and 4, got {self.scale}")
+            raise refusal(f"--scale must be between 1 and 4, got {self.scale}")
         if not (self.samples_per_node >= 1.0 and math.isfinite(self.samples_per_node)):
-            raise ConfigError(f"--samples-per-node must be at least 1, got "
+            raise refusal(f"--samples-per-node must be at least 1, got "
                               f"{self.samples_per_node}")
         if not (self.point_weight >= 0 and math.isfinite(self.point_weight)):
-            raise ConfigError(f"--point-weight must be 0 or more, got {self.point_weight}")
+            raise refusal(f"--point-weight must be 0 or more, got {self.point_weight}")
         if not (0 <= self.full_depth <= 16):
-            raise ConfigError(f"--full-depth must be between 0 and 16, got {self.full_depth}")
+            raise refusal(f"--full-depth must be between 0 and 16, got {self.full_depth}")
         if not (0.0 <= self.density_quantile < 1.0):
-            raise ConfigError(f"--trim-quantile must be in [0, 1), got {self.density_quantile}")
+            raise refusal(f"--trim-quantile must be in [0, 1), got {self.density_quantile}")
         if self.support_radius is not None and not (self.support_radius > 0
                                                     and math.isfinite(self.support_radius)):
-            raise ConfigError(f"--support-radius must be positive, got {self.support_radius}")
+            raise refusal(f"--support-radius must be positive, got {self.support_radius}")
         if not (self.support_spacings > 0):
-            raise ConfigError("support spacings must be positive")
+            raise refusal("support spacings must be positive")
         if self.slabs is not None and not (1 <= self.slabs <= MAX_SLABS):
-            raise ConfigError(f"--solver-slabs must be between 1 and {MAX_SLABS}, got "
+            raise refusal(f"--solver-slabs must be between 1 and {MAX_SLABS}, got "
                               f"{self.slabs}")
         if self.solver not in SOLVERS:
-            raise ConfigError(f"--solver must be one of {', '.join(SOLVERS)}, got "
+            raise refusal(f"--solver must be one of {', '.join(SOLVERS)}, got "
                               f"{self.solver!r}")
 
     @property
@@ -190,6 +225,7 @@ class ReconstructionConfig:
     weld_tolerance: float | None = None  # seam vertices this close become one; None: cell / 10
     on_chunk_error: str = "skip"    # skip: mesh the others, mark the output incomplete; fail
     chunk_timeout: float | None = None  # seconds for one chunk's surface; None: no limit
+    solve_timeout: float | None = None  # seconds for the whole distributed solve; None: none
     max_memory_per_rank: float | None = None  # bytes; None: the node's memory / its ranks
     force: bool = False             # run a plan predicted not to fit that memory
     min_coverage: float = MIN_COVERAGE  # fail (exit 5) a mesh covering less of its input
@@ -202,39 +238,40 @@ class ReconstructionConfig:
     def validate(self) -> "ReconstructionConfig":
         nx, ny = self.grid
         if nx < 1 or ny < 1:
-            raise ConfigError(f"--grid counts must be at least 1, got {nx}x{ny}")
+            raise refusal(f"--grid counts must be at least 1, got {nx}x{ny}")
         if nx * ny > 1_000_000:
-            raise ConfigError(f"--grid {nx}x{ny} has more than a million chunks")
+            raise refusal(f"--grid {nx}x{ny} has more than a million chunks")
         if not (0.0 <= self.overlap <= 0.5) or not math.isfinite(self.overlap):
-            raise ConfigError(f"--overlap must be between 0 and 0.5, got {self.overlap}")
+            raise refusal(f"--overlap must be between 0 and 0.5, got {self.overlap}")
         if self.split not in SPLITS:
-            raise ConfigError(f"--split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+            raise refusal(f"--split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.method not in METHODS:
-            raise ConfigError(f"--method {self.method!r} is not available; available: "
+            raise refusal(f"--method {self.method!r} is not available; available: "
                               f"{', '.join(METHODS)}")
         if self.threads is not None and not (1 <= self.threads <= 1024):
-            raise ConfigError(f"--threads must be between 1 and 1024, got {self.threads}")
+            raise refusal(f"--threads must be between 1 and 1024, got {self.threads}")
         if self.merge not in MERGES:
-            raise ConfigError(f"--merge must be one of {', '.join(MERGES)}, got {self.merge!r}")
+            raise refusal(f"--merge must be one of {', '.join(MERGES)}, got {self.merge!r}")
         if self.seam_tolerance is not None and not (self.seam_tolerance > 0
                                                     and math.isfinite(self.seam_tolerance)):
-            raise ConfigError(f"--seam-tolerance must be positive, got {self.seam_tolerance}")
+            raise refusal(f"--seam-tolerance must be positive, got {self.seam_tolerance}")
         if self.weld_tolerance is not None and not (self.weld_tolerance >= 0
                                                     and math.isfinite(self.weld_tolerance)):
-            raise ConfigError(f"--weld-tolerance must be 0 or more, got {self.weld_tolerance}")
+            raise refusal(f"--weld-tolerance must be 0 or more, got {self.weld_tolerance}")
         if self.on_chunk_error not in ON_CHUNK_ERROR:
-            raise ConfigError(f"--on-chunk-error must be one of {', '.join(ON_CHUNK_ERROR)}, "
+            raise refusal(f"--on-chunk-error must be one of {', '.join(ON_CHUNK_ERROR)}, "
                               f"got {self.on_chunk_error!r}")
         _positive(self.chunk_timeout, "--chunk-timeout")
+        _positive(self.solve_timeout, "--solve-timeout")
         _positive(self.max_memory_per_rank, "--max-memory-per-rank")
         if not (0.0 <= self.min_coverage <= 1.0):
-            raise ConfigError(f"--min-coverage must be between 0 and 1, got {self.min_coverage}")
+            raise refusal(f"--min-coverage must be between 0 and 1, got {self.min_coverage}")
         if self.min_points < 3:
-            raise ConfigError(f"min points per chunk must be at least 3, got {self.min_points}")
+            raise refusal(f"min points per chunk must be at least 3, got {self.min_points}")
         self.normals.validate()
         self.poisson.validate()
         if self.poisson.solver == "distributed" and self.method != "poisson":
-            raise ConfigError(f"--solver distributed is a Poisson solver; --method "
+            raise refusal(f"--solver distributed is a Poisson solver; --method "
                               f"{self.method} does not use it")
         self.bpa.validate()
         self.alpha.validate()

@@ -1,14 +1,32 @@
 """Exceptions that the command line turns into one-line messages and exit statuses."""
 
+from __future__ import annotations
+
 
 class MpireconError(Exception):
     """Base class: an error the user can act on (bad input, bad configuration)."""
 
     exit_status = 2
 
+    def for_command_line(self) -> str:
+        """The message as the command line says it (see ConfigError)."""
+        return str(self)
+
 
 class ConfigError(MpireconError, ValueError):
-    """A parameter is out of range or inconsistent with another."""
+    """A parameter is out of range or inconsistent with another. Its message names the
+    parameter as the Python API spells it (``normals.k``); ``flag_message``, where given, is
+    the same sentence with the command line's flag (``--knn``), which the command line prints."""
+
+    def __init__(self, message: str, flag_message: str | None = None):
+        super().__init__(message)
+        self.flag_message = flag_message
+
+    def __reduce__(self):  # the flag message travels between ranks too
+        return type(self), (str(self), self.flag_message)
+
+    def for_command_line(self) -> str:
+        return self.flag_message or str(self)
 
 
 class InputError(MpireconError):

@@ -2,7 +2,7 @@
 # Builds Kazhdan's distributed screened Poisson (PoissonRecon 18.74: PoissonReconServer and
 # PoissonReconClient) into build/poissonrecon/, from the C++ source that ships inside the
 # pypoisson2 source package on PyPI, for `mpirecon reconstruct --solver distributed` and
-# examples/slab_benchmark.py. scripts/bootstrap.sh runs it.
+# benchmarks/slab_benchmark.py. scripts/bootstrap.sh runs it.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # The whole test suite: MPI tests under mpirun with 2 and 3 ranks, then the serial tests
 # (which also launch mpirun -n 1 and -n 2 for the end-to-end and bad-input tests).
-# Installs what is missing first (scripts/bootstrap.sh).
+# Installs what is missing first (scripts/bootstrap.sh). This is the CI command.
+#   bash scripts/test.sh --quick   the same without the tests marked slow (end-to-end runs of
+#                                  tens of seconds each) and with the MPI tests on 2 ranks only
+# Other arguments go to the serial pytest run (e.g. -k seams).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
 source scripts/mpi_env.sh
 PY=.venv/bin/python
+quick=0
+if [[ "${1:-}" == "--quick" ]]; then quick=1; shift; fi
 logdir=$(mktemp -d)
 trap 'rm -rf "$logdir"' EXIT
 
@@ -21,6 +26,11 @@ run_mpi_tests() {
     fi
 }
 run_mpi_tests 2
+if [[ $quick == 1 ]]; then
+    echo "== serial tests, quick: not the slow ones"
+    "$PY" -m pytest -q --ignore=tests/mpi -m "not slow" tests "$@"
+    exit
+fi
 run_mpi_tests 3
 echo "== serial tests (these start mpirun themselves where they need it)"
 "$PY" -m pytest -q --ignore=tests/mpi tests "$@"

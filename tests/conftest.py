@@ -1,5 +1,5 @@
 """Shared fixtures. Serial tests run under plain pytest; tests in tests/mpi run under
-``mpirun -n 2 python -m pytest --with-mpi -m mpi`` (see scripts/run_tests.sh)."""
+``mpirun -n 2 python -m pytest --with-mpi -m mpi`` (see scripts/test.sh)."""
 
 from __future__ import annotations
 

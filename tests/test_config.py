@@ -45,3 +45,48 @@ def test_package_exports_the_embedding_api_without_starting_mpi():
             "from mpirecon import reconstruct\n"
             "assert callable(reconstruct)\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_messages_name_the_field_in_the_api_and_the_flag_on_the_command_line():
+    import pickle
+
+    with pytest.raises(ConfigError) as caught:
+        NormalsConfig(k=2).validate()
+    assert str(caught.value) == "normals.k must be between 3 and 1000, got 2"
+    assert caught.value.for_command_line() == "--knn must be between 3 and 1000, got 2"
+    with pytest.raises(ConfigError) as caught:
+        PoissonConfig(depth=8, resolution=0.5).validate()
+    assert str(caught.value).startswith("poisson.depth and poisson.resolution are mutually")
+    # both travel between ranks (errors are pickled to be raised on every rank)
+    again = pickle.loads(pickle.dumps(caught.value))
+    assert again.for_command_line().startswith("--depth and --resolution are mutually")
+
+
+def test_the_example_config_file_gives_its_settings():
+    import os
+
+    from conftest import REPO
+
+    from mpirecon.cli.main import build_parser
+    from mpirecon.cli.reconstruct import config_from_args, parse_with_config_file
+
+    example = os.path.join(REPO, "examples", "run.toml")
+    args = parse_with_config_file(build_parser(), ["reconstruct", "s.h5", "-o", "m.ply",
+                                                   "--config", example, "--depth", "9"])
+    config = config_from_args(args)
+    assert config.grid == (6, 6) and config.split == "cost"
+    assert config.poisson.depth == 9  # the command line wins over the file's 10
+    assert config.filters.drop_classes == (7, 18) and config.max_memory_per_rank == 8e9
+    assert config.min_coverage == 0.5 and args.report == "city-report.json"
+
+
+def test_every_flag_of_every_command_says_what_it_does():
+    from mpirecon.cli.main import build_parser
+
+    parser = build_parser()
+    missing = []
+    for name, sub in parser._subparsers._group_actions[0].choices.items():
+        for action in sub._actions:
+            if action.help is None and action.dest not in ("help", "verbose", "quiet"):
+                missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
+    assert missing == []

@@ -12,8 +12,8 @@ from test_seams import sphere
 from mpirecon.config import MAX_SLABS, PoissonConfig, ReconstructionConfig
 from mpirecon.errors import ConfigError, InputError
 from mpirecon.geometry.grid import make_grid
-from mpirecon.geometry.mesh import Mesh, drop_vertices, edge_manifold
-from mpirecon.geometry.topology import edge_use_counts
+from mpirecon.geometry.mesh import Mesh, drop_vertices
+from mpirecon.geometry.topology import edge_manifold, edge_use_counts
 from mpirecon.merge.layout import finalize_part, plan_layout
 from mpirecon.merge.weld import shared_vertex_reps
 from mpirecon.poissonrecon.cut import cut_triangles, finish_shared
@@ -240,6 +240,7 @@ def test_points_round_trip_through_the_ply_writer(tmp_path):
 
 def test_the_programs_are_looked_for_in_the_checkouts_build_folder():
     from conftest import REPO
+
     from mpirecon.poissonrecon.programs import REPO_BUILD
 
     assert REPO_BUILD == os.path.join(REPO, "build", "poissonrecon")
@@ -261,7 +262,7 @@ def test_the_distributed_solver_is_for_poisson_only():
     with pytest.raises(ConfigError, match="Poisson solver"):
         ReconstructionConfig(method="bpa",
                              poisson=PoissonConfig(solver="distributed")).validate()
-    with pytest.raises(ConfigError, match="--solver must be one of"):
+    with pytest.raises(ConfigError, match="poisson.solver must be one of"):
         PoissonConfig(solver="petsc").validate()
 
 
@@ -297,7 +298,7 @@ def test_slabs_are_one_per_rank_unless_given():
     # a strip 5 wide in a cube about 100 wide spans two of the 32 partitions: two slabs at most
     strip = (0.0, 0.0, 0.0, 5.0, 100.0, 5.0)
     assert slab_count(auto, 9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0))) == 2
-    with pytest.raises(ConfigError, match="--solver-slabs"):
+    with pytest.raises(ConfigError, match="poisson.slabs must be between"):
         PoissonConfig(slabs=MAX_SLABS + 1).validate()
 
 

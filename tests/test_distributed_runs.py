@@ -37,7 +37,7 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     run's two slabs: the same bytes."""
     import sys
 
-    sys.path.insert(0, os.path.join(REPO, "examples"))
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
     from benchlib import seam_comparison
 
     single_path, chunked_path = str(tmp_path / "single.ply"), str(tmp_path / "chunked.ply")
@@ -142,8 +142,8 @@ def test_a_failing_solver_process_fails_every_rank_and_leaves_nothing(
 def test_a_solve_past_the_time_limit_is_stopped(small_store, tmp_path):
     proc, out = run_with_fakes(small_store, tmp_path,
                                'echo "Server Address: 127.0.0.1:5"; exec sleep 303',
-                               "exec sleep 303", extra=("--chunk-timeout", "3"))
-    assert proc.returncode != 0 and "past --chunk-timeout" in proc.stderr, proc.stderr[-2000:]
+                               "exec sleep 303", extra=("--solve-timeout", "3"))
+    assert proc.returncode != 0 and "past --solve-timeout" in proc.stderr, proc.stderr[-2000:]
     assert not os.path.exists(out) and not leftovers("sleep 303")
 
 

@@ -67,7 +67,9 @@ def test_data_gap_stays_open(runs):
 
 
 @pytest.mark.slow
-def test_one_and_two_ranks_give_the_same_mesh(runs):
+def test_one_and_two_ranks_give_the_same_mesh_with_the_same_slabs(runs):
+    """1 rank asked for the 2-rank run's two slabs (--solver-slabs 2): the same bytes. By
+    default the slabs follow the ranks, and the meshes differ (docs/reliability.md)."""
     with open(runs[1][0], "rb") as a, open(runs[2][0], "rb") as b:
         assert a.read() == b.read()  # byte-identical: tolerance zero
 

@@ -9,8 +9,8 @@ from conftest import REPO
 
 PACKAGE = os.path.join(REPO, "mpirecon")
 # lowest first; a module may import its own layer and the ones before it (config and errors
-# are for everyone)
-LAYERS = ["errors", "config", "geometry", "parallel", "store", "surface", "merge",
+# and atomic are for everyone)
+LAYERS = ["errors", "config", "atomic", "geometry", "parallel", "store", "surface", "merge",
           "poissonrecon", "planning", "output", "run", "cli"]
 
 

@@ -78,8 +78,7 @@ def test_edge_figures_of_a_grid():
 
 
 def test_edge_manifold_removes_the_smallest_triangles_at_a_crowded_edge():
-    from mpirecon.geometry.mesh import edge_manifold
-    from mpirecon.geometry.topology import edge_use_counts
+    from mpirecon.geometry.topology import edge_manifold, edge_use_counts
 
     # four triangles on the edge (0, 1): fins of heights 1, 2, 3, 4; and a separate good pair
     v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0, 2], [0.5, -3, 0], [0.5, 0, -4],

@@ -1,6 +1,7 @@
 """Each surface method on synthetic clouds with known surfaces: distances from the mesh to the
-true surface (mesh vertices to surface) and from the surface to the mesh (fresh samples of the
-true surface to the nearest triangle), against bounds stated per method."""
+true surface (samples spread over the mesh's triangles) and from the surface to the mesh (fresh
+samples of the true surface to the nearest triangle), against bounds of 1.5 times what each
+method measured."""
 
 import numpy as np
 import pytest
@@ -90,11 +91,33 @@ def run(xyz, normals, method, **kw):
     return result.mesh
 
 
-SPHERE_BOUNDS = {  # method: (mean |vertex - surface|, p95, mean surface -> mesh, p95)
-    "poisson": (0.005, 0.015, 0.005, 0.015),
-    "bpa": (1e-9, 1e-9, 0.01, 0.02),
-    "alpha": (0.004, 0.008, 0.01, 0.03),
+def mesh_samples(mesh, n=20_000, seed=0):
+    """Points spread evenly over the mesh's triangles (by area): what the mesh claims is
+    surface, triangles included (for pivoting and alpha the vertices are input points, so
+    their distance to the surface says nothing of the triangles between them)."""
+    rng = np.random.default_rng(seed)
+    tri = mesh.vertices[mesh.triangles]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    t = tri[rng.choice(len(tri), n, p=area / area.sum())]
+    u, v = rng.uniform(size=(2, n))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+# Each bound is MARGIN times what was measured on 2026-12-15 (metres; docs/methods.md): the
+# test fails where a method gets half again worse, not only where it breaks.
+MARGIN = 1.5
+SPHERE = {  # method: (mesh -> surface mean, p95, surface -> mesh mean, p95)
+    "poisson": (0.00015, 0.00045, 0.00077, 0.00060),
+    "bpa": (0.00020, 0.00046, 0.00019, 0.00045),
+    "alpha": (0.00192, 0.00466, 0.00297, 0.01317),
 }
+
+
+def within(figures, measured, what):
+    for value, bound in zip(figures, measured):
+        assert value <= MARGIN * bound, (what, [round(float(f), 5) for f in figures], measured)
 
 
 @pytest.mark.parametrize("method", ["poisson", "bpa", "alpha"])
@@ -105,38 +128,39 @@ def test_sphere(method):
         # alpha shape is empty for any alpha below the radius. A scan has noise; so does this.
         xyz = xyz + normals * np.random.default_rng(7).normal(0, 0.003, (len(xyz), 1))
     mesh = run(xyz, normals, method, depth=7)
-    to_surface = np.abs(np.linalg.norm(mesh.vertices - [100, 200, 10], axis=1) - 1.0)
+    to_surface = np.abs(np.linalg.norm(mesh_samples(mesh) - [100, 200, 10], axis=1) - 1.0)
     probe, _ = sphere_points(5_000, 2)
     to_mesh = point_to_mesh_distances(mesh, probe)
-    figures = (to_surface.mean(), np.quantile(to_surface, 0.95), to_mesh.mean(),
-               np.quantile(to_mesh, 0.95))
-    print(method, "sphere", [round(float(f), 5) for f in figures])
-    for value, bound in zip(figures, SPHERE_BOUNDS[method]):
-        assert value <= bound + 1e-7, (method, figures)
+    within((to_surface.mean(), np.quantile(to_surface, 0.95), to_mesh.mean(),
+            np.quantile(to_mesh, 0.95)), SPHERE[method], (method, "sphere"))
 
 
-# samples of the true surface within this of the mesh (95th percentile on the plane, 90th on
-# roof and wall): alpha shapes at the automatic alpha (3 spacings) leave small holes in noisy
-# flat areas, the other two cover them
-COVERAGE = {"poisson": 0.05, "bpa": 0.05, "alpha": 0.1}
-PLANE_BOUNDS = {"poisson": (0.01, 0.03), "bpa": (0.01, 0.03), "alpha": (0.01, 0.03)}
+PLANE = {  # method: (mesh -> plane mean, p95 inside 1..9 m, plane samples -> mesh p95)
+    "poisson": (0.00209, 0.00462, 0.00472),
+    "bpa": (0.00275, 0.00683, 0.01068),
+    "alpha": (0.00305, 0.00753, 0.07390),  # alpha at 3 spacings leaves small holes
+}
 
 
 @pytest.mark.parametrize("method", ["poisson", "bpa", "alpha"])
 def test_noisy_plane(method):
     xyz, normals = plane_points(20_000, 3, noise=0.005)
     mesh = run(xyz, normals, method, resolution=0.1)
-    inner = (mesh.vertices[:, :2].min(axis=1) > 1) & (mesh.vertices[:, :2].max(axis=1) < 9)
-    z = np.abs(mesh.vertices[inner, 2])
-    print(method, "plane", round(float(z.mean()), 5), round(float(np.quantile(z, 0.95)), 5))
-    assert z.mean() <= PLANE_BOUNDS[method][0] and np.quantile(z, 0.95) <= PLANE_BOUNDS[method][1]
-    # the surface covers the plane: samples of the true plane are near the mesh
+    samples = mesh_samples(mesh)
+    inner = (samples[:, :2].min(axis=1) > 1) & (samples[:, :2].max(axis=1) < 9)
+    z = np.abs(samples[inner, 2])
     rng = np.random.default_rng(4)
     probe = np.column_stack([rng.uniform(1, 9, 2000), rng.uniform(1, 9, 2000), np.zeros(2000)])
-    assert np.quantile(point_to_mesh_distances(mesh, probe), 0.95) < COVERAGE[method]
+    within((z.mean(), np.quantile(z, 0.95),
+            np.quantile(point_to_mesh_distances(mesh, probe), 0.95)), PLANE[method],
+           (method, "plane"))
 
 
-BUILDING_BOUNDS = {"poisson": (0.02, 0.05), "bpa": (0.003, 0.005), "alpha": (0.003, 0.005)}
+BUILDING = {  # method: (mesh -> surface mean, p95, roof samples -> mesh p90, wall p90)
+    "poisson": (0.00184, 0.00471, 0.00195, 0.00281),
+    "bpa": (0.00143, 0.00299, 0.00255, 0.00254),
+    "alpha": (0.00384, 0.02293, 0.13310, 0.16934),  # alpha leaves holes in roof and walls
+}
 
 
 @pytest.mark.parametrize("method", ["poisson", "bpa", "alpha"])
@@ -144,17 +168,13 @@ def test_building_on_terrain(method):
     xyz, normals = building_points(5)
     xyz = xyz + np.random.default_rng(8).normal(0, 0.002, xyz.shape)  # 2 mm, like a scanner
     mesh = run(xyz, normals, method, resolution=0.1)
-    d = building_distance(mesh.vertices)
-    print(method, "building", round(float(d.mean()), 5), round(float(np.quantile(d, 0.95)), 5))
-    assert d.mean() <= BUILDING_BOUNDS[method][0] + 1e-7
-    assert np.quantile(d, 0.95) <= BUILDING_BOUNDS[method][1] + 1e-7
-    # roof and walls are meshed: samples of each are close to the mesh
+    d = building_distance(mesh_samples(mesh))
     rng = np.random.default_rng(6)
     u = rng.uniform(7.5, 12.5, (500, 2))
     roof = np.column_stack([u, np.full(500, 4.0)])
     wall = np.column_stack([np.full(500, 13.0), u[:, 0], rng.uniform(0.5, 3.5, 500)])
-    for probe in (roof, wall):
-        assert np.quantile(point_to_mesh_distances(mesh, probe), 0.9) < 2 * COVERAGE[method]
+    covered = [np.quantile(point_to_mesh_distances(mesh, p), 0.9) for p in (roof, wall)]
+    within((d.mean(), np.quantile(d, 0.95), *covered), BUILDING[method], (method, "building"))
 
 
 @pytest.mark.parametrize("method", ["poisson", "bpa", "alpha"])

@@ -53,7 +53,10 @@ def test_bunny_in_chunks_matches_one_chunk(bunny):
     one, four = meshes["1x1"][0], meshes["2x2"][0]
     d = point_to_mesh_distances(one, four.vertices[::5])
     assert np.mean(d) < 0.001 and np.quantile(d, 0.95) < 0.004
-    # chunked along x-y through a closed object: the seams are zipped and welded
-    q = meshes["2x2"][1]["quality"]
-    assert q["welded_vertices"] > 0 and q["strip_triangles"] >= 0
-    assert q["open_edges"] <= 2 * meshes["1x1"][1]["quality"]["open_edges"] + 200
+    # chunked along x-y through a closed object: one solve cut into four, the vertices the
+    # chunks share made one again, no strip needed, and no edge opened by the cuts
+    report = meshes["2x2"][1]
+    q, single = report["quality"], meshes["1x1"][1]["quality"]
+    assert report["resolved"]["solver"]["used"] == "distributed"
+    assert q["welded_vertices"] > 0 and q["strip_triangles"] == 0
+    assert q["open_edges"] <= single["open_edges"] * 1.1 + 10

@@ -47,7 +47,13 @@ def test_report_prints_the_run_and_draws_the_timeline(run):
     proc = run_mpirecon(["report", report, "--plot", out], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "9 chunks (9 done" in proc.stdout and "rank 1:" in proc.stdout
-    picture(out)
+    image = picture(out)[..., :3]
+    # the chunks' bars (done: tab:blue) are drawn, on two rows: one per rank (the left half of
+    # the picture: the legend's patch is at the lower right)
+    bar = np.all(np.abs(image - [0.12, 0.47, 0.71]) < 0.08, axis=-1)[:, :image.shape[1] // 2]
+    assert bar.mean() > 0.005
+    rows = np.flatnonzero(bar.any(axis=1))
+    assert len(rows) and (np.diff(rows) > 5).sum() == 1  # two bands apart
     chunks = json.load(open(report))["chunks"]
     assert all(c["started"] is not None and c["started"] >= 0 for c in chunks)
     assert {c["rank"] for c in chunks} == {0, 1}

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 from conftest import REPO
 
-sys.path.insert(0, os.path.join(REPO, "examples"))
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 import slab_benchmark as sb  # noqa: E402
 
 

@@ -43,10 +43,12 @@ def on_every_rank(comm, work) -> int:
 
 
 def print_error(exc: BaseException, rank: int | None = None) -> None:
-    """The one-line error, printed by rank 0 only (every rank has the same one); before MPI
-    starts the launcher's variables say which rank this is (Open MPI, MPICH, PMIx, Slurm)."""
+    """The one-line error, naming the command line's flags, printed by rank 0 only (every rank
+    has the same one); before MPI starts the launcher's variables say which rank this is
+    (Open MPI, MPICH, PMIx, Slurm)."""
     if (launched_rank() if rank is None else rank) == 0:
-        print(f"mpirecon: error: {exc}", file=sys.stderr)
+        text = exc.for_command_line() if isinstance(exc, MpireconError) else str(exc)
+        print(f"mpirecon: error: {text}", file=sys.stderr)
 
 
 def set_openmp_threads(threads: int | None) -> None:

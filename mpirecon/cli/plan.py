@@ -100,9 +100,12 @@ def add_parser(sub, common) -> None:
     where.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
                        help="choose the grid with the fewest chunks that fits SIZE per rank")
     cell = pla.add_mutually_exclusive_group()
-    cell.add_argument("--depth", type=positive_int, default=None)
-    cell.add_argument("--resolution", type=number, default=None)
-    pla.add_argument("--overlap", type=number, default=0.05)
+    cell.add_argument("--depth", type=positive_int, default=None,
+                      help="as reconstruct's: the octree depth of the largest chunk (default 9)")
+    cell.add_argument("--resolution", type=number, default=None,
+                      help="as reconstruct's: the finest cell width (instead of --depth)")
+    pla.add_argument("--overlap", type=number, default=0.05,
+                     help="fraction of a chunk's width read beyond each side (default 0.05)")
     pla.add_argument("--split", default="uniform",
                      help="uniform (default), balanced or cost")
     pla.add_argument("--ranks", type=positive_int, default=1,

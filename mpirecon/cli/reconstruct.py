@@ -19,139 +19,161 @@ from .common import (
 )
 
 
-def add_parser(sub, common) -> None:
-    """The ``reconstruct`` subcommand and its flags."""
+def add_parser(sub, common):
+    """The ``reconstruct`` subcommand and its flags, in the groups the README lists."""
     rec = sub.add_parser("reconstruct", parents=[common],
                          help="mesh a point store on all MPI ranks")
     rec.add_argument("store", help="point store made by 'mpirecon ingest'")
-    rec.add_argument("-o", "--output", default=None,
+    out = rec.add_argument_group("outputs")
+    out.add_argument("-o", "--output", default=None,
                      help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
                           "(HDF5, written in parallel)")
-    rec.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
-    rec.add_argument("--split", default="uniform",
-                     help="uniform: equal chunk widths (default); balanced: a k-d split, "
-                          "columns at point-count quantiles of x, then each column's rows at "
-                          "its own quantiles of y; cost: the same at quantiles of the "
-                          "predicted time (both from the cell index)")
-    rec.add_argument("--overlap", type=number, default=0.05,
-                     help="fraction of a chunk's width read beyond each side (default 0.05)")
-    rec.add_argument("--method", default="poisson",
-                     help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha "
-                          "(alpha shapes)")
-    size = rec.add_mutually_exclusive_group()
+    out.add_argument("--report", default=None, help="write the JSON report here")
+    out.add_argument("--tiles", default=None, metavar="DIR",
+                     help="also write one PLY per chunk and an index tiles.json into DIR")
+    grid = rec.add_argument_group("chunks")
+    grid.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
+    grid.add_argument("--split", default="uniform",
+                      help="uniform: equal chunk widths (default); balanced: a k-d split, "
+                           "columns at point-count quantiles of x, then each column's rows "
+                           "at its own quantiles of y; cost: the same at quantiles of the "
+                           "predicted time (both from the cell index)")
+    grid.add_argument("--overlap", type=number, default=0.05,
+                      help="fraction of a chunk's width read beyond each side (default 0.05)")
+    grid.add_argument("--method", default="poisson",
+                      help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha "
+                           "(alpha shapes)")
+    grid.add_argument("--threads", type=positive_int, default=None,
+                      help="threads per rank (default: node cores / ranks on the node)")
+    poi = rec.add_argument_group("poisson")
+    size = poi.add_mutually_exclusive_group()
     size.add_argument("--depth", type=positive_int, default=None,
-                      help="Poisson octree depth per chunk, 1..16 (default 9)")
+                      help="octree depth per chunk, 1..16: the finest cell at which the "
+                           "largest chunk fits it (default 9)")
     size.add_argument("--resolution", type=number, default=None,
-                      help="finest Poisson cell width in store units (overrides depth)")
-    rec.add_argument("--samples-per-node", type=number, default=1.5)
-    rec.add_argument("--point-weight", type=number, default=2.0)
-    rec.add_argument("--full-depth", type=positive_int, default=5)
-    rec.add_argument("--scale", type=number, default=1.1)
-    rec.add_argument("--linear-fit", action="store_true")
-    rec.add_argument("--solver", default="auto",
+                      help="finest cell width in store units (instead of --depth)")
+    poi.add_argument("--samples-per-node", type=number, default=1.5,
+                     help="fewest points in an octree node before it is refined no more "
+                          "(default 1.5; more smooths noisy data)")
+    poi.add_argument("--point-weight", type=number, default=2.0,
+                     help="screening: how strongly the surface is held to the points "
+                          "(default 2; 0 is unscreened Poisson)")
+    poi.add_argument("--full-depth", type=positive_int, default=5,
+                     help="depth to which the octree is complete everywhere (default 5)")
+    poi.add_argument("--scale", type=number, default=1.1,
+                     help="the Poisson cube is this many times the extent it covers (default "
+                          "1.1: a 5%% margin on each side, at least 8 cells)")
+    poi.add_argument("--linear-fit", action="store_true",
+                     help="place the iso-surface's vertices by linear fit of the implicit "
+                          "function (sharper, noisier)")
+    poi.add_argument("--trim-quantile", type=number, default=0.02,
+                     help="trim vertices below this quantile of Poisson density (default 0.02)")
+    poi.add_argument("--support-radius", type=number, default=None,
+                     help="trim vertices farther than this (x-y) from any input point "
+                          "(default: 4 x the store's x-y point spacing, at least 1.5 cells)")
+    poi.add_argument("--solver", default="auto",
                      help="distributed: one Poisson solve over all chunks by PoissonRecon's "
                           "server (rank 0) and clients (the ranks), built by "
                           "scripts/build_poissonrecon.sh: seamless; open3d: Open3D's Poisson, "
                           "one solve per chunk; auto (default): distributed, unless the run "
                           "has --workdir or --chunks or the programs are missing, and open3d "
                           "if the distributed solve fails")
-    rec.add_argument("--solver-slabs", type=positive_int, default=None,
+    poi.add_argument("--solver-slabs", type=positive_int, default=None,
                      help="distributed solve: slabs along x, one client each, taken by the "
-                          "ranks in turn (default: one per rank, at most 32); the mesh depends "
-                          "on the slabs, not on the ranks: give it to get the same mesh from "
-                          "any number of ranks")
-    rec.add_argument("--solver-dir", default=None,
+                          "ranks in turn (default: one per rank, at most 32); the mesh "
+                          "depends on the slabs, not on the ranks: give it to get the same "
+                          "mesh from any number of ranks")
+    poi.add_argument("--solver-dir", default=None,
                      help="distributed solve: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
-    rec.add_argument("--trim-quantile", type=number, default=0.02,
-                     help="trim vertices below this quantile of Poisson density (default 0.02)")
-    rec.add_argument("--support-radius", type=number, default=None,
-                     help="trim vertices farther than this (x-y) from any input point "
-                          "(default: 4 x the store's x-y point spacing, at least 1.5 cells)")
-    rec.add_argument("--knn", type=positive_int, default=16,
-                     help="neighbours for normal estimation (default 16)")
-    rec.add_argument("--normals", default="knn", dest="neighbourhood",
-                     help="neighbourhood for normals: knn (default), radius or hybrid "
-                          "(radius, at most --knn neighbours)")
-    rec.add_argument("--normal-radius", type=number, default=None,
-                     help="radius for --normals radius/hybrid")
-    rec.add_argument("--orient", default="+z",
-                     help="normal orientation: +z (aerial, default), sensor (towards "
-                          "--sensor) or tangent (consistent tangent planes, closed objects)")
-    rec.add_argument("--sensor", type=triple, default=None, metavar="X,Y,Z",
-                     help="sensor or camera position for --orient sensor")
-    rec.add_argument("--ball-radius", type=number_list, default=None, metavar="R[,R...]",
+    poi.add_argument("--solve-timeout", type=number, default=None, metavar="SECONDS",
+                     help="distributed solve: stop it (and fail, or with --solver auto fall "
+                          "back to chunk-by-chunk solves) when it takes longer (default: no "
+                          "limit)")
+    bpa = rec.add_argument_group("ball pivoting (--method bpa) and alpha shapes (--method "
+                                 "alpha)")
+    bpa.add_argument("--ball-radius", type=number_list, default=None, metavar="R[,R...]",
                      help="bpa: ball radii (default 1.5, 3 and 6 x the point spacing)")
-    rec.add_argument("--clustering-radius", type=number, default=0.0, metavar="PERCENT",
+    bpa.add_argument("--clustering-radius", type=number, default=0.0, metavar="PERCENT",
                      help="bpa: merge points closer than this percentage of the smallest "
                           "radius before pivoting (default 0: none)")
-    rec.add_argument("--angle-threshold", type=number, default=None, metavar="DEGREES",
+    bpa.add_argument("--angle-threshold", type=number, default=None, metavar="DEGREES",
                      help="bpa: reject triangles whose normal deviates more than this from "
                           "their neighbours' (default: none)")
-    rec.add_argument("--fill-holes", type=number, default=None, metavar="SIZE",
+    bpa.add_argument("--fill-holes", type=number, default=None, metavar="SIZE",
                      help="bpa: close holes whose border is shorter than SIZE")
-    rec.add_argument("--alpha", type=number, default=None,
+    bpa.add_argument("--alpha", type=number, default=None,
                      help="alpha: the alpha radius (default 3 x the point spacing)")
-    rec.add_argument("--reestimate-normals", action="store_true",
+    nor = rec.add_argument_group("normals")
+    nor.add_argument("--knn", type=positive_int, default=16,
+                     help="neighbours for normal estimation (default 16)")
+    nor.add_argument("--normals", default="knn", dest="neighbourhood",
+                     help="neighbourhood for normals: knn (default), radius or hybrid "
+                          "(radius, at most --knn neighbours)")
+    nor.add_argument("--normal-radius", type=number, default=None,
+                     help="radius for --normals radius/hybrid")
+    nor.add_argument("--orient", default="+z",
+                     help="normal orientation: +z (aerial, default), sensor (towards "
+                          "--sensor) or tangent (consistent tangent planes, closed objects)")
+    nor.add_argument("--sensor", type=triple, default=None, metavar="X,Y,Z",
+                     help="sensor or camera position for --orient sensor")
+    nor.add_argument("--reestimate-normals", action="store_true",
                      help="estimate normals even when the store carries them")
-    rec.add_argument("--threads", type=positive_int, default=None,
-                     help="threads per rank (default: node cores / ranks on the node)")
-    rec.add_argument("--merge", default="zip",
+    sea = rec.add_argument_group("seams")
+    sea.add_argument("--merge", default="zip",
                      help="zip: clip chunks exactly at their boxes and stitch the seams "
                           "(default); crop: keep triangles by centroid and concatenate")
-    rec.add_argument("--seam-tolerance", type=number, default=None,
+    sea.add_argument("--seam-tolerance", type=number, default=None,
                      help="largest gap between two chunks' surfaces that the seam stitcher "
                           "closes (default: 4 finest cell widths)")
-    rec.add_argument("--keep-classes", type=int_list, default=None, metavar="C[,C...]",
+    sea.add_argument("--weld-tolerance", type=number, default=None,
+                     help="seam vertices of two chunks at most this far apart become one "
+                          "vertex (default: a tenth of the finest cell width; 0: no welding)")
+    pts = rec.add_argument_group("points")
+    pts.add_argument("--keep-classes", type=int_list, default=None, metavar="C[,C...]",
                      help="use only points of these classes (e.g. 2,6: ground and buildings)")
-    rec.add_argument("--drop-classes", type=int_list, default=None, metavar="C[,C...]",
+    pts.add_argument("--drop-classes", type=int_list, default=None, metavar="C[,C...]",
                      help="leave out points of these classes (e.g. 7,18: noise)")
-    rec.add_argument("--bbox", type=number_list, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
+    pts.add_argument("--bbox", type=number_list, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
                      help="mesh only this x-y box of the store")
-    rec.add_argument("--voxel", type=number, default=None, metavar="SIZE",
+    pts.add_argument("--voxel", type=number, default=None, metavar="SIZE",
                      help="decimate: one point per voxel of SIZE (quick previews)")
-    rec.add_argument("--duplicate-tolerance", type=number, default=None, metavar="D",
+    pts.add_argument("--duplicate-tolerance", type=number, default=None, metavar="D",
                      help="leave out points closer than D (3-D) to another point: exact and "
                           "near duplicates (default: a tenth of the point spacing; 0: keep "
                           "every point)")
-    rec.add_argument("--weld-tolerance", type=number, default=None,
-                     help="seam vertices of two chunks at most this far apart become one "
-                          "vertex (default: a tenth of the finest cell width; 0: no welding)")
-    rec.add_argument("--tiles", default=None, metavar="DIR",
-                     help="also write one PLY per chunk and an index tiles.json into DIR")
-    rec.add_argument("--on-chunk-error", default="skip", choices=["skip", "fail"],
+    run = rec.add_argument_group("runs")
+    run.add_argument("--on-chunk-error", default="skip", choices=["skip", "fail"],
                      help="skip (default): a chunk that cannot be meshed is reported and left "
                           "out, the others are written (exit status 3, output marked "
                           "incomplete); fail: the whole run stops, nothing is written")
-    rec.add_argument("--chunk-timeout", type=number, default=None, metavar="SECONDS",
+    run.add_argument("--chunk-timeout", type=number, default=None, metavar="SECONDS",
                      help="stop a chunk whose surface takes longer and report it failed "
                           "(it then runs in a child process; default: no limit)")
-    rec.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
+    run.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
                      help="refuse, before reading any point, a plan predicted to need more per "
                           "rank (4GB, 512MiB; default: the node's memory / its ranks)")
-    rec.add_argument("--force", action="store_true",
+    run.add_argument("--force", action="store_true",
                      help="run even when the plan is predicted not to fit the memory")
-    rec.add_argument("--min-coverage", type=number, default=MIN_COVERAGE, metavar="FRACTION",
+    run.add_argument("--min-coverage", type=number, default=MIN_COVERAGE, metavar="FRACTION",
                      help="fail (exit status 5, output marked incomplete) when the mesh covers "
                           "less than this fraction of the input points (within 3 cells of a "
                           f"vertex; default {MIN_COVERAGE:g}; 0: never)")
-    rec.add_argument("--report", default=None, help="write the JSON report here")
-    rec.add_argument("--workdir", default=None, metavar="DIR",
+    run.add_argument("--workdir", default=None, metavar="DIR",
                      help="keep every chunk's surface and status in DIR (for --resume, "
                           "--chunks and 'mpirecon merge'); chunk logs go to DIR/logs")
-    rec.add_argument("--resume", action="store_true",
+    run.add_argument("--resume", action="store_true",
                      help="take the chunks already finished in --workdir with the same "
                           "configuration; redo failed and missing ones")
-    rec.add_argument("--chunks", type=int_list, default=None, metavar="ID[,ID...]",
+    run.add_argument("--chunks", type=int_list, default=None, metavar="ID[,ID...]",
                      help="process only these chunks (id = row x columns + column, from 0) "
                           "into --workdir, without -o: one job of a job array")
-    rec.add_argument("--log-dir", default=None, metavar="DIR",
+    run.add_argument("--log-dir", default=None, metavar="DIR",
                      help="one log file per chunk in DIR (default with --workdir: its logs/)")
-    rec.add_argument("--config", default=None, metavar="RUN.toml",
+    run.add_argument("--config", default=None, metavar="RUN.toml",
                      help="read flags from a TOML file: the same names as the flags (grid = "
                           "\"4x4\", depth = 10, ball-radius = [0.2, 0.4], ...); flags given "
                           "on the command line win")
-
     return rec
 
 
@@ -215,7 +237,8 @@ def config_from_args(args):
         grid=parse_grid(args.grid), split=args.split, overlap=args.overlap, method=args.method,
         threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
         weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
-        chunk_timeout=args.chunk_timeout, max_memory_per_rank=args.max_memory_per_rank,
+        chunk_timeout=args.chunk_timeout, solve_timeout=args.solve_timeout,
+        max_memory_per_rank=args.max_memory_per_rank,
         force=args.force, min_coverage=args.min_coverage,
         normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
                               radius=args.normal_radius, orient=args.orient,

@@ -8,7 +8,7 @@ Pure numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,6 +47,20 @@ class SeamCurves:
                 xyz[axis], xyz[1 - axis] = self.value, t
                 out[(chunk, v)] = np.array(xyz)
         return out
+
+
+@dataclass
+class ChunkBorders:
+    """What the merge plan needs of one finished chunk's edges: its seam polylines per side
+    (SeamCurves; merge "zip" of chunks solved alone), its vertices at interior grid corners,
+    the seam-plane edges two of its own triangles use, and, for a cut of the one distributed
+    mesh, its vertices that other chunks also hold (local indices, indices in that mesh)."""
+
+    chunk: int
+    seams: dict = field(default_factory=dict)     # side -> SeamCurves
+    corners: dict = field(default_factory=dict)   # (x, y) of a corner -> {(chunk, vertex)}
+    folds: list = field(default_factory=list)     # (u, v) local vertex pairs
+    shared: tuple | None = None
 
 
 def join_sides(sides: list[SeamCurves]) -> SeamCurves:

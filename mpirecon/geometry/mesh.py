@@ -61,44 +61,6 @@ def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
 
 
-def edge_manifold(mesh: Mesh) -> tuple[Mesh, int]:
-    """The mesh with no edge shared by more than two triangles, and how many triangles went:
-    at each such edge (in edge order) its smallest triangles go until two are left. Poisson's
-    iso-surface has a few hundred such edges on the example block; they would otherwise be
-    counted against the seams and trip up tools that need an edge-manifold mesh."""
-    keep = manifold_triangles(mesh.vertices, mesh.triangles)
-    if keep.all():
-        return mesh, 0
-    return keep_triangles(mesh, keep), int((~keep).sum())
-
-
-def manifold_triangles(vertices: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Which triangles edge_manifold keeps. The decisions depend on the vertices' order only
-    through the edges' order, so two meshes cut from one mesh with its vertex order kept
-    decide alike about every edge whose triangles both have."""
-    if len(t) == 0:
-        return np.ones(0, dtype=bool)
-    edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]  # one int64 per edge: fast
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
-    counts = np.diff(np.r_[starts, len(key)])
-    crowded = np.flatnonzero(counts > 2)
-    keep = np.ones(len(t), dtype=bool)
-    if len(crowded) == 0:
-        return keep
-    owner = np.tile(np.arange(len(t)), 3)
-    for g in crowded.tolist():  # in edge order; a removal only lowers other edges' counts
-        group = np.array([tri for tri in owner[order[starts[g]:starts[g] + counts[g]]].tolist()
-                          if keep[tri]], dtype=np.int64)
-        area = triangle_areas(vertices, t[group])
-        alive = [int(group[k]) for k in np.lexsort((group, area))]  # smallest first
-        for tri in alive[:max(0, len(alive) - 2)]:
-            keep[tri] = False
-    return keep
-
-
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Area-weighted mean of the normals of the triangles around each vertex (the triangles'
     winding gives the side), as unit float32 vectors; (0, 0, 1) where no triangle has area."""

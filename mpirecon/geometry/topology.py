@@ -1,5 +1,5 @@
 """Mesh topology from the triangle array alone: edges and how many triangles use each, the open
-(boundary) edges with their direction, and the chains they form.
+(boundary) edges with their direction, the chains they form, and making a mesh edge-manifold.
 
 Pure numpy; everything that asks which edges a mesh has asks here.
 """
@@ -8,16 +8,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import Mesh
+from .mesh import Mesh, keep_triangles, triangle_areas
+
+
+def triangle_edges(triangles: np.ndarray, directed: bool = False) -> np.ndarray:
+    """The three edges of every triangle, (3F, 2): edge k of triangle f in row k * F + f, as
+    the triangle traverses it (``directed``) or with its two vertices in increasing order."""
+    t = np.asarray(triangles).reshape(-1, 3)
+    edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    return edges if directed else np.sort(edges, axis=1)
 
 
 def edge_use_counts(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every undirected edge (sorted vertex pair, shape (E, 2)) and how many triangles use it."""
     if len(triangles) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    edges = np.sort(edges, axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    unique, counts = np.unique(triangle_edges(triangles), axis=0, return_counts=True)
     return unique, counts
 
 
@@ -36,7 +42,7 @@ def directed_boundary_edges(triangles: np.ndarray) -> np.ndarray:
     """Directed edges (as the triangles traverse them) of the edges used by one triangle."""
     if len(triangles) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    directed = triangle_edges(triangles, directed=True)
     key = np.sort(directed, axis=1)
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     return directed[counts[inverse.reshape(-1)] == 1]
@@ -75,3 +81,41 @@ def chains_from_edges(edges: np.ndarray) -> list[np.ndarray]:
                 w = simple_next(w)
             chains.append(np.array(chain, dtype=np.int64))
     return chains
+
+
+def edge_manifold(mesh: Mesh) -> tuple[Mesh, int]:
+    """The mesh with no edge shared by more than two triangles, and how many triangles went:
+    at each such edge (in edge order) its smallest triangles go until two are left. Poisson's
+    iso-surface has a few hundred such edges on the example block; they would otherwise be
+    counted against the seams and trip up tools that need an edge-manifold mesh."""
+    keep = manifold_triangles(mesh.vertices, mesh.triangles)
+    if keep.all():
+        return mesh, 0
+    return keep_triangles(mesh, keep), int((~keep).sum())
+
+
+def manifold_triangles(vertices: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Which triangles edge_manifold keeps. The decisions depend on the vertices' order only
+    through the edges' order, so two meshes cut from one mesh with its vertex order kept
+    decide alike about every edge whose triangles both have."""
+    if len(t) == 0:
+        return np.ones(0, dtype=bool)
+    edges = triangle_edges(t)
+    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]  # one int64 per edge: fast
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
+    counts = np.diff(np.r_[starts, len(key)])
+    crowded = np.flatnonzero(counts > 2)
+    keep = np.ones(len(t), dtype=bool)
+    if len(crowded) == 0:
+        return keep
+    owner = np.tile(np.arange(len(t)), 3)
+    for g in crowded.tolist():  # in edge order; a removal only lowers other edges' counts
+        group = np.array([tri for tri in owner[order[starts[g]:starts[g] + counts[g]]].tolist()
+                          if keep[tri]], dtype=np.int64)
+        area = triangle_areas(vertices, t[group])
+        alive = [int(group[k]) for k in np.lexsort((group, area))]  # smallest first
+        for tri in alive[:max(0, len(alive) - 2)]:
+            keep[tri] = False
+    return keep

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..geometry.borders import ChunkBorders
 from .layout import Layout, plan_layout
 from .quality import merged_quality
 from .stitch import stitch_grid
@@ -39,20 +40,20 @@ class MergePlan:
                 "strip_triangles": int(len(self.layout.strip_faces))}
 
 
-def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
-    """Rank 0: zip every interior seam from the gathered polylines, weld the vertices the
-    strips join within the weld tolerance, and lay the chunks out in the merged mesh. Chunks
-    cut from one shared mesh (a distributed solve) need no strips: the vertices they share are
-    made one (merge "zip") or kept apart as the seed's crop keeps them (merge "crop")."""
-    sizes_by_chunk = {cid: n for part in sizes for cid, n in part.items()}
-    shared = {row[0]: row[4] for part in borders for row in part if row[4] is not None}
+def plan_merge(borders: list[ChunkBorders], sizes: dict, config, cell: float,
+               lines) -> MergePlan:
+    """Rank 0: zip every interior seam from the chunks' ``borders``, weld the vertices the
+    strips join within the weld tolerance, and lay the chunks out in the merged mesh
+    (``sizes``: chunk id -> (vertices, triangles)). Chunks cut from one shared mesh (a
+    distributed solve) need no strips: the vertices they share are made one (merge "zip") or
+    kept apart as the seed's crop keeps them (merge "crop")."""
+    shared = {b.chunk: b.shared for b in borders if b.shared is not None}
     if shared:
         reps = shared_vertex_reps(shared) if config.merge == "zip" else {}
-        return MergePlan(plan_layout(sizes_by_chunk, reps, []),
+        return MergePlan(plan_layout(sizes, reps, []),
                          shared_seam_rows(reps, config.grid[0], lines), len(reps), {})
-    curves = {cid: seams for part in borders for cid, seams, _, _, _ in part}
-    folds = [((cid, u), (cid, v)) for part in borders for cid, _, _, f, _ in part
-             for u, v in f]
+    curves = {b.chunk: b.seams for b in borders}
+    folds = [((b.chunk, u), (b.chunk, v)) for b in borders for u, v in b.folds]
     positions = seam_positions(curves)
     strips, rows, reps = [], [], {}
     if config.merge == "zip":
@@ -67,7 +68,7 @@ def plan_merge(borders, sizes, config, cell: float, lines) -> MergePlan:
         left_open(rows, curves, reps, strips, border_uses)
         for row in rows:
             row["weld_tolerance"] = tolerance
-    layout = plan_layout(sizes_by_chunk, reps, strips)
+    layout = plan_layout(sizes, reps, strips)
     used = {v for tri in strips for v in tri}
     positions = {layout.global_index(*v): p for v, p in positions.items() if v in used}
     return MergePlan(layout, rows, len(reps), positions)
@@ -78,10 +79,9 @@ def close_seams(curves, borders, config, cell: float, lines):
     (``curves[chunk][side]``, taken from ``borders``) and the chunks' corner vertices."""
     nx, ny = config.grid
     corners: dict = {}
-    for part in borders:
-        for _, _, chunk_corners, _, _ in part:
-            for key, vertices in chunk_corners.items():
-                corners.setdefault(key, set()).update(vertices)
+    for b in borders:
+        for key, vertices in b.corners.items():
+            corners.setdefault(key, set()).update(vertices)
     tolerance = config.seam_tolerance or 4.0 * cell
     strips, rows = stitch_grid(curves, corners, nx, ny, tolerance, lines)
     for row in rows:

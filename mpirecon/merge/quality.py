@@ -51,7 +51,7 @@ def part_quality(mesh: Mesh, on_seam: np.ndarray, index: np.ndarray, chunk: int,
                  distance: float = 0.5) -> dict:
     """One chunk's share of the merged mesh's figures. ``mesh``: the chunk before welding
     (local indices); ``on_seam``: its vertices on an interior seam plane; ``index``: global
-    index of each local vertex (assemble.global_indices)."""
+    index of each local vertex (merge/layout.global_indices)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError, InputError, OutputError
 
 PREVIEW_TRIANGLES = 150_000   # what matplotlib shades in a few seconds
 
@@ -26,7 +26,7 @@ def _save(fig, path: str) -> None:
     try:
         fig.savefig(path, dpi=90)
     except OSError as exc:
-        raise InputError(f"{path}: cannot write the picture: {exc}") from None
+        raise OutputError(f"{path}: cannot write the picture: {exc}") from None
     finally:
         import matplotlib.pyplot as plt
 

@@ -14,6 +14,7 @@ import os
 
 import numpy as np
 
+from ..atomic import temporary_name, write_atomically
 from ..errors import OutputError
 from ..geometry.mesh import Mesh, vertex_normals
 from ..parallel.streaming import stream_parts
@@ -74,33 +75,31 @@ def write_ply(path: str, mesh: Mesh, comments=()) -> None:
     """Write one mesh as binary PLY, through a temporary name renamed when complete."""
     with_colors = mesh.colors is not None
     with_normals = mesh.normals is not None
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
+
+    def write(tmp):
         with open(tmp, "wb") as fh:
             fh.write(ply_header(mesh.n_vertices, mesh.n_triangles, with_colors, comments,
                                 with_normals))
             fh.write(vertex_records(mesh, with_colors, with_normals).tobytes())
             fh.write(face_records(mesh.triangles).tobytes())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+
+    write_atomically(path, write)
 
 
 def write_merged_ply(comm, path: str, parts, layout, with_colours: bool,
                      with_normals: bool = True, comments=()) -> None:
-    """Collective. ``parts``: this rank's chunks in final form (assemble.finalize_part), a
+    """Collective. ``parts``: this rank's chunks in final form (merge/layout.finalize_part), a
     mapping read once per chunk (a LazyParts);
     ``layout`` (rank 0 only; None elsewhere): offsets and strip faces. The file appears under
     its name only when complete (temporary name, renamed); on error it does not appear at all
-    and every rank raises InputError."""
+    and every rank raises OutputError."""
     fields = (with_colours, with_normals)
     state = {"fh": None, "error": None}
     if comm.Get_rank() == 0:
         header = ply_header(layout.vertices, layout.faces, with_colours, comments, with_normals)
         vsize = vertex_dtype(with_colours, with_normals).itemsize
         face_base = len(header) + layout.vertices * vsize
-        tmp = f"{path}.tmp-{os.getpid()}"
+        tmp = temporary_name(path)
         try:
             state["fh"] = open(tmp, "wb")
             state["fh"].write(header)

@@ -8,6 +8,7 @@ import resource
 import sys
 
 from .. import __version__
+from ..atomic import write_atomically
 
 
 def peak_rss_bytes() -> int:
@@ -41,7 +42,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
                           "crs": store_meta.crs[:200]},
         "chunks": chunks,
         "seams": list(seams),
-        # the merged mesh's own figures (quality.merged_quality)
+        # the merged mesh's own figures (merge/quality.merged_quality)
         "quality": quality or {},
         # how much of the input the mesh covers (coverage.py; pipeline._run_coverage)
         "coverage": coverage or {},
@@ -62,14 +63,11 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
 
 def write_report(path: str, report: dict) -> None:
     """Write the JSON report atomically (temporary name, then rename)."""
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
+    def write(tmp):
         with open(tmp, "w") as fh:
             json.dump(report, fh, indent=2)
             fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+
+    write_atomically(path, write)
 
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 import os
 
-from ..errors import InputError
+from ..atomic import write_atomically
+from ..errors import MpireconError, OutputError
 from ..geometry.mesh import Mesh, loaded
 from ..parallel.collective import first_error
 from .ply import write_ply
@@ -29,9 +30,9 @@ def prepare_tile_dir(directory: str) -> None:
     try:
         os.makedirs(directory, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"{directory}: cannot create the tiles directory: {exc}") from exc
+        raise OutputError(f"{directory}: cannot create the tiles directory: {exc}") from exc
     if not os.access(directory, os.W_OK):
-        raise InputError(f"{directory}: tiles directory is not writable")
+        raise OutputError(f"{directory}: tiles directory is not writable")
     index = os.path.join(directory, INDEX_NAME)
     if os.path.exists(index):
         os.remove(index)  # rewritten at the end of this run, once every tile is written
@@ -46,14 +47,14 @@ def write_tiles(comm, directory: str, meshes: dict[int, Mesh], chunks: dict, com
         try:
             mesh = loaded(mesh)  # one at a time when they wait on disk
             write_ply(os.path.join(directory, tile_name(cid)), mesh, comments)
-        except (OSError, InputError) as exc:
+        except (OSError, MpireconError) as exc:
             error = f"{directory}: cannot write tile {cid}: {exc}"
             break
         rows.append({"id": cid, "file": tile_name(cid), "core": chunks[cid].core.as_list(),
                      "vertices": mesh.n_vertices, "triangles": mesh.n_triangles})
     error = first_error(comm, error)
     if error:
-        raise InputError(error)
+        raise OutputError(error)
     all_rows = comm.gather(rows, root=0)
     return None if all_rows is None else sorted((r for part in all_rows for r in part),
                                                 key=lambda r: r["id"])
@@ -63,13 +64,12 @@ def write_tile_index(directory: str, rows) -> None:
     """Rank 0: ``tiles.json`` from write_tiles' rows, the run's last file, so a run that failed
     after its tiles leaves a directory without an index."""
     index = os.path.join(directory, INDEX_NAME)
-    tmp = f"{index}.tmp-{os.getpid()}"
-    try:
+
+    def write(tmp):
         with open(tmp, "w") as fh:
             json.dump({"tiles": rows}, fh, indent=2)
-        os.replace(tmp, index)
+
+    try:
+        write_atomically(index, write)
     except OSError as exc:
-        raise InputError(f"{index}: cannot write the tiles index: {exc}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        raise OutputError(f"{index}: cannot write the tiles index: {exc}") from None

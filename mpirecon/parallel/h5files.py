@@ -5,14 +5,15 @@ The file is created under a temporary name, on every rank through MPI-IO when ``
 else on rank 0 only; ``create(fh)`` lays it out (collectively under MPI-IO), the ranks agree
 that it worked, ``write(fh)`` fills it (``fh`` is None on ranks without the file; it may
 communicate), the file is closed, the ranks agree again, and rank 0 renames it, or removes it
-on any error. Every rank then raises the same InputError, or none.
+on any error. Every rank then raises the same OutputError, or none.
 """
 
 from __future__ import annotations
 
 import os
 
-from ..errors import InputError, MpireconError
+from ..atomic import temporary_name
+from ..errors import MpireconError, OutputError
 from .collective import first_error
 
 
@@ -22,7 +23,7 @@ def write_hdf5_atomically(comm, path: str, parallel: bool, create, write, what: 
     import h5py
 
     rank = comm.Get_rank()
-    tmp = comm.bcast(f"{path}.tmp-{os.getpid()}" if rank == 0 else None, root=0)
+    tmp = comm.bcast(temporary_name(path) if rank == 0 else None, root=0)
 
     def failed(exc) -> str:
         return str(exc) if isinstance(exc, MpireconError) else \
@@ -62,4 +63,4 @@ def write_hdf5_atomically(comm, path: str, parallel: bool, create, write, what: 
             os.remove(tmp)
     error = comm.bcast(error, root=0)
     if error is not None:
-        raise InputError(error)
+        raise OutputError(error)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import time
 
-log = logging.getLogger("mpirecon.progress")
+log = logging.getLogger(__name__)
 
 TAG_PROGRESS = 21
 

@@ -14,7 +14,7 @@ finest cell width.
 
 The coefficients are least-squares fits to measurements of this code: every chunk of several
 grids and resolutions of the Montpellier example run alone in its own process, its peak RSS
-taken from the run's report (examples/plan_calibration.py prints the data, the fit and each
+taken from the run's report (benchmarks/plan_calibration.py prints the data, the fit and each
 chunk's error; docs/performance.md has them). RSS_BASE is the fixed cost of a rank (Python,
 numpy, Open3D, MPI, h5py loaded) plus what the fit cannot tell apart from it.
 
@@ -30,7 +30,7 @@ import numpy as np
 from ..geometry.grid import Box
 from ..store.format import cell_block
 
-# Fitted by examples/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
+# Fitted by benchmarks/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
 # resolutions 0.3, 0.2, 0.15 m) of the Montpellier example, one thread, Open3D 0.20, 2-core VM.
 # Peak RSS within 10.7% on every chunk (mean 3.9%; 11.1% predicting each grid x resolution
 # from the others); triangles mean 14%, time mean 11% (docs/performance.md).

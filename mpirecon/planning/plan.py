@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ReconstructionConfig
+from ..config import ReconstructionConfig, refusal
 from ..errors import ConfigError
 from ..geometry.grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
 from ..poissonrecon.slabs import slab_count, slabs_of_rank, solver_lattice
@@ -106,7 +106,8 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> Ru
 def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
     """The ranks' peaks with the distributed solve's processes (costmodel.solve_client_peak),
     its slabs counted as the run counts them; and those two figures."""
-    slabs = slab_count(config, n_ranks, meta.bbox, solver_lattice(meta.bbox, cell, origin))
+    slabs = slab_count(config, n_ranks, meta.bbox,
+                       solver_lattice(meta.bbox, cell, origin, config.poisson.scale))
     x0, y0, x1, y1 = meta.bbox_xy
     _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
                              np.diff(offsets))
@@ -157,7 +158,7 @@ def grid_lines_for(meta, config: ReconstructionConfig, offsets, cell: float):
 def select_chunks(chunks, ids):
     bad = sorted(set(i for i in ids if not 0 <= i < len(chunks)))
     if bad:
-        raise ConfigError(f"--chunks {','.join(map(str, bad))}: the grid has chunks 0 to "
+        raise refusal(f"--chunks {','.join(map(str, bad))}: the grid has chunks 0 to "
                           f"{len(chunks) - 1} (id = row x columns + column)")
     wanted = set(ids)
     return [c for c in chunks if c.id in wanted]

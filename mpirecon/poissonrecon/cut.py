@@ -12,8 +12,9 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError, SolveFailed
 from ..geometry.grid import Box
-from ..geometry.mesh import Mesh, keep_triangles, manifold_triangles, used_vertices, vertex_normals
-from ..geometry.topology import edge_use_counts
+from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
+from ..geometry.topology import edge_use_counts, manifold_triangles
+from ..parallel.context import RunContext
 from ..store.filters import read_chunk
 from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import chunk_coverage, probe_points
@@ -23,12 +24,14 @@ from .programs import read_server_mesh
 log = logging.getLogger(__name__)
 
 
-def cut_surfaces(path, reader, chunks, config, corner, support, store_corner, meta,
-                  lattice, cell, t0, progress, merged):
-    """Each chunk's surface: the solver's mesh cut to its padded box (vertex order kept, so
-    two chunks cut an edge they share alike), with its densities, the vertices within the
-    support radius of its points, and the colours of the nearest points. ``merged``: the
-    duplicates each chunk left out of the solve (for the report)."""
+def cut_surfaces(ctx: RunContext, path, reader, chunks, lattice, progress, merged):
+    """Each chunk's surface: the solver's mesh (``path``, relative to the solver's cube
+    ``lattice``) cut to its padded box (vertex order kept, so two chunks cut an edge they
+    share alike), with its densities, the vertices within the support radius of its points,
+    and the colours of the nearest points. ``merged``: the duplicates each chunk left out of
+    the solve (for the report)."""
+    config, meta, geometry = ctx.config, ctx.meta, ctx.geometry
+    corner = np.asarray(lattice.corner)
     try:
         vertices, densities, triangles = read_server_mesh(path)
     except InputError as exc:
@@ -38,29 +41,29 @@ def cut_surfaces(path, reader, chunks, config, corner, support, store_corner, me
     out = []
     for chunk in chunks:
         began = time.perf_counter()
-        cloud = read_chunk(reader, chunk, config.filters, store_corner)
+        cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
         inside = chunk.padded.contains(x, y)
         tri = triangles[inside[triangles].all(axis=1)] if len(triangles) else triangles
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         points = int(core.sum())
         if len(tri) == 0:
-            out.append(ChunkResult(chunk, Mesh.empty(meta.rgb_max > 0 and "rgb" in
-                                                     meta.attributes), "empty", points,
+            out.append(ChunkResult(chunk, Mesh.empty(meta.has_colours), "empty", points,
                                    len(cloud), time.perf_counter() - began,
                                    message="the solve's surface does not reach this chunk"))
             progress.chunk_done(len(cloud))
             continue
         mesh, density, ids = cut_triangles(vertices, densities, tri, corner)
         mesh.colors = _colours(mesh.vertices, cloud, meta.rgb_max)
-        keep = support_mask(mesh.vertices, cloud.xyz[:, :2], support)
+        keep = support_mask(mesh.vertices, cloud.xyz[:, :2], geometry.support)
         counted = chunk.core.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
         surface = ChunkSurface(chunk, mesh, density, keep, points, len(cloud),
                                time.perf_counter() - began,
-                               {"depth": lattice.depth, "support_radius": float(support),
-                                "cell": float(cell), "extent_xy": tuple(meta.bbox_xy),
+                               {"depth": lattice.depth,
+                                "support_radius": float(geometry.support),
+                                "cell": float(geometry.cell), "extent_xy": tuple(meta.bbox_xy),
                                 "duplicates_merged": merged.get(chunk.id, 0)},
                                counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]))
-        surface.started = began - t0
+        surface.started = began - ctx.started
         out.append(surface)
         progress.chunk_done(len(cloud))
     return out

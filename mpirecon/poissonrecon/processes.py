@@ -59,7 +59,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     turn (slabs_of_rank), until the server has written ``out``; returns the server's log and
     the largest solver process's peak memory (bytes). The ranks agree every POLL_SECONDS on
     the state of their processes, so a client or server that fails (or a solve past
-    --chunk-timeout) stops every process on every rank and fails the run everywhere. A
+    --solve-timeout) stops every process on every rank and fails the run everywhere. A
     rank's threads are shared among its clients."""
     from mpi4py import MPI
 
@@ -97,7 +97,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
             cannot = f"cannot start a client on rank {rank}: {exc}"
             break
     processes = [server] + [c for c, _ in clients]
-    deadline = time.monotonic() + config.chunk_timeout if config.chunk_timeout else None
+    deadline = time.monotonic() + config.solve_timeout if config.solve_timeout else None
     waiting = _ConnectionWatch(server_log, slabs, address) if rank == 0 else None
     started, said = time.monotonic(), time.monotonic()
     if rank == 0:
@@ -183,7 +183,7 @@ def _state(rank, server, server_log, clients, deadline) -> str:
     """'running', 'done', or what went wrong, for this rank's processes (the server, on rank
     0, and the (process, log) of each of its clients)."""
     if deadline is not None and time.monotonic() > deadline:
-        return "past --chunk-timeout"
+        return "past --solve-timeout"
     codes = [client.poll() for client, _ in clients]
     for code, (_, log_path) in zip(codes, clients):
         if code not in (None, 0):

@@ -2,7 +2,7 @@
 PoissonReconClient, PoissonRecon 18.74/18.75, built by scripts/build_poissonrecon.sh): where
 they are, their command lines, what the server prints, and the PLY files they read and write.
 
-No MPI here (distributed.py runs them on the ranks); the slab benchmark uses the same pieces.
+No MPI here (processes.py runs them on the ranks); the slab benchmark uses the same pieces.
 """
 
 from __future__ import annotations

@@ -7,16 +7,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..surface.lattice import Lattice, lattice_cube, lattice_margin
+from ..surface.lattice import DEFAULT_SCALE, Lattice, lattice_cube, lattice_margin
 from .programs import PARTITION_DEPTH, point_records, slab_starts
 
 
-def solver_lattice(bbox, cell: float, origin) -> Lattice:
+def solver_lattice(bbox, cell: float, origin, scale: float = DEFAULT_SCALE) -> Lattice:
     """The solver's cube: the lattice cube of the run's extent (as Open3D's chunks place
-    theirs, on the lattice through ``origin`` with cells of ``cell``)."""
+    theirs, on the lattice through ``origin`` with cells of ``cell``, ``scale`` times the
+    extent: --scale)."""
     lo, hi = np.asarray(bbox[:3], float), np.asarray(bbox[3:], float)
     extent = float(np.max(hi - lo))
-    return lattice_cube(np.stack([lo, hi]), cell, origin, lattice_margin(extent, cell))
+    return lattice_cube(np.stack([lo, hi]), cell, origin, lattice_margin(extent, cell, scale))
 
 
 def anchor_records(lattice: Lattice) -> np.ndarray:

@@ -13,9 +13,10 @@ one PoissonReconClient per rank; slabs along x kept consistent by the solver its
     every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
                 densities, the support trim and the colours of its points
 
-Stage 2 (finish_shared) trims with the one density threshold like any chunk, then keeps the
-triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
-one mesh's own, and the merge makes them one vertex again (weld.shared_vertex_reps).
+Stage 2 (cut.finish_shared) trims with the one density threshold like any chunk, then keeps
+the triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
+one mesh's own, and the merge makes them one vertex again (merge/weld.shared_vertex_reps).
+The processes are watched in processes.py, the slabs counted in slabs.py, the cut in cut.py.
 
 The number of slabs is the number of ranks (at most the solver's 32 partitions that the data
 spans along x), or --solver-slabs. The points file does not depend on which rank holds which
@@ -41,6 +42,7 @@ import numpy as np
 from ..errors import ChunkError, ConfigError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import raise_if_any
+from ..parallel.context import RunContext
 from ..parallel.progress import Progress
 from ..store.filters import read_chunk
 from ..store.reader import StoreReader
@@ -106,28 +108,28 @@ def _programs_found() -> bool:
         return False
 
 
-def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: float, origin,
-                         support: float, duplicates: float, store_corner, scratch: str,
-                         notes: dict, t0: float):
+def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
     """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
+    ``scratch``: where the solve's temporary directory goes (every rank must see it);
     ``notes`` receives the solve's figures (for the report). Raises the same error on every
     rank when any part fails."""
+    comm, meta, config = ctx.comm, ctx.meta, ctx.config
     error = None
     try:
         programs = find_programs()
     except Exception as exc:  # noqa: BLE001 - agreed on below
         error = exc
     raise_if_any(comm, error)
-    lattice = solver_lattice(meta.bbox, cell, origin)
-    corner = np.asarray(lattice.corner)
+    lattice = solver_lattice(meta.bbox, ctx.geometry.cell, ctx.geometry.origin,
+                             config.poisson.scale)
     work = _shared_temp_dir(comm, scratch)
     reader = StoreReader(meta, comm)
     try:
         started = time.perf_counter()
         records, empty, error = [], [], None
         try:
-            records, empty, merged = _oriented_points(reader, my_chunks, config, threads,
-                                                      store_corner, corner, meta, duplicates)
+            records, empty, merged = _oriented_points(ctx, reader, my_chunks,
+                                                      np.asarray(lattice.corner))
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         raise_if_any(comm, error)
@@ -143,7 +145,7 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
         server_log, solver_peak = solve(comm, programs, points, out, work, lattice, config,
-                                         threads, slabs)
+                                        ctx.threads, slabs)
         solve_seconds = time.perf_counter() - solve_start
         boundaries = slab_boundaries_x(server_log, lattice)
         notes["distributed_solve"] = {
@@ -161,8 +163,7 @@ def distributed_surfaces(comm, meta, my_chunks, config, threads: int, cell: floa
         for _ in empty:
             progress.chunk_done(0)
         try:
-            surfaces = cut_surfaces(out, reader, todo, config, corner, support, store_corner,
-                                     meta, lattice, cell, t0, progress, merged)
+            surfaces = cut_surfaces(ctx, out, reader, todo, lattice, progress, merged)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         finally:
@@ -203,16 +204,16 @@ def _shared_temp_dir(comm, scratch: str) -> str:
     return made
 
 
-def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, meta,
-                     duplicates: float):
-    """This rank's points as solver records, {chunk id: records} (each chunk's core points,
-    without their duplicates, with normals estimated over its padded box so that both sides
-    of a seam see the same neighbourhoods), the chunks too sparse (or degenerate) to mesh,
-    and {chunk id: duplicates left out}."""
+def _oriented_points(ctx: RunContext, reader, my_chunks, corner):
+    """This rank's points as solver records relative to the cube's ``corner``, {chunk id:
+    records} (each chunk's core points, without their duplicates, with normals estimated over
+    its padded box so that both sides of a seam see the same neighbourhoods), the chunks too
+    sparse (or degenerate) to mesh, and {chunk id: duplicates left out}."""
+    config, geometry = ctx.config, ctx.geometry
     records, empty, merged = {}, [], {}
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
+    with_colours = ctx.meta.has_colours
     for chunk in my_chunks:
-        cloud = read_chunk(reader, chunk, config.filters, store_corner)
+        cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
         sparse = too_few_points(chunk, cloud, config, with_colours)
         if sparse is not None:
             empty.append(sparse)
@@ -227,12 +228,12 @@ def _oriented_points(reader, my_chunks, config, threads, store_corner, corner, m
             empty.append(ChunkResult(chunk, Mesh.empty(with_colours), "failed", 0,
                                      len(cloud), 0.0, message=str(exc)))
             continue
-        cloud, merged[chunk.id] = without_duplicates(chunk, cloud, config, duplicates,
+        cloud, merged[chunk.id] = without_duplicates(chunk, cloud, config, geometry.duplicates,
                                                      with_colours)
         if isinstance(cloud, ChunkResult):
             empty.append(cloud)
             continue
-        normals = chunk_normals(cloud, config, threads)
+        normals = chunk_normals(cloud, config, ctx.threads)
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         records[chunk.id] = point_records(cloud.xyz[core] - corner, normals[core])
     return records, empty, merged

@@ -1,20 +1,19 @@
-"""The SPMD run: the only module that sequences collective calls.
+"""The SPMD run, as the sequence of its stages over one run context; the one module that
+sequences them.
 
-    rank 0: store attributes -> the plan (plan.py: grid of chunks, predicted costs, the
+    rank 0: the inputs checked -> the plan (planning/: grid of chunks, predicted costs, the
             cost-balanced assignment, refusal of a plan that does not fit the memory, one
-            Poisson lattice and support radius) -> scatter
-    every rank: for each chunk it owns, read core+overlap from the store and compute its
-            surface (stage 1; kept in / taken from the work directory when there is one)
-    all: one density threshold -> trim and clip every chunk (stage 2) -> agree on failures
-         -> seam polylines to rank 0, which plans the seam strips
-         -> stream the chunk meshes (and the strips) to rank 0's PLY, each made into its
-            final part when its turn comes (with a work directory the finished meshes wait
-            on disk until then: held.py) -> report
+            Poisson lattice and support radius) -> scattered, the run context on every rank
+    every rank: its chunks through stage 1 (their surfaces: the one distributed solve, or
+            each chunk's own; kept in / taken from the work directory when there is one),
+            one density threshold, stage 2 (trimmed, clipped): stages.py
+    all: the coverage agreed -> the merge plan on rank 0 and the merged mesh streamed into
+         its file (write.py) -> the report (finish.py)
     An independent chunk job (--chunks) stops after stage 1; ``merge`` takes every chunk's
     stage 1 from the work directory and does the rest.
 
-Every collective below is reached by every rank of ``comm`` on every path: errors found on one
-rank are agreed on (collective.raise_if_any / on_root) before the next collective.
+Every collective is reached by every rank of the communicator on every path: errors found on
+one rank are agreed on (parallel/collective.py: raise_if_any, on_root) before the next one.
 """
 
 from __future__ import annotations
@@ -23,310 +22,31 @@ import dataclasses
 import logging
 import os
 import time
-import traceback
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import ReconstructionConfig
-from ..errors import ChunkError, ConfigError, InputError, MpireconError, SolveFailed
-from ..geometry.borders import seam_vertex_mask
-from ..geometry.grid import interior_seams
-from ..geometry.mesh import Mesh, loaded
-from ..merge.layout import finalize_part, global_indices
-from ..merge.plan import plan_merge
-from ..merge.quality import part_quality
-from ..output.atomic import check_directory
+from ..atomic import check_directory
+from ..config import ReconstructionConfig, refusal
+from ..errors import InputError
+from ..geometry.run import RunGeometry
 from ..output.formats import output_format
-from ..output.mesh_h5 import write_merged_h5
-from ..output.ply import write_merged_ply
-from ..output.report import build_report, peak_rss_bytes, write_report
-from ..output.tiles import prepare_tile_dir, write_tile_index, write_tiles
-from ..parallel.collective import allreduce_quantile, on_root, raise_if_any
+from ..output.report import peak_rss_bytes
+from ..output.tiles import prepare_tile_dir
+from ..parallel.collective import on_root
+from ..parallel.context import RunContext
 from ..parallel.node import node_memory_per_rank, ranks_on_this_node, threads_per_rank
-from ..parallel.progress import Progress
 from ..planning.plan import make_plan, warn_if_finer_than_the_data
-from ..poissonrecon.cut import finish_shared
-from ..poissonrecon.solve import choose_solver, distributed_surfaces
-from ..store.filters import clip_extent, read_chunk
+from ..poissonrecon.solve import choose_solver
+from ..store.filters import clip_extent
 from ..store.format import mpio_available, read_meta
-from ..store.reader import StoreReader
-from ..surface.chunk import ChunkResult, ChunkSurface, finish_chunk, surface_chunk
-from ..surface.coverage import COVERAGE_CELLS, PROBES, weighted_sums
-from .chunklog import chunk_log
-from .faults import inject as inject_fault
-from .held import LazyParts, let_go
-from .timelimit import run_with_time_limit
-from .workdir import KeptSurface, WorkDir, config_hash, keep_mesh
+from .finish import chunk_job_report, final_report, rank_rows, run_coverage
+from .stages import ChunkFiles, mesh_chunks
+from .workdir import WorkDir, config_hash
+from .write import write_outputs
 
 log = logging.getLogger(__name__)
 _warned_no_mpi_h5py = False
-
-
-def _check_workdir(workdir: WorkDir, store, config, meta, merge_only: bool) -> str:
-    """Rank 0: the work directory's configuration hash, after checking that it was made by
-    this configuration on this store (merge: that the store has not changed since)."""
-    if not merge_only:
-        return workdir.prepare(store, config, meta)
-    digest = workdir.read_run()["hash"]
-    if config_hash(config, meta) != digest:
-        raise InputError(f"{store} is not the store that {workdir.path} was made from (or it "
-                         "has changed since): its points, extent or attributes differ")
-    return digest
-
-
-def _chunk_job_report(comm, got, store, config, meta, resolved, report_path, workdir, t0):
-    """Collective: the report of an independent chunk job (no mesh: the merge makes it)."""
-    rank = comm.Get_rank()
-    summaries = comm.gather([g.summary(rank) for g in got], root=0)
-    ranks = comm.gather({"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
-                         "chunks": [g.chunk.id for g in got],
-                         "busy_seconds": round(sum(g.seconds for g in got), 3)}, root=0)
-
-    def finish():
-        report = build_report(store=store, output=None, config=config.as_dict(),
-                              chunks=[c for part in summaries for c in part], ranks=ranks,
-                              mesh_vertices=0, mesh_triangles=0,
-                              seconds=time.perf_counter() - t0, n_ranks=comm.Get_size(),
-                              store_meta=meta, resolved=resolved)
-        report["workdir"] = os.path.abspath(workdir.path)
-        if report_path:
-            try:
-                write_report(report_path, report)
-            except OSError as exc:
-                raise InputError(f"{report_path}: cannot write the report: {exc}") from exc
-        t = report["totals"]
-        log.info("kept %d chunks in %s (%d done, %d empty, %d failed) in %.1f s; merge them "
-                 "with 'mpirecon merge %s -o MESH'", t["chunks"], workdir.path, t["chunks_done"],
-                 t["chunks_empty"], t["chunks_failed"], t["seconds"], workdir.path)
-        return report
-
-    return on_root(comm, finish)
-
-
-@dataclass
-class ChunkFiles:
-    """Where a run keeps and finds its chunks: the work directory (with the configuration's
-    hash), whether finished chunks are taken from it (resume, merge) and whether only taken
-    (merge: nothing is computed), the per-chunk log directory; for a distributed solve the
-    directory that all ranks see for its files, whether a failed distributed solve falls back
-    to the chunk-by-chunk one (--solver auto), and what the solve reports."""
-
-    workdir: WorkDir | None = None
-    digest: str = ""
-    reuse: bool = False
-    load_only: bool = False
-    log_dir: str | None = None
-    scratch: str = "."
-    falls_back: bool = False
-    notes: dict = dataclasses.field(default_factory=dict)
-
-
-def _fall_back(comm, notes: dict, exc: Exception) -> None:
-    """--solver auto: the distributed solve failed (on every rank), so the chunks are solved
-    one by one instead; said in the log and in the report (resolved.solver)."""
-    reason = str(exc).splitlines()[0][:500] if str(exc) else type(exc).__name__
-    notes["solver"] = dict(notes.get("solver") or {}, used="open3d", fell_back_because=reason)
-    notes.pop("distributed_solve", None)
-    if comm.Get_rank() == 0:
-        log.warning("the distributed solve failed (%s); solving the chunks one by one "
-                    "instead (seams as --solver open3d)", reason)
-
-
-def _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-                 duplicates, store_corner, files: ChunkFiles, stage_one_only=False, t0=None):
-    """Collective. This rank's chunks, read and meshed in two stages with one density threshold
-    agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
-    "fail", the run fails on every rank). Stage 1 is taken from the work directory where it is
-    kept there, and kept there when computed. Returns (results, bytes read, threshold); with
-    ``stage_one_only`` the stage-1 outcomes and no threshold. ``t0``: the run's start, from
-    which each chunk's start is timed (the report's timeline)."""
-    t0 = time.perf_counter() if t0 is None else t0
-    if config.poisson.solver == "distributed":  # validate(): poisson only
-        try:
-            results, surfaces, bytes_read = distributed_surfaces(
-                comm, meta, my_chunks, config, threads, cell, origin, support, duplicates,
-                store_corner, files.scratch, files.notes, t0)
-        except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
-            if not files.falls_back:
-                raise
-            _fall_back(comm, files.notes, exc)
-            results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
-                comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-                duplicates, store_corner, files, t0)
-    else:
-        results, surfaces, bytes_read = _surfaces_chunk_by_chunk(
-            comm, meta, my_chunks, config, threads, cell, origin, support, spacing,
-            duplicates, store_corner, files, t0)
-    rank = comm.Get_rank()
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    spill = files.workdir is not None
-    error = None
-    if stage_one_only:
-        return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
-
-    # one density threshold for all chunks, so neighbours trim alike at their seams
-    threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
-                                          if s.densities is not None],
-                                   config.poisson.density_quantile)
-    try:
-        while surfaces:
-            surface = surfaces.pop(0)
-            try:
-                if isinstance(surface, KeptSurface):  # back from the work directory
-                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
-                                                                with_colours)
-                    surface.started, surface.reused = kept.started, kept.reused
-                finish = finish_shared if surface.ids is not None else finish_chunk
-                result = finish(surface, config, threshold)
-                if spill and result.mesh.n_triangles:  # waits on disk for the write
-                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
-                                            result.chunk.id)
-                results.append(result)
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(surface.chunk, rank, exc)
-                if config.on_chunk_error == "fail":
-                    break
-                results.append(_failed(surface.chunk, exc, meta, surface))
-                results[-1].started = surface.started
-                error = None
-            del surface
-    finally:
-        surfaces.clear()
-    try:
-        raise_if_any(comm, error)
-    except MpireconError:
-        for r in results:  # the finished meshes kept for the write that will not come
-            let_go(r.mesh)
-        raise
-    results.sort(key=lambda r: r.chunk.id)
-    return results, bytes_read, threshold
-
-
-def _counted_densities(surface) -> np.ndarray:
-    """The densities that count towards the agreed threshold: all of a chunk's own solve (or
-    of one kept in the work directory), those in the core box of a cut of the shared mesh."""
-    counted = getattr(surface, "counted", None)
-    return surface.densities if counted is None else surface.densities[counted]
-
-
-def _surfaces_chunk_by_chunk(comm, meta, my_chunks, config, threads, cell, origin, support,
-                             spacing, duplicates, store_corner, files: ChunkFiles, t0):
-    """Collective. Stage 1 chunk by chunk, each surface solved on its own points (Open3D's
-    Poisson, ball pivoting or alpha shapes): (results, surfaces, bytes read)."""
-    rank = comm.Get_rank()
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    # with a work directory the surfaces wait there between the stages (KeptSurface)
-    spill = files.workdir is not None
-    results: list[ChunkResult] = []
-    surfaces: list[ChunkSurface | KeptSurface] = []
-    error = None
-    bytes_read = 0
-    progress = Progress(comm, comm.allreduce(len(my_chunks)))
-    reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
-    try:
-        for chunk in my_chunks:
-            got = None
-            started = time.perf_counter() - t0
-            if files.reuse:
-                try:
-                    got = files.workdir.load(chunk, files.digest, with_colours,
-                                             densities_only=spill)
-                except InputError as exc:  # a damaged kept file: redo the chunk, on this rank
-                    log.warning("chunk %d: %s; computing it again", chunk.id, exc)
-                    got = None
-                if got is not None:
-                    got.reused = True
-            if got is None and files.load_only:
-                got = _failed(chunk, ChunkError(_not_kept(files.workdir, chunk.id)), meta)
-            if got is not None:
-                got.started = started
-                (results if isinstance(got, ChunkResult) else surfaces).append(got)
-                progress.chunk_done(got.points_read)
-                continue
-            with chunk_log(files.log_dir, chunk.id, rank):
-                try:
-                    cloud = read_chunk(reader, chunk, config.filters, store_corner)
-
-                    def work(chunk=chunk, cloud=cloud):
-                        inject_fault(chunk.id)
-                        return surface_chunk(chunk, cloud, config, threads=threads,
-                                             rgb_max=meta.rgb_max, cell=cell,
-                                             lattice_origin=origin, support_radius=support,
-                                             spacing=spacing, duplicate_tolerance=duplicates)
-
-                    got = run_with_time_limit(work, config.chunk_timeout, f"chunk {chunk.id}",
-                                              scratch=files.workdir.chunk_dir
-                                              if files.workdir else None)
-                    points = len(cloud)
-                    got.started = started
-                    del cloud, work
-                    if files.workdir is not None:
-                        files.workdir.save(got, files.digest, rank)
-                        if isinstance(got, ChunkSurface):
-                            got = KeptSurface.of(got)  # the mesh is let go: it is on disk
-                    (results if isinstance(got, ChunkResult) else surfaces).append(got)
-                    progress.chunk_done(points)
-                except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                    error = _chunk_error(chunk, rank, exc)
-                    failed = _failed(chunk, exc, meta)
-                    failed.started = started
-                    if files.workdir is not None:
-                        _keep_failure(files, failed, rank)
-                    if config.on_chunk_error == "fail":
-                        break
-                    results.append(failed)
-                    progress.chunk_done(0)
-                    error = None
-        bytes_read = reader.bytes_read
-    finally:
-        progress.finish()  # every rank: no progress message outlives this loop
-        reader.close()  # collective close: reached on every rank, failed or not
-    raise_if_any(comm, error)
-    return results, surfaces, bytes_read
-
-
-def _keep_failure(files: ChunkFiles, failed: ChunkResult, rank: int) -> None:
-    try:  # the failure is reported anyway; a full disk must not hide it
-        files.workdir.save(failed, files.digest, rank)
-    except OSError as exc:
-        log.error("chunk %d: cannot record its failure in %s: %s", failed.chunk.id,
-                  files.workdir.path, exc)
-
-
-def _not_kept(workdir: WorkDir, chunk_id: int) -> str:
-    status = workdir.status(chunk_id)
-    if status is None:
-        return f"chunk {chunk_id} is not in {workdir.path} (never run, or its job was killed)"
-    return (f"chunk {chunk_id} {status.get('status')} in {workdir.path}: "
-            f"{status.get('message', '')} (log: {workdir.chunk_log(chunk_id)})")
-
-
-def _chunk_error(chunk, rank: int, exc: BaseException) -> ChunkError:
-    if isinstance(exc, MpireconError) and not getattr(exc, "traceback_text", ""):
-        log.error("chunk %d failed: %s", chunk.id, exc)  # a known data problem: says it all
-    else:  # the child's traceback when the chunk ran under a time limit
-        log.error("chunk %d failed: %s\n%s", chunk.id, exc,
-                  getattr(exc, "traceback_text", "") or traceback.format_exc())
-    return ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed on rank "
-                      f"{rank}: {exc}")
-
-
-def _failed(chunk, exc: BaseException, meta, surface=None) -> ChunkResult:
-    """A chunk that could not be meshed: empty, with the reason; the run goes on."""
-    with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-    reason = str(exc) if isinstance(exc, MpireconError) else f"{type(exc).__name__}: {exc}"
-    return ChunkResult(chunk, Mesh.empty(with_colours), "failed",
-                       surface.points if surface else 0, surface.points_read if surface else 0,
-                       surface.seconds if surface else 0.0, message=reason)
-
-
-def _warn_once_without_mpi_h5py(rank: int) -> None:
-    global _warned_no_mpi_h5py
-    if rank == 0 and not mpio_available() and not _warned_no_mpi_h5py:
-        _warned_no_mpi_h5py = True
-        log.warning("h5py was built without MPI: every rank opens the store read-only on its "
-                    "own (correct, but without MPI-IO); see README to build parallel h5py")
 
 
 def reconstruct(store: str, output: str | None, config: ReconstructionConfig, comm,
@@ -345,28 +65,28 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     the solve's temporary files go (a directory every rank sees; default: the output's)."""
     config.validate()
     if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
-        raise ConfigError("--solver distributed solves all chunks at once: --workdir, "
+        raise refusal("--solver distributed solves all chunks at once: --workdir, "
                           "--resume and --chunks are not available with it")
     if chunks is not None:
         if workdir is None:
-            raise ConfigError("--chunks needs --workdir: the chunks are kept there for "
+            raise refusal("--chunks needs --workdir: the chunks are kept there for "
                               "'mpirecon merge'")
         if output is not None or tiles is not None:
-            raise ConfigError("--chunks writes only into --workdir; write the mesh with "
+            raise refusal("--chunks writes only into --workdir; write the mesh with "
                               "'mpirecon merge WORKDIR -o MESH'")
     elif output is None:
-        raise ConfigError("an output mesh (-o) is needed, unless --chunks is given")
+        raise refusal("an output mesh (-o) is needed, unless --chunks is given")
     else:
         output_format(output)
     if resume and workdir is None:
-        raise ConfigError("--resume needs --workdir (where the finished chunks are kept)")
+        raise refusal("--resume needs --workdir (where the finished chunks are kept)")
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
         config, solver = choose_solver(comm, config, _chunk_by_chunk_only(workdir, chunks))
-        return _reconstruct(store, output, config, comm, report_path, tiles,
-                            _RunFiles(workdir, resume, chunks, log_dir, merge_only=False,
-                                      solver_dir=solver_dir or os.path.dirname(
-                                          os.path.abspath(output or ".")), solver=solver))
+        return _run(comm, config, RunRequest(
+            store, output, report_path, tiles, workdir, resume, chunks, log_dir,
+            merge_only=False, solver=solver,
+            solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or "."))))
     finally:
         comm.Free()
 
@@ -394,16 +114,21 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
             config = dataclasses.replace(config, threads=threads)
         if min_coverage is not None:
             config = dataclasses.replace(config, min_coverage=min_coverage).validate()
-        return _reconstruct(store, output, config, comm, report_path, tiles,
-                            _RunFiles(workdir, True, None, None, merge_only=True))
+        return _run(comm, config, RunRequest(store, output, report_path, tiles, workdir,
+                                             resume=True, chunks=None, log_dir=None,
+                                             merge_only=True))
     finally:
         comm.Free()
 
 
 @dataclass
-class _RunFiles:
-    """What reconstruct and merge were asked about the work directory."""
+class RunRequest:
+    """What reconstruct and merge were asked to do, with what files."""
 
+    store: str
+    output: str | None
+    report_path: str | None
+    tiles: str | None
     workdir: str | None
     resume: bool
     chunks: list[int] | None
@@ -413,35 +138,67 @@ class _RunFiles:
     solver: dict | None = None  # choose_solver's account, for the report
 
 
-def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles):
-    t0 = time.perf_counter()
-    rank, size = comm.Get_rank(), comm.Get_size()
-    workdir = WorkDir(run.workdir) if run.workdir else None
-    log_dir = run.log_dir or (workdir.log_dir if workdir else None)
+def _run(comm, config, request: RunRequest) -> dict:
+    """Collective: the run, stage by stage; the report on every rank."""
+    started = time.perf_counter()
+    meta, files = _checked_inputs(comm, config, request)
+    ctx, my_chunks, resolved = _planned(comm, config, meta, request, started)
+    if request.chunks is not None:  # an independent chunk job: stage 1 into the work dir
+        got, _, _ = mesh_chunks(ctx, my_chunks, files, stage_one_only=True)
+        return chunk_job_report(ctx, got, request.store, resolved, request.report_path,
+                                files.workdir)
+    _warn_once_without_mpi_h5py(ctx.rank)
+    results, bytes_read, threshold = mesh_chunks(ctx, my_chunks, files)
+    resolved.update(density_threshold=threshold if np.isfinite(threshold) else None,
+                    **files.notes)
+    peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
+    summaries = [r.summary(ctx.rank) for r in results]
+    coverage = run_coverage(comm, summaries, config.min_coverage)
+    written = write_outputs(ctx, results, request.output, request.tiles, coverage,
+                            files.workdir)
+    ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)
+    return final_report(ctx, request.store, request.output, request.report_path,
+                        request.tiles, comm.gather(summaries, root=0), ranks, resolved,
+                        coverage, written)
 
-    def check_inputs():
-        meta = read_meta(store)
-        for path in (output, report_path):
+
+def _checked_inputs(comm, config, request: RunRequest):
+    """Collective: the store's metadata and where the run keeps and finds its chunks, once
+    rank 0 has checked every input and output before any work."""
+    workdir = WorkDir(request.workdir) if request.workdir else None
+    log_dir = request.log_dir or (workdir.log_dir if workdir else None)
+
+    def check():
+        meta = read_meta(request.store)
+        for path in (request.output, request.report_path):
             if path:
                 check_directory(path)
-        if tiles:
-            prepare_tile_dir(tiles)
+        if request.tiles:
+            prepare_tile_dir(request.tiles)
         digest = ""
         if workdir is not None:
-            digest = _check_workdir(workdir, store, config, meta, run.merge_only)
-        if log_dir and not run.merge_only:
+            digest = _check_workdir(workdir, request.store, config, meta, request.merge_only)
+        if log_dir and not request.merge_only:
             try:
                 os.makedirs(log_dir, exist_ok=True)
             except OSError as exc:
                 raise InputError(f"{log_dir}: cannot create the log directory: {exc}") from None
         return meta, digest
 
-    meta, digest = on_root(comm, check_inputs)
-    files = ChunkFiles(workdir, digest, reuse=run.resume, load_only=run.merge_only,
-                       log_dir=None if run.merge_only else log_dir, scratch=run.solver_dir,
-                       falls_back=bool(run.solver and run.solver["falls_back"]))
-    if run.solver is not None:
-        files.notes["solver"] = {k: v for k, v in run.solver.items() if k != "falls_back"}
+    meta, digest = on_root(comm, check)
+    files = ChunkFiles(workdir, digest, reuse=request.resume, load_only=request.merge_only,
+                       log_dir=None if request.merge_only else log_dir,
+                       scratch=request.solver_dir,
+                       falls_back=bool(request.solver and request.solver["falls_back"]))
+    if request.solver is not None:
+        files.notes["solver"] = {k: v for k, v in request.solver.items() if k != "falls_back"}
+    return meta, files
+
+
+def _planned(comm, config, meta, request: RunRequest, started: float):
+    """Collective: rank 0's plan (refused, before any point is read, where it does not fit the
+    memory), this rank's chunks, the run context every stage takes, and what the report says
+    the run resolved to."""
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
     if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
         x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
@@ -451,216 +208,56 @@ def _reconstruct(store, output, config, comm, report_path, tiles, run: _RunFiles
     memory_limit = (config.max_memory_per_rank if config.max_memory_per_rank is not None
                     else node_memory_per_rank(ranks_here))
 
-    def planned():  # rank 0: refused from the cell index, before any point is read
-        plan = make_plan(meta, config, size, run.chunks, force=config.force,
-                         memory_limit=None if run.merge_only else memory_limit,
-                         kept=workdir is not None)
+    def plan_it():
+        plan = make_plan(meta, config, comm.Get_size(), request.chunks, force=config.force,
+                         memory_limit=None if request.merge_only else memory_limit,
+                         kept=request.workdir is not None)
         warn_if_finer_than_the_data(plan, config.method)
         return plan
 
-    plan = on_root(comm, planned, broadcast=False)
-    my_chunks = comm.scatter(plan.per_rank() if rank == 0 else None, root=0)
-    cell, origin, support, spacing, spacing_xy, duplicates, lines = comm.bcast(
-        (plan.cell, plan.origin, plan.support, plan.spacing, plan.spacing_xy, plan.duplicates,
-         plan.lines) if rank == 0 else None, root=0)
-    resolved = {"cell": cell, "lattice_origin": list(origin), "support_radius": support,
-                "point_spacing": spacing, "point_spacing_xy": spacing_xy,
-                "duplicate_tolerance": duplicates, "threads_per_rank": threads,
+    plan = on_root(comm, plan_it, broadcast=False)
+    my_chunks = comm.scatter(plan.per_rank() if comm.Get_rank() == 0 else None, root=0)
+    geometry = comm.bcast(RunGeometry(plan.cell, plan.origin, plan.support, plan.spacing,
+                                      plan.spacing_xy, plan.duplicates, plan.lines,
+                                      tuple(store_corner))
+                          if comm.Get_rank() == 0 else None, root=0)
+    ctx = RunContext(comm, meta, config, threads, geometry, started)
+    resolved = {**geometry.resolved(), "threads_per_rank": threads,
                 "extent_xy": list(meta.bbox_xy),
-                "grid_lines": {"x": np.asarray(lines[0], float).tolist(),
-                               "y": np.asarray(lines[1], float).tolist()},
-                "memory_per_rank": memory_limit
-                if np.isfinite(memory_limit) else None}
-    if rank == 0:  # what the cost model predicted, beside what each chunk then measured
+                "memory_per_rank": memory_limit if np.isfinite(memory_limit) else None}
+    if ctx.rank == 0:  # what the cost model predicted, beside what each chunk then measured
         resolved["predicted"] = {c.id: cost.as_dict() for c, cost in zip(plan.chunks,
                                                                            plan.costs)}
         resolved["predicted_rank_peaks"] = [round(p) for p in plan.rank_peaks]
-    if rank == 0:
-        log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
-                 "cell %.4g (%s), point spacing %.3g (x-y), support radius %.3g, duplicate "
-                 "tolerance %.3g", meta.point_count, *config.grid, len(plan.chunks), size,
-                 threads, config.method, cell,
-                 config.poisson.effective_depth_rule if config.method == "poisson"
-                 else "point spacing", spacing_xy, support, duplicates)
-
-    if run.chunks is not None:  # an independent chunk job: stage 1 into the work directory
-        got, _, _ = _mesh_chunks(comm, meta, my_chunks, config, threads, cell, origin,
-                                 support, spacing, duplicates, store_corner, files,
-                                 stage_one_only=True, t0=t0)
-        return _chunk_job_report(comm, got, store, config, meta, resolved, report_path,
-                                 workdir, t0)
-
-    _warn_once_without_mpi_h5py(rank)
-    results, bytes_read, threshold = _mesh_chunks(comm, meta, my_chunks, config, threads, cell,
-                                                  origin, support, spacing, duplicates,
-                                                  store_corner, files, t0=t0)
-    resolved["density_threshold"] = threshold if np.isfinite(threshold) else None
-    resolved.update(files.notes)
-    peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
-
-    mine = [r.summary(rank) for r in results]
-    coverage = _run_coverage(comm, mine, config.min_coverage)
-    try:  # with a work directory the finished meshes wait in W/merge until written
-        summaries = comm.gather(mine, root=0)
-        borders = comm.gather([(r.chunk.id, r.seams, r.corners, r.folds, r.shared)
-                               for r in results], root=0)
-        sizes = comm.gather({r.chunk.id: (r.mesh.n_vertices, r.mesh.n_triangles)
-                             for r in results}, root=0)
-        merge = on_root(comm, lambda b=borders: plan_merge(b, sizes, config, cell, lines),
-                        broadcast=False)
-        del borders
-        my_plans = comm.scatter([{cid: merge.layout.parts[cid] for cid in part}
-                                 for part in sizes] if rank == 0 else None, root=0)
-        with_colours = meta.rgb_max > 0 and "rgb" in meta.attributes
-        failed = sorted(c for part in comm.allgather([r.chunk.id for r in results
-                                                      if r.status == "failed"]) for c in part)
-        comments = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
-                    f"merge {config.merge}",
-                    f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
-        if failed:  # the mesh is written, but must not look complete
-            comments.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} "
-                               "failed (see the report)")
-        if coverage["too_low"]:
-            comments.insert(0, f"mpirecon INCOMPLETE: {_coverage_words(coverage)}")
-        tile_rows = None
-        if tiles:
-            tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
-                                    {r.chunk.id: r.chunk for r in results}, comments)
-        parts, pieces = _final_parts(results, my_plans, config, lines)
-        if output_format(output) == "h5":
-            write_merged_h5(comm, output, parts, merge.layout if rank == 0 else None,
-                            with_colours,
-                            {"crs": meta.crs, "grid": f"{config.grid[0]}x{config.grid[1]}",
-                             "merge": config.merge, "method": config.method,
-                             "failed_chunks": np.array(failed, dtype=np.int64),
-                             "coverage": np.nan if coverage["fraction"] is None
-                             else coverage["fraction"],
-                             "coverage_too_low": coverage["too_low"]})
-        else:
-            write_merged_ply(comm, output, parts, merge.layout if rank == 0 else None,
-                             with_colours, comments=comments)
-    finally:  # what a failed write did not take
-        for r in results:
-            let_go(r.mesh)
-        if workdir is not None:
-            workdir.remove_merge_dir()
-    quality = _merged_quality(comm, pieces, merge, lines)
-    del parts, pieces
-    n_vertices = n_triangles = 0
-    if rank == 0:
-        n_vertices, n_triangles = merge.layout.vertices, merge.layout.faces
-        seam_rows = merge.rows
-        merge = None
-
-    seconds = time.perf_counter() - t0
-    rank_info = {"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
-                 "peak_rss_before_merge_bytes": peak_before_merge, "seconds": round(seconds, 3),
-                 "threads": threads, "chunks": [r.chunk.id for r in results],
-                 "bytes_read": int(bytes_read),
-                 "busy_seconds": round(sum(r.seconds for r in results), 3)}
-    ranks = comm.gather(rank_info, root=0)
-
-    def finish():
-        report = build_report(store=store, output=output, config=config.as_dict(),
-                              chunks=[c for part in summaries for c in part], ranks=ranks,
-                              mesh_vertices=n_vertices, mesh_triangles=n_triangles,
-                              seconds=time.perf_counter() - t0, n_ranks=size, store_meta=meta,
-                              seams=seam_rows, resolved=resolved, quality=quality,
-                              coverage=coverage)
-        if report_path:
-            try:
-                write_report(report_path, report)
-            except OSError as exc:
-                os.remove(output)  # a mesh without its report would look like a complete run
-                raise InputError(f"{report_path}: cannot write the report: {exc}") from exc
-        if tiles:  # the index last: without it, the tiles are those of an unfinished run
-            try:
-                write_tile_index(tiles, tile_rows)
-            except InputError:
-                os.remove(output)
-                raise
-        t = report["totals"]
-        log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
-                 output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
-                 t["seconds"])
-        for c in report["chunks"]:
-            if c["status"] == "failed":
-                log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
-                          c["message"])
-        _log_coverage(report["chunks"], coverage)
-        zipped = all("open_border_edges" in row for row in seam_rows)  # else: one solve, cut
-        on_planes = (f", {sum(r['open_border_edges'] + r['open_strip_edges'] for r in seam_rows)}"
-                     " of them on the seam planes" if zipped else "")
-        log.info("mesh quality: %d open edges (%d within 0.5 of a seam line%s), %d non-manifold "
-                 "edges, %d connected components, %d seam vertices welded; largest seam gap "
-                 "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
-                 on_planes, quality["non_manifold_edges"], quality["components"],
-                 quality["welded_vertices"],
-                 max([row["largest_gap"] for row in seam_rows], default=0.0))
-        return report
-
-    return on_root(comm, finish)
+        _log_plan(ctx, len(plan.chunks))
+    return ctx, my_chunks, resolved
 
 
-def _run_coverage(comm, summaries, minimum: float) -> dict:
-    """Collective: how much of the run's input its mesh covers (coverage.py), on every rank
-    (the outputs of a run that covers too little are marked incomplete)."""
-    covered, points = comm.allreduce(np.array(weighted_sums(summaries)))
-    fraction = float(covered / points) if points > 0 else None
-    return {"fraction": None if fraction is None else round(fraction, 4),
-            "points": int(points), "probes_per_chunk": PROBES, "radius_cells": COVERAGE_CELLS,
-            "min_coverage": minimum,
-            "too_low": fraction is not None and fraction < minimum}
+def _log_plan(ctx: RunContext, chunks: int) -> None:
+    config, g = ctx.config, ctx.geometry
+    log.info("%d points, grid %dx%d, %d chunks on %d ranks, %d threads per rank, %s, "
+             "cell %.4g (%s), point spacing %.3g (x-y), support radius %.3g, duplicate "
+             "tolerance %.3g", ctx.meta.point_count, *config.grid, chunks, ctx.size,
+             ctx.threads, config.method, g.cell,
+             config.poisson.effective_depth_rule if config.method == "poisson"
+             else "point spacing", g.spacing_xy, g.support, g.duplicates)
 
 
-def _coverage_words(coverage: dict) -> str:
-    return (f"the mesh covers {100 * coverage['fraction']:.1f}% of the input points (less "
-            f"than --min-coverage {coverage['min_coverage']:g})")
+def _check_workdir(workdir: WorkDir, store, config, meta, merge_only: bool) -> str:
+    """Rank 0: the work directory's configuration hash, after checking that it was made by
+    this configuration on this store (merge: that the store has not changed since)."""
+    if not merge_only:
+        return workdir.prepare(store, config, meta)
+    digest = workdir.read_run()["hash"]
+    if config_hash(config, meta) != digest:
+        raise InputError(f"{store} is not the store that {workdir.path} was made from (or it "
+                         "has changed since): its points, extent or attributes differ")
+    return digest
 
 
-def _log_coverage(chunks, coverage: dict) -> None:
-    """Rank 0: the run's coverage, loudly when too low (with the chunks that cover least)."""
-    if coverage["fraction"] is None:
-        return
-    if not coverage["too_low"]:
-        log.info("the mesh covers %.1f%% of the input points (within %g cells of a vertex)",
-                 100 * coverage["fraction"], coverage["radius_cells"])
-        return
-    worst = sorted((c for c in chunks if c.get("coverage") is not None and c["points"]),
-                   key=lambda c: c["coverage"])[:3]
-    log.error("%s: nearly nothing of the input was meshed. The support trim or the density "
-              "trim may have removed the surface (resolved.support_radius, --support-radius, "
-              "--trim-quantile). Chunks covering least: %s. Give --min-coverage 0 if this is "
-              "expected", _coverage_words(coverage),
-              ", ".join(f"{c['id']} ({100 * c['coverage']:.1f}% of {c['points']} points)"
-                        for c in worst) or "none measured")
-
-
-def _final_parts(results, my_plans, config, lines) -> tuple[LazyParts, list[dict]]:
-    """This rank's chunks as final parts (welded vertices removed, global vertex numbers),
-    made one at a time as the writer takes them, and the list that receives each one's share
-    of the merged mesh's figures as it is made."""
-    seams = interior_seams(lines)
-    pieces: list[dict] = []
-
-    def make(r):
-        mesh, plan = loaded(r.mesh), my_plans[r.chunk.id]
-        if r.shared is None:
-            on_seam = seam_vertex_mask(mesh, r.chunk, *config.grid)
-        else:  # cut from one shared mesh: the vertices other chunks may hold too
-            on_seam = np.zeros(mesh.n_vertices, dtype=bool)
-            on_seam[r.shared[0]] = True
-        index = global_indices(mesh.n_vertices, plan)
-        pieces.append(part_quality(mesh, on_seam, index, r.chunk.id, seams))
-        return finalize_part(mesh, plan)
-
-    return LazyParts(results, make), pieces
-
-
-def _merged_quality(comm, pieces, merge, lines):
-    """Collective: the merged mesh's figures on rank 0 (None elsewhere)."""
-    pieces = comm.gather(pieces, root=0)
-    return on_root(comm, lambda p=pieces: merge.quality(p, interior_seams(lines)),
-                   broadcast=False)
-
-
+def _warn_once_without_mpi_h5py(rank: int) -> None:
+    global _warned_no_mpi_h5py
+    if rank == 0 and not mpio_available() and not _warned_no_mpi_h5py:
+        _warned_no_mpi_h5py = True
+        log.warning("h5py was built without MPI: every rank opens the store read-only on its "
+                    "own (correct, but without MPI-IO); see README to build parallel h5py")

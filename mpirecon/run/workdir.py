@@ -29,13 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import __version__
+from ..atomic import write_atomically
 from ..config import ReconstructionConfig, config_from_dict
 from ..errors import ConfigError, InputError
 from ..geometry.mesh import Mesh
 from ..surface.chunk import ChunkResult, ChunkSurface, surface_summary
 
 # Settings that change how a run goes but not what it computes stay out of the hash.
-NOT_HASHED = ("threads", "on_chunk_error", "chunk_timeout", "max_memory_per_rank", "force",
+NOT_HASHED = ("threads", "on_chunk_error", "chunk_timeout", "solve_timeout",
+              "max_memory_per_rank", "force",
               "min_coverage")
 
 
@@ -49,17 +51,6 @@ def config_hash(config: ReconstructionConfig, meta) -> str:
     text = json.dumps({"config": settings, "store": identity, "version": __version__},
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _write_atomically(path: str, write) -> None:
-    # host and pid: the jobs of an array may share the directory over a network file system
-    tmp = f"{path}.tmp-{socket.gethostname()}-{os.getpid()}"
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 # what a damaged or truncated .npz raises on reading
@@ -100,7 +91,7 @@ def keep_mesh(mesh: Mesh, directory: str, chunk_id: int) -> MeshOnDisk:
               if getattr(mesh, k) is not None}
     try:
         os.makedirs(directory, exist_ok=True)
-        _write_atomically(path, lambda tmp: _savez(tmp, arrays))
+        write_atomically(path, lambda tmp: _savez(tmp, arrays))
     except OSError as exc:
         raise InputError(f"{path}: cannot keep a finished chunk mesh: {exc}") from None
     return MeshOnDisk(path, mesh.n_vertices, mesh.n_triangles)
@@ -117,7 +108,7 @@ def _write_json(path: str, value: dict) -> None:
         with open(tmp, "w") as fh:
             json.dump(value, fh, indent=1, default=str)
             fh.write("\n")
-    _write_atomically(path, write)
+    write_atomically(path, write)
 
 
 class WorkDir:
@@ -216,7 +207,7 @@ class WorkDir:
                 arrays["densities"], arrays["keep"] = got.densities, got.keep
             if got.probes is not None:
                 arrays["probes"] = got.probes
-            _write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
+            write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
             status.update(status="done", details=got.details, vertices=got.mesh.n_vertices,
                           triangles=got.mesh.n_triangles)
         else:

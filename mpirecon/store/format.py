@@ -56,6 +56,12 @@ class StoreMeta:
     def bbox_xy(self) -> tuple[float, float, float, float]:
         return (self.bbox[0], self.bbox[1], self.bbox[3], self.bbox[4])
 
+    @property
+    def has_colours(self) -> bool:
+        """Whether meshes get colours: the store has RGB, and not only zeros (LiDAR tiles
+        often carry blank RGB fields)."""
+        return self.rgb_max > 0 and "rgb" in self.attributes
+
 
 # ---- cell arithmetic (pure) --------------------------------------------------------------------
 

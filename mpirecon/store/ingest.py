@@ -30,6 +30,7 @@ import os
 
 import numpy as np
 
+from ..atomic import check_directory
 from ..errors import InputError
 from ..parallel.collective import raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
@@ -88,7 +89,7 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMet
 
     stats, error = None, None
     try:
-        _check_output_dir(output)
+        check_directory(output)
         stats = [_file_stats(i, inputs[i], batch) for i in mine] if active else []
     except InputError as exc:
         error = exc
@@ -119,14 +120,6 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMet
     _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
            parallel, active)
     return meta
-
-
-def _check_output_dir(output: str) -> None:
-    directory = os.path.dirname(os.path.abspath(output))
-    if not os.path.isdir(directory):
-        raise InputError(f"{output}: output directory {directory} does not exist")
-    if not os.access(directory, os.W_OK):
-        raise InputError(f"{output}: output directory {directory} is not writable")
 
 
 def _finite_batches(path: str, batch: int):

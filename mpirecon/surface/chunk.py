@@ -16,18 +16,13 @@ import numpy as np
 
 from ..config import ReconstructionConfig
 from ..errors import ChunkError
-from ..geometry.borders import seam_borders, seam_folds
+from ..geometry.borders import ChunkBorders, seam_borders, seam_folds
 from ..geometry.clip import clip_to_box
 from ..geometry.grid import Chunk
-from ..geometry.mesh import (
-    Mesh,
-    crop_to_box,
-    drop_vertices,
-    edge_manifold,
-    keep_triangles,
-    vertex_normals,
-)
+from ..geometry.mesh import Mesh, crop_to_box, drop_vertices, keep_triangles, vertex_normals
+from ..geometry.run import RunGeometry
 from ..geometry.spacing import cloud_spacing
+from ..geometry.topology import edge_manifold
 from ..store.filters import duplicate_tolerance, merge_duplicates
 from ..store.inputs import PointCloud
 from .coverage import chunk_coverage, probe_points
@@ -74,20 +69,35 @@ class ChunkResult:
     def summary(self, rank: int) -> dict:
         covered = self.coverage or {}
         fraction = (covered["covered"] / covered["probes"] if covered.get("probes") else None)
-        return {"id": self.chunk.id, "ix": self.chunk.ix, "iy": self.chunk.iy, "rank": rank,
-                "core": self.chunk.core.as_list(), "padded": self.chunk.padded.as_list(),
-                "points": self.points, "points_read": self.points_read,
-                "vertices": self.mesh.n_vertices, "triangles": self.mesh.n_triangles,
-                "seconds": round(self.seconds, 3), "status": self.status, "depth": self.depth,
-                "support_radius": self.support_radius,
-                "density_threshold": self.density_threshold, "cell_width": self.cell_width,
-                **self.parameters, "message": self.message,
-                "started": None if self.started is None else round(self.started, 3),
-                "surface_seconds": None if self.surface_seconds is None
-                else round(self.surface_seconds, 3), "reused": self.reused,
-                "coverage": None if fraction is None else round(fraction, 4),
-                "coverage_probes": covered.get("probes"),
-                "coverage_covered": covered.get("covered")}
+        return chunk_summary(
+            self, rank, self.mesh.n_vertices, self.mesh.n_triangles, self.status,
+            depth=self.depth, support_radius=self.support_radius,
+            density_threshold=self.density_threshold, cell_width=self.cell_width,
+            **self.parameters, message=self.message,
+            surface_seconds=None if self.surface_seconds is None
+            else round(self.surface_seconds, 3),
+            coverage=None if fraction is None else round(fraction, 4),
+            coverage_probes=covered.get("probes"), coverage_covered=covered.get("covered"))
+
+    def borders(self) -> ChunkBorders:
+        """What the merge plan needs of this chunk's edges (rank 0 gathers them)."""
+        return ChunkBorders(self.chunk.id, self.seams, self.corners, self.folds, self.shared)
+
+
+def chunk_summary(outcome, rank: int, n_vertices: int, n_triangles: int, status: str,
+                  **figures) -> dict:
+    """A chunk's row in the report: where it is, who did it, its points and mesh, when and how
+    long; ``figures`` what its stages measured. ``outcome``: a ChunkResult, a ChunkSurface or
+    a kept one (chunk, points, points_read, seconds, started, reused)."""
+    chunk = outcome.chunk
+    return {"id": chunk.id, "ix": chunk.ix, "iy": chunk.iy, "rank": rank,
+            "core": chunk.core.as_list(), "padded": chunk.padded.as_list(),
+            "points": outcome.points, "points_read": outcome.points_read,
+            "vertices": n_vertices, "triangles": n_triangles,
+            "seconds": round(outcome.seconds, 3), "status": status, "message": "",
+            **figures,
+            "started": None if outcome.started is None else round(outcome.started, 3),
+            "reused": outcome.reused}
 
 
 def colours_of(cloud: PointCloud, rgb_max: int) -> np.ndarray | None:
@@ -145,28 +155,18 @@ class ChunkSurface:
 
 
 def surface_summary(surface, rank: int, n_vertices: int, n_triangles: int) -> dict:
-    """As ChunkResult.summary, for a chunk whose surface is made but not yet trimmed and
-    clipped (an independent chunk job): its figures are those of the untrimmed surface."""
-    chunk = surface.chunk
-    return {"id": chunk.id, "ix": chunk.ix, "iy": chunk.iy, "rank": rank,
-            "core": chunk.core.as_list(), "padded": chunk.padded.as_list(),
-            "points": surface.points, "points_read": surface.points_read,
-            "vertices": n_vertices, "triangles": n_triangles,
-            "seconds": round(surface.seconds, 3), "status": "done", **surface.details,
-            "message": "", "reused": surface.reused,
-            "started": None if surface.started is None else round(surface.started, 3)}
+    """The row of a chunk whose surface is made but not yet trimmed and clipped (an
+    independent chunk job): its figures are those of the untrimmed surface."""
+    return chunk_summary(surface, rank, n_vertices, n_triangles, "done", **surface.details)
 
 
 def mesh_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
-               threads: int = 1, rgb_max: int = 0, cell: float | None = None,
-               lattice_origin=None, support_radius: float | None = None,
-               spacing: float | None = None,
-               duplicate_tolerance: float | None = None) -> ChunkResult:
+               threads: int = 1, rgb_max: int = 0,
+               geometry: RunGeometry | None = None) -> ChunkResult:
     """Mesh one chunk on its own (the density quantile of its own vertices). The pipeline runs
     the two stages itself, with one density threshold for all chunks."""
-    surface = surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max, cell=cell,
-                            lattice_origin=lattice_origin, support_radius=support_radius,
-                            spacing=spacing, duplicate_tolerance=duplicate_tolerance)
+    surface = surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max,
+                            geometry=geometry)
     if isinstance(surface, ChunkResult):
         return surface
     threshold = None
@@ -219,15 +219,15 @@ def without_duplicates(chunk: Chunk, cloud: PointCloud, config: ReconstructionCo
 
 
 def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
-                  threads: int = 1, rgb_max: int = 0, cell: float | None = None,
-                  lattice_origin=None, support_radius: float | None = None,
-                  spacing: float | None = None, duplicate_tolerance: float | None = None):
+                  threads: int = 1, rgb_max: int = 0, geometry: RunGeometry | None = None):
     """Stage 1: normals and the method's surface (a ChunkSurface), or a ChunkResult "empty".
-    With ``cell`` (and ``lattice_origin``, the same for every chunk), Poisson runs on the
-    global lattice of that cell width; otherwise its cube fits this chunk alone. ``spacing``:
-    the store's 3-D point spacing, from which ball radii and alpha follow when not given;
-    ``duplicate_tolerance``: points this close to an earlier one are left out (filters.py).
-    Either is this chunk's own when None."""
+    With the run's ``geometry`` Poisson runs on its global lattice and trims by its support
+    radius, ball radii and alpha follow from its 3-D spacing, and duplicates closer than its
+    tolerance are left out; without one (a chunk alone) the chunk measures its own."""
+    cell = lattice_origin = support_radius = spacing = duplicate_tolerance = None
+    if geometry is not None:
+        cell, lattice_origin, support_radius = geometry.cell, geometry.origin, geometry.support
+        spacing, duplicate_tolerance = geometry.spacing, geometry.duplicates
     start = time.perf_counter()
     with_colours = cloud.rgb is not None and rgb_max > 0
     sparse = too_few_points(chunk, cloud, config, with_colours)
@@ -330,7 +330,8 @@ def _poisson_chunk(cloud, normals, colours_in, config, threads, cell, lattice_or
         cell = lattice_cell(extent, config)
     if lattice_origin is None:
         lattice_origin = cloud.xyz.min(axis=0)
-    lattice = lattice_cube(cloud.xyz, cell, lattice_origin, lattice_margin(extent, cell))
+    lattice = lattice_cube(cloud.xyz, cell, lattice_origin,
+                           lattice_margin(extent, cell, config.poisson.scale))
     pc = config.poisson
     surface = poisson(cloud.xyz, normals, colours_in, depth=lattice.depth,
                       samples_per_node=pc.samples_per_node,

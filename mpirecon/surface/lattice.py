@@ -27,22 +27,23 @@ class Lattice:
     def side(self) -> float:
         return self.cell * 2 ** self.depth
 
-MARGIN_FRACTION = 0.05  # of the chunk's extent, on each side (Poisson's own default)
-
-MARGIN_CELLS = 8        # at least this many cells
-
-
-def lattice_margin(extent: float, cell: float) -> float:
-    """Room left between a chunk's points and the faces of its Poisson cube."""
-    return max(MARGIN_FRACTION * extent, MARGIN_CELLS * cell)
+DEFAULT_SCALE = 1.1     # --scale: the cube is 1.1 x the extent, Poisson's own default
+MARGIN_CELLS = 8        # and the margin at least this many cells
 
 
-def cell_for_depth(extent: float, depth: int) -> float:
+def lattice_margin(extent: float, cell: float, scale: float = DEFAULT_SCALE) -> float:
+    """Room left between a chunk's points and the faces of its Poisson cube: --scale as
+    Poisson means it (the cube ``scale`` times the extent, so (scale - 1) / 2 of it on each
+    side), and never less than MARGIN_CELLS cells."""
+    return max((scale - 1.0) / 2 * extent, MARGIN_CELLS * cell)
+
+
+def cell_for_depth(extent: float, depth: int, scale: float = DEFAULT_SCALE) -> float:
     """Lattice cell width at which a chunk of the given extent, with lattice_margin on both
     sides and one cell of alignment slack, fits 2^depth cells: the meaning of --depth when
     all chunks share one lattice."""
     n = 2 ** depth
-    candidates = [(1 + 2 * MARGIN_FRACTION) * extent / max(n - 2, 1)]
+    candidates = [scale * extent / max(n - 2, 1)]
     if n > 2 * MARGIN_CELLS + 2:
         candidates.append(extent / (n - 2 * MARGIN_CELLS - 2))
     return max(candidates)
@@ -66,4 +67,4 @@ def lattice_cell(extent: float, config: ReconstructionConfig) -> float:
     pc = config.poisson
     if pc.resolution is not None:
         return pc.resolution
-    return cell_for_depth(extent, pc.depth if pc.depth is not None else DEFAULT_DEPTH)
+    return cell_for_depth(extent, pc.depth if pc.depth is not None else DEFAULT_DEPTH, pc.scale)

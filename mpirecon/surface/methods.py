@@ -1,7 +1,9 @@
-"""Surface reconstruction from oriented points: one function per method, plus trimming.
+"""Surface reconstruction from oriented points: one function per method (screened Poisson,
+ball pivoting with its clustering, angle filter and hole filling, alpha shapes).
 
-Functions take and return numpy arrays; Open3D is imported here and nowhere else, lazily, so
-that the pure parts of mpirecon import without it.
+Functions take and return numpy arrays. Open3D is imported lazily, inside the functions that
+call it (here, and for radius normals, distances and previews), so that the package and its
+pure parts import without it.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import ChunkError
 from ..geometry.spacing import cloud_spacing
+from ..geometry.topology import triangle_edges
 from .lattice import Lattice
 
 
@@ -105,8 +108,7 @@ def angle_outliers(vertices: np.ndarray, triangles: np.ndarray, degrees: float) 
     """True for triangles whose normal deviates by more than ``degrees`` from the mean normal
     of the triangles sharing an edge with them (a triangle with no neighbour is kept)."""
     n = face_normals(vertices, triangles)
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
-                                    triangles[:, [2, 0]]]), axis=1)
+    edges = triangle_edges(triangles)
     face = np.tile(np.arange(len(triangles)), 3)
     _, edge_id = np.unique(edges, axis=0, return_inverse=True)
     edge_id = edge_id.reshape(-1)

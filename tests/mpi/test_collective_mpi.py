@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from mpirecon.parallel import collective
 from mpirecon.errors import InputError, MpireconError
+from mpirecon.parallel import collective
 from mpirecon.parallel.collective import on_root, raise_if_any, recv_array, send_array
 
 

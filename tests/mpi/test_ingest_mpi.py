@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from mpirecon.errors import InputError
+from mpirecon.errors import InputError, OutputError
 from mpirecon.store.format import read_meta
 from mpirecon.store.ingest import ingest
 
@@ -136,7 +136,8 @@ def test_bad_inputs_fail_on_every_rank_and_leave_nothing(comm, shared_dir):
              ([TILES[0]], "does not exist")]
     for inputs, pattern in cases:
         target = out if pattern != "does not exist" else os.path.join(shared_dir, "no", "x.h5")
-        with pytest.raises(InputError, match=pattern):
+        expected = OutputError if pattern == "does not exist" else InputError
+        with pytest.raises(expected, match=pattern):
             ingest(inputs, target, comm=comm, batch=20_000)
         comm.Barrier()
         assert not os.path.exists(out) and not leftovers(shared_dir)

@@ -7,7 +7,7 @@ from mpirecon.config import PoissonConfig, ReconstructionConfig
 from mpirecon.errors import ChunkError
 from mpirecon.geometry.grid import make_grid
 from mpirecon.output.read import read_mesh
-from mpirecon.run import pipeline
+from mpirecon.run import pipeline, stages
 from mpirecon.store.format import read_meta
 from mpirecon.store.ingest import ingest
 from mpirecon.store.reader import StoreReader
@@ -75,7 +75,7 @@ def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, 
     if comm.rank == comm.size - 1:
         def broken(chunk, *a, **k):
             raise RuntimeError("injected failure")
-        monkeypatch.setattr(pipeline, "surface_chunk", broken)
+        monkeypatch.setattr(stages, "surface_chunk", broken)
     out = os.path.join(shared_dir, "failed.ply")
     with pytest.raises(ChunkError, match="injected failure"):
         # a chunk fails on its own only where the chunks are solved one by one
@@ -89,14 +89,14 @@ def test_a_chunk_failing_on_one_rank_fails_every_rank_cleanly(comm, shared_dir, 
 def test_a_chunk_that_cannot_be_meshed_is_left_out_and_the_others_are_written(
         comm, shared_dir, monkeypatch):
     path = terrain_store(comm, shared_dir)
-    real = pipeline.surface_chunk
+    real = stages.surface_chunk
 
     def broken_on_chunk_1(chunk, *a, **k):
         if chunk.id == 1:
             raise RuntimeError("injected failure")
         return real(chunk, *a, **k)
 
-    monkeypatch.setattr(pipeline, "surface_chunk", broken_on_chunk_1)
+    monkeypatch.setattr(stages, "surface_chunk", broken_on_chunk_1)
     out = os.path.join(shared_dir, "partial.ply")
     report = pipeline.reconstruct(path, out, config(solver="open3d"), comm)  # "skip"
     status = {c["id"]: c["status"] for c in report["chunks"]}

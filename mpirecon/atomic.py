@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import socket
 
-from ..errors import OutputError
+from .errors import OutputError
 
 
 def temporary_name(path: str) -> str:

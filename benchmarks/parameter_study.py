@@ -6,7 +6,7 @@ ball-pivoting radius, clustering radius and angle threshold (time, faces, holes)
 Prints a table, writes JSON and (with matplotlib: ``pip install -e .[bench]``) a PNG, and
 checks each sweep against the trend the papers report, saying where this code disagrees.
 
-    python examples/parameter_study.py [--datasets montpellier,bunny] [--quick] [--out DIR]
+    python benchmarks/parameter_study.py [--datasets montpellier,bunny] [--quick] [--out DIR]
 
 One process on the whole cloud, no MPI: the study is about the methods, not the chunking.
 """
@@ -158,11 +158,13 @@ def trend_checks(rows: list[dict]) -> list[dict]:
             x, y = series(dataset, method, param, key)
             if len(x) < 2:
                 continue
-            falls = y[-1] < y[0]
+            # from the first value of the sweep to the last; the same at both ends is no trend
+            direction = "falls" if y[-1] < y[0] else "grows" if y[-1] > y[0] else "flat"
             measured = " -> ".join(f"{v:g}" for v in y)
             checks.append({"dataset": dataset, "sweep": f"{method} {param}: {key}",
-                           "paper": paper, "measured": f"{measured} (at {x[0]:g} .. {x[-1]:g})",
-                           "agrees": bool(falls == falls_with_value)})
+                           "paper": paper,
+                           "measured": f"{measured} (at {x[0]:g} .. {x[-1]:g}: {direction})",
+                           "agrees": direction == ("falls" if falls_with_value else "grows")})
     return checks
 
 

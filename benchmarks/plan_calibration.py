@@ -6,7 +6,7 @@ peak. The script prints per chunk the predicted and measured figures, fits the m
 coefficients by least squares, and prints the fit with each chunk's relative error (in-sample,
 and leave-one-configuration-out: each grid x resolution predicted by a fit to the others).
 
-    .venv/bin/python examples/plan_calibration.py [--store S.h5] [--json out.json]
+    .venv/bin/python benchmarks/plan_calibration.py [--store S.h5] [--json out.json]
         [--grids 1x1,2x2,3x3] [--resolutions 0.3,0.2,0.15]
 """
 
@@ -131,7 +131,7 @@ def main():
     coef = fit(rows)
     err = errors(rows, coef)
     configs = sorted({(r["grid"], r["resolution"]) for r in rows})
-    held_out = np.zeros_like(err)
+    held_out = np.full_like(err, np.nan)  # rows no fit without their configuration predicts
     for g, res in configs:  # leave one configuration out
         inside = [i for i, r in enumerate(rows) if (r["grid"], r["resolution"]) == (g, res)]
         others = [r for i, r in enumerate(rows) if i not in inside]
@@ -145,10 +145,16 @@ def main():
         print(f"{r['grid']:>5} {r['resolution']:>5} chunk {r['chunk']:>3}  {e[0]:+8.1%} "
               f"{h[0]:+10.1%} {e[1]:+8.1%} {e[2]:+9.1%}")
     within = float(np.mean(np.abs(err[:, 0]) <= 0.3))
-    within_held = float(np.mean(np.abs(held_out[:, 0]) <= 0.3))
-    print(f"\npeak RSS within 30%: {within:.0%} of chunks in-sample, {within_held:.0%} held out; "
-          f"largest error {np.max(np.abs(err[:, 0])):.1%} ({np.max(np.abs(held_out[:, 0])):.1%} "
-          "held out)")
+    held = held_out[~np.isnan(held_out[:, 0]), 0]
+    within_held = float(np.mean(np.abs(held) <= 0.3)) if len(held) else None
+    print(f"\npeak RSS within 30%: {within:.0%} of chunks in-sample; largest error "
+          f"{np.max(np.abs(err[:, 0])):.1%}")
+    if within_held is None:
+        print("held out: none (fewer than two configurations: nothing to predict from)")
+    else:
+        print(f"held out ({len(held)} of {len(rows)} chunks, each configuration predicted from "
+              f"the others): {within_held:.0%} within 30%, largest error "
+              f"{np.max(np.abs(held)):.1%}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"rows": rows, "coefficients": coef,

@@ -13,7 +13,7 @@ merged PLY:
   - the distance between the two meshes, in cell widths (targets: mean < 1, p95 < 3).
 Prints a table and writes JSON.
 
-    python examples/seam_benchmark.py [--store S.h5] [--resolution 0.2] [--ranks 2]
+    python benchmarks/seam_benchmark.py [--store S.h5] [--resolution 0.2] [--ranks 2]
         [--grids 2x2,3x3,4x1] [--splits uniform] [--merges zip,crop] [--json out/seams.json]
         [--extra "--overlap 0.1"]
 

@@ -6,7 +6,7 @@ Prints wall time, speedup, total CPU seconds (sum over ranks of their busy time 
 time: this uses the children's rusage) and peak RSS per rank; writes JSON. Run side by side in
 one invocation; not part of the test suite.
 
-    python examples/scaling_benchmark.py [--store S.h5] [--grid 4x4] [--resolution 0.15]
+    python benchmarks/scaling_benchmark.py [--store S.h5] [--grid 4x4] [--resolution 0.15]
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def run(store, work, ranks, grid, resolution, threads, workdir=False):
     run_mpirecon(ranks, "-q", "reconstruct", store, "-o", out, "--grid", grid, "--resolution",
                  resolution, "--threads", threads, "--report", report_path,
                  # the chunk-by-chunk solve (docs/performance.md); the distributed one's time
-                 # and memory against it: examples/solver_benchmark.py
+                 # and memory against it: benchmarks/solver_benchmark.py
                  "--solver", "open3d", *extra, check=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -7,7 +7,7 @@ in one invocation; the table gives, per run, the wall time, the chunks' points (
 each rank's busy seconds (its chunks' surfaces, from the report) and the makespan divided by the
 mean per-rank busy time (1.00 is perfect balance).
 
-    .venv/bin/python examples/balance_benchmark.py [--grids 2x1,2x2,3x3] [--ranks 2]
+    .venv/bin/python benchmarks/balance_benchmark.py [--grids 2x1,2x2,3x3] [--ranks 2]
         [--resolution 0.3] [--json out/balance.json]
 """
 

@@ -7,7 +7,7 @@ Prints points per second and peak RSS per rank for each ingest, checks that the 
 identical, and prints the bytes each rank read during the reconstruction against its share of
 the points times the overlap factor. Writes JSON. Not part of the test suite.
 
-    python examples/ingest_benchmark.py [--copies 50] [--batch 1000000] [--keep DIR]
+    python benchmarks/ingest_benchmark.py [--copies 50] [--batch 1000000] [--keep DIR]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ distributed_solve seconds), the largest rank's peak memory, the largest solver p
 server and clients are processes of their own, not counted in the ranks') and the mesh's size;
 writes JSON.
 
-    python examples/solver_benchmark.py [--store S.h5] [--grids 1x1,3x3] [--ranks 2]
+    python benchmarks/solver_benchmark.py [--store S.h5] [--grids 1x1,3x3] [--ranks 2]
         [--resolution 0.2] [--repeat 1] [--json out/solvers.json]
 """
 

@@ -2,14 +2,14 @@
 
 The solver alone, outside mpirecon's pipeline (which runs it with --solver distributed): its
 slab boundaries against one slab, on the same example block and with the same measures as
-examples/seam_benchmark.py. For each slab count it runs
+benchmarks/seam_benchmark.py. For each slab count it runs
 PoissonReconServer with that many PoissonReconClient processes on this machine (built by
 scripts/build_poissonrecon.sh), then on the merged mesh, trimmed by the same density quantile
 as mpirecon's default: open boundary edges within 0.5 m of the slab boundaries against the
 one-slab mesh's count near the same lines, non-manifold edges, and the distance between the two
 meshes in cell widths. Prints a table and writes JSON.
 
-    python examples/slab_benchmark.py [--store S.h5] [--slabs 2,3,4] [--depth 10]
+    python benchmarks/slab_benchmark.py [--store S.h5] [--slabs 2,3,4] [--depth 10]
         [--trim-quantile 0.02] [--json out/slabs.json]
 
 The points' normals are mpirecon's default (PCA over 16 neighbours, oriented to +z), over the
@@ -35,7 +35,8 @@ from benchlib import example_store, print_table, seam_comparison, write_json  # 
 from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
 from mpirecon.errors import ConfigError  # noqa: E402
 from mpirecon.geometry.grid import Box  # noqa: E402
-from mpirecon.geometry.mesh import Mesh, drop_vertices, edge_manifold  # noqa: E402
+from mpirecon.geometry.mesh import Mesh, drop_vertices  # noqa: E402
+from mpirecon.geometry.topology import edge_manifold  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
     PARTITION_DEPTH,
     client_command,

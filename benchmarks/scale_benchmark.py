@@ -3,12 +3,12 @@ machine, with each rank's peak RSS, the time, points per second per core, and a 
 the seed's 1.18 billion points on 36 chunks.
 
 The city: COPIES jittered copies of the Montpellier block (405,937 points each) laid out
-COLUMNS across (examples/ingest_benchmark.py makes them, one LAZ per copy). It is ingested on
+COLUMNS across (benchmarks/ingest_benchmark.py makes them, one LAZ per copy). It is ingested on
 RANKS ranks, `mpirecon plan --max-memory-per-rank` chooses the grid (with --workdir: finished
 chunks wait on disk), and the reconstruction runs with that grid, one thread per rank. Writes
 JSON. Not part of the test suite; about 25 minutes on a 2-core machine at the defaults.
 
-    python examples/scale_benchmark.py [--copies 124] [--columns 12] [--ranks 2]
+    python benchmarks/scale_benchmark.py [--copies 124] [--columns 12] [--ranks 2]
         [--resolution 0.4] [--memory 4GB] [--keep DIR] [--json out/scale-benchmark.json]
 """
 

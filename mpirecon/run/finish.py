@@ -1,0 +1,142 @@
+"""The end of a run: how much of its input the mesh covers (agreed on every rank), each rank's
+figures, and the report (rank 0 writes it, then the tiles' index, the run's last file, and
+says in the log what was made and how good it is)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+
+import numpy as np
+
+from ..errors import OutputError
+from ..output.report import build_report, peak_rss_bytes, write_report
+from ..output.tiles import write_tile_index
+from ..parallel.collective import on_root
+from ..parallel.context import RunContext
+from ..surface.coverage import COVERAGE_CELLS, PROBES, weighted_sums
+from .write import Written, coverage_words
+
+log = logging.getLogger(__name__)
+
+
+def run_coverage(comm, summaries, minimum: float) -> dict:
+    """Collective: how much of the run's input its mesh covers (surface/coverage.py), on
+    every rank (the outputs of a run that covers too little are marked incomplete)."""
+    covered, points = comm.allreduce(np.array(weighted_sums(summaries)))
+    fraction = float(covered / points) if points > 0 else None
+    return {"fraction": None if fraction is None else round(fraction, 4),
+            "points": int(points), "probes_per_chunk": PROBES, "radius_cells": COVERAGE_CELLS,
+            "min_coverage": minimum,
+            "too_low": fraction is not None and fraction < minimum}
+
+
+def rank_rows(ctx: RunContext, results, bytes_read: int, peak_before_merge: int):
+    """Collective: every rank's figures, on rank 0 (None elsewhere)."""
+    row = {"rank": ctx.rank, "peak_rss_bytes": peak_rss_bytes(),
+           "peak_rss_before_merge_bytes": peak_before_merge,
+           "seconds": round(time.perf_counter() - ctx.started, 3), "threads": ctx.threads,
+           "chunks": [r.chunk.id for r in results], "bytes_read": int(bytes_read),
+           "busy_seconds": round(sum(r.seconds for r in results), 3)}
+    return ctx.comm.gather(row, root=0)
+
+
+def final_report(ctx: RunContext, store: str, output: str, report_path, tiles,
+                 summaries, ranks, resolved: dict, coverage: dict, written: Written) -> dict:
+    """Collective: the report, on every rank; rank 0 writes it (and the tiles' index) and
+    logs the run's outcome. A report or index that cannot be written takes the mesh with it:
+    a mesh without them would look like a complete run."""
+
+    def finish():
+        report = build_report(store=store, output=output, config=ctx.config.as_dict(),
+                              chunks=[c for part in summaries for c in part], ranks=ranks,
+                              mesh_vertices=written.vertices, mesh_triangles=written.triangles,
+                              seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
+                              store_meta=ctx.meta, seams=written.seam_rows, resolved=resolved,
+                              quality=written.quality, coverage=coverage)
+        if report_path:
+            try:
+                write_report(report_path, report)
+            except OSError as exc:
+                os.remove(output)
+                raise OutputError(f"{report_path}: cannot write the report: {exc}") from exc
+        if tiles:  # the index last: without it, the tiles are those of an unfinished run
+            try:
+                write_tile_index(tiles, written.tile_rows)
+            except OutputError:
+                os.remove(output)
+                raise
+        _log_outcome(report, output, coverage, written)
+        return report
+
+    return on_root(ctx.comm, finish)
+
+
+def _log_outcome(report: dict, output: str, coverage: dict, written: Written) -> None:
+    t, quality, seam_rows = report["totals"], written.quality, written.seam_rows
+    log.info("wrote %s: %d vertices, %d triangles from %d chunks (%d empty) in %.1f s",
+             output, t["vertices"], t["triangles"], t["chunks"], t["chunks_empty"],
+             t["seconds"])
+    for c in report["chunks"]:
+        if c["status"] == "failed":
+            log.error("chunk %d (core box %s) could not be meshed: %s", c["id"], c["core"],
+                      c["message"])
+    _log_coverage(report["chunks"], coverage)
+    zipped = all("open_border_edges" in row for row in seam_rows)  # else: one solve, cut
+    on_planes = (f", {sum(r['open_border_edges'] + r['open_strip_edges'] for r in seam_rows)}"
+                 " of them on the seam planes" if zipped else "")
+    log.info("mesh quality: %d open edges (%d within 0.5 of a seam line%s), %d non-manifold "
+             "edges, %d connected components, %d seam vertices welded; largest seam gap "
+             "before closing %.3g", quality["open_edges"], quality["open_edges_near_seams"],
+             on_planes, quality["non_manifold_edges"], quality["components"],
+             quality["welded_vertices"],
+             max([row["largest_gap"] for row in seam_rows], default=0.0))
+
+
+def _log_coverage(chunks, coverage: dict) -> None:
+    """Rank 0: the run's coverage, loudly when too low (with the chunks that cover least)."""
+    if coverage["fraction"] is None:
+        return
+    if not coverage["too_low"]:
+        log.info("the mesh covers %.1f%% of the input points (within %g cells of a vertex)",
+                 100 * coverage["fraction"], coverage["radius_cells"])
+        return
+    worst = sorted((c for c in chunks if c.get("coverage") is not None and c["points"]),
+                   key=lambda c: c["coverage"])[:3]
+    log.error("%s: nearly nothing of the input was meshed. The support trim or the density "
+              "trim may have removed the surface (resolved.support_radius, --support-radius, "
+              "--trim-quantile). Chunks covering least: %s. Give --min-coverage 0 if this is "
+              "expected", coverage_words(coverage),
+              ", ".join(f"{c['id']} ({100 * c['coverage']:.1f}% of {c['points']} points)"
+                        for c in worst) or "none measured")
+
+
+def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_path,
+                     workdir) -> dict:
+    """Collective: the report of an independent chunk job (no mesh: the merge makes it)."""
+    comm, rank = ctx.comm, ctx.rank
+    summaries = comm.gather([g.summary(rank) for g in got], root=0)
+    ranks = comm.gather({"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
+                         "chunks": [g.chunk.id for g in got],
+                         "busy_seconds": round(sum(g.seconds for g in got), 3)}, root=0)
+
+    def finish():
+        report = build_report(store=store, output=None, config=ctx.config.as_dict(),
+                              chunks=[c for part in summaries for c in part], ranks=ranks,
+                              mesh_vertices=0, mesh_triangles=0,
+                              seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
+                              store_meta=ctx.meta, resolved=resolved)
+        report["workdir"] = os.path.abspath(workdir.path)
+        if report_path:
+            try:
+                write_report(report_path, report)
+            except OSError as exc:
+                raise OutputError(f"{report_path}: cannot write the report: {exc}") from exc
+        t = report["totals"]
+        log.info("kept %d chunks in %s (%d done, %d empty, %d failed) in %.1f s; merge them "
+                 "with 'mpirecon merge %s -o MESH'", t["chunks"], workdir.path, t["chunks_done"],
+                 t["chunks_empty"], t["chunks_failed"], t["seconds"], workdir.path)
+        return report
+
+    return on_root(comm, finish)

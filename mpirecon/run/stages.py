@@ -1,0 +1,243 @@
+"""This rank's chunks through their two stages, on every rank together: stage 1 (a chunk's
+surface: by the one distributed solve, or each chunk by its own solve; taken from or kept in
+the work directory when there is one), one density threshold agreed over every chunk, then
+stage 2 (trimmed and clipped). A chunk that fails is kept as "failed" (or, with
+--on-chunk-error fail, the run fails on every rank); every collective is reached by every rank
+on every path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ChunkError, InputError, MpireconError, SolveFailed
+from ..geometry.mesh import Mesh
+from ..parallel.collective import allreduce_quantile, raise_if_any
+from ..parallel.context import RunContext
+from ..parallel.progress import Progress
+from ..poissonrecon.cut import finish_shared
+from ..poissonrecon.solve import distributed_surfaces
+from ..store.filters import read_chunk
+from ..store.reader import StoreReader
+from ..surface.chunk import ChunkResult, ChunkSurface, finish_chunk, surface_chunk
+from .chunklog import chunk_log
+from .faults import inject as inject_fault
+from .held import let_go
+from .timelimit import run_with_time_limit
+from .workdir import KeptSurface, WorkDir, keep_mesh
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ChunkFiles:
+    """Where a run keeps and finds its chunks: the work directory (with the configuration's
+    hash), whether finished chunks are taken from it (resume, merge) and whether only taken
+    (merge: nothing is computed), the per-chunk log directory; for a distributed solve the
+    directory that all ranks see for its files, whether a failed distributed solve falls back
+    to the chunk-by-chunk one (--solver auto), and what the solve reports."""
+
+    workdir: WorkDir | None = None
+    digest: str = ""
+    reuse: bool = False
+    load_only: bool = False
+    log_dir: str | None = None
+    scratch: str = "."
+    falls_back: bool = False
+    notes: dict = dataclasses.field(default_factory=dict)
+
+
+def _fall_back(comm, notes: dict, exc: Exception) -> None:
+    """--solver auto: the distributed solve failed (on every rank), so the chunks are solved
+    one by one instead; said in the log and in the report (resolved.solver)."""
+    reason = str(exc).splitlines()[0][:500] if str(exc) else type(exc).__name__
+    notes["solver"] = dict(notes.get("solver") or {}, used="open3d", fell_back_because=reason)
+    notes.pop("distributed_solve", None)
+    if comm.Get_rank() == 0:
+        log.warning("the distributed solve failed (%s); solving the chunks one by one "
+                    "instead (seams as --solver open3d)", reason)
+
+
+def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: bool = False):
+    """Collective. This rank's chunks, read and meshed in two stages with one density threshold
+    agreed between them; a chunk that fails is kept as "failed" (or, with on_chunk_error
+    "fail", the run fails on every rank). Stage 1 is taken from the work directory where it is
+    kept there, and kept there when computed. Returns (results, bytes read, threshold); with
+    ``stage_one_only`` the stage-1 outcomes and no threshold."""
+    comm, config, meta = ctx.comm, ctx.config, ctx.meta
+    if config.poisson.solver == "distributed":  # validate(): poisson only
+        try:
+            results, surfaces, bytes_read = distributed_surfaces(ctx, my_chunks,
+                                                                 files.scratch, files.notes)
+        except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
+            if not files.falls_back:
+                raise
+            _fall_back(comm, files.notes, exc)
+            results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
+    else:
+        results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
+    rank = comm.Get_rank()
+    with_colours = meta.has_colours
+    spill = files.workdir is not None
+    error = None
+    if stage_one_only:
+        return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
+
+    # one density threshold for all chunks, so neighbours trim alike at their seams
+    threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
+                                          if s.densities is not None],
+                                   config.poisson.density_quantile)
+    try:
+        while surfaces:
+            surface = surfaces.pop(0)
+            try:
+                if isinstance(surface, KeptSurface):  # back from the work directory
+                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
+                                                                with_colours)
+                    surface.started, surface.reused = kept.started, kept.reused
+                finish = finish_shared if surface.ids is not None else finish_chunk
+                result = finish(surface, config, threshold)
+                if spill and result.mesh.n_triangles:  # waits on disk for the write
+                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
+                                            result.chunk.id)
+                results.append(result)
+            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                error = _chunk_error(surface.chunk, rank, exc)
+                if config.on_chunk_error == "fail":
+                    break
+                results.append(_failed(surface.chunk, exc, meta, surface))
+                results[-1].started = surface.started
+                error = None
+            del surface
+    finally:
+        surfaces.clear()
+    try:
+        raise_if_any(comm, error)
+    except MpireconError:
+        for r in results:  # the finished meshes kept for the write that will not come
+            let_go(r.mesh)
+        raise
+    results.sort(key=lambda r: r.chunk.id)
+    return results, bytes_read, threshold
+
+
+def _counted_densities(surface) -> np.ndarray:
+    """The densities that count towards the agreed threshold: all of a chunk's own solve (or
+    of one kept in the work directory), those in the core box of a cut of the shared mesh."""
+    counted = getattr(surface, "counted", None)
+    return surface.densities if counted is None else surface.densities[counted]
+
+
+def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
+    """Collective. Stage 1 chunk by chunk, each surface solved on its own points (Open3D's
+    Poisson, ball pivoting or alpha shapes): (results, surfaces, bytes read)."""
+    comm, config, meta = ctx.comm, ctx.config, ctx.meta
+    rank = comm.Get_rank()
+    with_colours = meta.has_colours
+    # with a work directory the surfaces wait there between the stages (KeptSurface)
+    spill = files.workdir is not None
+    results: list[ChunkResult] = []
+    surfaces: list[ChunkSurface | KeptSurface] = []
+    error = None
+    bytes_read = 0
+    progress = Progress(comm, comm.allreduce(len(my_chunks)))
+    reader = StoreReader(meta, comm)  # collective open (MPI-IO) when h5py has MPI
+    try:
+        for chunk in my_chunks:
+            got = None
+            started = time.perf_counter() - ctx.started
+            if files.reuse:
+                try:
+                    got = files.workdir.load(chunk, files.digest, with_colours,
+                                             densities_only=spill)
+                except InputError as exc:  # a damaged kept file: redo the chunk, on this rank
+                    log.warning("chunk %d: %s; computing it again", chunk.id, exc)
+                    got = None
+                if got is not None:
+                    got.reused = True
+            if got is None and files.load_only:
+                got = _failed(chunk, ChunkError(_not_kept(files.workdir, chunk.id)), meta)
+            if got is not None:
+                got.started = started
+                (results if isinstance(got, ChunkResult) else surfaces).append(got)
+                progress.chunk_done(got.points_read)
+                continue
+            with chunk_log(files.log_dir, chunk.id, rank):
+                try:
+                    cloud = read_chunk(reader, chunk, config.filters, ctx.geometry.store_corner)
+
+                    def work(chunk=chunk, cloud=cloud):
+                        inject_fault(chunk.id)
+                        return surface_chunk(chunk, cloud, config, threads=ctx.threads,
+                                             rgb_max=meta.rgb_max, geometry=ctx.geometry)
+
+                    got = run_with_time_limit(work, config.chunk_timeout, f"chunk {chunk.id}",
+                                              scratch=files.workdir.chunk_dir
+                                              if files.workdir else None)
+                    points = len(cloud)
+                    got.started = started
+                    del cloud, work
+                    if files.workdir is not None:
+                        files.workdir.save(got, files.digest, rank)
+                        if isinstance(got, ChunkSurface):
+                            got = KeptSurface.of(got)  # the mesh is let go: it is on disk
+                    (results if isinstance(got, ChunkResult) else surfaces).append(got)
+                    progress.chunk_done(points)
+                except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
+                    error = _chunk_error(chunk, rank, exc)
+                    failed = _failed(chunk, exc, meta)
+                    failed.started = started
+                    if files.workdir is not None:
+                        _keep_failure(files, failed, rank)
+                    if config.on_chunk_error == "fail":
+                        break
+                    results.append(failed)
+                    progress.chunk_done(0)
+                    error = None
+        bytes_read = reader.bytes_read
+    finally:
+        progress.finish()  # every rank: no progress message outlives this loop
+        reader.close()  # collective close: reached on every rank, failed or not
+    raise_if_any(comm, error)
+    return results, surfaces, bytes_read
+
+
+def _keep_failure(files: ChunkFiles, failed: ChunkResult, rank: int) -> None:
+    try:  # the failure is reported anyway; a full disk must not hide it
+        files.workdir.save(failed, files.digest, rank)
+    except OSError as exc:
+        log.error("chunk %d: cannot record its failure in %s: %s", failed.chunk.id,
+                  files.workdir.path, exc)
+
+
+def _not_kept(workdir: WorkDir, chunk_id: int) -> str:
+    status = workdir.status(chunk_id)
+    if status is None:
+        return f"chunk {chunk_id} is not in {workdir.path} (never run, or its job was killed)"
+    return (f"chunk {chunk_id} {status.get('status')} in {workdir.path}: "
+            f"{status.get('message', '')} (log: {workdir.chunk_log(chunk_id)})")
+
+
+def _chunk_error(chunk, rank: int, exc: BaseException) -> ChunkError:
+    if isinstance(exc, MpireconError) and not getattr(exc, "traceback_text", ""):
+        log.error("chunk %d failed: %s", chunk.id, exc)  # a known data problem: says it all
+    else:  # the child's traceback when the chunk ran under a time limit
+        log.error("chunk %d failed: %s\n%s", chunk.id, exc,
+                  getattr(exc, "traceback_text", "") or traceback.format_exc())
+    return ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}) failed on rank "
+                      f"{rank}: {exc}")
+
+
+def _failed(chunk, exc: BaseException, meta, surface=None) -> ChunkResult:
+    """A chunk that could not be meshed: empty, with the reason; the run goes on."""
+    with_colours = meta.has_colours
+    reason = str(exc) if isinstance(exc, MpireconError) else f"{type(exc).__name__}: {exc}"
+    return ChunkResult(chunk, Mesh.empty(with_colours), "failed",
+                       surface.points if surface else 0, surface.points_read if surface else 0,
+                       surface.seconds if surface else 0.0, message=reason)
