@@ -14,9 +14,12 @@ STAMP="$VENV/.mpirecon-bootstrap-v1"
 
 say() { echo "[bootstrap] $*"; }
 
+# (the solver's programs: built, and with the patch level of scripts/patch_poissonrecon.py)
 if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstrap.sh ]] \
         && command -v mpirun >/dev/null \
-        && [[ -x build/poissonrecon/PoissonReconClient || "${MPIRECON_SKIP_APT:-0}" == 1 ]]; then
+        && [[ ( -x build/poissonrecon/PoissonReconClient && -f build/poissonrecon/MPIRECON_PATCH \
+                && build/poissonrecon/MPIRECON_PATCH -nt scripts/patch_poissonrecon.py ) \
+              || "${MPIRECON_SKIP_APT:-0}" == 1 ]]; then
     exit 0  # everything installed by an earlier run
 fi
 command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.9 or newer"; exit 1; }

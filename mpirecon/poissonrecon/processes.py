@@ -1,7 +1,8 @@
-"""The solver's processes on the ranks: the server on rank 0 and the clients of each rank's
-slabs, started as children that die with their rank, watched by every rank together (a client
-or server that fails, clients that never connect, a solve past its deadline stop every process
-on every rank), and stopped."""
+"""The solver's processes on the ranks: the server on rank 0 and one client per rank for its
+share of the slabs, started as children that die with their rank, with the rank's threads and
+the run's token, watched by every rank together (a client or server that fails, clients that
+never connect, a solve past its deadline stop every process on every rank), stopped, and
+measured (each one's peak memory and threads)."""
 
 from __future__ import annotations
 
@@ -9,14 +10,26 @@ import ctypes
 import logging
 import os
 import resource
+import secrets
 import signal
 import subprocess
 import time
+from dataclasses import dataclass
 
 from ..errors import SolveFailed
+from ..parallel.collective import raise_if_any
 from ..surface.lattice import Lattice
-from .programs import PREFIX_ENV, client_command, server_address, server_command
-from .slabs import slabs_of_rank
+from .programs import (
+    PREFIX_ENV,
+    REFUSED,
+    TOKEN_ENV,
+    client_command,
+    server_address,
+    server_command,
+    slab_ranges,
+)
+from .slabmesh import slab_path
+from .slabs import clients_of_rank, open_files_needed
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +41,8 @@ POLL_SECONDS = 0.25    # how often the ranks agree on the state of their process
 
 SAY_SECONDS = 30       # how often rank 0 logs that the solve is still going
 
+BUSY_SHARE = 0.1       # a thread with this share of the busiest one's CPU time computes
+
 
 def _die_with_parent() -> None:
     """In the child: killed when the rank that started it dies (mpirun killing a job must
@@ -38,11 +53,84 @@ def _die_with_parent() -> None:
         pass
 
 
-def _start(cmd, log_path: str, threads: int):
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+def _start(cmd, log_path: str, threads: int, token: str) -> "_Child":
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), **{TOKEN_ENV: token})
     with open(log_path, "wb") as fh:
-        return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        return _Child(subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                       stdin=subprocess.DEVNULL, preexec_fn=_in_child),
+                      log_path)
+
+
+def _in_child() -> None:
+    """Before the solver's program runs: die with the rank; the soft open-file limit raised
+    to the hard one (the client opens 2 x 2^pDepth + 3 files, and two per thread)."""
+    _die_with_parent()
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != hard:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+
+
+class _Child:
+    """A solver process, polled without blocking and followed while it runs: its own peak
+    memory (VmHWM, sampled at each poll: the rusage of a child forked from a big rank would
+    count the rank's memory at the fork), and the CPU time of each of its threads
+    (/proc/PID/task: its busy threads are the ones that compute; the others wait on sockets or
+    sample memory)."""
+
+    def __init__(self, popen: subprocess.Popen, log_path: str):
+        self.popen, self.log_path = popen, log_path
+        self.code: int | None = None
+        self.peak = 0          # bytes: the largest VmHWM seen
+        self.cpu: dict[str, int] = {}  # thread id -> CPU ticks, as last seen
+
+    @property
+    def threads(self) -> int:
+        """Its busy threads: those with at least BUSY_SHARE of the busiest one's CPU time."""
+        busiest = max(self.cpu.values(), default=0)
+        return sum(1 for t in self.cpu.values() if busiest and t >= BUSY_SHARE * busiest)
+
+    def poll(self) -> int | None:
+        if self.code is None:
+            pid, status, usage = os.wait4(self.popen.pid, os.WNOHANG)
+            if pid:
+                self._reaped(status, usage)
+            else:
+                self._sample()
+        return self.code
+
+    def kill(self) -> None:
+        if self.poll() is None:
+            self.popen.kill()
+            _, status, usage = os.wait4(self.popen.pid, 0)
+            self._reaped(status, usage)
+
+    def _reaped(self, status, usage) -> None:
+        self.code = os.waitstatus_to_exitcode(status)
+        self.popen.returncode = self.code  # so that Popen does not wait for it again
+        if not self.peak:  # gone before a sample: rusage, an upper bound
+            self.peak = usage.ru_maxrss * 1024
+
+    def _sample(self) -> None:
+        try:
+            with open(f"/proc/{self.popen.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmHWM:"):
+                        self.peak = max(self.peak, int(line.split()[1]) * 1024)
+                        break
+        except (OSError, ValueError):
+            pass
+        task = f"/proc/{self.popen.pid}/task"
+        try:
+            tids = os.listdir(task)
+        except OSError:
+            return
+        for tid in tids:
+            try:
+                with open(f"{task}/{tid}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            self.cpu[tid] = int(fields[11]) + int(fields[12])  # utime + stime
 
 
 def _tail(path: str, chars: int = 2000) -> str:
@@ -53,62 +141,83 @@ def _tail(path: str, chars: int = 2000) -> str:
         return ""
 
 
-def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
-           threads: int, slabs: int) -> tuple[str, int]:
-    """Collective: the server on rank 0 and one client per slab, the ranks taking them in
-    turn (slabs_of_rank), until the server has written ``out``; returns the server's log and
-    the largest solver process's peak memory (bytes). The ranks agree every POLL_SECONDS on
-    the state of their processes, so a client or server that fails (or a solve past
-    --solve-timeout) stops every process on every rank and fails the run everywhere. A
-    rank's threads are shared among its clients."""
-    from mpi4py import MPI
+@dataclass
+class SolveRun:
+    """What the solve's processes did: each slab's partition range (from the server's whole
+    log), the log's end, the connections the server refused, and per rank its client's slabs,
+    peak memory (bytes) and busy threads, and the server's peak (rank 0)."""
 
+    slab_ranges: list[tuple[int, int]]
+    server_log: str
+    refused: int
+    slabs_per_rank: list[int]
+    client_peaks: list[int]
+    client_threads: list[int]
+    server_peak: int
+
+    def as_dict(self) -> dict:
+        return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
+                "client_threads": self.client_threads, "server_peak_rss_bytes": self.server_peak,
+                "connections_refused": self.refused}
+
+
+def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
+          threads: int, slabs: int, partition_depth: int) -> SolveRun:
+    """Collective: the server on rank 0 and one client per rank that solves its share of the
+    ``slabs`` (clients_of_rank; none on ranks past the slabs), one after the other, with the
+    rank's threads, until the server has written each slab's mesh (slabmesh.slab_path). Every
+    connection sends the run's token first (a random secret that rank 0 makes and sends the
+    ranks over MPI): the server drops any other and goes on waiting. The ranks agree every
+    POLL_SECONDS on the state of their processes, so a client or server that fails (or a
+    solve past --solve-timeout) stops every process on every rank and fails the run
+    everywhere."""
     server_exe, client_exe = programs
-    rank = comm.Get_rank()
+    rank, size = comm.Get_rank(), comm.Get_size()
+    raise_if_any(comm, _files_refusal(partition_depth, threads))
     # one thread: the solver's own serial mode, in which its sums run in one order and two
     # runs give the same mesh (with OpenMP, even on one thread, a few triangles differ)
-    server, error, address = None, None, None
+    server, error, address, token = None, None, None, None
     server_log = os.path.join(work, "server.log")
     pc = config.poisson
     if rank == 0:
-        try:
+        token = secrets.token_hex(16)
+        try:  # the server coordinates and merges: one thread is its share of rank 0's
             server = _start(server_command(
                 server_exe, points, work, out, slabs, depth=lattice.depth,
-                samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
-                base_depth=min(pc.full_depth, lattice.depth), linear_fit=pc.linear_fit,
-                serial=threads == 1, address_prefix=os.environ.get(PREFIX_ENV)),
-                server_log, threads)
+                partition_depth=partition_depth, samples_per_node=pc.samples_per_node,
+                point_weight=pc.point_weight, base_depth=min(pc.full_depth, lattice.depth),
+                linear_fit=pc.linear_fit, serial=threads == 1,
+                address_prefix=os.environ.get(PREFIX_ENV)), server_log, 1, token)
             address = _wait_for_address(server, server_log)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc if isinstance(exc, SolveFailed) else SolveFailed(
                 f"cannot start the Poisson server: {exc}")
-    address, error = comm.bcast((address, error), root=0)
+    address, token, error = comm.bcast((address, token, error), root=0)
     if error is not None:
         _stop([server])
         raise error
-    mine = slabs_of_rank(slabs, rank, comm.Get_size())
-    clients, cannot = [], ""
-    for k in mine:
-        log_path = os.path.join(work, f"client-{k}.log")
+    mine = clients_of_rank(slabs, rank, size)
+    client, cannot = None, ""
+    if mine:
         try:
-            clients.append((_start(client_command(client_exe, *address, serial=threads == 1),
-                                   log_path, max(1, threads // len(mine))), log_path))
+            client = _start(client_command(client_exe, *address, slabs=mine,
+                                           serial=threads == 1),
+                            os.path.join(work, f"client-{rank}.log"), threads, token)
         except OSError as exc:  # reported in the agreed state below
             cannot = f"cannot start a client on rank {rank}: {exc}"
-            break
-    processes = [server] + [c for c, _ in clients]
     deadline = time.monotonic() + config.solve_timeout if config.solve_timeout else None
     waiting = _ConnectionWatch(server_log, slabs, address) if rank == 0 else None
     started, said = time.monotonic(), time.monotonic()
     if rank == 0:
-        log.info("distributed Poisson: solving with %d slabs (server %s:%d)", slabs, *address)
+        log.info("distributed Poisson: solving with %d slabs (2^%d partitions; server %s:%d)",
+                 slabs, partition_depth, *address)
     try:
         while True:
             if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
                 said = time.monotonic()
                 log.info("distributed Poisson: solving for %.0f s; the server says: %s",
                          said - started, _last_line(server_log))
-            state = cannot or _state(rank, server, server_log, clients, deadline)
+            state = cannot or _state(rank, server, server_log, client, deadline)
             if state == "running" and waiting is not None:
                 state = waiting.state()
             states = comm.allgather(state)
@@ -119,15 +228,43 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
                 break
             time.sleep(POLL_SECONDS)
     finally:
-        _stop(processes)
-    # the solver's memory is not the ranks': the largest process it ran, over all ranks
-    solver_peak = comm.allreduce(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
-                                 op=MPI.MAX)
-    text = comm.bcast(_tail(server_log, 1 << 20) if rank == 0 else None, root=0)
-    missing = comm.bcast(rank == 0 and not os.path.exists(out), root=0)
+        _stop([server, client])
+    ranges, refused, text = comm.bcast(_read_log(server_log) if rank == 0 else None, root=0)
+    mine_done = comm.allgather((mine, client.peak if client else 0,
+                                client.threads if client else 0))
+    run = SolveRun(ranges, text, refused, [m for m, _, _ in mine_done],
+                   [p for _, p, _ in mine_done], [t for _, _, t in mine_done],
+                   comm.bcast(server.peak if server else 0, root=0))
+    missing = comm.bcast([i for i in range(slabs) if not os.path.exists(slab_path(out, i))]
+                         if rank == 0 else None, root=0)
     if missing:
-        raise SolveFailed(f"the distributed Poisson solve wrote no mesh: {text[-2000:]}")
-    return text, solver_peak
+        raise SolveFailed(f"the distributed Poisson solve wrote no mesh for slab "
+                          f"{missing[0]} (of {slabs}): {text[-2000:]}")
+    return run
+
+
+def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str]:
+    """Rank 0: the slab ranges and refused connections from the server's whole log (the
+    partition is near its start, and the log grows with the slabs), and its end."""
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read().decode("utf-8", "replace")
+    except OSError:
+        text = ""
+    return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):]
+
+
+def _files_refusal(partition_depth: int, threads: int) -> SolveFailed | None:
+    """A clear error, before anything starts, where this node's hard open-file limit is below
+    what a client needs (slabs.open_files_needed): the solver would fail half-way."""
+    needed = open_files_needed(partition_depth, threads)
+    _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or hard >= needed:
+        return None
+    return SolveFailed(f"the distributed solve's clients need {needed} open files (2^"
+                       f"{partition_depth} partitions, {threads} threads), and this node's "
+                       f"hard limit is {hard} (ulimit -Hn): raise it, or use fewer slabs "
+                       "(--solver-slabs) or fewer --threads")
 
 
 def _last_line(path: str) -> str:
@@ -142,7 +279,7 @@ def _wait_for_address(server, log_path: str) -> tuple[str, int]:
         if found:
             return found
         if server.poll() is not None:
-            raise SolveFailed(f"the Poisson server stopped ({server.returncode}) before "
+            raise SolveFailed(f"the Poisson server stopped ({server.code}) before "
                              f"listening: {_tail(log_path)}")
         time.sleep(0.05)
     raise SolveFailed(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
@@ -151,7 +288,8 @@ def _wait_for_address(server, log_path: str) -> tuple[str, int]:
 
 class _ConnectionWatch:
     """Rank 0: a client that cannot reach the server retries for ever (a firewall, the wrong
-    network), so the server must see every client connect within connect_seconds()."""
+    network), so the server must see every slab's connection (a client opens one per slab)
+    within connect_seconds()."""
 
     def __init__(self, server_log: str, clients: int, address):
         self.log, self.clients, self.address = server_log, clients, address
@@ -161,14 +299,18 @@ class _ConnectionWatch:
     def state(self) -> str:
         if self.connected:
             return "running"
-        seen = _tail(self.log, 1 << 20).count("Connected to process:")
+        text = _tail(self.log, 1 << 20)
+        seen = text.count("Connected to process:")
         self.connected = seen >= self.clients
         if self.connected or time.monotonic() < self.deadline:
             return "running"
         host, port = self.address
-        return (f"{seen} of {self.clients} clients reached the server at {host}:{port} within "
-                f"{connect_seconds():g} s (the nodes must reach rank 0's node over TCP; on "
-                f"several networks set {PREFIX_ENV} to the one they share)")
+        refused = text.count(REFUSED)
+        strangers = (f"; it refused {refused} connection(s) without the run's token" if refused
+                     else "")
+        return (f"{seen} of {self.clients} slab connections reached the server at {host}:{port} "
+                f"within {connect_seconds():g} s{strangers} (the nodes must reach rank 0's "
+                f"node over TCP; on several networks set {PREFIX_ENV} to the one they share)")
 
 
 def connect_seconds() -> float:
@@ -179,26 +321,24 @@ def connect_seconds() -> float:
         return 120.0
 
 
-def _state(rank, server, server_log, clients, deadline) -> str:
+def _state(rank, server, server_log, client, deadline) -> str:
     """'running', 'done', or what went wrong, for this rank's processes (the server, on rank
-    0, and the (process, log) of each of its clients)."""
+    0, and its client, if it has one)."""
     if deadline is not None and time.monotonic() > deadline:
         return "past --solve-timeout"
-    codes = [client.poll() for client, _ in clients]
-    for code, (_, log_path) in zip(codes, clients):
-        if code not in (None, 0):
-            return f"a client on rank {rank} exited with {code}: {_tail(log_path)}"
+    code = client.poll() if client is not None else 0
+    if code not in (None, 0):
+        return f"the client on rank {rank} exited with {code}: {_tail(client.log_path)}"
     if server is not None:
         scode = server.poll()
         if scode not in (None, 0):
             return f"the server exited with {scode}: {_tail(server_log)}"
         if scode is None:
             return "running"
-    return "running" if None in codes else "done"
+    return "running" if code is None else "done"
 
 
 def _stop(processes) -> None:
     for proc in processes:
-        if proc is not None and proc.poll() is None:
+        if proc is not None:
             proc.kill()
-            proc.wait()

@@ -1,6 +1,7 @@
 """Kazhdan and Hoppe's distributed screened Poisson programs (PoissonReconServer and
 PoissonReconClient, PoissonRecon 18.74/18.75, built by scripts/build_poissonrecon.sh): where
-they are, their command lines, what the server prints, and the PLY files they read and write.
+they are (built with mpirecon's patches), their command lines, what the server prints, and the
+points file they read (slabmesh.py reads the meshes they write).
 
 No MPI here (processes.py runs them on the ranks); the slab benchmark uses the same pieces.
 """
@@ -13,7 +14,7 @@ import shutil
 
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import ConfigError
 
 PROGRAMS_ENV = "MPIRECON_POISSONRECON"  # a directory holding the two programs
 PREFIX_ENV = "MPIRECON_SOLVER_ADDRESS_PREFIX"  # which of rank 0's addresses the clients use
@@ -22,10 +23,17 @@ SERVER, CLIENT = "PoissonReconServer", "PoissonReconClient"
 # is two folders below the checkout
 REPO_BUILD = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), "build", "poissonrecon")
-PARTITION_DEPTH = 5  # the server's default --pDepth: slab boundaries are multiples of 1/32
+TOKEN_ENV = "MPIRECON_SOLVER_TOKEN"  # the run's secret, which every connection must send first
+REFUSED = "refused a connection"  # what the patched server logs for a connection it drops
+# scripts/build_poissonrecon.sh writes this file beside the programs it builds, with the
+# patch level of scripts/patch_poissonrecon.py: programs without it (an upstream build) take
+# any connection, size their threads by the node, and lower their open-file limit
+PATCH_STAMP = "MPIRECON_PATCH"
+PATCH_LEVEL = "2"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"
+FILES_PER_DIR = 1024
 
 POINT_FIELDS = ("x", "y", "z", "nx", "ny", "nz")
 POINT_DTYPE = np.dtype([(name, "<f4") for name in POINT_FIELDS])
@@ -33,19 +41,41 @@ POINT_DTYPE = np.dtype([(name, "<f4") for name in POINT_FIELDS])
 
 def find_programs() -> tuple[str, str]:
     """Paths of the server and client: in $MPIRECON_POISSONRECON, else this checkout's
-    build/poissonrecon, else on PATH."""
+    build/poissonrecon, else on PATH; built with mpirecon's patches (patch_level)."""
     dirs = [os.environ[PROGRAMS_ENV]] if os.environ.get(PROGRAMS_ENV) else [REPO_BUILD]
+    found = None
     for d in dirs:
         paths = tuple(os.path.join(d, exe) for exe in (SERVER, CLIENT))
         if all(os.access(p, os.X_OK) for p in paths):
-            return paths
-    on_path = tuple(shutil.which(exe) for exe in (SERVER, CLIENT))
-    if all(on_path):
-        return on_path
-    raise ConfigError(f"--solver distributed needs {SERVER} and {CLIENT}: build them with "
-                      f"'bash scripts/build_poissonrecon.sh' (into {REPO_BUILD}), or point "
-                      f"{PROGRAMS_ENV} at a directory that has them (looked in "
-                      f"{', '.join(dirs)} and on PATH)")
+            found = paths
+            break
+    if found is None:
+        on_path = tuple(shutil.which(exe) for exe in (SERVER, CLIENT))
+        found = on_path if all(on_path) else None
+    if found is None:
+        raise ConfigError(f"--solver distributed needs {SERVER} and {CLIENT}: build them with "
+                          f"'bash scripts/build_poissonrecon.sh' (into {REPO_BUILD}), or point "
+                          f"{PROGRAMS_ENV} at a directory that has them (looked in "
+                          f"{', '.join(dirs)} and on PATH)")
+    level = patch_level(os.path.dirname(found[0]))
+    if level != PATCH_LEVEL:
+        raise ConfigError(f"{os.path.dirname(found[0])}: {SERVER} and {CLIENT} are not built "
+                          f"with mpirecon's patches (level {PATCH_LEVEL}, found "
+                          f"{level or 'none'}: without them the solver takes any connection "
+                          "on its port, runs a thread per hardware thread of the node and "
+                          "fails on nodes with many cores); rebuild them with "
+                          "'bash scripts/build_poissonrecon.sh'")
+    return found
+
+
+def patch_level(directory: str) -> str | None:
+    """The patch level build_poissonrecon.sh recorded beside the programs, or None."""
+    try:
+        with open(os.path.join(directory, PATCH_STAMP)) as fh:
+            words = fh.read().split()
+    except OSError:
+        return None
+    return words[0] if words else None
 
 
 def points_header(count: int) -> bytes:
@@ -72,18 +102,25 @@ def write_points_ply(path: str, xyz: np.ndarray, normals: np.ndarray) -> None:
 
 
 def server_command(server: str, points: str, temp_dir: str, out: str, clients: int, *,
-                   depth: int, samples_per_node: float, point_weight: float, base_depth: int,
-                   linear_fit: bool, scale: float = 1.0, port: int = 0,
-                   serial: bool = False, address_prefix: str | None = None) -> list[str]:
-    """The server's command line: slabs along x (--alignDir 0), densities in the output,
-    the partition and connections logged (--verbose 2, which slab_starts reads).
-    ``address_prefix``: the server announces its first address that starts so (a node with
-    several networks: the one the other nodes reach)."""
+                   depth: int, partition_depth: int, samples_per_node: float,
+                   point_weight: float, base_depth: int, linear_fit: bool, scale: float = 1.0,
+                   port: int = 0, serial: bool = False, address_prefix: str | None = None,
+                   keep_separate: bool = True) -> list[str]:
+    """The server's command line: ``clients`` slabs along x (--alignDir 0) over 2^
+    ``partition_depth`` partitions, one mesh file per slab (--keepSeparate: no process ever
+    writes or reads the whole mesh), densities in the output, the partition and connections
+    logged (--verbose 2, which slab_ranges reads). ``address_prefix``: the server announces
+    its first address that starts so (a node with several networks: the one the other nodes
+    reach). ``keep_separate=False``: one merged mesh instead (the tests compare the two)."""
     cmd = [server, "--in", points, "--tempDir", temp_dir, "--out", out, "--count", str(clients),
-           "--port", str(port), "--depth", str(depth), "--scale", repr(float(scale)),
-           "--samplesPerNode", repr(float(samples_per_node)),
+           "--port", str(port), "--depth", str(depth), "--pDepth", str(partition_depth),
+           "--scale", repr(float(scale)), "--samplesPerNode", repr(float(samples_per_node)),
            "--pointWeight", repr(float(point_weight)), "--baseDepth", str(base_depth),
-           "--alignDir", "0", "--density", "--verbose", "2"]
+           "--alignDir", "0", "--density", "--verbose", "2",
+           # the partition's files spread over folders of at most this many
+           "--filesPerDir", str(FILES_PER_DIR)]
+    if keep_separate:
+        cmd.append("--keepSeparate")
     if linear_fit:
         cmd.append("--linearFit")
     if address_prefix:
@@ -93,8 +130,11 @@ def server_command(server: str, points: str, temp_dir: str, out: str, clients: i
     return cmd
 
 
-def client_command(client: str, address: str, port: int, serial: bool = False) -> list[str]:
-    cmd = [client, "--address", address, "--port", str(port)]
+def client_command(client: str, address: str, port: int, slabs: int = 1,
+                   serial: bool = False) -> list[str]:
+    """A client that solves ``slabs`` slabs, one after the other (--multi: the memory of one
+    slab at a time)."""
+    cmd = [client, "--address", address, "--port", str(port), "--multi", str(slabs)]
     if serial:
         cmd += ["--parallel", SERIAL_PARALLEL_TYPE]
     return cmd
@@ -109,84 +149,18 @@ def server_address(log: str) -> tuple[str, int] | None:
     return (found.group(1), int(found.group(2))) if found else None
 
 
-def slab_starts(log: str) -> list[int]:
-    """Where each slab after the first begins, in 1/2^PARTITION_DEPTH of the cube along x:
-    from the server's first 'Range[ i ]: [ a , b )' block (the unpadded ranges; the padded
-    ones follow)."""
+def slab_ranges(log: str) -> list[tuple[int, int]]:
+    """Each slab's [first, end) partition along x (in 1/2^pDepth of the cube): the server's
+    first 'Range[ i ]: [ a , b )' block (the unpadded ranges; the padded ones follow); empty
+    before the server has partitioned."""
     ranges = [(int(a), int(b)) for _, a, b in
               re.findall(r"Range\[ (\d+) \]: \[ (\d+) , (\d+) \)", log)]
     found = re.search(r"Connected to process: \d+ / (\d+)", log)
     if not found:
         return []
-    return [b for _, b in ranges[:int(found.group(1))][:-1]]
+    return ranges[:int(found.group(1))]
 
 
-def read_server_mesh(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The server's output: float32 x, y, z and density ('value') per vertex, then polygons
-    (int32 count and indices). Returns float32 vertices and densities (memory-mapped) and the
-    polygons as triangles: triangles as they are, larger polygons fanned from their first
-    corner (a fan keeps every polygon edge, so open-edge counts are the polygon mesh's)."""
-    with open(path, "rb") as fh:
-        head = fh.read(4096)
-    if not head.startswith(b"ply\n") or b"end_header\n" not in head:
-        raise InputError(f"{path}: not a PLY file with a header the solver writes")
-    end = head.index(b"end_header\n") + len(b"end_header\n")
-    vertex_props, counts, element = [], {}, None
-    for line in head[:end].decode("ascii", "replace").splitlines():
-        words = line.split()
-        if words[:1] == ["format"] and words[1:2] != ["binary_little_endian"]:
-            raise InputError(f"{path}: {line!r}, expected binary_little_endian")
-        if words[:1] == ["element"]:
-            element = words[1]
-            counts[element] = int(words[2])
-        elif words[:1] == ["property"] and element == "vertex":
-            if words[1] != "float":
-                raise InputError(f"{path}: vertex property {line!r} is not float")
-            vertex_props.append(words[-1])
-        elif words[:1] == ["property"] and element == "face" and words[2:4] != ["int", "int"]:
-            raise InputError(f"{path}: face property {line!r}, expected a list int int")
-    if vertex_props != ["x", "y", "z", "value"]:
-        raise InputError(f"{path}: vertex properties {vertex_props}, expected x y z value")
-    nv, nf = counts.get("vertex", 0), counts.get("face", 0)
-    size = os.path.getsize(path)
-    if size < end + nv * 16:
-        raise InputError(f"{path}: {size} bytes, too short for {nv} vertices")
-    vertex = (np.memmap(path, dtype="<f4", mode="r", offset=end, shape=(nv, 4)) if nv
-              else np.zeros((0, 4), "<f4"))
-    n_ints = (size - end - nv * 16) // 4
-    ints = (np.memmap(path, dtype="<i4", mode="r", offset=end + nv * 16, shape=(n_ints,))
-            if n_ints else np.zeros(0, "<i4"))
-    triangles = polygons_to_triangles(ints, nf)
-    if len(triangles) and (triangles.min() < 0 or triangles.max() >= nv):
-        raise InputError(f"{path}: a face refers to a vertex that is not there")
-    return vertex[:, :3], vertex[:, 3], triangles
-
-
-def polygons_to_triangles(ints: np.ndarray, n_polygons: int) -> np.ndarray:
-    """Polygons stored as [count, i0, i1, ...] one after another, as triangles: when every
-    polygon is a triangle (the solver's usual output) a reshape, otherwise fanned from each
-    polygon's first corner: (i0, i1, i2), (i0, i2, i3), ..."""
-    if n_polygons == 0:
-        return np.zeros((0, 3), np.int64)
-    if len(ints) == 4 * n_polygons and np.all(ints[::4] == 3):
-        return np.asarray(ints).reshape(-1, 4)[:, 1:].astype(np.int64)
-    ints = np.asarray(ints)
-    starts = np.zeros(n_polygons, dtype=np.int64)
-    sizes = np.zeros(n_polygons, dtype=np.int64)
-    at = 0
-    for k in range(n_polygons):
-        if at >= len(ints):
-            raise InputError(f"the solver's mesh ends after {k} of {n_polygons} polygons")
-        n = int(ints[at])
-        starts[k], sizes[k] = at + 1, n
-        at += 1 + n
-    if at > len(ints):
-        raise InputError("the solver's mesh ends inside its last polygon")
-    if (sizes < 3).any():
-        raise InputError("the solver's mesh has a polygon with fewer than 3 corners")
-    out = []
-    for n in np.unique(sizes):
-        first = starts[sizes == n]
-        for j in range(1, n - 1):
-            out.append(np.stack([ints[first], ints[first + j], ints[first + j + 1]], axis=1))
-    return np.concatenate(out).astype(np.int64)
+def slab_starts(log: str) -> list[int]:
+    """Where each slab after the first begins, in partitions (slab_ranges)."""
+    return [b for _, b in slab_ranges(log)[:-1]]

@@ -1,0 +1,274 @@
+"""The distributed solver's own programs (scripts/build_poissonrecon.sh builds them, patched by
+scripts/patch_poissonrecon.py) on a small synthetic survey, outside a run: the slab files make
+the one merged mesh, to the bit; a box is cut from the slab files that reach it alone; a
+stranger on the server's port is refused, never waited for, and changes nothing; many threads
+under the open-file limit the client used to set itself; the threads a client is given."""
+
+import builtins
+import os
+import resource
+import socket
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from synthetic import survey
+
+from mpirecon.config import ReconstructionConfig
+from mpirecon.geometry.grid import Box
+from mpirecon.poissonrecon import processes
+from mpirecon.poissonrecon.cut import cut_boxes
+from mpirecon.poissonrecon.processes import solve
+from mpirecon.poissonrecon.programs import (
+    TOKEN_ENV,
+    client_command,
+    find_programs,
+    point_records,
+    points_header,
+    server_address,
+    server_command,
+)
+from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header, slab_path
+from mpirecon.poissonrecon.slabs import anchor_records, slab_layout, slab_ranges_x, solver_lattice
+
+SLABS = 4
+CELL = 0.25
+
+
+@pytest.fixture(scope="module")
+def problem(tmp_path_factory):
+    """A points file as the pipeline writes it (anchors, then points relative to the cube's
+    corner), its cube and partition depth."""
+    d = tmp_path_factory.mktemp("solver")
+    xyz = survey(size=(60.0, 40.0), density=4.0)
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    bbox = (*lo, *hi)
+    lattice = solver_lattice(bbox, CELL, tuple(lo))
+    slabs, depth = slab_layout(SLABS, bbox, lattice)
+    assert slabs == SLABS
+    records = np.concatenate([anchor_records(lattice),
+                              point_records(xyz - np.asarray(lattice.corner),
+                                            np.tile([0.0, 0.0, 1.0], (len(xyz), 1)))])
+    points = str(d / "points.ply")
+    with open(points, "wb") as fh:
+        fh.write(points_header(len(records)))
+        fh.write(records.tobytes())
+    return points, lattice, depth, bbox
+
+
+def run_solve(problem, work, threads=1):
+    """processes.solve on one rank, as the pipeline runs it: the slab files' prefix and
+    what the processes did."""
+    points, lattice, depth, _ = problem
+    os.makedirs(work, exist_ok=True)
+    out = os.path.join(work, "mesh.ply")
+    run = solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
+                ReconstructionConfig(), threads, SLABS, depth)
+    return out, run
+
+
+@pytest.fixture(scope="module")
+def clean(problem, tmp_path_factory):
+    out, run = run_solve(problem, tmp_path_factory.mktemp("clean"))
+    return out, run, [open(slab_path(out, i), "rb").read() for i in range(SLABS)]
+
+
+def start_server(problem, work, token, keep_separate=True, slabs=SLABS):
+    """The server alone (the caller connects what it likes): the process, its log, the mesh's
+    path and the address it listens on."""
+    points, lattice, depth, _ = problem
+    os.makedirs(work, exist_ok=True)
+    out, log_path = os.path.join(work, "mesh.ply"), os.path.join(work, "server.log")
+    cmd = server_command(find_programs()[0], points, str(work), out, slabs, depth=lattice.depth,
+                         partition_depth=depth, samples_per_node=1.5, point_weight=2.0,
+                         base_depth=5, linear_fit=False, serial=True,
+                         keep_separate=keep_separate)
+    log = open(log_path, "wb")
+    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                              env={**os.environ, TOKEN_ENV: token, "OMP_NUM_THREADS": "1"})
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        address = server_address(open(log_path).read())
+        if address:
+            return server, log_path, out, address
+        time.sleep(0.05)
+    server.kill()
+    raise AssertionError(open(log_path).read())
+
+
+def start_client(address, token, slabs=SLABS, threads=1, preexec=None, log_path=None):
+    log = open(log_path, "wb") if log_path else subprocess.DEVNULL
+    return subprocess.Popen(client_command(find_programs()[1], *address, slabs=slabs,
+                                           serial=threads == 1),
+                            stdout=log, stderr=subprocess.STDOUT, preexec_fn=preexec,
+                            env={**os.environ, TOKEN_ENV: token,
+                                 "OMP_NUM_THREADS": str(threads)})
+
+
+def finish(*procs, timeout=120):
+    codes = [p.wait(timeout=timeout) for p in procs]
+    return codes
+
+
+def test_the_slab_files_make_the_one_merged_mesh(problem, clean, tmp_path):
+    _, lattice, depth, bbox = problem
+    out, run, _ = clean
+    ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+    files = [read_slab_header(slab_path(out, i)) for i in range(SLABS)]
+    # the same solve, merged by the server into one mesh
+    server, _, merged_path, address = start_server(problem, tmp_path, "t" * 32,
+                                                   keep_separate=False)
+    client = start_client(address, "t" * 32)
+    assert finish(server, client) == [0, 0]
+    merged = [read_slab_header(merged_path)]
+    assert sum(f.vertices - f.shared_after for f in files) == merged[0].vertices
+    corner = np.asarray(lattice.corner)
+    x0, y0, x1, y1 = bbox[0], bbox[1], bbox[3], bbox[4]
+    boxes = [Box(x0, y0, x1, y1, closed_x=True, closed_y=True),       # everything
+             Box(x0 + 5, y0 + 5, ranges[1][1] + 3.0, y1 - 5),          # across a boundary
+             Box(ranges[2][0] + 0.5, y0, ranges[2][1] - 0.5, y1)]      # inside one slab
+    from_slabs, read = cut_boxes(files, ranges, boxes, corner, CELL)
+    from_merged = cut_slabs(merged, [0], boxes, corner)
+    assert read == list(range(SLABS))
+    for a, b in zip(from_slabs, from_merged):
+        assert len(a.triangles) > 100
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        np.testing.assert_array_equal(a.densities, b.densities)
+        np.testing.assert_array_equal(a.triangles, b.triangles)
+    # every slab's vertices lie in its x-range (the cut relies on it)
+    for f, (a, b) in zip(files, ranges):
+        (cut,) = cut_slabs([f], [0], [Box(-1e12, -1e12, 1e12, 1e12)], corner)
+        x = cut.vertices[:, 0].astype(float) + corner[0]
+        assert len(x) == f.vertices and x.min() >= a - 1e-3 and x.max() <= b + 1e-3
+
+
+def test_a_box_is_cut_without_the_other_slabs_files(problem, clean, tmp_path, monkeypatch):
+    _, lattice, depth, bbox = problem
+    out, run, data = clean
+    ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+    copies = str(tmp_path / "mesh.ply")
+    for i, raw in enumerate(data):
+        with open(slab_path(copies, i), "wb") as fh:
+            fh.write(raw)
+    files = [read_slab_header(slab_path(copies, i)) for i in range(SLABS)]
+    box = Box(ranges[0][0], bbox[1], ranges[0][1] - 1.0, bbox[4])
+    expect, read = cut_boxes(files, ranges, [box], np.asarray(lattice.corner), CELL)
+    assert read == [0]
+    for i in range(1, SLABS):  # the others gone; and every open recorded
+        os.remove(slab_path(copies, i))
+    opened, real_open = [], builtins.open
+
+    def spying_open(path, *args, **kwargs):
+        opened.append(os.fspath(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", spying_open)
+    (again,), _ = cut_boxes(files, ranges, [box], np.asarray(lattice.corner), CELL)
+    monkeypatch.undo()
+    assert set(opened) == {slab_path(copies, 0)}
+    np.testing.assert_array_equal(again.triangles, expect[0].triangles)
+    assert len(again.triangles) > 100
+
+
+def test_strangers_on_the_port_are_refused_before_the_clients(problem, clean, tmp_path):
+    """First on the port: a stranger sending the wrong bytes and staying, one that connects and
+    leaves, one that says nothing (dropped after 10 s), a client of another run (another
+    token); then the run's client: the solve ends, with the clean solve's mesh."""
+    token = "a" * 32
+    server, log_path, out, address = start_server(problem, tmp_path, token)
+    host, port = address
+    wrong = socket.create_connection((host, port))
+    wrong.sendall(b"GET / HTTP/1.0\r\n\r\n" + b"x" * 20)
+    socket.create_connection((host, port)).close()
+    silent = socket.create_connection((host, port))
+    other_run = start_client(address, "b" * 32, slabs=1)
+    time.sleep(0.5)
+    began = time.monotonic()
+    client = start_client(address, token)
+    assert finish(server, client) == [0, 0], open(log_path).read()[-2000:]
+    assert time.monotonic() - began < 90
+    other_run.kill()
+    wrong.close()
+    silent.close()
+    assert open(log_path).read().count("refused a connection") == 4
+    assert [open(slab_path(out, i), "rb").read() for i in range(SLABS)] == clean[2]
+
+
+def test_strangers_during_a_run_change_nothing(problem, clean, tmp_path):
+    """A run with someone connecting to every port the server might use, over and over while
+    it solves: it ends as the clean one, to the byte."""
+    stop = threading.Event()
+    work = tmp_path / "run"
+
+    def knock():
+        while not stop.is_set():
+            address = server_address(open(work / "server.log").read()) \
+                if os.path.exists(work / "server.log") else None
+            if address:
+                try:
+                    with socket.create_connection(address, timeout=1) as s:
+                        s.sendall(os.urandom(32))
+                except OSError:
+                    pass
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=knock, daemon=True)
+    thread.start()
+    try:
+        out, run = run_solve(problem, work)
+    finally:
+        stop.set()
+        thread.join()
+    assert run.refused > 0
+    assert [open(slab_path(out, i), "rb").read() for i in range(SLABS)] == clean[2]
+
+
+def lower_soft_limit(files):
+    def limit():
+        resource.setrlimit(resource.RLIMIT_NOFILE,
+                           (files, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+    return limit
+
+
+def test_many_threads_under_the_limit_the_client_used_to_set(problem, tmp_path):
+    """Upstream's client lowers its soft open-file limit to 2 x 2^pDepth + 3 (67 at the
+    default depth) and then opens temporary files per thread: with 64 threads it fails, as on
+    a 64-thread node (reproduced here by running it under that limit). mpirecon's processes
+    raise the soft limit to the hard one and the patched client never lowers it: the same 64
+    threads under the same inherited limit solve."""
+    token = "c" * 32
+    server, _, _, address = start_server(problem, tmp_path / "capped", token, slabs=1)
+    client = start_client(address, token, slabs=1, threads=64, preexec=lower_soft_limit(67),
+                          log_path=str(tmp_path / "capped.log"))
+    client_code = client.wait(timeout=120)
+    server.kill()
+    server.wait()
+    assert client_code != 0
+    assert "Failed to open temporary file" in open(tmp_path / "capped.log").read()
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (67, hard))  # what the rank itself has
+    try:
+        _, run = run_solve(problem, tmp_path / "run", threads=64)
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    assert run.client_peaks[0] > 0
+
+
+def test_a_node_whose_hard_limit_is_too_low_is_refused_before_anything_starts(monkeypatch):
+    monkeypatch.setattr(processes.resource, "getrlimit", lambda _: (64, 64))
+    refusal = processes._files_refusal(12, 1)
+    assert refusal is not None and "ulimit -Hn" in str(refusal) and "8227" in str(refusal)
+    monkeypatch.setattr(processes.resource, "getrlimit", lambda _: (64, 1 << 20))
+    assert processes._files_refusal(12, 128) is None
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_client_computes_with_the_threads_it_is_given(problem, tmp_path, threads):
+    _, run = run_solve(problem, tmp_path, threads=threads)
+    assert run.client_threads == [threads]
+    assert run.slabs_per_rank == [SLABS] and run.server_peak > 0
