@@ -1,52 +1,64 @@
-"""--solver distributed without the solver: chunks cut from one shared mesh and merged on
-their shared vertices (synthetic meshes), the solver's file formats and log lines, finding the
-programs, and the configurations refused."""
+"""--solver distributed without the solver: chunks cut from one shared mesh, written as the
+solver's slab files, and merged on their shared vertices (synthetic meshes), the solver's log
+lines, the slab layout, finding the programs, and the configurations refused."""
 
 import os
 
 import numpy as np
 import pytest
+from slabfiles import write_slabs
 from test_mesh import grid_mesh
 from test_seams import sphere
 
 from mpirecon.config import MAX_SLABS, PoissonConfig, ReconstructionConfig
-from mpirecon.errors import ConfigError, InputError
+from mpirecon.errors import ConfigError
 from mpirecon.geometry.grid import make_grid
 from mpirecon.geometry.mesh import Mesh, drop_vertices
 from mpirecon.geometry.topology import edge_manifold, edge_use_counts
 from mpirecon.merge.layout import finalize_part, plan_layout
 from mpirecon.merge.weld import shared_vertex_reps
-from mpirecon.poissonrecon.cut import cut_triangles, finish_shared
+from mpirecon.poissonrecon.cut import cut_boxes, cut_mesh, finish_shared
 from mpirecon.poissonrecon.programs import (
-    PARTITION_DEPTH,
+    PATCH_LEVEL,
     POINT_DTYPE,
     find_programs,
     points_header,
-    polygons_to_triangles,
-    read_server_mesh,
     server_address,
+    slab_ranges,
     slab_starts,
     write_points_ply,
 )
+from mpirecon.poissonrecon.slabmesh import read_slab_header, slab_path
 from mpirecon.poissonrecon.slabs import (
+    MAX_PARTITION_DEPTH,
+    MAX_PARTITION_FILES,
+    PARTITIONS_PER_SLAB,
     anchor_records,
+    clients_of_rank,
+    most_slabs_for_files,
+    open_files_needed,
+    partition_files,
     point_offsets,
-    slab_boundaries_x,
-    slab_count,
-    slabs_of_rank,
+    slab_layout,
+    slab_ranges_x,
     solver_lattice,
+    spanned_partitions,
 )
 from mpirecon.poissonrecon.solve import choose_solver
 from mpirecon.surface.chunk import ChunkSurface
 
 
-def chunk_surfaces(mesh, densities, chunks):
-    """What distributed_surfaces makes of a shared mesh: each chunk's padded-box cut."""
+def chunk_surfaces(mesh, densities, chunks, tmp_path, slabs=3):
+    """What distributed_surfaces makes of a shared mesh: the mesh written as ``slabs`` slab
+    files along x, each chunk's padded-box cut read back from them."""
+    x0, x1 = mesh.vertices[:, 0].min(), mesh.vertices[:, 0].max()
+    boundaries = np.linspace(x0, x1, slabs + 1)[1:-1] + 0.013 * (x1 - x0)  # off the chunks'
+    prefix, ranges, _ = write_slabs(tmp_path, mesh, densities, boundaries)
+    files = [read_slab_header(slab_path(prefix, i)) for i in range(slabs)]
+    cuts, _ = cut_boxes(files, ranges, [c.padded for c in chunks], np.zeros(3), 1e-9)
     out = []
-    for c in chunks:
-        inside = c.padded.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
-        tri = mesh.triangles[inside[mesh.triangles].all(axis=1)]
-        cut, dens, ids = cut_triangles(mesh.vertices, densities, tri, np.zeros(3))
+    for c, piece in zip(chunks, cuts):
+        cut, dens, ids = cut_mesh(piece, np.zeros(3))
         out.append(ChunkSurface(c, cut, dens, np.ones(cut.n_vertices, bool), 0, 0, 0.0, {},
                                 ids=ids))
     return out
@@ -74,11 +86,12 @@ def open_edges(mesh):
     return int((counts == 1).sum())
 
 
-def test_plane_cut_in_four_merges_back_into_the_same_mesh():
+def test_plane_cut_in_four_merges_back_into_the_same_mesh(tmp_path):
     plane = grid_mesh(n=24, size=12.0)
     densities = np.ones(plane.n_vertices)
     chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
-    results = [finish_shared(s, None, 0.5) for s in chunk_surfaces(plane, densities, chunks)]
+    results = [finish_shared(s, None, 0.5)
+               for s in chunk_surfaces(plane, densities, chunks, tmp_path)]
     assert all(r.mesh.n_triangles > 0 for r in results)
     out, welded = merged(results)
     assert out.n_vertices == plane.n_vertices and welded > 0
@@ -88,11 +101,12 @@ def test_plane_cut_in_four_merges_back_into_the_same_mesh():
     assert sum(r.mesh.n_triangles for r in results) == plane.n_triangles
 
 
-def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh():
+def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh(tmp_path):
     plane = grid_mesh(n=30, size=15.0)
     densities = np.random.default_rng(3).uniform(0, 1, plane.n_vertices)
     chunks = make_grid((0.0, 0.0, 15.0, 15.0), 3, 2, 0.1)
-    results = [finish_shared(s, None, 0.3) for s in chunk_surfaces(plane, densities, chunks)]
+    results = [finish_shared(s, None, 0.3)
+               for s in chunk_surfaces(plane, densities, chunks, tmp_path)]
     out, _ = merged(results)
     expect = edge_manifold(drop_vertices(plane, densities >= 0.3))[0]
     assert triangle_set(out) == triangle_set(expect)
@@ -100,12 +114,13 @@ def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh():
 
 
 @pytest.mark.parametrize("overlap", [0.25, 0.05])
-def test_sphere_cut_in_two_is_watertight(overlap):
+def test_sphere_cut_in_two_is_watertight(overlap, tmp_path):
     # 0.05: triangles at the cut reach beyond the padded boxes; the welds still find them
     ball = sphere(20)
     chunks = make_grid((-1.0, -1.0, 1.0, 1.0), 2, 1, overlap)
     results = [finish_shared(s, None, 0.5)
-               for s in chunk_surfaces(ball, np.ones(ball.n_vertices), chunks)]
+               for s in chunk_surfaces(ball, np.ones(ball.n_vertices), chunks, tmp_path,
+                                             slabs=2)]
     out, _ = merged(results)
     _, counts = edge_use_counts(out.triangles)
     assert (counts == 2).all()                       # closed and edge-manifold
@@ -123,11 +138,12 @@ def test_sphere_cut_in_two_is_watertight(overlap):
     np.testing.assert_allclose([a for a, _ in common], [b for _, b in common])
 
 
-def test_merge_crop_keeps_the_cut_vertices_apart():
+def test_merge_crop_keeps_the_cut_vertices_apart(tmp_path):
     plane = grid_mesh(n=24, size=12.0)
     chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
     results = [finish_shared(s, None, 0.5)
-               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)]
+               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks,
+                                       tmp_path)]
     out, welded = merged(results, merge="crop")
     assert welded == 0 and out.n_vertices > plane.n_vertices
     assert open_edges(out) > open_edges(plane)       # the seed's cracks
@@ -154,75 +170,18 @@ def test_solver_cube_is_the_lattice_cube_and_slab_boundaries_follow():
     log = ("Connected to process: 1 / 2\nConnected to process: 2 / 2\n"
            "Range[ 0 ]: [ 0 , 13 )\nRange[ 1 ]: [ 13 , 32 )\n"
            "Range[ 0 ]: [ 0 , 17 )\nRange[ 1 ]: [ 9 , 32 )\n")
-    assert slab_starts(log) == [13]
-    assert slab_boundaries_x(log, lattice) == [lo[0] + 13 * lattice.side / 32]
-    assert slab_starts("no partition") == []
+    assert slab_starts(log) == [13] and slab_ranges(log) == [(0, 13), (13, 32)]
+    step = lattice.side / 32
+    ranges = slab_ranges(log)
+    assert slab_ranges_x(ranges, lattice, 5) == [(lo[0], lo[0] + 13 * step),
+                                                 (lo[0] + 13 * step, lo[0] + 32 * step)]
+    assert slab_ranges_x(ranges, lattice, 6)[0][1] == lo[0] + 13 * lattice.side / 64
+    assert slab_starts("no partition") == [] and slab_ranges("no partition") == []
 
 
 def test_server_address_line():
     assert server_address("Running\nServer Address: 10.1.2.3:45678\n") == ("10.1.2.3", 45678)
     assert server_address("Server Address: \n") is None
-
-
-def polygon_ply(path, vertices, density, polygons):
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(vertices)}\n"
-              "property float x\nproperty float y\nproperty float z\nproperty float value\n"
-              f"element face {len(polygons)}\nproperty list int int vertex_indices\n"
-              "end_header\n")
-    rows = np.column_stack([vertices, density]).astype("<f4")
-    ints = np.concatenate([[len(p), *p] for p in polygons]).astype("<i4")
-    with open(path, "wb") as fh:
-        fh.write(header.encode())
-        fh.write(rows.tobytes())
-        fh.write(ints.tobytes())
-
-
-def test_polygons_are_fanned_and_keep_their_edges(tmp_path):
-    # a quad and a pentagon sharing the edge 1-2, and a triangle
-    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2.5, 0.5, 0],
-                  [2, 1, 0], [5, 5, 0], [6, 5, 0], [5, 6, 0]], dtype=float)
-    polygons = [[0, 1, 2, 3], [1, 4, 5, 6, 2], [7, 8, 9]]
-    path = str(tmp_path / "mesh.ply")
-    polygon_ply(path, v, np.arange(10.0), polygons)
-    vertices, density, triangles = read_server_mesh(path)
-    np.testing.assert_allclose(vertices, v)
-    np.testing.assert_allclose(density, np.arange(10.0))
-    assert len(triangles) == 2 + 3 + 1
-    edges, counts = edge_use_counts(triangles)
-    open_set = {tuple(e) for e in edges[counts == 1]}
-    polygon_edges = {tuple(sorted((p[i], p[(i + 1) % len(p)])))
-                     for p in polygons for i in range(len(p))}
-    assert open_set == polygon_edges - {(1, 2)}     # 1-2 is shared by quad and pentagon
-
-
-def test_triangles_only_take_the_fast_path():
-    ints = np.array([3, 0, 1, 2, 3, 2, 1, 3], dtype="<i4")
-    np.testing.assert_array_equal(polygons_to_triangles(ints, 2), [[0, 1, 2], [2, 1, 3]])
-
-
-@pytest.mark.parametrize("header, body, pattern", [
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
-     b"property float y\nproperty float z\nelement face 0\n"
-     b"property list int int vertex_indices\nend_header\n", b"", "expected x y z value"),
-    (b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n", b"", "binary_little_endian"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
-     b"property float y\nproperty float z\nproperty float value\nelement face 0\n"
-     b"property list int int vertex_indices\nend_header\n", b"\0" * 20, "too short"),
-    (b"not a ply", b"", "not a PLY"),
-])
-def test_bad_solver_output_is_refused(tmp_path, header, body, pattern):
-    path = tmp_path / "bad.ply"
-    path.write_bytes(header + body)
-    with pytest.raises(InputError, match=pattern):
-        read_server_mesh(str(path))
-
-
-def test_a_face_past_the_vertices_is_refused(tmp_path):
-    path = str(tmp_path / "mesh.ply")
-    polygon_ply(path, np.zeros((3, 3)), np.zeros(3), [[0, 1, 7]])
-    with pytest.raises(InputError, match="not there"):
-        read_server_mesh(path)
 
 
 def test_points_round_trip_through_the_ply_writer(tmp_path):
@@ -254,8 +213,24 @@ def test_programs_found_in_the_named_directory_or_refused(tmp_path, monkeypatch)
     for exe in ("PoissonReconServer", "PoissonReconClient"):
         (tmp_path / exe).write_text("#!/bin/sh\n")
         os.chmod(tmp_path / exe, 0o755)
+    # an upstream build (no patch stamp beside it) is refused: it would take any connection
+    with pytest.raises(ConfigError, match="not built with mpirecon's patches"):
+        find_programs()
+    (tmp_path / "MPIRECON_PATCH").write_text("0 an older patch\n")
+    with pytest.raises(ConfigError, match="found 0"):
+        find_programs()
+    (tmp_path / "MPIRECON_PATCH").write_text(f"{PATCH_LEVEL} threads, files, handshake\n")
     assert find_programs() == (str(tmp_path / "PoissonReconServer"),
                                str(tmp_path / "PoissonReconClient"))
+
+
+def test_the_patch_script_and_the_package_agree_on_the_patch_level():
+    import runpy
+
+    from conftest import REPO
+
+    script = runpy.run_path(os.path.join(REPO, "scripts", "patch_poissonrecon.py"))
+    assert script["PATCH_LEVEL"] == PATCH_LEVEL
 
 
 def test_the_distributed_solver_is_for_poisson_only():
@@ -269,45 +244,76 @@ def test_the_distributed_solver_is_for_poisson_only():
 def test_server_and_client_command_lines():
     from mpirecon.poissonrecon.programs import client_command, server_command
 
-    cmd = server_command("S", "p.ply", "tmp", "m.ply", 3, depth=10, samples_per_node=1.5,
-                         point_weight=2.0, base_depth=5, linear_fit=True, serial=True,
-                         address_prefix="10.1.")
+    cmd = server_command("S", "p.ply", "tmp", "m.ply", 3, depth=10, partition_depth=7,
+                         samples_per_node=1.5, point_weight=2.0, base_depth=5, linear_fit=True,
+                         serial=True, address_prefix="10.1.")
     joined = " ".join(cmd)
     for part in ("--in p.ply", "--tempDir tmp", "--out m.ply", "--count 3", "--depth 10",
-                 "--scale 1.0", "--alignDir 0", "--density", "--verbose 2", "--linearFit",
-                 "--parallel 2", "--prefix 10.1.", "--port 0"):
+                 "--pDepth 7", "--scale 1.0", "--alignDir 0", "--density", "--keepSeparate",
+                 "--verbose 2", "--linearFit", "--parallel 2", "--prefix 10.1.", "--port 0"):
         assert part in joined, part
-    assert "--prefix" not in server_command("S", "p", "t", "m", 1, depth=8,
-                                            samples_per_node=1.5, point_weight=2.0,
-                                            base_depth=5, linear_fit=False)
-    assert client_command("C", "h", 7) == ["C", "--address", "h", "--port", "7"]
-    assert client_command("C", "h", 7, serial=True)[-2:] == ["--parallel", "2"]
+    plain = server_command("S", "p", "t", "m", 1, depth=8, partition_depth=5,
+                           samples_per_node=1.5, point_weight=2.0, base_depth=5,
+                           linear_fit=False)
+    assert "--prefix" not in plain and "--parallel" not in plain
+    assert client_command("C", "h", 7) == ["C", "--address", "h", "--port", "7", "--multi", "1"]
+    assert client_command("C", "h", 7, slabs=4, serial=True)[-4:] == ["--multi", "4",
+                                                                       "--parallel", "2"]
 
 
-def test_slabs_are_one_per_rank_unless_given():
+def test_slab_layout_follows_the_problem_never_the_ranks():
     bbox = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
-    lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
-    auto = ReconstructionConfig()
-    assert slab_count(auto, 9, bbox, lattice) == 9
-    assert slab_count(auto, 1, bbox, lattice) == 1
-    # 400 ranks: as many slabs as the cube's 32 partitions along x that the data spans (the
-    # cube is 128 wide with its margins, the data 100: 26)
-    assert slab_count(auto, 400, bbox, lattice) == 26 and 2 ** PARTITION_DEPTH == MAX_SLABS
-    three = ReconstructionConfig(poisson=PoissonConfig(slabs=3))
-    assert slab_count(three, 9, bbox, lattice) == slab_count(three, 1, bbox, lattice) == 3
-    # a strip 5 wide in a cube about 100 wide spans two of the 32 partitions: two slabs at most
+    lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))   # depth 9: a cube 128 wide
+    assert slab_layout(1, bbox, lattice) == (1, 5)
+    # more slabs: a deeper partition, with PARTITIONS_PER_SLAB of them per slab at least
+    assert slab_layout(3, bbox, lattice) == (3, 5)   # 26 of the 32 partitions: enough
+    for wanted in (8, 40, 100):
+        slabs, depth = slab_layout(wanted, bbox, lattice)
+        assert slabs == wanted and depth > 5
+        assert spanned_partitions(bbox, lattice, depth) >= PARTITIONS_PER_SLAB * wanted
+        assert spanned_partitions(bbox, lattice, depth - 1) < PARTITIONS_PER_SLAB * wanted
+    assert slab_layout(40, bbox, lattice)[0] > 32   # past the solver's default 32 partitions
+    # the octree's depth and MAX_PARTITION_DEPTH bound the partitions: then a slab per
+    # partition the data spans, at most
+    slabs, depth = slab_layout(4096, bbox, lattice)
+    assert depth == min(MAX_PARTITION_DEPTH, lattice.depth) == 9
+    assert slabs == spanned_partitions(bbox, lattice, 9) < 4096
+    # the solver refuses a base depth past the partition depth: the partitions follow it
+    assert slab_layout(1, bbox, lattice, base_depth=7) == (1, 7)
+    # a strip 5 wide in a cube about 100 wide
     strip = (0.0, 0.0, 0.0, 5.0, 100.0, 5.0)
-    assert slab_count(auto, 9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0))) == 2
+    slabs, depth = slab_layout(9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0)))
+    assert slabs == 9 and depth == 9
+    assert partition_files(9, 9) == 9 * 512
     with pytest.raises(ConfigError, match="poisson.slabs must be between"):
         PoissonConfig(slabs=MAX_SLABS + 1).validate()
+    assert MAX_SLABS == 4096
 
 
-@pytest.mark.parametrize("size", [1, 2, 3, 5])
-@pytest.mark.parametrize("slabs", [1, 4, 9])
-def test_every_slab_has_one_client_on_one_rank(size, slabs):
-    taken = [slabs_of_rank(slabs, r, size) for r in range(size)]
-    assert sorted(k for t in taken for k in t) == list(range(slabs))
-    assert max(map(len, taken)) - min(map(len, taken)) <= 1  # the ranks share them evenly
+def test_the_partition_files_bound_the_slabs_for_parallelism():
+    bbox = (0.0, 0.0, 0.0, 4000.0, 4000.0, 50.0)                 # a city at 0.25 m: depth 14
+    lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
+    most = most_slabs_for_files(bbox, lattice)
+    assert 100 < most < MAX_SLABS
+    assert partition_files(*slab_layout(most, bbox, lattice)) <= MAX_PARTITION_FILES
+    assert partition_files(*slab_layout(most + 1, bbox, lattice)) > MAX_PARTITION_FILES
+    assert most_slabs_for_files(bbox, lattice, limit=10_000) < most
+    assert most_slabs_for_files(bbox, lattice, limit=1) == 1
+
+
+def test_a_client_never_needs_more_files_than_its_partitions_and_threads_open():
+    assert open_files_needed(5, 1) == 2 * 32 + 3 + 32
+    assert open_files_needed(5, 128) == 2 * 128 + 8 + 32   # a big node's threads
+    assert open_files_needed(12, 64) == 2 * 4096 + 3 + 32
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 5, 40])
+@pytest.mark.parametrize("slabs", [1, 4, 9, 33])
+def test_the_ranks_share_the_slabs_evenly(size, slabs):
+    taken = [clients_of_rank(slabs, r, size) for r in range(size)]
+    assert sum(taken) == slabs
+    assert max(taken) - min(taken) <= 1
+    assert taken == sorted(taken, reverse=True)    # the first ranks take the extra ones
 
 
 def test_points_file_holds_the_chunks_in_id_order_whoever_holds_them():
@@ -328,6 +334,9 @@ def test_solver_auto_is_distributed_where_the_run_can_use_it(tmp_path, monkeypat
     for exe in ("PoissonReconServer", "PoissonReconClient"):
         (tmp_path / exe).write_text("#!/bin/sh\n")
         os.chmod(tmp_path / exe, 0o755)
+    config, choice = choose_solver(MPI.COMM_SELF, auto, None)  # an upstream build
+    assert config.poisson.solver == "open3d" and "patches" in choice["why"]
+    (tmp_path / "MPIRECON_PATCH").write_text(f"{PATCH_LEVEL}\n")
     config, choice = choose_solver(MPI.COMM_SELF, auto, None)
     assert config.poisson.solver == "distributed" and choice["falls_back"]
     config, choice = choose_solver(MPI.COMM_SELF, auto, "--workdir keeps chunks")
@@ -339,13 +348,14 @@ def test_solver_auto_is_distributed_where_the_run_can_use_it(tmp_path, monkeypat
     assert choose_solver(MPI.COMM_SELF, bpa, None) == (bpa, None)
 
 
-def test_seam_rows_name_each_pair_of_chunks_and_its_welds():
+def test_seam_rows_name_each_pair_of_chunks_and_its_welds(tmp_path):
     from mpirecon.merge.weld import shared_seam_rows
 
     plane = grid_mesh(n=24, size=12.0)
     chunks = make_grid((0.0, 0.0, 12.0, 12.0), 2, 2, 0.1)
     results = [finish_shared(s, None, 0.5)
-               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)]
+               for s in chunk_surfaces(plane, np.ones(plane.n_vertices), chunks,
+                                       tmp_path)]
     reps = shared_vertex_reps({r.chunk.id: r.shared for r in results})
     rows = shared_seam_rows(reps, 2, (np.array([0.0, 6.0, 12.0]), np.array([0.0, 6.0, 12.0])))
     sides = {tuple(r["chunks"]): (r["axis"], r["at"]) for r in rows}
@@ -357,10 +367,10 @@ def test_seam_rows_name_each_pair_of_chunks_and_its_welds():
     assert all(r["largest_gap"] == 0.0 and r["welded_vertices"] > 0 for r in rows)
 
 
-def test_nothing_reaches_past_the_runs_outer_sides():
+def test_nothing_reaches_past_the_runs_outer_sides(tmp_path):
     plane = grid_mesh(n=24, size=12.0)
     chunks = make_grid((1.0, 1.0, 11.0, 11.0), 2, 1, 0.1)  # a --bbox inside the mesh
-    surfaces = chunk_surfaces(plane, np.ones(plane.n_vertices), chunks)
+    surfaces = chunk_surfaces(plane, np.ones(plane.n_vertices), chunks, tmp_path)
     for s in surfaces:
         s.details["extent_xy"] = (1.0, 1.0, 11.0, 11.0)
     results = [finish_shared(s, None, 0.5) for s in surfaces]

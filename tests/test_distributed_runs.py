@@ -15,6 +15,7 @@ from conftest import REPO, run_mpirecon
 
 from mpirecon.merge.quality import seam_lines
 from mpirecon.output.read import read_mesh
+from mpirecon.poissonrecon.programs import PATCH_LEVEL, PATCH_STAMP
 from mpirecon.store.format import read_meta
 
 RESOLUTION = 0.4  # the example block at depth 9: a solve takes seconds, not minutes
@@ -33,8 +34,8 @@ def distributed_run(store, out, grid, n, extra=()):
 def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     """2x2 against 1x1 at the same cell: open edges near the interior seam lines at most 1.1x,
     non-manifold edges at most the single mesh's + 1%, the two meshes within a fraction of a
-    cell; every seam vertex one vertex; coordinates georeferenced. With 1 rank and the 2-rank
-    run's two slabs: the same bytes."""
+    cell; every seam vertex one vertex; coordinates georeferenced. On 1 rank: the same bytes
+    (the slabs follow the problem, not the ranks)."""
     import sys
 
     sys.path.insert(0, os.path.join(REPO, "benchmarks"))
@@ -44,14 +45,12 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     single_report = distributed_run(montpellier_store, single_path, "1x1", 2)
     report = distributed_run(montpellier_store, chunked_path, "2x2", 2)
     one_rank_path = str(tmp_path / "one-rank.ply")
-    one_rank = distributed_run(montpellier_store, one_rank_path, "2x2", 1,
-                               extra=("--solver-slabs", "2"))
+    one_rank = distributed_run(montpellier_store, one_rank_path, "2x2", 1)
     with open(chunked_path, "rb") as a, open(one_rank_path, "rb") as b:
         assert a.read() == b.read()
     assert one_rank["ranks_used"] == 1
     solve = report["resolved"]["distributed_solve"]
-    assert solve["slabs"] == 2 and len(solve["slab_boundaries_x"]) == 1  # one per rank
-    assert one_rank["resolved"]["distributed_solve"]["slabs"] == 2
+    assert solve["slabs"] == one_rank["resolved"]["distributed_solve"]["slabs"]
     assert solve["solver_peak_rss_bytes"] > 10 * 2**20 and solve["seconds_solve"] > 0
     meta = read_meta(montpellier_store)
     chunked, single = read_mesh(chunked_path), read_mesh(single_path)
@@ -73,6 +72,35 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     assert not glob.glob(str(tmp_path / ".mpirecon-solve-*"))  # its files are gone
 
 
+@pytest.mark.slow
+def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellier_store,
+                                                                      tmp_path):
+    """40 slabs (the solver's default partition depth has 32 partitions): 2 ranks (20 slabs
+    each, one thread) and 3 ranks give the same bytes; each rank reads only the slab files
+    that reach its chunks (a 4x1 grid: columns), and its client computes with one thread."""
+    paths = [str(tmp_path / f"n{n}.ply") for n in (2, 3)]
+    reports = [distributed_run(montpellier_store, p, "4x1", n, extra=("--solver-slabs", "40"))
+               for p, n in zip(paths, (2, 3))]
+    with open(paths[0], "rb") as a, open(paths[1], "rb") as b:
+        assert a.read() == b.read()
+    for report, n in zip(reports, (2, 3)):
+        solve = report["resolved"]["distributed_solve"]
+        assert solve["slabs"] == 40 and solve["partition_depth"] > 5
+        assert sum(solve["slabs_per_rank"]) == 40 and len(solve["slabs_per_rank"]) == n
+        assert solve["client_threads"] == [1] * n
+        # the slabs each rank read: those whose x-range reaches one of its chunks' padded
+        # boxes, as the report's chunks say; never all 40 for a rank of one column
+        bounds = [-np.inf] + solve["slab_boundaries_x"] + [np.inf]
+        for rank, read in enumerate(solve["slabs_read_per_rank"]):
+            boxes = [c["padded"] for c in report["chunks"] if c["rank"] == rank]
+            expect = sorted({i for x0, _, x1, _ in boxes for i in range(40)
+                             if bounds[i] - RESOLUTION <= x1
+                             and bounds[i + 1] + RESOLUTION >= x0})
+            assert read == expect, (rank, read, expect)
+            assert 0 < len(read) < 40
+    assert reports[0]["resolved"]["distributed_solve"]["slabs_per_rank"] == [20, 20]
+
+
 def fake_programs(directory, server_body, client_body):
     """Stand-ins for the solver's two programs (shell scripts)."""
     os.makedirs(directory, exist_ok=True)
@@ -81,6 +109,8 @@ def fake_programs(directory, server_body, client_body):
         with open(path, "w") as fh:
             fh.write("#!/bin/sh\n" + body + "\n")
         os.chmod(path, os.stat(path).st_mode | stat.S_IEXEC)
+    with open(os.path.join(directory, PATCH_STAMP), "w") as fh:  # as the build leaves it
+        fh.write(f"{PATCH_LEVEL} stand-ins\n")
     return directory
 
 
@@ -154,7 +184,7 @@ def test_clients_that_cannot_reach_the_server_fail_the_run(small_store, tmp_path
                                "exec sleep 304",
                                env={"MPIRECON_SOLVER_CONNECT_SECONDS": "3"})
     assert proc.returncode != 0, proc.stderr[-2000:]
-    assert "0 of 2 clients reached the server at 10.255.255.1:9" in proc.stderr
+    assert "0 of 1 slab connections reached the server at 10.255.255.1:9" in proc.stderr
     assert "MPIRECON_SOLVER_ADDRESS_PREFIX" in proc.stderr
     assert not os.path.exists(out) and not leftovers("sleep 304")
 

@@ -25,11 +25,10 @@ def runs(montpellier_store, tmp_path_factory):
     results = {}
     for n in (2, 1):
         mesh, report = str(out / f"mesh-n{n}.ply"), str(out / f"report-n{n}.json")
-        # the default solve has one slab per rank; the 1-rank run asks for the 2-rank run's
-        # two, and then the two runs make the same mesh
-        slabs = [] if n == 2 else ["--solver-slabs", "2"]
+        # the default solve's slabs follow the problem, not the ranks: the two runs make the
+        # same mesh
         proc = run_mpirecon(["reconstruct", montpellier_store, "-o", mesh, "--grid", GRID,
-                             "--depth", DEPTH, "--threads", "1", "--report", report, *slabs],
+                             "--depth", DEPTH, "--threads", "1", "--report", report],
                             n=n, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         results[n] = (mesh, json.load(open(report)))
@@ -67,9 +66,9 @@ def test_data_gap_stays_open(runs):
 
 
 @pytest.mark.slow
-def test_one_and_two_ranks_give_the_same_mesh_with_the_same_slabs(runs):
-    """1 rank asked for the 2-rank run's two slabs (--solver-slabs 2): the same bytes. By
-    default the slabs follow the ranks, and the meshes differ (docs/reliability.md)."""
+def test_one_and_two_ranks_give_the_same_mesh_by_default(runs):
+    """The default solve, one thread per rank, on 1 and on 2 ranks: the same bytes (the slabs
+    follow the problem, never the ranks)."""
     with open(runs[1][0], "rb") as a, open(runs[2][0], "rb") as b:
         assert a.read() == b.read()  # byte-identical: tolerance zero
 
@@ -190,8 +189,11 @@ def test_report_follows_the_contract(runs):
     # the solve takes every point but the duplicates each chunk left out (exact copies here)
     merged = sum(c["duplicates_merged"] for c in report["chunks"])
     assert 0 < merged < 100
-    assert solve["points"] == 405_937 - merged and solve["slabs"] == 2  # one per rank
-    assert len(solve["slab_boundaries_x"]) == 1 and solve["solver_peak_rss_bytes"] > 0
+    assert solve["points"] == 405_937 - merged
+    one_rank = runs[1][1]["resolved"]["distributed_solve"]
+    assert solve["slabs"] == one_rank["slabs"] and solve["partition_depth"] >= 5
+    assert len(solve["slab_boundaries_x"]) == solve["slabs"] - 1
+    assert solve["solver_peak_rss_bytes"] > 0 and solve["server_peak_rss_bytes"] > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)
     assert 0.1 < report["resolved"]["cell"] < 0.2  # depth 9 for an 82.5 m chunk

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from mpirecon.geometry.grid import make_grid
 from mpirecon.geometry.mesh import Mesh, concatenate, crop_to_box, drop_vertices
@@ -95,3 +96,32 @@ def test_edge_manifold_removes_the_smallest_triangles_at_a_crowded_edge():
     assert fixed.n_vertices == 8 and len(fixed.colors) == 8  # the lost fins' apexes go too
     same, none = edge_manifold(fixed)
     assert none == 0 and same.n_triangles == 4
+
+
+def test_ply_face_indices_widen_past_two_to_the_31_vertices(tmp_path):
+    """int while every index fits, uint up to 2^32 vertices, int64 beyond: no int32 limit in
+    the writer. A small mesh written with the wider types reads back alike."""
+    from mpirecon.output import ply
+
+    assert ply.index_type(2 ** 31) == ("int", "<i4")
+    assert ply.index_type(2 ** 31 + 1) == ("uint", "<u4")
+    assert ply.index_type(2 ** 32 + 1) == ("int64", "<i8")
+    assert b"property list uchar uint vertex_indices" in ply.ply_header(2 ** 31 + 5, 1, False)
+    tri = np.array([[2 ** 31 + 1, 0, 3]], dtype=np.int64)
+    rec = ply.face_records(tri, 2 ** 31 + 5)
+    assert rec.dtype["v"].base == np.dtype("<u4") and int(rec["v"][0, 0]) == 2 ** 31 + 1
+    with pytest.raises(ValueError, match="past the mesh"):
+        ply.face_records(tri, 2 ** 31)
+    mesh = grid_mesh(n=4)
+    for n, name in ((2 ** 31 + 1, "uint"), (2 ** 32 + 1, "int64")):
+        path = str(tmp_path / f"{name}.ply")
+        header = ply.ply_header(mesh.n_vertices, mesh.n_triangles, False)
+        header = header.replace(b"uchar int vertex", f"uchar {name} vertex".encode())
+        faces = np.empty(mesh.n_triangles, dtype=ply.face_dtype(n))
+        faces["n"], faces["v"] = 3, mesh.triangles
+        with open(path, "wb") as fh:
+            fh.write(header)
+            fh.write(ply.vertex_records(mesh, False).tobytes())
+            fh.write(faces.tobytes())
+        back = read_mesh(path)
+        np.testing.assert_array_equal(back.triangles, mesh.triangles)

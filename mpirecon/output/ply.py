@@ -29,7 +29,23 @@ def vertex_dtype(with_colors: bool, with_normals: bool = False) -> np.dtype:
     return np.dtype(fields)
 
 
-FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+# the face indices: int (what every reader takes) up to 2^31 vertices, uint up to 2^32, int64
+# beyond (an extension of the format; the solver's own files say "longlong")
+_INDEX_TYPES = ((2 ** 31, "int", "<i4"), (2 ** 32, "uint", "<u4"), (None, "int64", "<i8"))
+
+
+def index_type(n_vertices: int) -> tuple[str, str]:
+    """(PLY type name, numpy dtype) of the face indices of a mesh of ``n_vertices``."""
+    for limit, name, dtype in _INDEX_TYPES:
+        if limit is None or n_vertices <= limit:
+            return name, dtype
+    raise AssertionError("unreachable")
+
+
+def face_dtype(n_vertices: int) -> np.dtype:
+    return np.dtype([("n", "u1"), ("v", index_type(n_vertices)[1], (3,))])
+
+
 
 
 def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=(),
@@ -44,8 +60,8 @@ def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=()
         lines += ["property float nx", "property float ny", "property float nz"]
     if with_colors:
         lines += ["property uchar red", "property uchar green", "property uchar blue"]
-    lines += [f"element face {n_triangles}", "property list uchar int vertex_indices",
-              "end_header"]
+    lines += [f"element face {n_triangles}",
+              f"property list uchar {index_type(n_vertices)[0]} vertex_indices", "end_header"]
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
@@ -62,11 +78,12 @@ def vertex_records(mesh: Mesh, with_colors: bool, with_normals: bool = False) ->
     return rec
 
 
-def face_records(triangles: np.ndarray, shift: int = 0) -> np.ndarray:
-    rec = np.empty(len(triangles), dtype=FACE_DTYPE)
+def face_records(triangles: np.ndarray, n_vertices: int, shift: int = 0) -> np.ndarray:
+    """The faces as records of a mesh of ``n_vertices`` (which sets the index type)."""
+    rec = np.empty(len(triangles), dtype=face_dtype(n_vertices))
     rec["n"] = 3
-    if np.any(triangles + shift > np.iinfo(np.int32).max):
-        raise ValueError("more than 2^31 vertices: PLY int indices overflow")
+    if len(triangles) and (triangles.max() + shift >= n_vertices or triangles.min() < 0):
+        raise ValueError(f"a face refers to a vertex past the mesh's {n_vertices}")
     rec["v"] = triangles + shift
     return rec
 
@@ -81,7 +98,7 @@ def write_ply(path: str, mesh: Mesh, comments=()) -> None:
             fh.write(ply_header(mesh.n_vertices, mesh.n_triangles, with_colors, comments,
                                 with_normals))
             fh.write(vertex_records(mesh, with_colors, with_normals).tobytes())
-            fh.write(face_records(mesh.triangles).tobytes())
+            fh.write(face_records(mesh.triangles, mesh.n_vertices).tobytes())
 
     write_atomically(path, write)
 
@@ -98,12 +115,13 @@ def write_merged_ply(comm, path: str, parts, layout, with_colours: bool,
     if comm.Get_rank() == 0:
         header = ply_header(layout.vertices, layout.faces, with_colours, comments, with_normals)
         vsize = vertex_dtype(with_colours, with_normals).itemsize
+        fsize = face_dtype(layout.vertices).itemsize
         face_base = len(header) + layout.vertices * vsize
         tmp = temporary_name(path)
         try:
             state["fh"] = open(tmp, "wb")
             state["fh"].write(header)
-            state["fh"].truncate(face_base + layout.faces * FACE_DTYPE.itemsize)
+            state["fh"].truncate(face_base + layout.faces * fsize)
         except OSError as exc:
             state["error"] = f"{path}: cannot write the mesh: {exc}"
 
@@ -114,8 +132,8 @@ def write_merged_ply(comm, path: str, parts, layout, with_colours: bool,
         try:
             fh.seek(len(header) + plan.first_vertex * vsize)
             fh.write(vertex_records(mesh, with_colours, with_normals).tobytes())
-            fh.seek(face_base + plan.first_face * FACE_DTYPE.itemsize)
-            fh.write(face_records(mesh.triangles).tobytes())
+            fh.seek(face_base + plan.first_face * fsize)
+            fh.write(face_records(mesh.triangles, layout.vertices).tobytes())
         except (OSError, ValueError) as exc:
             return f"{path}: cannot write the mesh: {exc}"
         return None
@@ -132,8 +150,9 @@ def _finish_ply(path, tmp, fh, error, layout, face_base):
     """Rank 0: the strips, then close and rename (or remove the temporary file)."""
     if error is None and len(layout.strip_faces):
         try:
-            fh.seek(face_base + (layout.faces - len(layout.strip_faces)) * FACE_DTYPE.itemsize)
-            fh.write(face_records(layout.strip_faces).tobytes())
+            fsize = face_dtype(layout.vertices).itemsize
+            fh.seek(face_base + (layout.faces - len(layout.strip_faces)) * fsize)
+            fh.write(face_records(layout.strip_faces, layout.vertices).tobytes())
         except (OSError, ValueError) as exc:
             error = f"{path}: cannot write the mesh: {exc}"
     if fh is not None:

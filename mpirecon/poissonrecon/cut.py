@@ -1,6 +1,7 @@
 """The one mesh of the distributed solve, cut back into the chunks: each chunk's padded-box cut
-(stage 1, with its densities, support mask and colours) and its final part (stage 2: trimmed
-like any chunk, then the triangles whose centroid lies in its core box, whole)."""
+(stage 1, read from the slab files that reach the rank's chunks only, with its densities,
+support mask and colours) and its final part (stage 2: trimmed like any chunk, then the
+triangles whose centroid lies in its core box, whole)."""
 
 from __future__ import annotations
 
@@ -19,40 +20,42 @@ from ..store.filters import read_chunk
 from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import chunk_coverage, probe_points
 from ..surface.trim import support_mask
-from .programs import read_server_mesh
+from .slabmesh import SlabCut, cut_slabs, slab_offsets, slabs_reaching
 
 log = logging.getLogger(__name__)
 
 
-def cut_surfaces(ctx: RunContext, path, reader, chunks, lattice, progress, merged):
-    """Each chunk's surface: the solver's mesh (``path``, relative to the solver's cube
-    ``lattice``) cut to its padded box (vertex order kept, so two chunks cut an edge they
-    share alike), with its densities, the vertices within the support radius of its points,
-    and the colours of the nearest points. ``merged``: the duplicates each chunk left out of
-    the solve (for the report)."""
+def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice, progress,
+                 merged, solve_notes: dict):
+    """Each chunk's surface: the solver's mesh (``slab_files``: its slabs' headers, slab i
+    covering ``ranges_x[i]`` along x, relative to the solver's cube ``lattice``) cut to its
+    padded box, read from the slab files that reach this rank's chunks only (vertex order
+    kept, so two chunks cut an edge they share alike), with its densities, the vertices within
+    the support radius of its points, and the colours of the nearest points. ``merged``: the
+    duplicates each chunk left out of the solve; ``solve_notes`` receives which slabs this
+    rank read (slabs_read, for the report)."""
     config, meta, geometry = ctx.config, ctx.meta, ctx.geometry
     corner = np.asarray(lattice.corner)
     try:
-        vertices, densities, triangles = read_server_mesh(path)
+        cuts, read = cut_boxes(slab_files, ranges_x, [c.padded for c in chunks], corner,
+                               lattice.cell)
     except InputError as exc:
         raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
-    x = vertices[:, 0].astype(np.float64) + corner[0]
-    y = vertices[:, 1].astype(np.float64) + corner[1]
+    solve_notes["slabs_read"] = read
     out = []
     for chunk in chunks:
+        cut = cuts.pop(0)  # each chunk's cut dropped once it is a surface
         began = time.perf_counter()
         cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
-        inside = chunk.padded.contains(x, y)
-        tri = triangles[inside[triangles].all(axis=1)] if len(triangles) else triangles
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         points = int(core.sum())
-        if len(tri) == 0:
+        if len(cut.triangles) == 0:
             out.append(ChunkResult(chunk, Mesh.empty(meta.has_colours), "empty", points,
                                    len(cloud), time.perf_counter() - began,
                                    message="the solve's surface does not reach this chunk"))
             progress.chunk_done(len(cloud))
             continue
-        mesh, density, ids = cut_triangles(vertices, densities, tri, corner)
+        mesh, density, ids = cut_mesh(cut, corner)
         mesh.colors = _colours(mesh.vertices, cloud, meta.rgb_max)
         keep = support_mask(mesh.vertices, cloud.xyz[:, :2], geometry.support)
         counted = chunk.core.contains(mesh.vertices[:, 0], mesh.vertices[:, 1])
@@ -69,14 +72,27 @@ def cut_surfaces(ctx: RunContext, path, reader, chunks, lattice, progress, merge
     return out
 
 
-def cut_triangles(vertices, densities, triangles, corner):
-    """The part of the shared mesh made of ``triangles``: its vertices in their order in the
-    shared mesh (float64, ``corner`` added back), its densities, and each vertex's index in
-    the shared mesh."""
-    used, index = used_vertices(len(vertices), triangles)
-    xyz = np.asarray(vertices[used], dtype=np.float64) + np.asarray(corner, dtype=np.float64)
-    return (Mesh(xyz, index[triangles].astype(np.int64)),
-            np.asarray(densities[used], dtype=np.float64), np.flatnonzero(used))
+def cut_boxes(slab_files, ranges_x, boxes, corner, margin: float):
+    """The solver's mesh cut to each box (geometry/grid.Box, absolute x-y): the vertices
+    inside it and the triangles with all three corners inside it (slabmesh.cut_slabs), from
+    the slab files whose x-range reaches one of the boxes (``margin`` to spare) and no other;
+    and the indices of the slabs read."""
+    offsets = slab_offsets(slab_files)
+    wanted = sorted({i for box in boxes
+                     for i in slabs_reaching(ranges_x, box.xmin, box.xmax, margin)})
+    cuts = cut_slabs([slab_files[i] for i in wanted], [offsets[i] for i in wanted], boxes,
+                     corner)
+    return cuts, wanted
+
+
+def cut_mesh(cut: SlabCut, corner):
+    """A box's cut as a mesh: the vertices its triangles use, in their order in the one mesh
+    (float64, ``corner`` added back), its densities, and each vertex's id in the one mesh."""
+    local = np.searchsorted(cut.ids, cut.triangles)
+    used, index = used_vertices(len(cut.ids), local)
+    xyz = np.asarray(cut.vertices[used], dtype=np.float64) + np.asarray(corner, np.float64)
+    return (Mesh(xyz, index[local].astype(np.int64)),
+            np.asarray(cut.densities[used], dtype=np.float64), cut.ids[used])
 
 
 def _colours(xyz: np.ndarray, cloud, rgb_max: int) -> np.ndarray | None:

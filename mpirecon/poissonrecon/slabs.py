@@ -1,14 +1,34 @@
 """The distributed solve's geometry, as pure arithmetic: its cube (the run's lattice cube), the
-slabs along x it cuts that cube into, which rank runs which slab's client, where the slab
-boundaries lie, and where each chunk's points go in the points file. No MPI, no processes:
-the plan (planning/) uses these too."""
+slabs along x it cuts that cube into (how many, from the problem: not from the ranks, so that
+the mesh is the same on any number of them), the solver's partition depth, how many slabs each
+rank's client solves, where the slab boundaries lie, and where each chunk's points go in the
+points file. No MPI, no processes: the plan (planning/) uses these too.
+
+The solver cuts its cube along x into 2^p partitions (p: its --pDepth) and gives each slab a
+run of them balanced by points; a slab's client holds one slab in memory at a time, whatever
+number of slabs it solves (--multi). More slabs cost time (a boundary plane each) and less
+memory per slab: measured on the example block at 0.2 m with one client, 1, 2, 4, 8, 16 slabs
+took 35.0, 35.9, 38.3, 43.2, 48.1 s and 767, 547, 449, 374, 349 MB (docs/performance.md).
+The plan picks the count from the surface's size and the memory a slab may take
+(planning/costmodel.py); the solver's partition phase writes slabs x 2^p files into its
+temporary directory, and a client holds 2 x 2^p + 3 of them open at once, which bound the count
+in practice (MAX_PARTITION_DEPTH).
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from ..surface.lattice import DEFAULT_SCALE, Lattice, lattice_cube, lattice_margin
-from .programs import PARTITION_DEPTH, point_records, slab_starts
+from .programs import point_records
+
+MAX_SLABS = 4096           # slabs, at most (--solver-slabs too)
+PARTITION_DEPTH = 5        # the solver's default --pDepth: never fewer partitions than 32
+MAX_PARTITION_DEPTH = 12   # 4096 partitions: a client holds 2 x 2^p + 3 files open at once
+MAX_PARTITION_FILES = 1 << 20  # slabs x 2^p files in the solve's temporary directory
+PARTITIONS_PER_SLAB = 4    # partitions with data per slab: the granularity of the balance
 
 
 def solver_lattice(bbox, cell: float, origin, scale: float = DEFAULT_SCALE) -> Lattice:
@@ -27,28 +47,71 @@ def anchor_records(lattice: Lattice) -> np.ndarray:
     return point_records(corners, np.tile([0.0, 0.0, 1.0], (2, 1)))
 
 
-def slab_count(config, n_ranks: int, bbox, lattice: Lattice) -> int:
-    """How many slabs the solve cuts the cube into: --solver-slabs, or one per rank (each
-    client costs a fixed ~265 MB besides its share of the problem, so more clients than ranks
-    cost memory and time: docs/seams.md); at most the solver's partitions (1/2^PARTITION_DEPTH
-    of the cube each) that the data spans along x, since a slab is a whole number of them."""
-    step = lattice.side / 2 ** PARTITION_DEPTH
-    first = np.floor((bbox[0] - lattice.corner[0]) / step)
-    last = np.ceil((bbox[3] - lattice.corner[0]) / step)
-    spanned = max(1, int(last - first))
-    wanted = config.poisson.slabs if config.poisson.slabs is not None else n_ranks
-    return max(1, min(wanted, spanned))
+def spanned_partitions(bbox, lattice: Lattice, depth: int) -> int:
+    """How many of the 2^depth partitions of the cube along x the data's x-extent reaches."""
+    step = lattice.side / 2 ** depth
+    first = math.floor((bbox[0] - lattice.corner[0]) / step)
+    last = math.ceil((bbox[3] - lattice.corner[0]) / step)
+    return max(1, int(last - first))
 
 
-def slabs_of_rank(slabs: int, rank: int, size: int) -> list[int]:
-    """The slabs whose clients this rank runs: every size-th, from its own rank on."""
-    return list(range(rank, slabs, size))
+def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0) -> tuple[int, int]:
+    """(slabs, partition depth) of a solve that wants ``wanted`` slabs: the smallest --pDepth
+    from PARTITION_DEPTH (and at least the solver's ``base_depth``, which it must not exceed)
+    at which the data's x-extent spans PARTITIONS_PER_SLAB partitions per slab (the solver
+    balances whole partitions), at most MAX_PARTITION_DEPTH and the octree's depth; and at
+    most as many slabs as the data then spans. Depends on the problem, not on the ranks."""
+    wanted = max(1, min(int(wanted), MAX_SLABS))
+    ceiling = min(MAX_PARTITION_DEPTH, lattice.depth)
+    depth = min(max(PARTITION_DEPTH, base_depth), ceiling)
+    while depth < ceiling and (spanned_partitions(bbox, lattice, depth)
+                               < PARTITIONS_PER_SLAB * wanted):
+        depth += 1
+    # a slab is a whole number of partitions: never more slabs than the data spans
+    return min(wanted, spanned_partitions(bbox, lattice, depth)), depth
 
 
-def slab_boundaries_x(log_text: str, lattice: Lattice) -> list[float]:
-    """x of the boundaries between the solver's slabs, from its log and its cube."""
-    step = lattice.side / 2 ** PARTITION_DEPTH
-    return [lattice.corner[0] + b * step for b in slab_starts(log_text)]
+def most_slabs_for_files(bbox, lattice: Lattice, base_depth: int = 0,
+                         limit: int = MAX_PARTITION_FILES) -> int:
+    """The most slabs whose layout (slab_layout) writes at most ``limit`` partition files
+    (at least one slab): more slabs need deeper partitions, and each slab's client writes one
+    file per partition."""
+    low, high = 1, MAX_SLABS  # the file count grows with the slabs: bisect
+    while low < high:
+        mid = (low + high + 1) // 2
+        if partition_files(*slab_layout(mid, bbox, lattice, base_depth)) <= limit:
+            low = mid
+        else:
+            high = mid - 1
+    return low
+
+
+def partition_files(slabs: int, depth: int) -> int:
+    """How many files the solver's partition phase writes into its temporary directory:
+    each slab's client splits its share of the points into every partition."""
+    return slabs * 2 ** depth
+
+
+def open_files_needed(depth: int, threads: int) -> int:
+    """The open files a client needs at once: 2 x 2^depth + 3 while it partitions (the
+    solver's own count), two temporary files per thread while it extracts the surface, and
+    some to spare."""
+    return max(2 * 2 ** depth + 3, 2 * threads + 8) + 32
+
+
+def clients_of_rank(slabs: int, rank: int, size: int) -> int:
+    """How many of the slabs this rank's client solves (--multi): the slabs dealt out in
+    turn, so the first slabs % size ranks take one more; 0 when there are more ranks."""
+    return len(range(rank, slabs, size))
+
+
+def slab_ranges_x(ranges, lattice: Lattice, depth: int) -> list[tuple[float, float]]:
+    """Each slab's x-range [start, end) in the run's coordinates, from its partition range
+    (programs.slab_ranges: in partitions of the cube) and the cube (``depth``: the partition
+    depth): its vertices lie in it (boundary planes included)."""
+    step = lattice.side / 2 ** depth
+    x0 = lattice.corner[0]
+    return [(x0 + a * step, x0 + b * step) for a, b in ranges]
 
 
 def point_offsets(counts: dict[int, int], anchors: int = 2) -> dict[int, int]:

@@ -9,19 +9,24 @@ one PoissonReconClient per rank; slabs along x kept consistent by the solver its
                 estimated over the padded box -> one points file (MPI-IO, chunk after chunk
                 in id order, whichever rank holds them) in a temporary directory that all
                 ranks see
-    rank 0: the server; the ranks in turn: one client per slab -> one mesh of the whole extent
-    every rank: each chunk's surface is that mesh cut to the chunk's padded box, with the
-                densities, the support trim and the colours of its points
+    rank 0: the server; every rank: one client that solves its share of the slabs, one
+                after the other -> one mesh file per slab (its shared boundary vertices
+                listed, so the slabs make one mesh)
+    every rank: each chunk's surface is the part of that mesh in the chunk's padded box, read
+                from the slab files that reach it only, with the densities, the support trim
+                and the colours of its points
 
 Stage 2 (cut.finish_shared) trims with the one density threshold like any chunk, then keeps
 the triangles whose centroid lies in the core box, whole; the vertices two chunks share are the
 one mesh's own, and the merge makes them one vertex again (merge/weld.shared_vertex_reps).
 The processes are watched in processes.py, the slabs counted in slabs.py, the cut in cut.py.
 
-The number of slabs is the number of ranks (at most the solver's 32 partitions that the data
-spans along x), or --solver-slabs. The points file does not depend on which rank holds which
-chunk, so with --solver-slabs the solve is the same on any number of ranks, and with one
-thread per rank (the solver's serial mode) so is the mesh, to the byte.
+The number of slabs comes from the problem, not from the ranks: the plan takes the surface's
+cells and the memory a slab may take (--solver-slab-memory), or --solver-slabs, and the
+partition depth that gives the solver enough partitions to balance them (slabs.slab_layout).
+The points file does not depend on which rank holds which chunk either, so the solve is the
+same on any number of ranks, and with one thread per rank (the solver's serial mode) so is the
+mesh, to the byte.
 
 The solver's cube is the run's lattice cube (two anchor points at its corners, --scale 1), so
 its finest cells are those that Open3D's chunks use. Its positions are float32 relative to
@@ -39,7 +44,7 @@ import time
 
 import numpy as np
 
-from ..errors import ChunkError, ConfigError, SolveFailed
+from ..errors import ChunkError, ConfigError, InputError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import raise_if_any
 from ..parallel.context import RunContext
@@ -58,7 +63,14 @@ from ..surface.lattice import Lattice
 from .cut import cut_surfaces
 from .processes import solve
 from .programs import POINT_DTYPE, find_programs, point_records, points_header
-from .slabs import anchor_records, point_offsets, slab_boundaries_x, slab_count, solver_lattice
+from .slabmesh import read_slab_header, slab_path
+from .slabs import (
+    anchor_records,
+    partition_files,
+    point_offsets,
+    slab_ranges_x,
+    solver_lattice,
+)
 
 log = logging.getLogger(__name__)
 
@@ -88,9 +100,9 @@ def choose_solver(comm, config, per_chunk_only: str | None):
         elif comm.allreduce(_programs_found(), op=MPI.LAND):
             used, why = "distributed", "one solve over all chunks: seamless"
         else:
-            used, why = "open3d", ("PoissonRecon's programs are not built on every rank "
-                                   "(scripts/build_poissonrecon.sh): the seams are not "
-                                   "seamless")
+            used, why = "open3d", ("PoissonRecon's programs are not built with mpirecon's "
+                                   "patches on every rank (scripts/build_poissonrecon.sh): "
+                                   "the seams are not seamless")
             say = log.warning
         if comm.Get_rank() == 0:
             say("--solver auto: %s (%s)", used, why)
@@ -136,7 +148,7 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         points = os.path.join(work, "points.ply")
         total = _write_points(comm, points, records, lattice)
         del records
-        slabs = slab_count(config, comm.Get_size(), meta.bbox, lattice)
+        slabs, depth = ctx.geometry.solve_layout
         normals_seconds = time.perf_counter() - started
         done = {r.chunk.id for r in empty}
         todo = [c for c in my_chunks if c.id not in done]
@@ -144,31 +156,42 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
             return empty, [], reader.bytes_read
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
-        server_log, solver_peak = solve(comm, programs, points, out, work, lattice, config,
-                                        ctx.threads, slabs)
+        run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
+                    depth)
         solve_seconds = time.perf_counter() - solve_start
-        boundaries = slab_boundaries_x(server_log, lattice)
+        ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+        if len(ranges) != slabs:  # the same log on every rank: every rank raises
+            raise SolveFailed(f"the Poisson server's log names {len(ranges)} slab ranges, not "
+                              f"{slabs}")
         notes["distributed_solve"] = {
             "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
-            "cube_side": lattice.side, "slabs": slabs,
-            "slab_boundaries_x": [round(x, 4) for x in boundaries],
+            "cube_side": lattice.side, "slabs": slabs, "partition_depth": depth,
+            "partition_files": partition_files(slabs, depth),
+            "slab_boundaries_x": [round(b, 4) for _, b in ranges[:-1]],
             "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
-            "solver_peak_rss_bytes": int(solver_peak)}
+            "solver_peak_rss_bytes": int(max(run.client_peaks + [run.server_peak])),
+            **run.as_dict()}
         if comm.Get_rank() == 0:
-            log.info("distributed Poisson: %d points, depth %d, %d slabs (boundaries at x = %s), "
-                     "solved in %.1f s", total, lattice.depth, slabs,
-                     ", ".join(f"{x:.2f}" for x in boundaries), solve_seconds)
+            log.info("distributed Poisson: %d points, depth %d, %d slabs over 2^%d partitions "
+                     "(%s per rank), solved in %.1f s; largest client %.0f MB, server %.0f MB",
+                     total, lattice.depth, slabs, depth,
+                     "/".join(str(k) for k in sorted(set(run.slabs_per_rank))), solve_seconds,
+                     max(run.client_peaks) / 1e6, run.server_peak / 1e6)
+        slab_files = _slab_headers(comm, out, slabs)
         surfaces = []
         progress = Progress(comm, comm.allreduce(len(my_chunks)))
         for _ in empty:
             progress.chunk_done(0)
         try:
-            surfaces = cut_surfaces(ctx, out, reader, todo, lattice, progress, merged)
+            surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice, progress,
+                                    merged, notes["distributed_solve"])
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         finally:
             progress.finish()  # every rank, before the next collective
         raise_if_any(comm, error)
+        solve_notes = notes["distributed_solve"]  # which slab files each rank read
+        solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
         chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
         return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
                 reader.bytes_read)
@@ -177,6 +200,21 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         comm.Barrier()  # nobody reads the solver's files any more
         if comm.Get_rank() == 0:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _slab_headers(comm, out: str, slabs: int):
+    """Collective: the headers of the solver's slab files, read once on rank 0 (a few KB
+    each) and sent to every rank; the same error on every rank when one is not right."""
+    files, error = None, None
+    if comm.Get_rank() == 0:
+        try:
+            files = [read_slab_header(slab_path(out, i)) for i in range(slabs)]
+        except InputError as exc:
+            error = SolveFailed(f"the distributed Poisson solve's mesh: {exc}")
+    files, error = comm.bcast((files, error), root=0)
+    if error is not None:
+        raise error
+    return files
 
 
 def _shared_temp_dir(comm, scratch: str) -> str:

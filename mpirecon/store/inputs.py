@@ -143,6 +143,7 @@ _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
     "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
     "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "int64": "i8", "longlong": "i8", "uint64": "u8", "ulonglong": "u8",
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }
 

@@ -51,9 +51,9 @@ def test_world_run_equals_a_run_on_comm_self(comm, shared_dir):
 
     path = terrain_store(comm, shared_dir)
     world_out = os.path.join(shared_dir, "world.ply")
-    # the distributed solve (the default) has one slab per rank unless told: told, every
-    # communicator makes the same mesh
-    report = pipeline.reconstruct(path, world_out, config(slabs=2), comm,
+    # the distributed solve (the default), with 3 slabs: every communicator makes the same
+    # mesh (the slabs never follow the ranks)
+    report = pipeline.reconstruct(path, world_out, config(slabs=3), comm,
                                   report_path=os.path.join(shared_dir, "world.json"))
     # the report comes back on every rank, the same everywhere
     triangles = report["totals"]["triangles"]
@@ -61,7 +61,7 @@ def test_world_run_equals_a_run_on_comm_self(comm, shared_dir):
     assert report["totals"]["chunks"] == 3 and report["ranks_used"] == comm.size
     # every rank alone (COMM_SELF), its own output: the same bytes as the world's
     self_out = os.path.join(shared_dir, f"self-{comm.rank}.ply")
-    pipeline.reconstruct(path, self_out, config(slabs=2), MPI.COMM_SELF)
+    pipeline.reconstruct(path, self_out, config(slabs=3), MPI.COMM_SELF)
     with open(world_out, "rb") as a, open(self_out, "rb") as b:
         same = a.read() == b.read()
     assert all(comm.allgather(same))
