@@ -41,7 +41,7 @@ FIELDS = {
     "--samples-per-node": "poisson.samples_per_node", "--point-weight": "poisson.point_weight",
     "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
     "--support-radius": "poisson.support_radius", "--solver": "poisson.solver",
-    "--solver-slabs": "poisson.slabs",
+    "--solver-slabs": "poisson.slabs", "--solver-slab-memory": "poisson.slab_memory",
     # reconstruct()'s own arguments
     "--workdir": "workdir", "--resume": "resume", "--chunks": "chunks",
 }
@@ -163,7 +163,9 @@ class PoissonConfig:
     #                                   over all chunks by PoissonRecon's server and clients;
     #                                   auto: distributed where the run can use it
     #                                   (poissonrecon/solve.choose_solver)
-    slabs: int | None = None          # distributed: slabs along x; None: one per rank
+    slabs: int | None = None          # distributed: slabs along x; None: from slab_memory
+    slab_memory: float | None = None  # distributed: bytes a client may take for one slab;
+    #                                   None: planning/costmodel.SLAB_MEMORY
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
@@ -192,6 +194,10 @@ class PoissonConfig:
         if self.slabs is not None and not (1 <= self.slabs <= MAX_SLABS):
             raise refusal(f"--solver-slabs must be between 1 and {MAX_SLABS}, got "
                               f"{self.slabs}")
+        if self.slab_memory is not None and not (self.slab_memory > 0
+                                                 and math.isfinite(self.slab_memory)):
+            raise refusal(f"--solver-slab-memory must be a positive size, got "
+                          f"{self.slab_memory}")
         if self.solver not in SOLVERS:
             raise refusal(f"--solver must be one of {', '.join(SOLVERS)}, got "
                               f"{self.solver!r}")
@@ -207,7 +213,7 @@ DEFAULT_DEPTH = 9
 # a run whose mesh covers less of its input points fails (exit 5): docs/reliability.md has the
 # coverage of honest meshes (0.97 and more) and of a trim that removed the surface (near 0)
 MIN_COVERAGE = 0.5
-MAX_SLABS = 32  # the distributed solver's partitions along x (its --pDepth 5): a slab is whole ones
+MAX_SLABS = 4096  # the distributed solve's slabs, at most (poissonrecon/slabs.py)
 
 
 @dataclass(frozen=True)

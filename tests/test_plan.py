@@ -91,7 +91,8 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
                          "--ranks", "2", "--json", js, "--plot", png], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
-    assert "distributed solve: 2 slabs, a client about" in proc.stdout
+    assert "distributed solve: 4 slabs over 2^5 partitions" in proc.stdout
+    assert "each process holds: a client about" in proc.stdout
     plan = json.load(open(js))
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
     assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])
@@ -103,12 +104,17 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
                          "--resolution", "0.1", "--ranks", "2", "--solver", "open3d"],
                         timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    # the distributed solve's clients do not shrink with the grid: said at once
+    # the distributed solve: its slabs shrink to what the memory per rank leaves
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
+                         "--resolution", "0.1", "--ranks", "2"], timeout=120)
+    assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
+    assert "distributed solve: 14 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
+    # ... but not below a client's fixed part: said at once, whatever the grid
+    proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "the distributed solve alone needs about" in proc.stderr
-    assert "whatever the grid: use more ranks" in proc.stderr
+    assert "whatever the grid: use more slabs" in proc.stderr
 
 
 def test_cost_split_evens_out_predicted_time_on_an_uneven_cloud(tmp_path):
@@ -157,32 +163,65 @@ def test_peak_rss_is_the_process_own_not_its_parents():
 
 
 def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
-    """With the distributed solve a rank's peak is the larger of Open3D's chunk prediction and
-    an idle rank plus its clients (and the server on rank 0); clients share the cube's surface
-    cells by slab, so more slabs make each one smaller but not below its fixed part."""
-    from mpirecon.planning.costmodel import CLIENT_BASE, RSS_BASE, SERVER_PEAK
+    """With the distributed solve a rank's peak is the larger of its own process's (its chunks'
+    points and cut surfaces: no Open3D solve) and an idle rank plus its client (and the server
+    on rank 0), never what the whole job holds; a client holds the largest of its
+    slabs, whatever their number, so more slabs make it smaller but not below its fixed part;
+    the slabs come from the surface and the memory a slab may take, not from the ranks."""
+    from mpirecon.planning.costmodel import (
+        CLIENT_BASE,
+        RSS_BASE,
+        SERVER_PEAK,
+        distributed_chunk_peaks,
+    )
     from mpirecon.planning.plan import make_plan
 
     meta = read_meta(montpellier_store)
 
-    def plan(solver, slabs=None, grid=(3, 3)):
+    def plan(solver, slabs=None, grid=(3, 3), ranks=2, slab_memory=None):
         config = ReconstructionConfig(grid=grid, poisson=PoissonConfig(
-            resolution=0.2, solver=solver, slabs=slabs)).validate()
-        return make_plan(meta, config, 2)
+            resolution=0.2, solver=solver, slabs=slabs, slab_memory=slab_memory)).validate()
+        return make_plan(meta, config, ranks)
 
     per_chunk = plan("open3d")
     assert per_chunk.solve is None
-    two, nine = plan("distributed"), plan("distributed", slabs=9)
-    assert two.solve["slabs"] == 2 and nine.solve["slabs"] == 9
-    assert CLIENT_BASE < nine.solve["client_peak_bytes"] < two.solve["client_peak_bytes"]
-    # rank 0 runs slabs 0, 2, 4, 6, 8 and the server: five clients
+    default, nine = plan("distributed"), plan("distributed", slabs=9)
+    # 3.4e5 surface cells: slabs of PARALLEL_SLAB_CELLS for many ranks, well within memory
+    assert default.solve["slabs"] == 4 and nine.solve["slabs"] == 9
+    one = plan("distributed", slabs=1)
+    assert CLIENT_BASE < nine.solve["client_peak_bytes"] < default.solve["client_peak_bytes"] \
+        < one.solve["client_peak_bytes"]
+    # rank 0 solves slabs 0, 2, 4, 6, 8 one after the other, beside the server
+    assert nine.solve["slabs_per_rank"] == [5, 4]
     assert nine.rank_peaks[0] == pytest.approx(
-        RSS_BASE + 5 * nine.solve["client_peak_bytes"] + SERVER_PEAK)
-    assert nine.rank_peaks[1] == pytest.approx(RSS_BASE + 4 * nine.solve["client_peak_bytes"])
-    # 1x1: rank 0's chunk outweighs its client; rank 1 has only its client
-    single = plan("distributed", grid=(1, 1))
+        RSS_BASE + nine.solve["client_peak_bytes"] + SERVER_PEAK)
+    assert nine.rank_peaks[1] == pytest.approx(RSS_BASE + nine.solve["client_peak_bytes"])
+    # the slabs never follow the ranks; a smaller memory per slab makes more of them, each
+    # client within it
+    assert plan("distributed", ranks=7).solve["slabs"] == 4
+    assert plan("distributed", ranks=1).solve["slabs"] == 4
+    small = plan("distributed", slab_memory=400e6)
+    assert small.solve["slabs"] == 7 and small.solve["client_peak_bytes"] <= 400e6
+    assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
+    # 1x1 with one slab: rank 0 has the chunk and the client, below Open3D's solve of
+    # the chunk; rank 1 has neither
+    single = plan("distributed", grid=(1, 1), slabs=1)
     open3d_single = plan("open3d", grid=(1, 1))
-    assert single.rank_peaks[0] == open3d_single.rank_peaks[0]
-    assert single.rank_peaks[1] == pytest.approx(RSS_BASE + single.solve["client_peak_bytes"])
-    # measured on this block at 0.2 m (docs/seams.md): clients of 546 / 540 MB with 2 slabs
-    assert abs(two.solve["client_peak_bytes"] / 543e6 - 1) < 0.1
+    assert single.rank_peaks[0] == pytest.approx(
+        RSS_BASE + single.solve["client_peak_bytes"] + SERVER_PEAK)
+    assert single.rank_peaks[0] < open3d_single.rank_peaks[0]
+    assert single.solve["slabs_per_rank"] == [1, 0] and single.rank_peaks[1] == RSS_BASE
+    # a rank's own share: its chunks only (the same chunks on more ranks: less each), and
+    # measured on this block (2x2, 2 ranks, 0.2 m: 328 and 344 MB) within 20%
+    own = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1)[0]
+    spread = distributed_chunk_peaks(per_chunk.costs, list(range(9)), 9)
+    assert max(spread) - RSS_BASE < 0.3 * (own - RSS_BASE) and min(spread) > RSS_BASE
+    two = plan("distributed", grid=(2, 2), slabs=5)
+    measured = {0: 328e6, 1: 344e6}
+    for rank, peak in measured.items():
+        chunks = [c for c, o in zip(two.costs, two.owners) if o == rank]
+        predicted = distributed_chunk_peaks(chunks, [0] * len(chunks), 1)[0]
+        assert abs(predicted / peak - 1) < 0.2, (rank, predicted)
+    # measured on this block at 0.2 m: a client of 785 MB with one slab, 414 MB with 5
+    assert abs(one.solve["client_peak_bytes"] / 785e6 - 1) < 0.2
+    assert abs(plan("distributed", slabs=5).solve["client_peak_bytes"] / 414e6 - 1) < 0.2

@@ -9,7 +9,7 @@ from test_mesh import grid_mesh
 from test_weld import SEAMS_2X2, stitch
 
 from mpirecon.geometry.clip import clip_to_box
-from mpirecon.geometry.grid import Box, assign_chunks, make_grid
+from mpirecon.geometry.grid import Box, assign_chunks, assign_columns, make_grid
 from mpirecon.geometry.mesh import Mesh, crop_to_box
 from mpirecon.planning.costmodel import predict, rank_peaks
 
@@ -110,3 +110,21 @@ def test_every_chunk_is_assigned_once_to_an_existing_rank(costs, ranks):
         assert load.max() <= bound * (1 + 1e-9) + 1e-9
     peaks = rank_peaks([predict(int(c), c, 1.0) for c in costs], owners, ranks)
     assert len(peaks) == ranks and all(p >= 0 for p in peaks)
+
+
+@SETTINGS
+@given(costs=st.lists(st.floats(0, 1e6), min_size=1, max_size=64), ranks=st.integers(1, 40),
+       nx=st.integers(1, 8))
+def test_column_runs_are_contiguous_along_x_and_balanced(costs, ranks, nx):
+    # the distributed solve's owners: runs of the chunks in column order, about equal cost
+    ny = -(-len(costs) // nx)
+    chunks = make_grid((0.0, 0.0, 1.0, 1.0), nx, ny, 0.05)[:len(costs)]
+    owners = assign_columns(chunks, costs, ranks)
+    assert len(owners) == len(costs) and all(0 <= o < ranks for o in owners)
+    in_order = [owners[i] for i in sorted(range(len(chunks)),
+                                           key=lambda i: (chunks[i].ix, chunks[i].iy))]
+    assert in_order == sorted(in_order)  # each rank one run, ranks in x order
+    assert len(set(owners)) == min(ranks, len(costs))  # no rank idle while one has two
+    if sum(costs) > 0:
+        load = np.bincount(owners, weights=costs, minlength=ranks)
+        assert load.max() <= sum(costs) / ranks + 2 * max(costs) + 1e-6

@@ -9,7 +9,6 @@ import math
 
 from ..config import PoissonConfig, ReconstructionConfig
 from ..geometry.grid import parse_grid
-from ..planning.costmodel import SERVER_PEAK
 from ..planning.plan import RunPlan, choose_grid, make_plan
 from ..store.format import read_meta
 from .args import memory, number, positive_int
@@ -33,10 +32,20 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
     busy = [sum(c.seconds for c, o in zip(plan.costs, plan.owners) if o == r)
             for r in range(plan.n_ranks)]
     if plan.solve is not None:
-        lines.append(f"distributed solve: {plan.solve['slabs']} slabs, a client about "
-                     f"{plan.solve['client_peak_bytes'] / 1e6:.0f} MB beside its rank (the "
-                     f"server about {SERVER_PEAK / 1e6:.0f} MB beside rank 0); the chunks' "
-                     "peaks and seconds are Open3D's (the cut stays below those peaks)")
+        solve = plan.solve
+        shares = solve["slabs_per_rank"]
+        lines.append(f"distributed solve: {solve['slabs']} slabs over 2^"
+                     f"{solve['partition_depth']} partitions ({solve['partition_files']} "
+                     f"partition files), about {solve['surface_cells']:.3g} surface cells; "
+                     f"slabs per rank's client {min(shares)} to {max(shares)}, one at a time; "
+                     f"a slab may take {solve['slab_memory_bytes'] / 1e9:.2f} GB")
+        lines.append(f"  each process holds: a client about "
+                     f"{solve['client_peak_bytes'] / 1e6:.0f} MB (its largest slab) beside "
+                     f"its rank, the server about {solve['server_peak_bytes'] / 1e6:.0f} MB "
+                     f"beside rank 0; a rank and its processes together up to "
+                     f"{solve['solving_peak_bytes'] / 1e6:.0f} MB while solving")
+        lines.append("  the chunks' peaks and seconds are Open3D's (the cut, from the slab "
+                     "files that reach a rank's chunks, stays below those peaks)")
     else:
         lines.append("chunk by chunk (Open3D's Poisson)" if config.method == "poisson"
                      else f"chunk by chunk ({config.method})")
@@ -64,7 +73,8 @@ def plan_cli(args) -> None:
         grid=parse_grid(args.grid) if args.grid else (1, 1), overlap=args.overlap,
         split=args.split,
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, solver=solver,
-                              slabs=args.solver_slabs)).validate()
+                              slabs=args.solver_slabs,
+                              slab_memory=args.solver_slab_memory)).validate()
     limit = args.max_memory_per_rank
     if limit is not None:
         grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir)
@@ -118,7 +128,11 @@ def add_parser(sub, common) -> None:
                           "open3d with --with-workdir, as reconstruct picks where "
                           "scripts/build_poissonrecon.sh has built the programs)")
     pla.add_argument("--solver-slabs", type=positive_int, default=None,
-                     help="the distributed solve's slabs (default: one per rank)")
+                     help="the distributed solve's slabs (default: from the surface's size "
+                          "and --solver-slab-memory, as reconstruct counts them)")
+    pla.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
+                     help="as reconstruct's: the memory a client may take for one slab "
+                          "(default 1G)")
     pla.add_argument("--json", default=None, help="also write the plan as JSON here")
     pla.add_argument("--plot", default=None, metavar="PNG",
                      help="draw the chunk grid over the point density, each chunk coloured by "

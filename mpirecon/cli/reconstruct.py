@@ -79,10 +79,13 @@ def add_parser(sub, common):
                           "has --workdir or --chunks or the programs are missing, and open3d "
                           "if the distributed solve fails")
     poi.add_argument("--solver-slabs", type=positive_int, default=None,
-                     help="distributed solve: slabs along x, one client each, taken by the "
-                          "ranks in turn (default: one per rank, at most 32); the mesh "
-                          "depends on the slabs, not on the ranks: give it to get the same "
-                          "mesh from any number of ranks")
+                     help="distributed solve: slabs along x, dealt out to the ranks' clients "
+                          "(default: from the surface's size and --solver-slab-memory; at "
+                          "most 4096); the mesh depends on the slabs, never on the ranks")
+    poi.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
+                     help="distributed solve: the memory a client may take for one slab "
+                          "(default 1G), which sets the number of slabs; a client holds one "
+                          "slab at a time, whatever its share")
     poi.add_argument("--solver-dir", default=None,
                      help="distributed solve: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
@@ -255,7 +258,8 @@ def config_from_args(args):
                               point_weight=args.point_weight, full_depth=args.full_depth,
                               linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
                               support_radius=args.support_radius, solver=args.solver,
-                              slabs=args.solver_slabs),
+                              slabs=args.solver_slabs,
+                              slab_memory=args.solver_slab_memory),
     ).validate()
 
 

@@ -222,3 +222,39 @@ def assign_chunks(costs: list[float] | np.ndarray, n_ranks: int) -> list[int]:
         owner[i] = rank
         load[rank] += costs[i]
     return owner
+
+
+def assign_columns(chunks, costs: list[float] | np.ndarray, n_ranks: int) -> list[int]:
+    """Owner rank of every chunk as contiguous runs along x: the chunks in column order (ix,
+    then iy) cut into ``n_ranks`` runs of about equal cost, each cut where the running cost is
+    nearest its share. For the distributed solve, whose mesh comes back in slabs along x: a
+    rank whose chunks are neighbouring columns reads the few slabs that reach them, not all.
+
+    The balance is worse than assign_chunks' by at most one chunk per rank; the result
+    depends only on the inputs."""
+    if n_ranks < 1:
+        raise ConfigError(f"need at least one rank, got {n_ranks}")
+    costs = np.asarray(costs, dtype=float)
+    if len(costs) and not costs.sum() > 0:  # nothing to weigh: as many chunks each
+        costs = np.ones(len(costs))
+    order = sorted(range(len(chunks)), key=lambda i: (chunks[i].ix, chunks[i].iy, i))
+    ends = np.cumsum(costs[order]) if len(order) else np.zeros(0)
+    total = float(ends[-1]) if len(ends) else 0.0
+    owner, first = [0] * len(chunks), 0
+    if len(order) <= n_ranks:  # a chunk each, in column order
+        for rank, i in enumerate(order):
+            owner[i] = rank
+        return owner
+    for rank in range(n_ranks):
+        if rank == n_ranks - 1:
+            last = len(order)
+        else:  # the cut nearest this rank's share, one chunk at least for it and each after
+            share = total * (rank + 1) / n_ranks
+            last = int(np.searchsorted(ends, share))
+            if last < len(order) and (last == 0 or share - ends[last - 1] > ends[last] - share):
+                last += 1
+            last = min(max(last, first + 1), len(order) - (n_ranks - 1 - rank))
+        for i in order[first:last]:
+            owner[i] = rank
+        first = last
+    return owner

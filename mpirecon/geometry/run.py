@@ -1,6 +1,7 @@
 """The geometry every chunk of one run shares, fixed by the plan on rank 0 and broadcast: the
 Poisson lattice (its finest cell and origin), the support radius and the point spacings, the
-duplicate tolerance, the grid lines, and the corner the decimation voxels are anchored at. A
+duplicate tolerance, the grid lines, the corner the decimation voxels are anchored at, and the
+distributed solve's slabs. A
 chunk meshed on its own (no run) measures its own instead."""
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ class RunGeometry:
     duplicates: float            # points closer than this to another are left out
     lines: tuple                 # grid lines (xs, ys), borders included; ys 2-D for k-d
     store_corner: tuple          # decimation voxels are anchored here, whatever the --bbox
+    solve_layout: tuple | None = None  # the distributed solve's (slabs, partition depth)
 
     def resolved(self) -> dict:
         """The report's account of it (resolved.*)."""

@@ -23,6 +23,7 @@ Pure functions on numbers and the cell index; no MPI.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,15 +43,29 @@ TRIANGLES_PER_CELL = 12.67  # untrimmed Poisson triangles per refined cell ...
 TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
-# The distributed solve's own processes (--solver distributed): a PoissonReconClient's peak is
-# a fixed part plus its share of the cube's surface cells (the store cells' covered x-y area /
-# cell^2, not saturated: the solver refines to the finest depth wherever the surface is), the
-# server's about fixed. Measured per process (/usr/bin/time) on 2026-12-14: PoissonRecon 18.75,
-# serial, the Montpellier example 1x1 with 1, 2, 4, 8 slabs at 0.4 m and 1, 2, 9 slabs at
-# 0.2 m: every client within 8% (docs/seams.md, "Memory").
-CLIENT_BASE = 265e6           # bytes: a client with almost nothing to solve
-CLIENT_PER_SURFACE_CELL = 1550.0  # bytes per surface cell of its slab
+# The distributed solve's own processes (--solver distributed): a PoissonReconClient solves
+# its slabs one after the other (--multi), so its peak is a fixed part plus the surface cells
+# of its largest slab (the store cells' covered x-y area / cell^2, not saturated: the solver
+# refines to the finest depth wherever the surface is); the server's about fixed. Fitted on
+# 2026-12-15 (benchmarks/solve_memory_benchmark.py; docs/performance.md, "The distributed
+# solve's memory"): PoissonRecon 18.75 patched, serial, each process's peak from wait4.
+CLIENT_BASE = 322e6           # bytes: a client with almost nothing to solve
+CLIENT_PER_SURFACE_CELL = 1187.0  # bytes per surface cell of the slab it holds
+SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partitions, by points
 SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
+SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
+# ... and at most this many surface cells per slab, so that a problem has slabs for many ranks
+# (never counted from the ranks: the mesh must not depend on them); a slab costs about a
+# second of overhead (1, 4, 8 slabs of the example block at 0.2 m on one client: 35, 38, 43 s)
+PARALLEL_SLAB_CELLS = 100_000
+# The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
+# a rank holds its chunks' points with their normals until they are written, the largest
+# chunk's normal estimation (kNN + PCA) on top, then the surfaces cut from the mesh, held until
+# the merge (per surface cell of its chunks). Fitted on the example block (2x2, 0.2 and 0.4 m,
+# 1 and 2 ranks) and checked on the synthetic city by benchmarks/solve_scale_benchmark.py fit.
+DIST_BYTES_PER_POINT = 28.0             # float32 x y z and normal, a chunk id, per point held
+DIST_NORMALS_BYTES_PER_POINT = 150.0    # one chunk's kNN + PCA, per point of that chunk
+DIST_BYTES_PER_SURFACE_CELL = 1077.0    # its cut surfaces, per surface cell of its chunks
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -123,24 +138,53 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
     return out
 
 
-def solve_client_peak(covered_area: float, cell: float, slabs: int) -> float:
-    """Predicted peak of one distributed-solve client: the cube's surface cells shared evenly
-    by the slabs (the solver balances them by points)."""
-    return CLIENT_BASE + CLIENT_PER_SURFACE_CELL * covered_area / cell ** 2 / max(slabs, 1)
+def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY) -> int:
+    """The fewest slabs whose largest keeps a client within ``slab_memory`` bytes (at least
+    one; a budget below the client's fixed part gives one slab per 1% of it above)."""
+    room = max(slab_memory - CLIENT_BASE, 0.01 * CLIENT_BASE)
+    return max(1, math.ceil(CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells / room))
+
+
+def slabs_for_parallelism(surface_cells: float) -> int:
+    """Slabs of at most PARALLEL_SLAB_CELLS surface cells (at least one)."""
+    return max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
+
+
+def solve_client_peak(surface_cells: float, slabs: int) -> float:
+    """Predicted peak of a distributed-solve client: the largest of the ``slabs`` slabs that
+    share the cube's ``surface_cells`` (the solver balances them by points), whichever
+    number of slabs the client solves (one at a time)."""
+    return (CLIENT_BASE + CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells
+            / max(slabs, 1))
 
 
 def solving_rank_peaks(clients: list[int], client_peak: float) -> list[float]:
-    """Each rank's predicted memory while the distributed solve runs: an idle rank, its
-    clients, and on rank 0 the server. No grid changes it; the ranks (one slab each) do."""
-    return [RSS_BASE + n * client_peak + (SERVER_PEAK if r == 0 else 0.0)
+    """Each rank's predicted memory while the distributed solve runs, its processes counted:
+    an idle rank, its client when it has slabs (``clients``: slabs per rank), and on rank 0
+    the server. No grid changes it, nor the number of slabs a client solves."""
+    return [RSS_BASE + (client_peak if n else 0.0) + (SERVER_PEAK if r == 0 else 0.0)
             for r, n in enumerate(clients)]
 
 
-def distributed_rank_peaks(peaks: list[float], solving: list[float]) -> list[float]:
+def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int],
+                            n_ranks: int) -> list[float]:
+    """Each rank's predicted peak of its own process with the distributed solve (its solver
+    processes apart): its chunks' points held, the largest one's normals on top, and the
+    surfaces of its chunks cut from the mesh. Nothing in it grows with the whole job."""
+    points, largest, cells = [0.0] * n_ranks, [0.0] * n_ranks, [0.0] * n_ranks
+    for cost, r in zip(costs, owners):
+        points[r] += cost.points
+        largest[r] = max(largest[r], cost.points)
+        cells[r] += cost.surface_cells
+    return [RSS_BASE + DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big
+            + DIST_BYTES_PER_SURFACE_CELL * c for p, big, c in zip(points, largest, cells)]
+
+
+def distributed_rank_peaks(own: list[float], solving: list[float]) -> list[float]:
     """Each rank's predicted peak with the distributed solve: the larger of its memory while
-    solving (solving_rank_peaks) and while cutting, which is at most what Open3D's solve of
-    its chunks would hold (``peaks``: the chunk-by-chunk prediction; docs/seams.md)."""
-    return [max(peak, during) for peak, during in zip(peaks, solving)]
+    solving (solving_rank_peaks: with its client and, on rank 0, the server) and its own
+    process's (``own``: distributed_chunk_peaks)."""
+    return [max(peak, during) for peak, during in zip(own, solving)]
 
 
 def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,

@@ -15,8 +15,22 @@ import numpy as np
 
 from ..config import ReconstructionConfig, refusal
 from ..errors import ConfigError
-from ..geometry.grid import Box, Chunk, assign_chunks, balanced_lines, grid_lines, make_grid
-from ..poissonrecon.slabs import slab_count, slabs_of_rank, solver_lattice
+from ..geometry.grid import (
+    Box,
+    Chunk,
+    assign_chunks,
+    assign_columns,
+    balanced_lines,
+    grid_lines,
+    make_grid,
+)
+from ..poissonrecon.slabs import (
+    clients_of_rank,
+    most_slabs_for_files,
+    partition_files,
+    slab_layout,
+    solver_lattice,
+)
 from ..store.filters import duplicate_tolerance
 from ..store.format import read_cell_offsets
 from ..store.reader import sample_spacing
@@ -25,12 +39,18 @@ from ..surface.trim import auto_support_radius
 from .costmodel import (
     HELD_BYTES_PER_TRIANGLE,
     HELD_BYTES_PER_TRIANGLE_KEPT,
+    RSS_BASE,
+    SERVER_PEAK,
+    SLAB_MEMORY,
     ChunkCost,
     cell_seconds,
     chunk_costs,
     covered_cells,
+    distributed_chunk_peaks,
     distributed_rank_peaks,
     rank_peaks,
+    slabs_for_memory,
+    slabs_for_parallelism,
     solve_client_peak,
     solving_rank_peaks,
 )
@@ -59,6 +79,11 @@ class RunPlan:
                 for r in range(self.n_ranks)]
 
     @property
+    def solve_layout(self) -> tuple | None:
+        """(slabs, partition depth) of the distributed solve, or None."""
+        return (self.solve["slabs"], self.solve["partition_depth"]) if self.solve else None
+
+    @property
     def largest_peak(self) -> float:
         return max(self.rank_peaks, default=0.0)
 
@@ -70,14 +95,23 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
     run has a work directory (finished surfaces wait there, not in memory). With
     ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
     from the cell index alone, before the point spacing is sampled from the store."""
-    plan = _index_plan(meta, config, n_ranks, read_cell_offsets(meta), selected, kept)
+    plan = _index_plan(meta, config, n_ranks, read_cell_offsets(meta), selected, kept,
+                       memory_limit)
+    if (plan.solve and config.poisson.slabs is None and config.poisson.slab_memory is None
+            and plan.solve["slab_memory_bytes"] < SLAB_MEMORY):
+        log.warning("a slab may take %.2f GB, not %.2f GB: what %.2f GB per rank leaves beside "
+                    "a rank and the server; the slabs (%d) then follow the memory per rank "
+                    "(--solver-slab-memory fixes them)", plan.solve["slab_memory_bytes"] / 1e9,
+                    SLAB_MEMORY / 1e9, memory_limit / 1e9, plan.solve["slabs"])
     if memory_limit is not None:
         check_memory(plan, memory_limit, force, config.method)
     return _with_support(plan, meta, config)
 
 
-def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> RunPlan:
-    """The plan from the cell index: chunks, cell, costs, owners, peaks (no support radius)."""
+def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
+                memory_limit=None) -> RunPlan:
+    """The plan from the cell index: chunks, cell, costs, owners, peaks (no support radius).
+    ``memory_limit``: bytes per rank, which bounds the distributed solve's slabs."""
     uniform = make_grid(meta.bbox_xy, config.grid[0], config.grid[1], config.overlap)
     # one Poisson lattice for all chunks: --resolution, or --depth for the largest chunk (of
     # the uniform grid: the cell must not depend on the split, whose lines depend on the cell)
@@ -92,31 +126,64 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False) -> Ru
         spacing = sample_spacing(meta, dims=3)
         cell = spacing if spacing > 0 else cell
     costs = chunk_costs(meta, offsets, mine, cell)
-    owners = assign_chunks([c.seconds for c in costs], n_ranks)
+    distributed = config.method == "poisson" and config.poisson.solver == "distributed"
+    seconds = [c.seconds for c in costs]
+    # the distributed solve's mesh comes back in slabs along x: each rank a run of columns
+    owners = (assign_columns(mine, seconds, n_ranks) if distributed
+              else assign_chunks(seconds, n_ranks))
     held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
     peaks = rank_peaks(costs, owners, n_ranks, held)
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
     solve = None
-    if config.method == "poisson" and config.poisson.solver == "distributed":
-        peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks)
+    if distributed:
+        own = distributed_chunk_peaks(costs, owners, n_ranks)
+        peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, own,
+                                          memory_limit)
     return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
                    solve)
 
 
-def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks):
-    """The ranks' peaks with the distributed solve's processes (costmodel.solve_client_peak),
-    its slabs counted as the run counts them; and those two figures."""
-    slabs = slab_count(config, n_ranks, meta.bbox,
-                       solver_lattice(meta.bbox, cell, origin, config.poisson.scale))
+def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memory_limit):
+    """The ranks' peaks with the distributed solve's processes, and the solve's layout: its
+    slabs (--solver-slabs, or from the surface's cells and the memory a slab may take: never
+    from the ranks), partition depth, each rank's share, what each process is predicted to
+    hold."""
+    lattice = solver_lattice(meta.bbox, cell, origin, config.poisson.scale)
     x0, y0, x1, y1 = meta.bbox_xy
     _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
                              np.diff(offsets))
-    client = solve_client_peak(cells * meta.cell_size ** 2, cell, slabs)
-    clients = [len(slabs_of_rank(slabs, r, n_ranks)) for r in range(n_ranks)]
+    surface = cells * meta.cell_size ** 2 / cell ** 2
+    budget = slab_memory(config.poisson.slab_memory, memory_limit)
+    base_depth = min(config.poisson.full_depth, lattice.depth)
+    # enough slabs for the memory; more for many ranks, as far as the solver's partition
+    # files allow (never counted from the ranks: the mesh must not depend on them)
+    wanted = config.poisson.slabs or max(
+        slabs_for_memory(surface, budget),
+        min(slabs_for_parallelism(surface),
+            most_slabs_for_files(meta.bbox, lattice, base_depth)))
+    slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth=base_depth)
+    client = solve_client_peak(surface, slabs)
+    clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client)
     return (distributed_rank_peaks(peaks, solving),
-            {"slabs": slabs, "client_peak_bytes": round(client),
+            {"slabs": slabs, "partition_depth": depth,
+             "partition_files": partition_files(slabs, depth),
+             "surface_cells": round(surface), "slabs_per_rank": clients,
+             "slab_memory_bytes": round(budget),
+             "client_peak_bytes": round(client), "server_peak_bytes": round(SERVER_PEAK),
              "solving_peak_bytes": round(max(solving))})
+
+
+def slab_memory(asked: float | None, memory_limit: float | None) -> float:
+    """What a client may take for one slab: --solver-slab-memory, else SLAB_MEMORY, less where
+    the memory per rank leaves less beside an idle rank and the server (rank 0 holds both).
+    Only then do the slabs depend on the run's allocation: give --solver-slab-memory to fix
+    them."""
+    if asked is not None:
+        return asked
+    if memory_limit is None or not math.isfinite(memory_limit):
+        return SLAB_MEMORY
+    return min(SLAB_MEMORY, memory_limit - RSS_BASE - SERVER_PEAK)
 
 
 def _with_support(plan: RunPlan, meta, config) -> RunPlan:
@@ -234,7 +301,7 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
             continue
         tried.add((nx, ny))
         candidate = dataclasses.replace(config, grid=(nx, ny))
-        plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept)
+        plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept, memory_limit=limit)
         if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
             raise ConfigError(_solving_too_big(plan, limit))
         if plan.largest_peak <= limit:
@@ -249,8 +316,9 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
 def _solving_too_big(plan: RunPlan, limit: float) -> str:
     return (f"the distributed solve alone needs about "
             f"{plan.solve['solving_peak_bytes'] / 1e9:.2f} GB on rank 0 ({plan.solve['slabs']} "
-            f"slabs, clients of about {plan.solve['client_peak_bytes'] / 1e9:.2f} GB, the "
+            f"slabs, a client of about {plan.solve['client_peak_bytes'] / 1e9:.2f} GB, the "
             f"server), more than the {limit / 1e9:.2f} GB per rank, whatever the grid: use "
-            "more ranks (one slab each), a coarser --resolution or --depth, or --solver open3d")
+            "more slabs (a smaller --solver-slab-memory, or --solver-slabs), a coarser "
+            "--resolution or --depth, or --solver open3d")
 
 

@@ -219,7 +219,7 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
     my_chunks = comm.scatter(plan.per_rank() if comm.Get_rank() == 0 else None, root=0)
     geometry = comm.bcast(RunGeometry(plan.cell, plan.origin, plan.support, plan.spacing,
                                       plan.spacing_xy, plan.duplicates, plan.lines,
-                                      tuple(store_corner))
+                                      tuple(store_corner), plan.solve_layout)
                           if comm.Get_rank() == 0 else None, root=0)
     ctx = RunContext(comm, meta, config, threads, geometry, started)
     resolved = {**geometry.resolved(), "threads_per_rank": threads,
@@ -229,6 +229,8 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
         resolved["predicted"] = {c.id: cost.as_dict() for c, cost in zip(plan.chunks,
                                                                            plan.costs)}
         resolved["predicted_rank_peaks"] = [round(p) for p in plan.rank_peaks]
+        if plan.solve is not None:  # the slabs, and what each solver process should hold
+            resolved["predicted_solve"] = plan.solve
         _log_plan(ctx, len(plan.chunks))
     return ctx, my_chunks, resolved
 
