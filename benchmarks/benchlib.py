@@ -70,3 +70,84 @@ def write_json(path: str | None, rows) -> None:
     if path:
         with open(path, "w") as fh:
             json.dump(rows, fh, indent=2)
+
+
+class JobMemory:
+    """The memory of a job's whole process tree (mpirun, its ranks, their solver processes),
+    sampled every ``interval`` seconds from /proc: the largest sum of resident sets seen at
+    once (a lower bound of the true peak, between samples), and each process's own largest
+    VmHWM, by command name."""
+
+    def __init__(self, root_pid: int, interval: float = 0.5):
+        import threading
+
+        self.root, self.interval = root_pid, interval
+        self.peak_total = 0
+        self.processes: dict[int, tuple[str, int]] = {}   # pid -> (name, VmHWM bytes)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> dict:
+        self._stop.set()
+        self._thread.join()
+        return {"job_peak_bytes": self.peak_total,
+                "processes": sorted(({"pid": pid, "name": name, "peak_bytes": peak}
+                                     for pid, (name, peak) in self.processes.items()),
+                                    key=lambda p: -p["peak_bytes"])}
+
+    def _tree(self) -> list[int]:
+        children: dict[int, list[int]] = {}
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+        tree, todo = [], [self.root]
+        while todo:
+            pid = todo.pop()
+            tree.append(pid)
+            todo.extend(children.get(pid, []))
+        return tree
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            total = 0
+            for pid in self._tree():
+                fields = {}
+                try:
+                    with open(f"/proc/{pid}/status") as fh:
+                        for line in fh:
+                            key, _, value = line.partition(":")
+                            fields[key] = value.split()
+                except OSError:
+                    continue
+                if "VmRSS" not in fields:
+                    continue
+                total += int(fields["VmRSS"][0]) * 1024
+                name = fields.get("Name", ["?"])[0]
+                peak = int(fields["VmHWM"][0]) * 1024
+                self.processes[pid] = (name, max(peak, self.processes.get(pid, ("", 0))[1]))
+            self.peak_total = max(self.peak_total, total)
+            self._stop.wait(self.interval)
+
+
+def run_measured(ranks: int, *args: str) -> tuple[subprocess.CompletedProcess, float, dict]:
+    """``mpirun -n RANKS python -m mpirecon ARGS`` with its process tree's memory followed
+    (JobMemory): (the finished process, wall seconds, the memory figures)."""
+    import time
+
+    cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
+           *map(str, args)]
+    began = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=mpi_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    memory = JobMemory(proc.pid)
+    out, err = proc.communicate()
+    wall = time.perf_counter() - began
+    figures = memory.stop()
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err), wall, figures

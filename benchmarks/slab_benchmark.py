@@ -38,15 +38,15 @@ from mpirecon.geometry.grid import Box  # noqa: E402
 from mpirecon.geometry.mesh import Mesh, drop_vertices  # noqa: E402
 from mpirecon.geometry.topology import edge_manifold  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
-    PARTITION_DEPTH,
     client_command,
     find_programs,
-    read_server_mesh,
     server_address,
     server_command,
     slab_starts,
     write_points_ply,
 )
+from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header  # noqa: E402
+from mpirecon.poissonrecon.slabs import PARTITION_DEPTH  # noqa: E402
 from mpirecon.store.format import read_meta  # noqa: E402
 from mpirecon.store.reader import StoreReader  # noqa: E402
 
@@ -65,11 +65,13 @@ def slab_boundaries(server_log: str, lo: np.ndarray, hi: np.ndarray) -> list[flo
 
 def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple[float, str]:
     """Server and clients on this machine, one thread each; returns seconds and the server's
-    log. (mpirecon's --solver distributed runs them on the ranks: distributed.py.)"""
+    log. (mpirecon's --solver distributed runs them on the ranks: poissonrecon/processes.py.)"""
     server_exe, client_exe = find_programs()
     tmp = tempfile.mkdtemp(prefix="slabs-", dir=os.path.dirname(out))
     pc = PoissonConfig()
     server = subprocess.Popen(server_command(server_exe, points, tmp, out, slabs, depth=depth,
+                                             partition_depth=PARTITION_DEPTH,
+                                             keep_separate=False,
                                              samples_per_node=pc.samples_per_node,
                                              point_weight=pc.point_weight,
                                              base_depth=pc.full_depth, linear_fit=False,
@@ -105,9 +107,10 @@ def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple
 def trimmed(path: str, origin: np.ndarray, quantile: float) -> Mesh:
     """The server's mesh back in store coordinates, trimmed as mpirecon trims Poisson: the
     vertices below the density quantile go, then triangles at non-manifold edges."""
-    vertices, density, triangles = read_server_mesh(path)
-    mesh = Mesh(np.asarray(vertices, dtype=np.float64) + origin, triangles)
-    mesh = drop_vertices(mesh, density >= np.quantile(density, quantile))
+    everywhere = Box(-np.inf, -np.inf, np.inf, np.inf)
+    (whole,) = cut_slabs([read_slab_header(path)], [0], [everywhere], np.zeros(3))
+    mesh = Mesh(np.asarray(whole.vertices, dtype=np.float64) + origin, whole.triangles)
+    mesh = drop_vertices(mesh, whole.densities >= np.quantile(whole.densities, quantile))
     return edge_manifold(mesh)[0]
 
 
