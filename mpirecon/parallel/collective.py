@@ -6,11 +6,14 @@ every rank, so no rank is left waiting in a collective that the others never joi
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..errors import MpireconError
 
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024  # arrays travel in pieces: no 2 GiB count limit
+IDLE_POLL_SECONDS = 0.005  # how often a rank that waits for the others looks again
 
 
 def _portable(exc: BaseException) -> MpireconError:
@@ -38,8 +41,22 @@ def on_root(comm, fn, root: int = 0, broadcast: bool = True):
     return result
 
 
+def wait_for_all(comm) -> None:
+    """Collective: a barrier that sleeps while it waits. MPI's own waits spin (Open MPI polls
+    unless the node is oversubscribed), so a rank done before the others would take a core
+    from those still working on its node, and from their solver processes."""
+    if comm.Get_size() == 1:
+        return
+    request = comm.Ibarrier()
+    while not request.Test():
+        time.sleep(IDLE_POLL_SECONDS)
+
+
 def first_error(comm, error):
-    """Collective: the lowest rank's error (any picklable value, None for none), on every rank."""
+    """Collective: the lowest rank's error (any picklable value, None for none), on every rank.
+    Ranks that arrive early wait asleep (wait_for_all): this is where they wait for the
+    slowest rank's chunks."""
+    wait_for_all(comm)
     return next((e for e in comm.allgather(error) if e is not None), None)
 
 

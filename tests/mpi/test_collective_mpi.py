@@ -1,3 +1,5 @@
+import time
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,21 @@ def test_error_on_one_rank_is_raised_on_every_rank(comm):
     with pytest.raises(MpireconError, match="chunk 3 exploded"):
         raise_if_any(comm, local)
     raise_if_any(comm, None)  # no error anywhere: returns on every rank
+
+
+@pytest.mark.mpi(min_size=2)
+def test_a_rank_that_waits_for_the_others_sleeps(comm):
+    # the last rank works 1.5 s before the agreement; the others wait in it without spinning
+    # (an MPI collective would spin a core each for those 1.5 s)
+    cpu, wall = time.process_time(), time.perf_counter()
+    if comm.rank == comm.size - 1:
+        end = time.perf_counter() + 1.5
+        while time.perf_counter() < end:
+            pass
+    raise_if_any(comm, None)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    if comm.rank != comm.size - 1:
+        assert wall >= 1.4 and cpu < 0.3 * wall, (cpu, wall)
 
 
 @pytest.mark.mpi(min_size=2)
