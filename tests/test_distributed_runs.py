@@ -70,6 +70,10 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     assert (chunked.vertices[:, :2].min(axis=0) > lo - 5).all()
     assert chunked.vertices[:, 0].min() > 770_000 and chunked.vertices[:, 1].min() > 6_277_000
     assert not glob.glob(str(tmp_path / ".mpirecon-solve-*"))  # its files are gone
+    # the finished meshes waited on disk (not in every rank's memory until the write), beside
+    # the solver's files, and are gone too
+    assert report["resolved"]["finished_meshes_wait"] == "on disk"
+    assert not glob.glob(str(tmp_path / ".mpirecon-held-*"))
 
 
 @pytest.mark.slow
@@ -165,7 +169,8 @@ def test_a_failing_solver_process_fails_every_rank_and_leaves_nothing(
     import re
     assert re.search(pattern, proc.stderr), proc.stderr[-2000:]
     assert not os.path.exists(out)
-    assert not [p for p in os.listdir(tmp_path) if p.startswith((".mpirecon-solve", "mesh"))]
+    assert not [p for p in os.listdir(tmp_path)
+                if p.startswith((".mpirecon-solve", ".mpirecon-held", "mesh"))]
     assert not leftovers("sleep 30[12]")  # the processes were stopped with the run
 
 

@@ -148,14 +148,17 @@ def _run(comm, config, request: RunRequest) -> dict:
         return chunk_job_report(ctx, got, request.store, resolved, request.report_path,
                                 files.workdir)
     _warn_once_without_mpi_h5py(ctx.rank)
-    results, bytes_read, threshold = mesh_chunks(ctx, my_chunks, files)
-    resolved.update(density_threshold=threshold if np.isfinite(threshold) else None,
-                    **files.notes)
-    peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
-    summaries = [r.summary(ctx.rank) for r in results]
-    coverage = run_coverage(comm, summaries, config.min_coverage)
-    written = write_outputs(ctx, results, request.output, request.tiles, coverage,
-                            files.workdir)
+    try:
+        results, bytes_read, threshold = mesh_chunks(ctx, my_chunks, files)
+        resolved.update(density_threshold=threshold if np.isfinite(threshold) else None,
+                        **files.notes)
+        peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
+        summaries = [r.summary(ctx.rank) for r in results]
+        coverage = run_coverage(comm, summaries, config.min_coverage)
+        written = write_outputs(ctx, results, request.output, request.tiles, coverage,
+                                files.workdir)
+    finally:
+        files.remove_held()  # the finished meshes that waited on disk: written, or not to be
     ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)
     return final_report(ctx, request.store, request.output, request.report_path,
                         request.tiles, comm.gather(summaries, root=0), ranks, resolved,

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shutil
+import tempfile
 import time
 import traceback
 from dataclasses import dataclass
@@ -51,6 +53,13 @@ class ChunkFiles:
     scratch: str = "."
     falls_back: bool = False
     notes: dict = dataclasses.field(default_factory=dict)
+    held_dir: str | None = None  # this rank's finished meshes waiting for the write (no W)
+
+    def remove_held(self) -> None:
+        """The rank's held meshes' directory, gone (the write took them, or will not come)."""
+        if self.held_dir is not None:
+            shutil.rmtree(self.held_dir, ignore_errors=True)
+            self.held_dir = None
 
 
 def _fall_back(comm, notes: dict, exc: Exception) -> None:
@@ -84,7 +93,18 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
         results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
     rank = comm.Get_rank()
     with_colours = meta.has_colours
-    spill = files.workdir is not None
+    spill_to = files.workdir.merge_dir if files.workdir is not None else None
+    if spill_to is None and any(getattr(s, "ids", None) is not None for s in surfaces):
+        # the distributed solve: without a work directory the finished meshes wait on disk
+        # too, beside the solver's files, so that a rank holds its surfaces, not also every
+        # finished mesh (they would add up to its whole share of the mesh until the write)
+        try:
+            files.held_dir = spill_to = tempfile.mkdtemp(prefix=".mpirecon-held-",
+                                                         dir=files.scratch)
+        except OSError as exc:  # this rank's meshes wait in memory instead
+            log.warning("rank %d: finished meshes wait in memory (%s: %s)", rank,
+                        files.scratch, exc)
+        files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
     error = None
     if stage_one_only:
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
@@ -103,9 +123,8 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
                     surface.started, surface.reused = kept.started, kept.reused
                 finish = finish_shared if surface.ids is not None else finish_chunk
                 result = finish(surface, config, threshold)
-                if spill and result.mesh.n_triangles:  # waits on disk for the write
-                    result.mesh = keep_mesh(result.mesh, files.workdir.merge_dir,
-                                            result.chunk.id)
+                if spill_to and result.mesh.n_triangles:  # waits on disk for the write
+                    result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)
                 results.append(result)
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(surface.chunk, rank, exc)
@@ -122,6 +141,7 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     except MpireconError:
         for r in results:  # the finished meshes kept for the write that will not come
             let_go(r.mesh)
+        files.remove_held()
         raise
     results.sort(key=lambda r: r.chunk.id)
     return results, bytes_read, threshold
