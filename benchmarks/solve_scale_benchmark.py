@@ -7,8 +7,8 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
         with the default solver on a 4x4 and a 1x1 grid and with --solver open3d on the 4x4,
         one after the other: wall time, each rank's peak, each of its client's, the server's,
         the whole job's; open edges near the 4x4 grid's seam lines in both default meshes
-    python benchmarks/solve_scale_benchmark.py size --copies 125 [...]
-        one default run (4x4) of a larger city: the same figures
+    python benchmarks/solve_scale_benchmark.py size [--copies 125] [--grid 6x6] [...]
+        one default run of a larger city: the same figures
     python benchmarks/solve_scale_benchmark.py weak [--ks 1,4,8] [--resolution 0.2]
         K copies on K ranks (make_input(dir, K, 2), grid Kx2, one thread each): the largest
         process against K=1's
@@ -122,7 +122,7 @@ def city(args) -> list[dict]:
         store, total = ingest_city(work, args.copies, args.columns, args.ranks)
         print(f"{total:,} points ingested in {time.perf_counter() - t0:.0f} s", flush=True)
         rows = []
-        cases = [("default-4x4", "4x4", "auto")]
+        cases = [(f"default-{args.grid}", args.grid, "auto")]
         if args.mode == "city":
             cases += [("default-1x1", "1x1", "auto"), ("open3d-4x4", "4x4", "open3d")]
         for label, grid, solver in cases:
@@ -283,18 +283,18 @@ def fit_rank_model(runs) -> dict:
                 continue
             terms = [points, r["rank_largest_chunk_points"][rank],
                      r["rank_chunk_surface_cells"][rank]]
-            model = costmodel.RSS_BASE + costmodel.DIST_BYTES_PER_POINT * terms[0] \
+            model = costmodel.DIST_RSS_BASE + costmodel.DIST_BYTES_PER_POINT * terms[0] \
                 + costmodel.DIST_NORMALS_BYTES_PER_POINT * terms[1] \
                 + costmodel.DIST_BYTES_PER_SURFACE_CELL * terms[2]
             x.append(terms)
-            y.append(peak * MB - costmodel.RSS_BASE)
+            y.append(peak * MB - costmodel.DIST_RSS_BASE)
             rows.append([r["label"], rank, *terms, peak, round(model / MB),
                          f"{model / (peak * MB) - 1:+.0%}"])
     print_table(["run", "rank", "points", "largest", "cells", "rank_MB", "model_MB", "err"],
                 rows)
     coef = np.linalg.lstsq(np.array(x, float), np.array(y), rcond=None)[0] if x else []
     if len(coef):
-        print("least squares: rank = RSS_BASE + %.0f B x points + %.0f B x largest chunk's "
+        print("least squares: rank = DIST_RSS_BASE + %.0f B x points + %.0f B x largest chunk's "
               "points + %.0f B x cells" % tuple(coef))
     return {"rows": rows, "fit_bytes": [round(c, 1) for c in coef]}
 
@@ -343,6 +343,7 @@ def main(argv=None):
         s.add_argument("--columns", type=int, default=7 if name == "city" else 11)
         s.add_argument("--ranks", type=int, default=2)
         s.add_argument("--resolution", type=float, default=0.4)
+        s.add_argument("--grid", default="4x4" if name == "city" else "6x6")
         s.add_argument("--keep", default=None)
         s.add_argument("--json", default=None)
     w = sub.add_parser("weak")

@@ -170,6 +170,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     the slabs come from the surface and the memory a slab may take, not from the ranks."""
     from mpirecon.planning.costmodel import (
         CLIENT_BASE,
+        DIST_RSS_BASE,
         RSS_BASE,
         SERVER_PEAK,
         distributed_chunk_peaks,
@@ -215,7 +216,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     # measured on this block (2x2, 2 ranks, 0.2 m: 328 and 344 MB) within 20%
     own = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1)[0]
     spread = distributed_chunk_peaks(per_chunk.costs, list(range(9)), 9)
-    assert max(spread) - RSS_BASE < 0.3 * (own - RSS_BASE) and min(spread) > RSS_BASE
+    assert max(spread) - DIST_RSS_BASE < 0.5 * (own - DIST_RSS_BASE)
+    assert min(spread) > DIST_RSS_BASE
     two = plan("distributed", grid=(2, 2), slabs=5)
     measured = {0: 328e6, 1: 344e6}
     for rank, peak in measured.items():

@@ -59,13 +59,16 @@ SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-s
 # second of overhead (1, 4, 8 slabs of the example block at 0.2 m on one client: 35, 38, 43 s)
 PARALLEL_SLAB_CELLS = 100_000
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
-# a rank holds its chunks' points with their normals until they are written, the largest
-# chunk's normal estimation (kNN + PCA) on top, then the surfaces cut from the mesh, held until
-# the merge (per surface cell of its chunks). Fitted on the example block (2x2, 0.2 and 0.4 m,
-# 1 and 2 ranks) and checked on the synthetic city by benchmarks/solve_scale_benchmark.py fit.
-DIST_BYTES_PER_POINT = 28.0             # float32 x y z and normal, a chunk id, per point held
-DIST_NORMALS_BYTES_PER_POINT = 150.0    # one chunk's kNN + PCA, per point of that chunk
-DIST_BYTES_PER_SURFACE_CELL = 1077.0    # its cut surfaces, per surface cell of its chunks
+# a rank holds its chunks' points with their normals until they are written, one chunk's read,
+# duplicate merge and normal estimation on top (the largest chunk's), then the surfaces cut
+# from the mesh (per surface cell of its chunks; the finished meshes wait on disk). Fitted on
+# 2026-12-15 to the example block (2x2, 0.2 m, 2 ranks) and the 20 M-point synthetic city
+# (4x4 and 1x1, 0.4 m, 2 ranks): every rank within 4% (benchmarks/solve_scale_benchmark.py fit;
+# docs/performance.md, "The distributed solve at scale").
+DIST_RSS_BASE = 250e6                   # bytes: a rank with scipy, Open3D, h5py, MPI loaded
+DIST_BYTES_PER_POINT = 24.0             # float32 x y z and normal, per point held
+DIST_NORMALS_BYTES_PER_POINT = 458.0    # one chunk read, merged, its normals: per its point
+DIST_BYTES_PER_SURFACE_CELL = 284.0     # its cut surfaces, per surface cell of its chunks
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -176,8 +179,9 @@ def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int],
         points[r] += cost.points
         largest[r] = max(largest[r], cost.points)
         cells[r] += cost.surface_cells
-    return [RSS_BASE + DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big
-            + DIST_BYTES_PER_SURFACE_CELL * c for p, big, c in zip(points, largest, cells)]
+    return [DIST_RSS_BASE + DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big
+            + DIST_BYTES_PER_SURFACE_CELL * c if big else RSS_BASE  # no chunk: an idle rank
+            for p, big, c in zip(points, largest, cells)]
 
 
 def distributed_rank_peaks(own: list[float], solving: list[float]) -> list[float]:
