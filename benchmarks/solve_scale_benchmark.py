@@ -240,31 +240,32 @@ def fit(args) -> dict:
         data = json.load(open(path))
         runs += [r for r in (data["runs"] if isinstance(data, dict) else data) if "slabs" in r]
     x = np.array([r["surface_cells"] / r["slabs"] for r in runs])
+    parts = np.array([2.0 ** r["partition_depth"] for r in runs])
     y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
-    a = np.column_stack([np.ones_like(x), x])
-    (base, per_cell), *_ = np.linalg.lstsq(a, y, rcond=None)
+    a = np.column_stack([np.ones_like(x), x, parts])
+    (base, per_cell, per_part), *_ = np.linalg.lstsq(a, y, rcond=None)
     rows, worst = [], 0.0
-    for r, xi, yi in zip(runs, x, y):
-        model = costmodel.CLIENT_BASE + costmodel.CLIENT_PER_SURFACE_CELL \
-            * costmodel.SLAB_IMBALANCE * xi
-        fitted = base + per_cell * xi
+    for r, xi, pi, yi in zip(runs, x, parts, y):
+        model = costmodel.solve_client_peak(r["surface_cells"], r["slabs"], r["partition_depth"])
+        fitted = base + per_cell * xi + per_part * pi
         errors = {"client": model / yi - 1,
-                  "server": r["predicted_server_mb"] / r["server_peak_mb"] - 1,
-                  "rank": max(r["predicted_rank_peaks_mb"]) / max(r["rank_peaks_mb"]) - 1}
-        worst = max(worst, *map(abs, errors.values()))
-        rows.append([r["label"], r["points"], r["slabs"], round(xi), round(yi / MB),
-                     round(model / MB), round(fitted / MB), f"{errors['client']:+.0%}",
-                     r["server_peak_mb"], f"{errors['server']:+.0%}", max(r["rank_peaks_mb"]),
-                     f"{errors['rank']:+.0%}"])
-    print_table(["run", "points", "slabs", "cells/slab", "client_MB", "model_MB", "fit_MB",
-                 "client_err", "server_MB", "server_err", "rank_MB", "rank_err"], rows)
-    print(f"least squares: client = {base / MB:.0f} MB + {per_cell:.0f} B x cells per slab "
-          f"(the model: {costmodel.CLIENT_BASE / MB:.0f} MB + "
-          f"{costmodel.CLIENT_PER_SURFACE_CELL * costmodel.SLAB_IMBALANCE:.0f} B); "
-          f"worst error of the model over every process: {worst:.0%}")
+                  "server": costmodel.SERVER_PEAK / (r["server_peak_mb"] * MB) - 1}
+        worst = max(worst, abs(errors["client"]))
+        rows.append([r["label"], r["points"], r["slabs"], r["partition_depth"], round(xi),
+                     round(yi / MB), round(model / MB), round(fitted / MB),
+                     f"{errors['client']:+.0%}", r["server_peak_mb"],
+                     f"{errors['server']:+.0%}"])
+    print_table(["run", "points", "slabs", "pdepth", "cells/slab", "client_MB", "model_MB",
+                 "fit_MB", "client_err", "server_MB", "server_err"], rows)
+    print(f"least squares: client = {base / MB:.0f} MB + {per_cell:.0f} B x cells per slab + "
+          f"{per_part / MB:.3f} MB x partitions (the model: {costmodel.CLIENT_BASE / MB:.0f} MB "
+          f"+ {costmodel.CLIENT_PER_SURFACE_CELL * costmodel.SLAB_IMBALANCE:.0f} B + "
+          f"{costmodel.CLIENT_PER_PARTITION / MB:.3f} MB); worst client error of the model: "
+          f"{worst:.0%}; the server is not modelled past {costmodel.SERVER_PEAK / MB:.0f} MB")
     own = fit_rank_model(runs)
     result = {"fit_client_base_bytes": round(base), "fit_client_per_cell_bytes": round(per_cell),
-              "worst_error": round(worst, 3), "rows": rows, "rank_model": own,
+              "fit_client_per_partition_bytes": round(per_part),
+              "worst_client_error": round(worst, 3), "rows": rows, "rank_model": own,
               "projection": project(runs)}
     return result
 
@@ -315,15 +316,29 @@ def project(runs) -> list[dict]:
     out = []
     points = 1.18e9
     cells = cells_per_point * points
-    slabs = costmodel.slabs_for_memory(cells)
+    from mpirecon.poissonrecon.slabs import (
+        MAX_PARTITION_DEPTH,
+        MAX_PARTITION_FILES,
+        PARTITIONS_PER_SLAB,
+    )
+
+    # the plan's slabs: enough for the memory, slabs of PARALLEL_SLAB_CELLS for many ranks;
+    # the partition depth as slab_layout takes it (the data's x-extent taken as the cube's)
+    def depth_for(n):
+        return min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
+
+    by_files = max(n for n in range(1, 4097) if n * 2 ** depth_for(n) <= MAX_PARTITION_FILES)
+    slabs = max(costmodel.slabs_for_memory(cells),
+                min(costmodel.slabs_for_parallelism(cells), by_files))
+    depth = depth_for(slabs)
     for nodes in (30, 300):
         ranks = 16 * nodes
         busy = min(ranks, slabs)  # ranks past the slabs run no client
-        client = costmodel.solve_client_peak(cells, slabs)
+        client = costmodel.solve_client_peak(cells, slabs, depth)
         seconds = (solve_rate * cells / busy + points_rate * points / ranks
                    + other * points / ranks)
         out.append({"nodes": nodes, "ranks": ranks, "points": points,
-                    "surface_cells": round(cells), "slabs": slabs,
+                    "surface_cells": round(cells), "slabs": slabs, "partition_depth": depth,
                     "slabs_per_client": math.ceil(slabs / ranks),
                     "client_mb": round(client / MB),
                     "rank_points": round(points / ranks),

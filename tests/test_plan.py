@@ -202,7 +202,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert plan("distributed", ranks=7).solve["slabs"] == 4
     assert plan("distributed", ranks=1).solve["slabs"] == 4
     small = plan("distributed", slab_memory=400e6)
-    assert small.solve["slabs"] == 7 and small.solve["client_peak_bytes"] <= 400e6
+    assert small.solve["slabs"] == 5 and small.solve["client_peak_bytes"] <= 400e6
     assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
     # 1x1 with one slab: rank 0 has the chunk and the client, below Open3D's solve of
     # the chunk; rank 1 has neither

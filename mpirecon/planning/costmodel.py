@@ -44,13 +44,18 @@ TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
 # The distributed solve's own processes (--solver distributed): a PoissonReconClient solves
-# its slabs one after the other (--multi), so its peak is a fixed part plus the surface cells
-# of its largest slab (the store cells' covered x-y area / cell^2, not saturated: the solver
-# refines to the finest depth wherever the surface is); the server's about fixed. Fitted on
-# 2026-12-15 (benchmarks/solve_memory_benchmark.py; docs/performance.md, "The distributed
-# solve's memory"): PoissonRecon 18.75 patched, serial, each process's peak from wait4.
-CLIENT_BASE = 322e6           # bytes: a client with almost nothing to solve
-CLIENT_PER_SURFACE_CELL = 1187.0  # bytes per surface cell of the slab it holds
+# its slabs one after the other (--multi), so its peak is a fixed part, the surface cells of
+# its largest slab (the store cells' covered x-y area / cell^2, not saturated: the solver
+# refines to the finest depth wherever the surface is), and a part per partition of the
+# solver's space (2^pDepth: the tree the clients share with the server down to that depth).
+# Refitted on 2026-12-15 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The
+# distributed solve at scale"): the example block at 0.2 and 0.4 m (1, 5 and 40 slabs) and the
+# synthetic city of 20 M (47 slabs, 2^9) and 50 M points (116 slabs, 2^10), every client within
+# 8%; PoissonRecon 18.75 patched, serial. The server is not modelled past its small-problem
+# peak: it grew from 88 MB (2^5) to 265 MB (2^9) and 2,052 MB (2^10) (docs/limitations.md).
+CLIENT_BASE = 287e6           # bytes: a client with almost nothing to solve
+CLIENT_PER_SURFACE_CELL = 1171.0  # bytes per surface cell of the slab it holds
+CLIENT_PER_PARTITION = 0.256e6    # bytes per partition of the solver's space
 SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partitions, by points
 SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
@@ -143,7 +148,8 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
 
 def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY) -> int:
     """The fewest slabs whose largest keeps a client within ``slab_memory`` bytes (at least
-    one; a budget below the client's fixed part gives one slab per 1% of it above)."""
+    one; a budget below the client's fixed part gives one slab per 1% of it above). The part
+    per partition, which the slabs set, is in the client's prediction (solve_client_peak)."""
     room = max(slab_memory - CLIENT_BASE, 0.01 * CLIENT_BASE)
     return max(1, math.ceil(CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells / room))
 
@@ -153,12 +159,13 @@ def slabs_for_parallelism(surface_cells: float) -> int:
     return max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
 
 
-def solve_client_peak(surface_cells: float, slabs: int) -> float:
+def solve_client_peak(surface_cells: float, slabs: int, partition_depth: int = 5) -> float:
     """Predicted peak of a distributed-solve client: the largest of the ``slabs`` slabs that
     share the cube's ``surface_cells`` (the solver balances them by points), whichever
-    number of slabs the client solves (one at a time)."""
+    number of slabs the client solves (one at a time), and its share of the space's
+    2^``partition_depth`` partitions."""
     return (CLIENT_BASE + CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells
-            / max(slabs, 1))
+            / max(slabs, 1) + CLIENT_PER_PARTITION * 2 ** partition_depth)
 
 
 def solving_rank_peaks(clients: list[int], client_peak: float) -> list[float]:

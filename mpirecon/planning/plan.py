@@ -162,7 +162,7 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
         min(slabs_for_parallelism(surface),
             most_slabs_for_files(meta.bbox, lattice, base_depth)))
     slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth=base_depth)
-    client = solve_client_peak(surface, slabs)
+    client = solve_client_peak(surface, slabs, depth)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client)
     return (distributed_rank_peaks(peaks, solving),
