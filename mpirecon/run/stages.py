@@ -80,10 +80,12 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     kept there, and kept there when computed. Returns (results, bytes read, threshold); with
     ``stage_one_only`` the stage-1 outcomes and no threshold."""
     comm, config, meta = ctx.comm, ctx.config, ctx.meta
+    solved_together = False  # the distributed solve ran (did not fall back)
     if config.poisson.solver == "distributed":  # validate(): poisson only
         try:
             results, surfaces, bytes_read = distributed_surfaces(ctx, my_chunks,
                                                                  files.scratch, files.notes)
+            solved_together = True
         except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
             if not files.falls_back:
                 raise
@@ -94,7 +96,7 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     rank = comm.Get_rank()
     with_colours = meta.has_colours
     spill_to = files.workdir.merge_dir if files.workdir is not None else None
-    if spill_to is None and any(getattr(s, "ids", None) is not None for s in surfaces):
+    if spill_to is None and solved_together:
         # the distributed solve: without a work directory the finished meshes wait on disk
         # too, beside the solver's files, so that a rank holds its surfaces, not also every
         # finished mesh (they would add up to its whole share of the mesh until the write)
