@@ -47,16 +47,50 @@ def test_report_prints_the_run_and_draws_the_timeline(run):
     proc = run_mpirecon(["report", report, "--plot", out], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "9 chunks (9 done" in proc.stdout and "rank 1:" in proc.stdout
+    assert "    solve: " in proc.stdout and "solver: surface extraction: " in proc.stdout
+    got = json.load(open(report))
+    rows = got["timeline"]
+    # every rank's stages, and the distributed solver's phases on the ranks whose client
+    # solved slabs (one slab here: rank 0's), in the run's time
+    clients = got["resolved"]["distributed_solve"]["slabs_per_rank"]
+    for rank in (0, 1):
+        mine = {r["stage"] for r in rows if r["rank"] == rank}
+        assert {"inputs and plan", "read points, normals", "solve", "cut surfaces",
+                "trim and clip", "write mesh"} <= mine
+        phases = {"solver: system (FEM constraints)", "solver: linear solve",
+                  "solver: surface extraction"}
+        assert phases <= mine if clients[rank] else not phases & mine
+    assert all(0 <= r["start"] <= r["end"] <= got["totals"]["seconds"] + 1 for r in rows)
+    solve = {r["rank"]: r for r in rows if r["stage"] == "solve"}
+    phases = [r for r in rows if r["stage"].startswith("solver: ")]
+    assert all(solve[r["rank"]]["start"] <= r["start"] for r in phases)
+    # the solve's bars (its colour: the stage's place among the stages) on two rows apart
+    from matplotlib import colormaps
+
+    stages = list(dict.fromkeys(r["stage"] for r in rows))
+    colour = colormaps["tab20"].colors[stages.index("solve") % 20]
     image = picture(out)[..., :3]
-    # the chunks' bars (done: tab:blue) are drawn, on two rows: one per rank (the left half of
-    # the picture: the legend's patch is at the lower right)
-    bar = np.all(np.abs(image - [0.12, 0.47, 0.71]) < 0.08, axis=-1)[:, :image.shape[1] // 2]
-    assert bar.mean() > 0.005
-    rows = np.flatnonzero(bar.any(axis=1))
-    assert len(rows) and (np.diff(rows) > 5).sum() == 1  # two bands apart
-    chunks = json.load(open(report))["chunks"]
+    bar = np.all(np.abs(image - colour) < 0.04, axis=-1)[:, :int(image.shape[1] * 0.75)]
+    assert bar.mean() > 0.01
+    band = np.flatnonzero(bar.any(axis=1))
+    assert len(band) and (np.diff(band) > 5).sum() == 1  # two bands apart
+    chunks = got["chunks"]
     assert all(c["started"] is not None and c["started"] >= 0 for c in chunks)
     assert {c["rank"] for c in chunks} == {0, 1}
+
+
+def test_the_chunk_timeline_of_a_report_without_stages(run, tmp_path):
+    _, _, report = run
+    got = json.load(open(report))
+    del got["timeline"]  # a report from before the stages were timed: its chunks drawn
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(got))
+    out = str(tmp_path / "chunks.png")
+    proc = run_mpirecon(["report", str(old), "--plot", out], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    image = picture(out)[..., :3]
+    bar = np.all(np.abs(image - [0.12, 0.47, 0.71]) < 0.08, axis=-1)[:, :image.shape[1] // 2]
+    assert bar.mean() > 0.005  # the chunks' bars (done: tab:blue)
 
 
 def test_pictures_of_bad_inputs(tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from ..errors import InputError
+from ..run.timeline import stage_seconds
 
 
 def run(args) -> None:
@@ -30,6 +31,11 @@ def report_cli(path: str, plot: str | None) -> None:
     for r in report.get("ranks", []):
         print(f"  rank {r['rank']}: chunks {r.get('chunks')}, busy {r.get('busy_seconds')} s, "
               f"peak RSS {r['peak_rss_bytes'] / 1e6:.0f} MB")
+    stages = stage_seconds(report.get("timeline") or [])
+    if stages:
+        print("  stage: most seconds on one rank / summed over ranks")
+        for stage, (most, summed) in stages.items():
+            print(f"    {stage}: {most:.2f} / {summed:.2f}")
     if plot:
         from ..output.pictures import plot_timeline
 
@@ -43,4 +49,4 @@ def add_parser(sub, common) -> None:
                          help="summarise a run's report; --plot draws its per-rank timeline")
     rep.add_argument("report", help="report JSON written by reconstruct/merge --report")
     rep.add_argument("--plot", default=None, metavar="PNG",
-                     help="per-rank timeline of the chunks")
+                     help="per-rank timeline: every stage, the distributed solver's phases")

@@ -1,6 +1,7 @@
 """The three pictures: the plan over the point density, a shaded preview of a mesh, and the
-per-rank timeline of a run's chunks. matplotlib (the "plot" extra) is imported only here, only
-when a picture is asked for, and drawn off-screen (Agg)."""
+per-rank timeline of a run (its stages and the solver's phases; older reports: its chunks).
+matplotlib (the "plot" extra) is imported only here, only when a picture is asked for, and
+drawn off-screen (Agg)."""
 
 from __future__ import annotations
 
@@ -145,6 +146,52 @@ def preview(mesh_path: str, out: str, azimuth: float = -60.0, elevation: float =
 
 
 def plot_timeline(report: dict, out: str) -> None:
+    """The run's timeline: its stages per rank (plot_stages) where the report has them, else
+    its chunks (plot_chunks: reports of mpirecon before the stages were timed)."""
+    if report.get("timeline"):
+        plot_stages(report, out)
+    else:
+        plot_chunks(report, out)
+
+
+SOLVER = "solver: "  # the solver's own phases (poissonrecon/phases.py) begin so
+
+
+def plot_stages(report: dict, out: str) -> None:
+    """One row per rank: a bar per stage span (run/timeline.py), coloured by stage, and under
+    it, thinner, the distributed solver's own phases (its client's waits and work, from its
+    log). The title says how much of the run went outside the solve."""
+    from matplotlib.patches import Patch
+
+    plt = _pyplot()
+    rows = report["timeline"]
+    stages = list(dict.fromkeys(r["stage"] for r in rows))
+    palette = plt.get_cmap("tab20").colors
+    colour = {stage: palette[i % len(palette)] for i, stage in enumerate(stages)}
+    n_ranks = report.get("ranks_used") or 1 + max(r["rank"] for r in rows)
+    fig, ax = plt.subplots(figsize=(11, max(3.5, 1.6 + 0.7 * n_ranks)))
+    for r in rows:
+        phase = r["stage"].startswith(SOLVER)
+        ax.barh(r["rank"] + (0.32 if phase else 0.0), max(r["end"] - r["start"], 1e-3),
+                left=r["start"], height=0.22 if phase else 0.5, color=colour[r["stage"]],
+                edgecolor="black", linewidth=0.3)
+    ax.set_yticks(range(n_ranks))
+    ax.set_yticklabels([f"rank {r}" for r in range(n_ranks)])
+    ax.invert_yaxis()
+    ax.set_xlabel("seconds since the run started (thin bars: the solver's own phases)")
+    total = report["totals"]["seconds"]
+    solve = [sum(r["end"] - r["start"] for r in rows if r["rank"] == k and r["stage"] == "solve")
+             for k in range(n_ranks)]
+    outside = f"; outside the solve {100 * (1 - max(solve) / total):.0f}%" if max(solve) else ""
+    ax.set_title(f"{report['totals']['chunks']} chunks on {n_ranks} ranks in {total:.1f} s"
+                 f"{outside}")
+    ax.legend(handles=[Patch(color=colour[s], label=s) for s in stages], fontsize=7,
+              loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    _save(fig, out)
+
+
+def plot_chunks(report: dict, out: str) -> None:
     """One row per rank, one bar per chunk from its start for its surface's seconds (stage 1:
     normals and the method), coloured by status; chunks taken from a work directory are drawn
     hatched. The grey band is the rest: trimming and clipping every chunk (stage 2), the seams

@@ -28,7 +28,8 @@ def peak_rss_bytes() -> int:
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
                  mesh_vertices: int, mesh_triangles: int, seconds: float, n_ranks: int,
-                 store_meta, seams=(), resolved=None, quality=None, coverage=None) -> dict:
+                 store_meta, seams=(), resolved=None, quality=None, coverage=None,
+                 timeline=()) -> dict:
     chunks = sorted(chunks, key=lambda c: c["id"])
     return {
         "mpirecon_version": __version__,
@@ -47,6 +48,8 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         # how much of the input the mesh covers (coverage.py; pipeline._run_coverage)
         "coverage": coverage or {},
         "ranks": sorted(ranks, key=lambda r: r["rank"]),
+        # every rank's stages, seconds since the run started (run/timeline.py)
+        "timeline": sorted(timeline, key=lambda row: (row["rank"], row["start"])),
         "totals": {"points": sum(c["points"] for c in chunks),
                    "points_read": sum(c["points_read"] for c in chunks),
                    "chunks": len(chunks),

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from ..errors import SolveFailed
 from ..parallel.collective import raise_if_any
 from ..surface.lattice import Lattice
+from .phases import client_phases
 from .programs import (
     PREFIX_ENV,
     REFUSED,
@@ -162,7 +163,7 @@ class SolveRun:
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
-          threads: int, slabs: int, partition_depth: int) -> SolveRun:
+          threads: int, slabs: int, partition_depth: int, timeline=None) -> SolveRun:
     """Collective: the server on rank 0 and one client per rank that solves its share of the
     ``slabs`` (clients_of_rank; none on ranks past the slabs), one after the other, with the
     rank's threads, until the server has written each slab's mesh (slabmesh.slab_path). Every
@@ -198,11 +199,13 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
         raise error
     mine = clients_of_rank(slabs, rank, size)
     client, cannot = None, ""
+    client_log = os.path.join(work, f"client-{rank}.log")
+    client_started = timeline.now() if timeline is not None else 0.0
     if mine:
         try:
             client = _start(client_command(client_exe, *address, slabs=mine,
                                            serial=threads == 1),
-                            os.path.join(work, f"client-{rank}.log"), threads, token)
+                            client_log, threads, token)
         except OSError as exc:  # reported in the agreed state below
             cannot = f"cannot start a client on rank {rank}: {exc}"
     deadline = time.monotonic() + config.solve_timeout if config.solve_timeout else None
@@ -229,6 +232,9 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
             time.sleep(POLL_SECONDS)
     finally:
         _stop([server, client])
+    if client is not None and timeline is not None:  # the solver's phases in the timeline
+        for span in client_phases(_tail(client_log, 1 << 24), client_started):
+            timeline.add(*span)
     ranges, refused, text = comm.bcast(_read_log(server_log) if rank == 0 else None, root=0)
     mine_done = comm.allgather((mine, client.peak if client else 0,
                                 client.threads if client else 0))

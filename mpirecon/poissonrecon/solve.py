@@ -140,13 +140,15 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         started = time.perf_counter()
         records, empty, error = [], [], None
         try:
-            records, empty, merged = _oriented_points(ctx, reader, my_chunks,
-                                                      np.asarray(lattice.corner))
+            with ctx.timeline.stage("read points, normals"):
+                records, empty, merged = _oriented_points(ctx, reader, my_chunks,
+                                                          np.asarray(lattice.corner))
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         raise_if_any(comm, error)
         points = os.path.join(work, "points.ply")
-        total = _write_points(comm, points, records, lattice)
+        with ctx.timeline.stage("points file"):
+            total = _write_points(comm, points, records, lattice)
         del records
         slabs, depth = ctx.geometry.solve_layout
         normals_seconds = time.perf_counter() - started
@@ -156,8 +158,9 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
             return empty, [], reader.bytes_read
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
-        run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
-                    depth)
+        with ctx.timeline.stage("solve"):
+            run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
+                        depth, ctx.timeline)
         solve_seconds = time.perf_counter() - solve_start
         ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
         if len(ranges) != slabs:  # the same log on every rank: every rank raises
@@ -177,14 +180,16 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
                      total, lattice.depth, slabs, depth,
                      "/".join(str(k) for k in sorted(set(run.slabs_per_rank))), solve_seconds,
                      max(run.client_peaks) / 1e6, run.server_peak / 1e6)
-        slab_files = _slab_headers(comm, out, slabs)
+        with ctx.timeline.stage("cut surfaces"):
+            slab_files = _slab_headers(comm, out, slabs)
         surfaces = []
         progress = Progress(comm, comm.allreduce(len(my_chunks)))
         for _ in empty:
             progress.chunk_done(0)
         try:
-            surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice, progress,
-                                    merged, notes["distributed_solve"])
+            with ctx.timeline.stage("cut surfaces"):
+                surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice,
+                                        progress, merged, notes["distributed_solve"])
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc
         finally:

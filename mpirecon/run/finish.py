@@ -47,6 +47,7 @@ def final_report(ctx: RunContext, store: str, output: str, report_path, tiles,
     """Collective: the report, on every rank; rank 0 writes it (and the tiles' index) and
     logs the run's outcome. A report or index that cannot be written takes the mesh with it:
     a mesh without them would look like a complete run."""
+    timeline = gathered_timeline(ctx)
 
     def finish():
         report = build_report(store=store, output=output, config=ctx.config.as_dict(),
@@ -54,7 +55,7 @@ def final_report(ctx: RunContext, store: str, output: str, report_path, tiles,
                               mesh_vertices=written.vertices, mesh_triangles=written.triangles,
                               seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
                               store_meta=ctx.meta, seams=written.seam_rows, resolved=resolved,
-                              quality=written.quality, coverage=coverage)
+                              quality=written.quality, coverage=coverage, timeline=timeline)
         if report_path:
             try:
                 write_report(report_path, report)
@@ -71,6 +72,12 @@ def final_report(ctx: RunContext, store: str, output: str, report_path, tiles,
         return report
 
     return on_root(ctx.comm, finish)
+
+
+def gathered_timeline(ctx: RunContext) -> list[dict] | None:
+    """Collective: every rank's timeline rows, on rank 0 (None elsewhere)."""
+    parts = ctx.comm.gather(ctx.timeline.rows(ctx.rank), root=0)
+    return None if parts is None else [row for part in parts for row in part]
 
 
 def _log_outcome(report: dict, output: str, coverage: dict, written: Written) -> None:
@@ -116,6 +123,7 @@ def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_pa
                      workdir) -> dict:
     """Collective: the report of an independent chunk job (no mesh: the merge makes it)."""
     comm, rank = ctx.comm, ctx.rank
+    timeline = gathered_timeline(ctx)
     summaries = comm.gather([g.summary(rank) for g in got], root=0)
     ranks = comm.gather({"rank": rank, "peak_rss_bytes": peak_rss_bytes(),
                          "chunks": [g.chunk.id for g in got],
@@ -126,7 +134,7 @@ def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_pa
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=0, mesh_triangles=0,
                               seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
-                              store_meta=ctx.meta, resolved=resolved)
+                              store_meta=ctx.meta, resolved=resolved, timeline=timeline)
         report["workdir"] = os.path.abspath(workdir.path)
         if report_path:
             try:

@@ -42,6 +42,7 @@ from ..store.filters import clip_extent
 from ..store.format import mpio_available, read_meta
 from .finish import chunk_job_report, final_report, rank_rows, run_coverage
 from .stages import ChunkFiles, mesh_chunks
+from .timeline import Timeline
 from .workdir import WorkDir, config_hash
 from .write import write_outputs
 
@@ -224,7 +225,8 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
                                       plan.spacing_xy, plan.duplicates, plan.lines,
                                       tuple(store_corner), plan.solve_layout)
                           if comm.Get_rank() == 0 else None, root=0)
-    ctx = RunContext(comm, meta, config, threads, geometry, started)
+    ctx = RunContext(comm, meta, config, threads, geometry, started, Timeline(started))
+    ctx.timeline.add("inputs and plan", 0.0, ctx.timeline.now())
     resolved = {**geometry.resolved(), "threads_per_rank": threads,
                 "extent_xy": list(meta.bbox_xy),
                 "memory_per_rank": memory_limit if np.isfinite(memory_limit) else None}

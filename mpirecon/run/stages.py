@@ -112,9 +112,10 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
 
     # one density threshold for all chunks, so neighbours trim alike at their seams
-    threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
-                                          if s.densities is not None],
-                                   config.poisson.density_quantile)
+    with ctx.timeline.stage("density threshold"):
+        threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
+                                              if s.densities is not None],
+                                       config.poisson.density_quantile)
     try:
         while surfaces:
             surface = surfaces.pop(0)
@@ -124,9 +125,11 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
                                                                 with_colours)
                     surface.started, surface.reused = kept.started, kept.reused
                 finish = finish_shared if surface.ids is not None else finish_chunk
-                result = finish(surface, config, threshold)
+                with ctx.timeline.stage("trim and clip"):
+                    result = finish(surface, config, threshold)
                 if spill_to and result.mesh.n_triangles:  # waits on disk for the write
-                    result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)
+                    with ctx.timeline.stage("finished mesh to disk"):
+                        result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)
                 results.append(result)
             except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
                 error = _chunk_error(surface.chunk, rank, exc)
@@ -192,21 +195,26 @@ def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
                 continue
             with chunk_log(files.log_dir, chunk.id, rank):
                 try:
-                    cloud = read_chunk(reader, chunk, config.filters, ctx.geometry.store_corner)
+                    with ctx.timeline.stage("read points"):
+                        cloud = read_chunk(reader, chunk, config.filters,
+                                           ctx.geometry.store_corner)
 
                     def work(chunk=chunk, cloud=cloud):
                         inject_fault(chunk.id)
                         return surface_chunk(chunk, cloud, config, threads=ctx.threads,
                                              rgb_max=meta.rgb_max, geometry=ctx.geometry)
 
-                    got = run_with_time_limit(work, config.chunk_timeout, f"chunk {chunk.id}",
-                                              scratch=files.workdir.chunk_dir
-                                              if files.workdir else None)
+                    with ctx.timeline.stage("chunk surface (normals, solve)"):
+                        got = run_with_time_limit(work, config.chunk_timeout,
+                                                  f"chunk {chunk.id}",
+                                                  scratch=files.workdir.chunk_dir
+                                                  if files.workdir else None)
                     points = len(cloud)
                     got.started = started
                     del cloud, work
                     if files.workdir is not None:
-                        files.workdir.save(got, files.digest, rank)
+                        with ctx.timeline.stage("surface to work dir"):
+                            files.workdir.save(got, files.digest, rank)
                         if isinstance(got, ChunkSurface):
                             got = KeptSurface.of(got)  # the mesh is let go: it is on disk
                     (results if isinstance(got, ChunkResult) else surfaces).append(got)

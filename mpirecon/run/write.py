@@ -43,7 +43,8 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
     finished meshes are let go, written or not."""
     comm, rank = ctx.comm, ctx.rank
     try:
-        merge, my_plans = _merge_plan(ctx, results)
+        with ctx.timeline.stage("merge plan (seams, weld)"):
+            merge, my_plans = _merge_plan(ctx, results)
         comments = _header_comments(ctx, results, coverage)
         tile_rows = None
         if tiles:
@@ -51,18 +52,20 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
                                     {r.chunk.id: r.chunk for r in results}, comments["ply"])
         parts, pieces = _final_parts(results, my_plans, ctx)
         layout = merge.layout if rank == 0 else None
-        if output_format(output) == "h5":
-            write_merged_h5(comm, output, parts, layout, ctx.meta.has_colours,
-                            comments["h5"])
-        else:
-            write_merged_ply(comm, output, parts, layout, ctx.meta.has_colours,
-                             comments=comments["ply"])
+        with ctx.timeline.stage("write mesh"):
+            if output_format(output) == "h5":
+                write_merged_h5(comm, output, parts, layout, ctx.meta.has_colours,
+                                comments["h5"])
+            else:
+                write_merged_ply(comm, output, parts, layout, ctx.meta.has_colours,
+                                 comments=comments["ply"])
     finally:  # what a failed write did not take
         for r in results:
             let_go(r.mesh)
         if workdir is not None:
             workdir.remove_merge_dir()
-    quality = _merged_quality(comm, pieces, merge, ctx.geometry.lines)
+    with ctx.timeline.stage("mesh quality"):
+        quality = _merged_quality(comm, pieces, merge, ctx.geometry.lines)
     if rank != 0:
         return Written()
     return Written(merge.layout.vertices, merge.layout.faces, merge.rows, quality, tile_rows)

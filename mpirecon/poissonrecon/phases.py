@@ -1,0 +1,33 @@
+"""The distributed solver's own phases, from a client's log (it logs each step it takes for
+the server as '[RECEIVE k] ...: S (s)', the wait for the server's message, then
+'[PROCESS k] : S (s), ...', its work on it): laid end to end from the client's start, as
+timeline spans ("solver: ..."). A client that solves several slabs (--multi) logs the same
+steps once per slab."""
+
+from __future__ import annotations
+
+import re
+
+# the client's steps (PoissonRecon 18.75, PoissonReconClientServer.inl): what each computes
+PHASES = {1: "solver: points and normal field", 3: "solver: system (FEM constraints)",
+          5: "solver: linear solve", 7: "solver: surface extraction"}
+WAIT = "solver: waits for the server"
+_STEP = re.compile(r"^\[(RECEIVE|PROCESS) (\d+)\][^:]*: ([\d.]+) \(s\)", re.M)
+
+
+def client_phases(log: str, start: float) -> list[tuple[str, float, float]]:
+    """(name, start, end) of the client's waits and work, from ``start`` (seconds on the
+    run's clock when the client started). Steps it logs without a name here are "solver:
+    step k"; the time before its first step and between steps it does not log is not
+    counted."""
+    spans, at = [], start
+    for kind, step, seconds in _STEP.findall(log):
+        seconds = float(seconds)
+        if kind == "RECEIVE":
+            name = WAIT
+        else:
+            name = PHASES.get(int(step), f"solver: step {step}")
+        if seconds > 0:
+            spans.append((name, at, at + seconds))
+        at += seconds
+    return spans

@@ -1,0 +1,57 @@
+"""The run's timeline: stages timed on each rank, the distributed solver's phases read from
+its client's log, and the per-stage sums that `mpirecon report` prints."""
+
+import pytest
+
+from mpirecon.poissonrecon.phases import WAIT, client_phases
+from mpirecon.run.timeline import Timeline, stage_seconds
+
+# a PoissonReconClient's log (PoissonRecon 18.75, --verbose 2), shortened
+CLIENT_LOG = """Got range: 76 (MB)
+Range[0]: [ 0 , 15 ) +/- 4
+#          Read input into tree: 0.3 (s)
+[RECEIVE 1]   72   B: 0.5 (s)
+[PROCESS 1]         : 2.5 (s), 564.0 (MB) / 563.8 (MB)
+[SEND    1]   24   B: 0.0 (s)
+#  Set interior FEM constraints: 4.1 (s)
+[RECEIVE 3]    8   B: 0.0 (s)
+[PROCESS 3]         : 9.7 (s), 566.3 (MB) / 566.2 (MB)
+[SEND    3]    3 MiB: 0.0 (s)
+[RECEIVE 5]    1 MiB: 2.8 (s)
+[PROCESS 5]         : 5.7 (s), 554.1 (MB) / 566.2 (MB)
+[RECEIVE 7]    3 MiB: 0.0 (s)
+[PROCESS 7]         : 12.2 (s), 535.5 (MB) / 566.2 (MB)
+[PROCESS 9]         : 1.0 (s), 535.5 (MB) / 566.2 (MB)
+"""
+
+
+def test_the_client_phases_lie_end_to_end_from_its_start():
+    spans = client_phases(CLIENT_LOG, 10.0)
+    assert [name for name, _, _ in spans] == [
+        WAIT, "solver: points and normal field", "solver: system (FEM constraints)", WAIT,
+        "solver: linear solve", "solver: surface extraction", "solver: step 9"]
+    assert spans[0][1:] == (10.0, 10.5)
+    assert spans[1][1:] == (10.5, 13.0)
+    assert spans[-1][2] == pytest.approx(10.0 + 0.5 + 2.5 + 9.7 + 2.8 + 5.7 + 12.2 + 1.0)
+    for (_, _, end), (_, start, _) in zip(spans, spans[1:]):
+        assert start == pytest.approx(end)  # zero-second steps leave no span, no gap
+    assert client_phases("", 3.0) == []
+
+
+def test_a_stage_is_kept_when_it_raises_and_summed_per_rank():
+    timeline = Timeline(started=0.0)
+    timeline.now = iter([1.0, 2.5, 3.0, 4.0]).__next__
+    with timeline.stage("read"):
+        pass
+    with pytest.raises(ValueError), timeline.stage("solve"):
+        raise ValueError("the solve failed")
+    timeline.add("solver: linear solve", 3.2, 3.7)
+    rows = timeline.rows(rank=1)
+    assert rows == [{"rank": 1, "stage": "read", "start": 1.0, "end": 2.5},
+                    {"rank": 1, "stage": "solve", "start": 3.0, "end": 4.0},
+                    {"rank": 1, "stage": "solver: linear solve", "start": 3.2, "end": 3.7}]
+    rows += [{"rank": 0, "stage": "read", "start": 0.5, "end": 3.5},
+             {"rank": 0, "stage": "read", "start": 4.0, "end": 4.5}]
+    sums = stage_seconds(rows)
+    assert list(sums) == ["read", "solve", "solver: linear solve"]
+    assert sums["read"] == pytest.approx((3.5, 5.0))  # rank 0's two spans; both ranks summed
