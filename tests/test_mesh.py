@@ -125,3 +125,31 @@ def test_ply_face_indices_widen_past_two_to_the_31_vertices(tmp_path):
             fh.write(faces.tobytes())
         back = read_mesh(path)
         np.testing.assert_array_equal(back.triangles, mesh.triangles)
+
+
+def test_edge_counts_by_integer_keys_match_counting_rows():
+    from mpirecon.geometry.topology import (
+        _unique_edges,
+        directed_boundary_edges,
+        edge_use_counts,
+        triangle_edges,
+    )
+
+    rng = np.random.default_rng(3)
+    triangles = rng.integers(0, 40, size=(500, 3))
+    edges = triangle_edges(triangles)
+    rows, counts = np.unique(edges, axis=0, return_counts=True)
+    got, got_counts = edge_use_counts(triangles)
+    assert np.array_equal(got, rows) and np.array_equal(got_counts, counts)
+    _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    _, got_inverse, got_counts = _unique_edges(edges, return_inverse=True, return_counts=True)
+    assert np.array_equal(got_inverse.reshape(-1), inverse.reshape(-1))
+    assert np.array_equal(got_counts, counts)
+    # a single triangle: all three edges open, as it traverses them
+    assert sorted(map(tuple, directed_boundary_edges(np.array([[0, 1, 2]])))) == \
+        [(0, 1), (1, 2), (2, 0)]
+    # vertex ids past 3 billion: keys would overflow, the rows are counted instead
+    big = np.array([[0, 3_000_000_001, 5], [5, 3_000_000_001, 0]], dtype=np.int64)
+    got, counts = edge_use_counts(big)
+    assert got.tolist() == [[0, 5], [0, 3_000_000_001], [5, 3_000_000_001]]
+    assert counts.tolist() == [2, 2, 2]

@@ -15,15 +15,44 @@ def triangle_edges(triangles: np.ndarray, directed: bool = False) -> np.ndarray:
     """The three edges of every triangle, (3F, 2): edge k of triangle f in row k * F + f, as
     the triangle traverses it (``directed``) or with its two vertices in increasing order."""
     t = np.asarray(triangles).reshape(-1, 3)
-    edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-    return edges if directed else np.sort(edges, axis=1)
+    first = np.concatenate([t[:, 0], t[:, 1], t[:, 2]])
+    second = np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    if directed:
+        return np.stack([first, second], axis=1)
+    # min and max of the pair: what np.sort(axis=1) gives, several times faster
+    return np.stack([np.minimum(first, second), np.maximum(first, second)], axis=1)
+
+
+def edge_keys(edges: np.ndarray) -> np.ndarray | None:
+    """One int64 per edge (a, b) that sorts as the pairs do (a * n + b, n past the largest
+    vertex): sorting one integer array is several times faster than np.unique over rows.
+    None where n^2 would not fit in an int64 (over 3 billion vertices)."""
+    if len(edges) == 0:
+        return np.zeros(0, dtype=np.int64)
+    n = int(edges.max()) + 1
+    if n > 3_000_000_000:
+        return None
+    return edges[:, 0].astype(np.int64) * n + edges[:, 1]
+
+
+def _unique_edges(edges: np.ndarray, **what):
+    """np.unique(edges, axis=0, **what), by their keys where they fit in one integer."""
+    key = edge_keys(edges)
+    if key is None:
+        return np.unique(edges, axis=0, **what)
+    got = np.unique(key, **what)
+    got = got if isinstance(got, tuple) else (got,)
+    n = int(edges.max()) + 1 if len(edges) else 1
+    unique = np.stack([got[0] // n, got[0] % n], axis=1).astype(edges.dtype, copy=False)
+    return (unique, *got[1:])
 
 
 def edge_use_counts(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Every undirected edge (sorted vertex pair, shape (E, 2)) and how many triangles use it."""
+    """Every undirected edge (sorted vertex pair, shape (E, 2), in the pairs' order) and how
+    many triangles use it."""
     if len(triangles) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    unique, counts = np.unique(triangle_edges(triangles), axis=0, return_counts=True)
+    unique, counts = _unique_edges(triangle_edges(triangles), return_counts=True)
     return unique, counts
 
 
@@ -44,7 +73,7 @@ def directed_boundary_edges(triangles: np.ndarray) -> np.ndarray:
         return np.zeros((0, 2), dtype=np.int64)
     directed = triangle_edges(triangles, directed=True)
     key = np.sort(directed, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = _unique_edges(key, return_inverse=True, return_counts=True)
     return directed[counts[inverse.reshape(-1)] == 1]
 
 
@@ -101,7 +130,7 @@ def manifold_triangles(vertices: np.ndarray, t: np.ndarray) -> np.ndarray:
     if len(t) == 0:
         return np.ones(0, dtype=bool)
     edges = triangle_edges(t)
-    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]  # one int64 per edge: fast
+    key = edges[:, 0].astype(np.int64) * np.int64(len(vertices)) + edges[:, 1]  # one int64
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])

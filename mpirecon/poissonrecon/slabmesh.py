@@ -209,17 +209,25 @@ def cut_slabs(slabs: list[SlabFile], offsets: list[int], boxes, corner,
                     kept[k][0].append(offset + first + inside)
                     kept[k][1].append(data[inside, :3])
                     kept[k][2].append(data[inside, 3])
-        local = [np.concatenate(ids) if ids else np.zeros(0, np.int64) for ids in local]
+        # which of this slab's vertices each box holds: a lookup per corner, not a search
+        inside = [_members(ids, slab.vertices) if ids else None for ids in local]
         for faces in face_blocks(slab, block):
             if len(faces) and (faces.min() < 0 or faces.max() >= slab.vertices):
                 raise InputError(f"{slab.path}: a face refers to a vertex that is not there")
-            for k in range(len(boxes)):
-                if len(local[k]):
-                    at = np.minimum(np.searchsorted(local[k], faces), len(local[k]) - 1)
-                    whole = (local[k][at] == faces).all(axis=1)
+            for k, member in enumerate(inside):
+                if member is not None:
+                    whole = member[faces].all(axis=1)
                     if whole.any():
                         kept[k][3].append(faces[whole] + offset)
     return [_joined(*parts) for parts in kept]
+
+
+def _members(ids: list[np.ndarray], count: int) -> np.ndarray:
+    """A mask over a slab's ``count`` vertices: True at ``ids``."""
+    member = np.zeros(count, dtype=bool)
+    for part in ids:
+        member[part] = True
+    return member
 
 
 def _joined(ids, vertices, densities, triangles) -> SlabCut:
