@@ -16,7 +16,7 @@ from mpirecon.store.reader import StoreReader
 
 GRID, DEPTH = "2x2", "9"
 # the module's fixture makes three whole runs, which count against the first test's time limit
-# (about 200 s on a 2-core machine: the default now solves 4 slabs one after the other)
+# (about 200 s on a 2-core machine: one rank solves every slab of the default one after the other)
 pytestmark = pytest.mark.timeout(1200)
 # Tile 77050_627755 holds no point beyond this x (a real gap in the block, see PROVENANCE.md)
 GAP_X, TILE_X1, TILE_Y1 = 770541.68, 770550.0, 6277550.0

@@ -91,7 +91,7 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
                          "--ranks", "2", "--json", js, "--plot", png], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
-    assert "distributed solve: 4 slabs over 2^5 partitions" in proc.stdout
+    assert "distributed solve: 2 slabs over 2^5 partitions" in proc.stdout
     assert "each process holds: a client about" in proc.stdout
     plan = json.load(open(js))
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
@@ -108,7 +108,7 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    assert "distributed solve: 14 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
+    assert "distributed solve: 5 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -187,8 +187,9 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     per_chunk = plan("open3d")
     assert per_chunk.solve is None
     default, nine = plan("distributed"), plan("distributed", slabs=9)
-    # 3.4e5 surface cells: slabs of PARALLEL_SLAB_CELLS for many ranks, well within memory
-    assert default.solve["slabs"] == 4 and nine.solve["slabs"] == 9
+    # 3.4e5 surface cells: slabs of about PARALLEL_SLAB_CELLS (a power of two of them), well
+    # within memory
+    assert default.solve["slabs"] == 2 and nine.solve["slabs"] == 9
     one = plan("distributed", slabs=1)
     assert CLIENT_BASE < nine.solve["client_peak_bytes"] < default.solve["client_peak_bytes"] \
         < one.solve["client_peak_bytes"]
@@ -199,8 +200,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert nine.rank_peaks[1] == pytest.approx(RSS_BASE + nine.solve["client_peak_bytes"])
     # the slabs never follow the ranks; a smaller memory per slab makes more of them, each
     # client within it
-    assert plan("distributed", ranks=7).solve["slabs"] == 4
-    assert plan("distributed", ranks=1).solve["slabs"] == 4
+    assert plan("distributed", ranks=7).solve["slabs"] == 2
+    assert plan("distributed", ranks=1).solve["slabs"] == 2
     small = plan("distributed", slab_memory=400e6)
     assert small.solve["slabs"] == 5 and small.solve["client_peak_bytes"] <= 400e6
     assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
@@ -227,3 +228,13 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     # measured on this block at 0.2 m: a client of 785 MB with one slab, 414 MB with 5
     assert abs(one.solve["client_peak_bytes"] / 785e6 - 1) < 0.2
     assert abs(plan("distributed", slabs=5).solve["client_peak_bytes"] / 414e6 - 1) < 0.2
+
+
+def test_the_slabs_for_parallelism_are_a_power_of_two_so_they_deal_out_evenly():
+    from mpirecon.planning.costmodel import PARALLEL_SLAB_CELLS, slabs_for_parallelism
+
+    assert slabs_for_parallelism(0) == 1
+    assert slabs_for_parallelism(PARALLEL_SLAB_CELLS) == 1
+    assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2   # 3 wanted: 2
+    assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # 5 wanted: 4, not 3 + 2
+    assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 32

@@ -59,10 +59,11 @@ CLIENT_PER_PARTITION = 0.256e6    # bytes per partition of the solver's space
 SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partitions, by points
 SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
-# ... and at most this many surface cells per slab, so that a problem has slabs for many ranks
-# (never counted from the ranks: the mesh must not depend on them); a slab costs about a
-# second of overhead (1, 4, 8 slabs of the example block at 0.2 m on one client: 35, 38, 43 s)
-PARALLEL_SLAB_CELLS = 100_000
+# ... and slabs of about this many surface cells, so that a problem has slabs for many ranks
+# (never counted from the ranks: the mesh must not depend on them). A slab costs time (its
+# padding: 1, 4, 8 slabs of the example block at 0.2 m on one client took 35, 38, 43 s; on 2
+# ranks at depth 10, 2 slabs 32 s and 4 slabs 39 s): 200,000 cells keep the example block to 2
+PARALLEL_SLAB_CELLS = 200_000
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
 # a rank holds its chunks' points with their normals until they are written, one chunk's read,
 # duplicate merge and normal estimation on top (the largest chunk's), then the surfaces cut
@@ -155,8 +156,12 @@ def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY) -> 
 
 
 def slabs_for_parallelism(surface_cells: float) -> int:
-    """Slabs of at most PARALLEL_SLAB_CELLS surface cells (at least one)."""
-    return max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
+    """Slabs of about PARALLEL_SLAB_CELLS surface cells: the largest power of two at most
+    the count that gives slabs of at most that many (at least one), so that the slabs deal
+    out evenly over 1, 2, 4, 8 ... ranks (5 slabs on 2 ranks took 1.19x the time of 4 on the
+    example block; docs/performance.md)."""
+    wanted = max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
+    return 1 << (wanted.bit_length() - 1)
 
 
 def solve_client_peak(surface_cells: float, slabs: int, partition_depth: int = 5) -> float:
