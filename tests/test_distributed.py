@@ -32,6 +32,7 @@ from mpirecon.poissonrecon.slabmesh import read_slab_header, slab_path
 from mpirecon.poissonrecon.slabs import (
     MAX_PARTITION_DEPTH,
     MAX_PARTITION_FILES,
+    PARTITION_DEPTH,
     PARTITIONS_PER_SLAB,
     anchor_records,
     clients_of_rank,
@@ -264,9 +265,9 @@ def test_server_and_client_command_lines():
 def test_slab_layout_follows_the_problem_never_the_ranks():
     bbox = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
     lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))   # depth 9: a cube 128 wide
-    assert slab_layout(1, bbox, lattice) == (1, 5)
+    assert slab_layout(1, bbox, lattice) == (1, PARTITION_DEPTH) == (1, 6)
     # more slabs: a deeper partition, with PARTITIONS_PER_SLAB of them per slab at least
-    assert slab_layout(3, bbox, lattice) == (3, 5)   # 26 of the 32 partitions: enough
+    assert slab_layout(12, bbox, lattice) == (12, 6)   # 50 of the 64 partitions: enough
     for wanted in (8, 40, 100):
         slabs, depth = slab_layout(wanted, bbox, lattice)
         assert slabs == wanted and depth > 5

@@ -189,7 +189,8 @@ def test_clients_that_cannot_reach_the_server_fail_the_run(small_store, tmp_path
                                "exec sleep 304",
                                env={"MPIRECON_SOLVER_CONNECT_SECONDS": "3"})
     assert proc.returncode != 0, proc.stderr[-2000:]
-    assert "0 of 1 slab connections reached the server at 10.255.255.1:9" in proc.stderr
+    # the small store: 2 slabs (MIN_SLABS), one client per rank
+    assert "0 of 2 slab connections reached the server at 10.255.255.1:9" in proc.stderr
     assert "MPIRECON_SOLVER_ADDRESS_PREFIX" in proc.stderr
     assert not os.path.exists(out) and not leftovers("sleep 304")
 

@@ -91,7 +91,7 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
                          "--ranks", "2", "--json", js, "--plot", png], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
-    assert "distributed solve: 2 slabs over 2^5 partitions" in proc.stdout
+    assert "distributed solve: 2 slabs over 2^6 partitions" in proc.stdout
     assert "each process holds: a client about" in proc.stdout
     plan = json.load(open(js))
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
@@ -203,7 +203,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert plan("distributed", ranks=7).solve["slabs"] == 2
     assert plan("distributed", ranks=1).solve["slabs"] == 2
     small = plan("distributed", slab_memory=400e6)
-    assert small.solve["slabs"] == 5 and small.solve["client_peak_bytes"] <= 400e6
+    assert small.solve["slabs"] == 6 and small.solve["client_peak_bytes"] <= 400e6
     assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
     # 1x1 with one slab: rank 0 has the chunk and the client, below Open3D's solve of
     # the chunk; rank 1 has neither
@@ -233,8 +233,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
 def test_the_slabs_for_parallelism_are_a_power_of_two_so_they_deal_out_evenly():
     from mpirecon.planning.costmodel import PARALLEL_SLAB_CELLS, slabs_for_parallelism
 
-    assert slabs_for_parallelism(0) == 1
-    assert slabs_for_parallelism(PARALLEL_SLAB_CELLS) == 1
+    assert slabs_for_parallelism(0) == 2         # even a small block: two ranks busy
+    assert slabs_for_parallelism(PARALLEL_SLAB_CELLS) == 2
     assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2   # 3 wanted: 2
     assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # 5 wanted: 4, not 3 + 2
     assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 32

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.grid import Box
+from ..poissonrecon.slabs import PARTITION_DEPTH
 from ..store.format import cell_block
 
 # Fitted by benchmarks/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
@@ -64,6 +65,7 @@ SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-s
 # padding: 1, 4, 8 slabs of the example block at 0.2 m on one client took 35, 38, 43 s; on 2
 # ranks at depth 10, 2 slabs 32 s and 4 slabs 39 s): 200,000 cells keep the example block to 2
 PARALLEL_SLAB_CELLS = 200_000
+MIN_SLABS = 2  # ... and never fewer than this by default (a laptop has two cores)
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
 # a rank holds its chunks' points with their normals until they are written, one chunk's read,
 # duplicate merge and normal estimation on top (the largest chunk's), then the surfaces cut
@@ -147,21 +149,25 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
     return out
 
 
-def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY) -> int:
+def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY,
+                     partition_depth: int = PARTITION_DEPTH) -> int:
     """The fewest slabs whose largest keeps a client within ``slab_memory`` bytes (at least
-    one; a budget below the client's fixed part gives one slab per 1% of it above). The part
-    per partition, which the slabs set, is in the client's prediction (solve_client_peak)."""
-    room = max(slab_memory - CLIENT_BASE, 0.01 * CLIENT_BASE)
+    one; a budget below the client's fixed part gives one slab per 1% of it above), with the
+    part per partition of the fewest partitions (more slabs may need more: that part is in
+    the client's prediction, solve_client_peak)."""
+    fixed = CLIENT_BASE + CLIENT_PER_PARTITION * 2 ** partition_depth
+    room = max(slab_memory - fixed, 0.01 * CLIENT_BASE)
     return max(1, math.ceil(CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells / room))
 
 
 def slabs_for_parallelism(surface_cells: float) -> int:
     """Slabs of about PARALLEL_SLAB_CELLS surface cells: the largest power of two at most
-    the count that gives slabs of at most that many (at least one), so that the slabs deal
-    out evenly over 1, 2, 4, 8 ... ranks (5 slabs on 2 ranks took 1.19x the time of 4 on the
-    example block; docs/performance.md)."""
+    the count that gives slabs of at most that many, so that the slabs deal out evenly over
+    1, 2, 4, 8 ... ranks (5 slabs dealt 3/2 over 2 ranks took 1.2x the time of 2 on the
+    example block); and at least MIN_SLABS, so that even a small block keeps two ranks busy
+    (PoissonRecon's client took 35.0 s for one slab of the example and 35.9 s for two)."""
     wanted = max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
-    return 1 << (wanted.bit_length() - 1)
+    return max(MIN_SLABS, 1 << (wanted.bit_length() - 1))
 
 
 def solve_client_peak(surface_cells: float, slabs: int, partition_depth: int = 5) -> float:

@@ -25,7 +25,10 @@ from ..surface.lattice import DEFAULT_SCALE, Lattice, lattice_cube, lattice_marg
 from .programs import point_records
 
 MAX_SLABS = 4096           # slabs, at most (--solver-slabs too)
-PARTITION_DEPTH = 5        # the solver's default --pDepth: never fewer partitions than 32
+# never fewer partitions than 2^6: the solver pads each slab by 4 partitions on each side, so
+# finer partitions pad less space (the example block on 2 clients, 2 slabs, 3 rounds
+# alternating: 2^6 took 0.78-0.93x the time of the solver's default 2^5; docs/performance.md)
+PARTITION_DEPTH = 6
 MAX_PARTITION_DEPTH = 12   # 4096 partitions: a client holds 2 x 2^p + 3 files open at once
 MAX_PARTITION_FILES = 1 << 20  # slabs x 2^p files in the solve's temporary directory
 PARTITIONS_PER_SLAB = 4    # partitions with data per slab: the granularity of the balance
