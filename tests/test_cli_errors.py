@@ -219,3 +219,32 @@ def test_bad_config_files(montpellier_store, tmp_path, content, pattern):
     proc = run_mpirecon(["reconstruct", montpellier_store, "-o", out, "--config", str(toml)],
                         n=2, timeout=60)
     assert_clean_failure(proc, out, t0, pattern)
+
+
+def test_usage_errors_say_error_once_and_a_laz_names_ingest(tmp_path):
+    proc = run_mpirecon(["reconstruct", "--grid", "2x2"], n=2, timeout=60)
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.splitlines() if "error" in line]
+    assert lines == ["mpirecon: error: reconstruct: the following arguments are required: "
+                     "store"], proc.stderr
+    tile = os.path.join(os.path.dirname(__file__), "data", "autzen_trim.laz")
+    out = str(tmp_path / "m.ply")
+    started = time.monotonic()
+    proc = run_mpirecon(["reconstruct", tile, "-o", out], n=2, timeout=60)
+    assert_clean_failure(proc, out, started, "a point cloud file, not a point store: make "
+                         "one with 'mpirecon ingest")
+    proc = run_mpirecon(["--version"], timeout=60)
+    assert proc.returncode == 0 and proc.stdout.startswith("mpirecon 0.")
+
+
+def test_config_files_without_a_toml_reader_say_what_to_install(monkeypatch):
+    import sys
+
+    from mpirecon.cli.reconstruct import toml_reader
+    from mpirecon.errors import ConfigError
+
+    assert hasattr(toml_reader(), "TOMLDecodeError")
+    monkeypatch.setitem(sys.modules, "tomllib", None)  # Python before 3.11 ...
+    monkeypatch.setitem(sys.modules, "tomli", None)    # ... without the backport
+    with pytest.raises(ConfigError, match="pip install tomli"):
+        toml_reader()

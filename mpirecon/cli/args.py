@@ -53,5 +53,8 @@ class Parser(argparse.ArgumentParser):
     """argparse that raises instead of exiting, so every rank reports through one path."""
 
     def error(self, message):
-        raise ConfigError(f"{self.prog}: {message}")
+        # print_error says "mpirecon: error:" once; the subcommand's name stays ("mpirecon
+        # reconstruct: ..." becomes "reconstruct: ...")
+        prog = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        raise ConfigError(f"{prog}: {message}" if prog else message)
 

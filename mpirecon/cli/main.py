@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .. import __version__
 from ..errors import ConfigError, MpireconError
 from ..parallel.node import launched_ranks
 from . import evaluate, info, ingest, merge, plan, preview, reconstruct, report
@@ -25,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "large point clouds with MPI.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug messages")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    parser.add_argument("--version", action="version", version=f"mpirecon {__version__}")
     # the same two flags after the command too (mpirecon reconstruct ... -q)
     common = Parser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)

@@ -180,14 +180,27 @@ def add_parser(sub, common):
     return rec
 
 
+def toml_reader():
+    """The standard library's TOML reader (Python 3.11 on), else tomli, its backport (a
+    dependency on older Pythons, pyproject.toml): the same load() and TOMLDecodeError."""
+    try:
+        import tomllib
+    except ImportError:
+        try:
+            import tomli as tomllib
+        except ImportError:
+            raise ConfigError("--config needs a TOML reader: Python 3.11 or later, or "
+                              "'pip install tomli'") from None
+    return tomllib
+
+
 def parse_with_config_file(parser, argv):
     """Parse the command line with ``parser`` (cli.main.build_parser's); a reconstruct --config
     file supplies defaults for its flags, so that what the command line says wins."""
     args = parser.parse_args(argv)
     if getattr(args, "command", None) != "reconstruct" or not args.config:
         return args
-    import tomllib
-
+    tomllib = toml_reader()
     try:
         with open(args.config, "rb") as fh:
             values = tomllib.load(fh)

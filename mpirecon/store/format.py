@@ -139,6 +139,11 @@ def read_meta(path: str) -> StoreMeta:
 
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
+    from .inputs import SUPPORTED_SUFFIXES  # what ingest reads, handed here by mistake
+
+    if path.lower().endswith(SUPPORTED_SUFFIXES):
+        raise InputError(f"{path}: a point cloud file, not a point store: make one with "
+                         f"'mpirecon ingest {path} -o STORE.h5' first, then give STORE.h5")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
