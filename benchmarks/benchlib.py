@@ -75,13 +75,14 @@ def write_json(path: str | None, rows) -> None:
 class JobMemory:
     """The memory of a job's whole process tree (mpirun, its ranks, their solver processes),
     sampled every ``interval`` seconds from /proc: the largest sum of resident sets seen at
-    once (a lower bound of the true peak, between samples), and each process's own largest
-    VmHWM, by command name."""
+    once (a lower bound of the true peak, between samples; with ``pss`` of proportional set
+    sizes, which count a page that processes share once in all), and each process's own
+    largest VmHWM, by command name."""
 
-    def __init__(self, root_pid: int, interval: float = 0.5):
+    def __init__(self, root_pid: int, interval: float = 0.5, pss: bool = False):
         import threading
 
-        self.root, self.interval = root_pid, interval
+        self.root, self.interval, self.pss = root_pid, interval, pss
         self.peak_total = 0
         self.processes: dict[int, tuple[str, int]] = {}   # pid -> (name, VmHWM bytes)
         self._stop = threading.Event()
@@ -128,12 +129,24 @@ class JobMemory:
                     continue
                 if "VmRSS" not in fields:
                     continue
-                total += int(fields["VmRSS"][0]) * 1024
+                total += (_pss(pid) if self.pss else int(fields["VmRSS"][0])) * 1024
                 name = fields.get("Name", ["?"])[0]
                 peak = int(fields["VmHWM"][0]) * 1024
                 self.processes[pid] = (name, max(peak, self.processes.get(pid, ("", 0))[1]))
             self.peak_total = max(self.peak_total, total)
             self._stop.wait(self.interval)
+
+
+def _pss(pid: int) -> int:
+    """A process's proportional set size in kB (0 once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
 
 
 def run_measured(ranks: int, *args: str) -> tuple[subprocess.CompletedProcess, float, dict]:

@@ -1,0 +1,168 @@
+"""Speed benchmark (issue 21): mpirecon on one machine against the obvious alternative, one
+Open3D process with two threads (benchmarks/single_process.py), side by side, alternating,
+best of N, on real blocks of two cities:
+
+    single      one process: read the tiles, kNN normals, Open3D Poisson depth 10 over the
+                block, 2 threads, 2% density trim, write
+    default 2   mpirun -n 2 mpirecon reconstruct --grid 2x2 --depth 9 --threads 1 (the
+                distributed solve)
+    default 1   the same on 1 rank (the same slabs: they come from the data)
+    open3d 2    the same on 2 ranks with --solver open3d (each chunk solved alone)
+
+For each run: wall time (the launcher's, start-up included), the whole job's memory (the
+largest sum of the proportional set sizes, PSS, of every process of the run's tree: mpirun,
+the ranks, the solver's server and clients) and its largest process (the largest VmHWM), the
+time outside the solve (wall less the longest rank's "solve" span in the report's timeline),
+and the distance from every input point to the mesh (mpirecon evaluate: mean and 95th
+percentile). Prints the table and the ratios the issue asks for; writes JSON.
+
+    python benchmarks/speed_benchmark.py [--repeats 3] [--blocks montpellier,autzen]
+        [--json docs/speed_benchmark.json]
+
+Montpellier: examples/data/montpellier (six IGN LiDAR HD tiles, 405,937 points). Autzen
+(Eugene, Oregon): tests/data/autzen_trim.laz (PDAL's test block, 110,000 points, US survey
+feet; provenance in tests/data/README.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from benchlib import EXAMPLE_TILES, JobMemory, mpi_env, print_table, write_json  # noqa: E402
+
+BLOCKS = {"montpellier": EXAMPLE_TILES,
+          "autzen": [os.path.join(REPO, "tests", "data", "autzen_trim.laz")]}
+RECONSTRUCT = ("--grid", "2x2", "--depth", "9", "--threads", "1", "-q")
+RUNS = {  # name: (ranks, extra arguments); ranks 0: the single process
+    "single": (0, ()),
+    "default 2": (2, ()),
+    "default 1": (1, ()),
+    "open3d 2": (2, ("--solver", "open3d")),
+}
+
+
+def measured(cmd: list[str]) -> tuple[float, dict]:
+    """Run ``cmd`` with its process tree's memory followed: (wall seconds, memory)."""
+    began = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=mpi_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    memory = JobMemory(proc.pid, interval=0.1, pss=True)
+    out, err = proc.communicate()
+    wall = time.perf_counter() - began
+    figures = memory.stop()
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{out}\n{err}")
+    return wall, figures
+
+
+def command(name: str, tiles: list[str], store: str, mesh: str, report: str) -> list[str]:
+    ranks, extra = RUNS[name]
+    if ranks == 0:
+        return [sys.executable, os.path.join(REPO, "benchmarks", "single_process.py"),
+                *tiles, "-o", mesh, "--depth", "10", "--threads", "2"]
+    return ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
+            "reconstruct", store, "-o", mesh, *RECONSTRUCT, *extra, "--report", report]
+
+
+def solve_seconds(report: str) -> float | None:
+    """The longest rank's time in the distributed solve, from the report's timeline."""
+    with open(report) as fh:
+        rows = json.load(fh).get("timeline", [])
+    per_rank: dict[int, float] = {}
+    for row in rows:
+        if row["stage"] == "solve":
+            per_rank[row["rank"]] = per_rank.get(row["rank"], 0.0) + row["end"] - row["start"]
+    return max(per_rank.values()) if per_rank else None
+
+
+def accuracy(mesh: str, store: str) -> dict:
+    """Distances from every input point to the mesh (mpirecon evaluate)."""
+    out = subprocess.run([sys.executable, "-m", "mpirecon", "evaluate", mesh, store,
+                          "--sample", "100000000", "-q"], env=mpi_env(), check=True,
+                          capture_output=True, text=True).stdout
+    got = json.loads(out)
+    return {"mean": got["distance_mean"], "p95": got["distance_p95"],
+            "points": got["points_sampled"]}
+
+
+def bench_block(block: str, repeats: int, folder: str) -> list[dict]:
+    tiles = BLOCKS[block]
+    store = os.path.join(folder, f"{block}.h5")
+    subprocess.run([sys.executable, "-m", "mpirecon", "ingest", *tiles, "-o", store, "-q"],
+                   env=mpi_env(), check=True)
+    best: dict[str, dict] = {}
+    for repeat in range(repeats):
+        names = list(RUNS) if repeat % 2 == 0 else list(reversed(RUNS))  # alternating
+        for name in names:
+            tag = name.replace(" ", "_")
+            mesh = os.path.join(folder, f"{block}-{tag}.ply")
+            report = os.path.join(folder, f"{block}-{tag}.json")
+            wall, memory = measured(command(name, tiles, store, mesh, report))
+            row = {"block": block, "run": name, "wall_s": round(wall, 2),
+                   "job_pss_bytes": memory["job_peak_bytes"],
+                   "largest_process_bytes": max(p["peak_bytes"] for p in memory["processes"]),
+                   "processes": len(memory["processes"]), "repeat": repeat}
+            if RUNS[name][0]:
+                solve = solve_seconds(report)
+                row["solve_s"] = None if solve is None else round(solve, 2)
+            print(f"  {block} {name} (repeat {repeat + 1}): {wall:.1f} s, "
+                  f"{memory['job_peak_bytes'] / 1e6:.0f} MB", flush=True)
+            if name not in best or wall < best[name]["wall_s"]:
+                best[name] = row
+                os.replace(mesh, os.path.join(folder, f"{block}-{tag}-best.ply"))
+    for name, row in best.items():
+        row["accuracy"] = accuracy(os.path.join(folder, f"{block}-"
+                                                f"{name.replace(' ', '_')}-best.ply"), store)
+    return list(best.values())
+
+
+def ratios(rows: list[dict]) -> dict:
+    """The issue's figures for one block, from its best runs."""
+    by = {r["run"]: r for r in rows}
+    single, two = by["single"], by["default 2"]
+    out = {"default_2_over_single_wall": two["wall_s"] / single["wall_s"],
+           "default_2_over_single_job_memory": two["job_pss_bytes"] / single["job_pss_bytes"],
+           "default_2_largest_over_single": (two["largest_process_bytes"]
+                                             / single["largest_process_bytes"]),
+           "default_1_over_default_2_wall": by["default 1"]["wall_s"] / two["wall_s"],
+           "open3d_2_over_single_wall": by["open3d 2"]["wall_s"] / single["wall_s"]}
+    if two.get("solve_s") is not None:
+        out["default_2_outside_solve_share"] = (two["wall_s"] - two["solve_s"]) / two["wall_s"]
+    return {k: round(v, 3) for k, v in out.items()}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--blocks", default="montpellier,autzen")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="mpirecon-speed-") as folder:
+        for block in args.blocks.split(","):
+            rows = bench_block(block, args.repeats, folder)
+            results[block] = {"runs": rows, "ratios": ratios(rows)}
+    write_json(args.json, results)
+    for block, got in results.items():
+        print(f"\n{block}: best of {args.repeats}")
+        print_table(["run", "wall s", "solve s", "job MB", "largest MB", "processes",
+                     "mean", "p95"],
+                    [[r["run"], r["wall_s"], r.get("solve_s") or "-",
+                      round(r["job_pss_bytes"] / 1e6), round(r["largest_process_bytes"] / 1e6),
+                      r["processes"], f"{r['accuracy']['mean']:.4f}",
+                      f"{r['accuracy']['p95']:.4f}"] for r in got["runs"]])
+        for k, v in got["ratios"].items():
+            print(f"  {k}: {v}")
+
+
+if __name__ == "__main__":
+    main()
