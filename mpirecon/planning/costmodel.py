@@ -170,7 +170,8 @@ def slabs_for_parallelism(surface_cells: float) -> int:
     return max(MIN_SLABS, 1 << (wanted.bit_length() - 1))
 
 
-def solve_client_peak(surface_cells: float, slabs: int, partition_depth: int = 5) -> float:
+def solve_client_peak(surface_cells: float, slabs: int,
+                      partition_depth: int = PARTITION_DEPTH) -> float:
     """Predicted peak of a distributed-solve client: the largest of the ``slabs`` slabs that
     share the cube's ``surface_cells`` (the solver balances them by points), whichever
     number of slabs the client solves (one at a time), and its share of the space's

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import re
 
-# the client's steps (PoissonRecon 18.75, PoissonReconClientServer.inl): what each computes
+# the client's steps (PoissonRecon 18.75, PoissonRecon.client.inl): what each computes
 PHASES = {1: "solver: points and normal field", 3: "solver: system (FEM constraints)",
           5: "solver: linear solve", 7: "solver: surface extraction"}
 WAIT = "solver: waits for the server"
