@@ -132,3 +132,23 @@ def test_sampled_spacing_of_a_regular_grid(tmp_path):
     np.save(tmp_path / "g.npy", xyz)
     meta = ingest([str(tmp_path / "g.npy")], str(tmp_path / "s.h5"))
     assert sample_spacing(meta) == pytest.approx(0.5, rel=1e-6)
+
+
+def test_a_directory_of_tiles_is_ingested_as_its_point_files(tmp_path):
+    rng = np.random.default_rng(5)
+    tiles = tmp_path / "tiles"
+    (tiles / "east").mkdir(parents=True)
+    a, b = rng.random((300, 3)) * 10, rng.random((200, 3)) * 10 + [10, 0, 0]
+    np.savetxt(tiles / "west.xyz", a)
+    np.save(tiles / "east" / "b.npy", b)
+    (tiles / "README.md").write_text("not points: left out\n")
+    meta = ingest([str(tiles)], str(tmp_path / "dir.h5"))
+    same = ingest([str(tiles / "east" / "b.npy"), str(tiles / "west.xyz")],
+                  str(tmp_path / "files.h5"))
+    assert meta.point_count == same.point_count == 500
+    with h5py.File(tmp_path / "dir.h5") as f, h5py.File(tmp_path / "files.h5") as g:
+        assert np.array_equal(f["points/xyz"][:], g["points/xyz"][:])
+    (tmp_path / "nothing").mkdir()
+    with pytest.raises(InputError, match="a directory without point files"):
+        ingest([str(tmp_path / "nothing")], str(tmp_path / "none.h5"))
+    assert not (tmp_path / "none.h5").exists()

@@ -13,7 +13,8 @@ def add_parser(sub, common) -> None:
     """The ``ingest`` subcommand and its flags."""
     ing = sub.add_parser("ingest", parents=[common],
                          help="build a point store from LAS/LAZ/PLY/XYZ/NPY files")
-    ing.add_argument("inputs", nargs="+", help="input point files")
+    ing.add_argument("inputs", nargs="+",
+                     help="input point files, or directories of them (searched to any depth)")
     ing.add_argument("-o", "--output", required=True, help="store to write (HDF5)")
     ing.add_argument("--cell-size", type=number, default=None,
                      help="x-y cell width of the store's index (default: extent / 512)")

@@ -42,7 +42,7 @@ from .format import (
     choose_cell_grid,
     mpio_available,
 )
-from .inputs import PointCloud, iter_batches
+from .inputs import PointCloud, expand_inputs, iter_batches
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,7 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
 def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMeta:
     from mpi4py import MPI
 
+    inputs = expand_inputs(inputs)  # a directory: its point files
     if not inputs:
         raise InputError("no input files given")
     if batch < 1:

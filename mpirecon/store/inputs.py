@@ -16,6 +16,24 @@ from ..errors import InputError
 SUPPORTED_SUFFIXES = (".las", ".laz", ".ply", ".xyz", ".txt", ".npy")
 
 
+def expand_inputs(paths: list[str]) -> list[str]:
+    """The input paths with each directory replaced by the point files under it (any depth,
+    the SUPPORTED_SUFFIXES only, in sorted order, so that every rank lists the same files in
+    the same order); a directory without one is an InputError."""
+    files = []
+    for path in paths:
+        if not os.path.isdir(path):
+            files.append(path)
+            continue
+        found = sorted(os.path.join(root, name) for root, _, names in os.walk(path)
+                       for name in names if name.lower().endswith(SUPPORTED_SUFFIXES))
+        if not found:
+            raise InputError(f"{path}: a directory without point files "
+                             f"({', '.join(SUPPORTED_SUFFIXES)})")
+        files.extend(found)
+    return files
+
+
 @dataclass
 class PointCloud:
     xyz: np.ndarray                       # (N, 3) float64
