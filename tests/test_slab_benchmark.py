@@ -12,13 +12,17 @@ import slab_benchmark as sb  # noqa: E402
 
 
 def test_slab_boundaries_from_the_server_log():
-    # the server prints the unpadded ranges first, then the padded ones
+    # the server prints the unpadded ranges first, then the padded ones, in partitions of its
+    # cube (2^PARTITION_DEPTH of them, the depth the benchmark runs the server with)
+    p = 2 ** sb.PARTITION_DEPTH
+    a, b = 3 * p // 8, 5 * p // 8
     log = ("Connected to process: 1 / 3\nConnected to process: 2 / 3\n"
            "Connected to process: 3 / 3\n"
-           "Range[ 0 ]: [ 0 , 12 )\nRange[ 1 ]: [ 12 , 20 )\nRange[ 2 ]: [ 20 , 32 )\n"
-           "Range[ 0 ]: [ 0 , 16 )\nRange[ 1 ]: [ 8 , 24 )\nRange[ 2 ]: [ 16 , 32 )\n")
+           f"Range[ 0 ]: [ 0 , {a} )\nRange[ 1 ]: [ {a} , {b} )\nRange[ 2 ]: [ {b} , {p} )\n"
+           f"Range[ 0 ]: [ 0 , {p // 2} )\nRange[ 1 ]: [ {p // 4} , {3 * p // 4} )\n"
+           f"Range[ 2 ]: [ {p // 2} , {p} )\n")
     lo, hi = np.array([0.0, 0.0, 0.0]), np.array([150.0, 100.0, 20.0])
     side = 1.1 * 150.0
     got = sb.slab_boundaries(log, lo, hi)
     x0 = 75 - side / 2
-    np.testing.assert_allclose(got, [x0 + 12 * side / 32, x0 + 20 * side / 32])
+    np.testing.assert_allclose(got, [x0 + 3 * side / 8, x0 + 5 * side / 8])
