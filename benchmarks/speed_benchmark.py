@@ -39,6 +39,8 @@ sys.path.insert(0, REPO)
 
 from benchlib import EXAMPLE_TILES, JobMemory, mpi_env, print_table, write_json  # noqa: E402
 
+from mpirecon.run.timeline import stage_seconds  # noqa: E402
+
 BLOCKS = {"montpellier": EXAMPLE_TILES,
           "autzen": [os.path.join(REPO, "tests", "data", "autzen_trim.laz")]}
 RECONSTRUCT = ("--grid", "2x2", "--depth", "9", "--threads", "1", "-q")
@@ -77,11 +79,8 @@ def solve_seconds(report: str) -> float | None:
     """The longest rank's time in the distributed solve, from the report's timeline."""
     with open(report) as fh:
         rows = json.load(fh).get("timeline", [])
-    per_rank: dict[int, float] = {}
-    for row in rows:
-        if row["stage"] == "solve":
-            per_rank[row["rank"]] = per_rank.get(row["rank"], 0.0) + row["end"] - row["start"]
-    return max(per_rank.values()) if per_rank else None
+    most, _ = stage_seconds(rows).get("solve", (None, None))
+    return most
 
 
 def accuracy(mesh: str, store: str) -> dict:

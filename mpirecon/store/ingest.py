@@ -32,7 +32,7 @@ import numpy as np
 
 from ..atomic import check_directory
 from ..errors import InputError
-from ..parallel.collective import raise_if_any
+from ..parallel.collective import on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
 from .format import (
     ATTRIBUTE_DTYPES,
@@ -77,7 +77,8 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
 def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMeta:
     from mpi4py import MPI
 
-    inputs = expand_inputs(inputs)  # a directory: its point files
+    # a directory: its point files, listed once (not by every rank on a shared filesystem)
+    inputs = on_root(comm, lambda: expand_inputs(inputs))
     if not inputs:
         raise InputError("no input files given")
     if batch < 1:
