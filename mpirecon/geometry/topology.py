@@ -23,26 +23,26 @@ def triangle_edges(triangles: np.ndarray, directed: bool = False) -> np.ndarray:
     return np.stack([np.minimum(first, second), np.maximum(first, second)], axis=1)
 
 
-def edge_keys(edges: np.ndarray) -> np.ndarray | None:
-    """One int64 per edge (a, b) that sorts as the pairs do (a * n + b, n past the largest
-    vertex): sorting one integer array is several times faster than np.unique over rows.
-    None where n^2 would not fit in an int64 (over 3 billion vertices)."""
-    if len(edges) == 0:
-        return np.zeros(0, dtype=np.int64)
-    n = int(edges.max()) + 1
-    if n > 3_000_000_000:
+MAX_KEYED_VERTICES = 3_000_000_000  # n^2 still fits in an int64
+
+
+def edge_keys(edges: np.ndarray, n: int) -> np.ndarray | None:
+    """One int64 per edge (a, b) of vertices below ``n`` that sorts as the pairs do
+    (a * n + b): sorting one integer array is several times faster than np.unique over rows.
+    None where n^2 would not fit in an int64."""
+    if n > MAX_KEYED_VERTICES:
         return None
     return edges[:, 0].astype(np.int64) * n + edges[:, 1]
 
 
 def _unique_edges(edges: np.ndarray, **what):
     """np.unique(edges, axis=0, **what), by their keys where they fit in one integer."""
-    key = edge_keys(edges)
+    n = int(edges.max()) + 1 if len(edges) else 1
+    key = edge_keys(edges, n)
     if key is None:
         return np.unique(edges, axis=0, **what)
     got = np.unique(key, **what)
     got = got if isinstance(got, tuple) else (got,)
-    n = int(edges.max()) + 1 if len(edges) else 1
     unique = np.stack([got[0] // n, got[0] % n], axis=1).astype(edges.dtype, copy=False)
     return (unique, *got[1:])
 
@@ -130,7 +130,9 @@ def manifold_triangles(vertices: np.ndarray, t: np.ndarray) -> np.ndarray:
     if len(t) == 0:
         return np.ones(0, dtype=bool)
     edges = triangle_edges(t)
-    key = edges[:, 0].astype(np.int64) * np.int64(len(vertices)) + edges[:, 1]  # one int64
+    key = edge_keys(edges, len(vertices))
+    if key is None:  # too many vertices for one integer per pair: their rank among the pairs
+        key = np.unique(edges, axis=0, return_inverse=True)[1].reshape(-1)
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
