@@ -134,12 +134,14 @@ class _Child:
             self.cpu[tid] = int(fields[11]) + int(fields[12])  # utime + stime
 
 
-def _tail(path: str, chars: int = 2000) -> str:
+def _tail(path: str, chars: int | None = 2000) -> str:
+    """The last ``chars`` characters of a log (None: all of it); empty if it cannot be read."""
     try:
         with open(path, "rb") as fh:
-            return fh.read().decode("utf-8", "replace")[-chars:]
+            text = fh.read().decode("utf-8", "replace")
     except OSError:
         return ""
+    return text if chars is None else text[-chars:]
 
 
 @dataclass
@@ -233,7 +235,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     finally:
         _stop([server, client])
     if client is not None and timeline is not None:  # the solver's phases in the timeline
-        for span in client_phases(_tail(client_log, 1 << 24), client_started):
+        for span in client_phases(_tail(client_log, None), client_started):
             timeline.add(*span)
     ranges, refused, text = comm.bcast(_read_log(server_log) if rank == 0 else None, root=0)
     mine_done = comm.allgather((mine, client.peak if client else 0,

@@ -180,20 +180,19 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
                      total, lattice.depth, slabs, depth,
                      "/".join(str(k) for k in sorted(set(run.slabs_per_rank))), solve_seconds,
                      max(run.client_peaks) / 1e6, run.server_peak / 1e6)
-        with ctx.timeline.stage("cut surfaces"):
+        with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
             slab_files = _slab_headers(comm, out, slabs)
-        surfaces = []
-        progress = Progress(comm, comm.allreduce(len(my_chunks)))
-        for _ in empty:
-            progress.chunk_done(0)
-        try:
-            with ctx.timeline.stage("cut surfaces"):
+            surfaces = []
+            progress = Progress(comm, comm.allreduce(len(my_chunks)))
+            for _ in empty:
+                progress.chunk_done(0)
+            try:
                 surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice,
                                         progress, merged, notes["distributed_solve"])
-        except Exception as exc:  # noqa: BLE001 - agreed on below
-            error = exc
-        finally:
-            progress.finish()  # every rank, before the next collective
+            except Exception as exc:  # noqa: BLE001 - agreed on below
+                error = exc
+            finally:
+                progress.finish()  # every rank, before the next collective
         raise_if_any(comm, error)
         solve_notes = notes["distributed_solve"]  # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
