@@ -37,6 +37,8 @@ if command -v dpkg-query >/dev/null 2>&1; then
     include=$("$PYTHON" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
     [[ -f "$include/Python.h" ]] || need_apt+=(python3-dev)
     "$PYTHON" -c 'import ensurepip, venv' 2>/dev/null || need_apt+=(python3-venv)
+    # the fork-safety test traces the ranks' process calls (tests/test_fork_safety.py)
+    command -v strace >/dev/null || need_apt+=(strace)
 fi
 if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
     if [[ $(id -u) -eq 0 ]]; then

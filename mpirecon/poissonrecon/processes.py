@@ -1,23 +1,21 @@
 """The solver's processes on the ranks: the server on rank 0 and one client per rank for its
-share of the slabs, started as children that die with their rank, with the rank's threads and
-the run's token, watched by every rank together (a client or server that fails, clients that
-never connect, a solve past its deadline stop every process on every rank), stopped, and
-measured (each one's peak memory and threads)."""
+share of the slabs, spawned without copying the rank (parallel/spawn.py) as children that die
+with their rank, with the rank's threads and the run's token, watched by every rank together (a
+client or server that fails, clients that never connect, a solve past its deadline stop every
+process on every rank), stopped, and measured (each one's peak memory and threads)."""
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
 import resource
 import secrets
-import signal
-import subprocess
 import time
 from dataclasses import dataclass
 
 from ..errors import SolveFailed
 from ..parallel.collective import raise_if_any
+from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
 from .phases import client_phases
 from .programs import (
@@ -45,42 +43,21 @@ SAY_SECONDS = 30       # how often rank 0 logs that the solve is still going
 BUSY_SHARE = 0.1       # a thread with this share of the busiest one's CPU time computes
 
 
-def _die_with_parent() -> None:
-    """In the child: killed when the rank that started it dies (mpirun killing a job must
-    not leave solver processes behind). Linux only; elsewhere a no-op."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _start(cmd, log_path: str, threads: int, token: str) -> "_Child":
+    """The solver's program, spawned without copying the rank (parallel/spawn.py: it dies with
+    the rank and gets the hard open-file limit), its output in ``log_path``."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), **{TOKEN_ENV: token})
-    with open(log_path, "wb") as fh:
-        return _Child(subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                       stdin=subprocess.DEVNULL, preexec_fn=_in_child),
-                      log_path)
-
-
-def _in_child() -> None:
-    """Before the solver's program runs: die with the rank; the soft open-file limit raised
-    to the hard one (the client opens 2 x 2^pDepth + 3 files, and two per thread)."""
-    _die_with_parent()
-    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    if soft != hard:
-        resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    return _Child(spawn(cmd, log_path=log_path, env=env), log_path)
 
 
 class _Child:
     """A solver process, polled without blocking and followed while it runs: its own peak
-    memory (VmHWM, sampled at each poll: the rusage of a child forked from a big rank would
-    count the rank's memory at the fork), and the CPU time of each of its threads
-    (/proc/PID/task: its busy threads are the ones that compute; the others wait on sockets or
-    sample memory)."""
+    memory (VmHWM, sampled at each poll; its rusage when it ended before a sample), and the
+    CPU time of each of its threads (/proc/PID/task: its busy threads are the ones that
+    compute; the others wait on sockets or sample memory)."""
 
-    def __init__(self, popen: subprocess.Popen, log_path: str):
-        self.popen, self.log_path = popen, log_path
-        self.code: int | None = None
+    def __init__(self, process: Spawned, log_path: str):
+        self.process, self.log_path = process, log_path
         self.peak = 0          # bytes: the largest VmHWM seen
         self.cpu: dict[str, int] = {}  # thread id -> CPU ticks, as last seen
 
@@ -90,37 +67,37 @@ class _Child:
         busiest = max(self.cpu.values(), default=0)
         return sum(1 for t in self.cpu.values() if busiest and t >= BUSY_SHARE * busiest)
 
+    @property
+    def code(self) -> int | None:
+        return self.process.code
+
     def poll(self) -> int | None:
-        if self.code is None:
-            pid, status, usage = os.wait4(self.popen.pid, os.WNOHANG)
-            if pid:
-                self._reaped(status, usage)
-            else:
+        if self.process.code is None:
+            if self.process.poll() is None:
                 self._sample()
-        return self.code
+            else:
+                self._reaped()
+        return self.process.code
 
     def kill(self) -> None:
         if self.poll() is None:
-            self.popen.kill()
-            _, status, usage = os.wait4(self.popen.pid, 0)
-            self._reaped(status, usage)
+            self.process.kill()
+            self._reaped()
 
-    def _reaped(self, status, usage) -> None:
-        self.code = os.waitstatus_to_exitcode(status)
-        self.popen.returncode = self.code  # so that Popen does not wait for it again
-        if not self.peak:  # gone before a sample: rusage, an upper bound
-            self.peak = usage.ru_maxrss * 1024
+    def _reaped(self) -> None:
+        if not self.peak and self.process.usage is not None:  # gone before a sample: rusage
+            self.peak = self.process.usage.ru_maxrss * 1024
 
     def _sample(self) -> None:
         try:
-            with open(f"/proc/{self.popen.pid}/status") as fh:
+            with open(f"/proc/{self.process.pid}/status") as fh:
                 for line in fh:
                     if line.startswith("VmHWM:"):
                         self.peak = max(self.peak, int(line.split()[1]) * 1024)
                         break
         except (OSError, ValueError):
             pass
-        task = f"/proc/{self.popen.pid}/task"
+        task = f"/proc/{self.process.pid}/task"
         try:
             tids = os.listdir(task)
         except OSError:

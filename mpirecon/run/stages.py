@@ -198,20 +198,15 @@ def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
                     with ctx.timeline.stage("read points"):
                         cloud = read_chunk(reader, chunk, config.filters,
                                            ctx.geometry.store_corner)
-
-                    def work(chunk=chunk, cloud=cloud):
-                        inject_fault(chunk.id)
-                        return surface_chunk(chunk, cloud, config, threads=ctx.threads,
-                                             rgb_max=meta.rgb_max, geometry=ctx.geometry)
-
                     with ctx.timeline.stage("chunk surface (normals, solve)"):
-                        got = run_with_time_limit(work, config.chunk_timeout,
-                                                  f"chunk {chunk.id}",
-                                                  scratch=files.workdir.chunk_dir
-                                                  if files.workdir else None)
+                        got = run_with_time_limit(
+                            _chunk_surface,
+                            (chunk, cloud, config, ctx.threads, meta.rgb_max, ctx.geometry),
+                            config.chunk_timeout, f"chunk {chunk.id}",
+                            scratch=files.workdir.chunk_dir if files.workdir else None)
                     points = len(cloud)
                     got.started = started
-                    del cloud, work
+                    del cloud
                     if files.workdir is not None:
                         with ctx.timeline.stage("surface to work dir"):
                             files.workdir.save(got, files.digest, rank)
@@ -236,6 +231,14 @@ def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
         reader.close()  # collective close: reached on every rank, failed or not
     raise_if_any(comm, error)
     return results, surfaces, bytes_read
+
+
+def _chunk_surface(chunk, cloud, config, threads, rgb_max, geometry):
+    """One chunk's surface, in the rank or in a child process under --chunk-timeout (so a
+    module-level function: it travels by name)."""
+    inject_fault(chunk.id)
+    return surface_chunk(chunk, cloud, config, threads=threads, rgb_max=rgb_max,
+                         geometry=geometry)
 
 
 def _keep_failure(files: ChunkFiles, failed: ChunkResult, rank: int) -> None:
