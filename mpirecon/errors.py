@@ -76,3 +76,16 @@ class ChildFailed(ChunkError):
     def __init__(self, message: str, traceback_text: str):
         super().__init__(message)
         self.traceback_text = traceback_text
+
+
+class Terminated(BaseException):
+    """The process was told to stop (SIGTERM from mpirun, the scheduler's time limit, scancel,
+    bkill; or SIGINT). Not an Exception, so that no ``except Exception`` takes it for a failed
+    chunk: it unwinds the whole run, and the ``finally`` blocks on the way remove the temporary
+    files and stop the solver's processes. Exit status 128 + the signal's number."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.exit_status = 128 + signum

@@ -8,7 +8,8 @@ import logging
 import os
 import sys
 
-from ..errors import ChunkError, LowCoverageError, MpireconError, NothingDoneError
+from ..errors import ChunkError, LowCoverageError, MpireconError, NothingDoneError, Terminated
+from ..parallel import stopping
 from ..parallel.node import launched_rank, launched_ranks_on_this_node, threads_per_rank
 
 
@@ -30,9 +31,16 @@ def setup_logging(rank: int, size: int, verbose: bool, quiet: bool) -> None:
 def on_every_rank(comm, work) -> int:
     """Run a collective command; its exit status. Errors are agreed on by the command itself
     (the same MpireconError on every rank); anything else is a bug, where ranks may disagree,
-    so only Abort is safe from hanging."""
+    so only Abort is safe from hanging. Told to stop (Terminated), each rank says so and ends
+    at once, without MPI's finalize (the other ranks may be gone or in a collective)."""
     try:
+        stopping.install()  # SIGTERM and SIGINT unwind the run through its cleanups
         return work()
+    except Terminated as exc:
+        logging.getLogger("mpirecon").error("rank %d: %s; temporary files removed, nothing "
+                                            "written that looks complete", comm.Get_rank(), exc)
+        sys.stderr.flush()
+        os._exit(exc.exit_status)
     except MpireconError as exc:
         print_error(exc, rank=comm.Get_rank())
         return exc.exit_status

@@ -6,6 +6,7 @@ process on every rank), stopped, and measured (each one's peak memory and thread
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import resource
@@ -14,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 from ..errors import SolveFailed
+from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
@@ -35,6 +37,10 @@ log = logging.getLogger(__name__)
 LISTEN_SECONDS = 120   # the server must say where it listens within this
 
 CONNECT_ENV = "MPIRECON_SOLVER_CONNECT_SECONDS"  # ... and see every client within this
+
+STALL_ENV = "MPIRECON_SOLVER_STALL_SECONDS"  # the solver idle this long: stalled
+
+IDLE_SHARE = 0.1       # ... idle: all its processes together under this share of one core
 
 POLL_SECONDS = 0.25    # how often the ranks agree on the state of their processes
 
@@ -60,6 +66,7 @@ class _Child:
         self.process, self.log_path = process, log_path
         self.peak = 0          # bytes: the largest VmHWM seen
         self.cpu: dict[str, int] = {}  # thread id -> CPU ticks, as last seen
+        self.stopped = False   # last seen stopped (state T: SIGSTOP, or a debugger)
 
     @property
     def threads(self) -> int:
@@ -88,7 +95,17 @@ class _Child:
         if not self.peak and self.process.usage is not None:  # gone before a sample: rusage
             self.peak = self.process.usage.ru_maxrss * 1024
 
+    @property
+    def ticks(self) -> int:
+        """CPU ticks of all its threads so far, as last seen."""
+        return sum(self.cpu.values())
+
     def _sample(self) -> None:
+        try:
+            with open(f"/proc/{self.process.pid}/stat") as fh:
+                self.stopped = fh.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
+        except (OSError, IndexError):
+            pass
         try:
             with open(f"/proc/{self.process.pid}/status") as fh:
                 for line in fh:
@@ -190,25 +207,32 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     deadline = time.monotonic() + config.solve_timeout if config.solve_timeout else None
     waiting = _ConnectionWatch(server_log, slabs, address) if rank == 0 else None
     started, said = time.monotonic(), time.monotonic()
+    stalled = _StallWatch()
     if rank == 0:
         log.info("distributed Poisson: solving with %d slabs (2^%d partitions; server %s:%d)",
                  slabs, partition_depth, *address)
     try:
-        while True:
-            if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
-                said = time.monotonic()
-                log.info("distributed Poisson: solving for %.0f s; the server says: %s",
-                         said - started, _last_line(server_log))
-            state = cannot or _state(rank, server, server_log, client, deadline)
-            if state == "running" and waiting is not None:
-                state = waiting.state()
-            states = comm.allgather(state)
-            failed = [s for s in states if s not in ("running", "done")]
-            if failed:
-                raise SolveFailed(f"the distributed Poisson solve failed: {failed[0]}")
-            if all(s == "done" for s in states):
-                break
-            time.sleep(POLL_SECONDS)
+        with stopping.agreed():  # a stop signal ends the solve on every rank together
+            while True:
+                if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
+                    said = time.monotonic()
+                    log.info("distributed Poisson: solving for %.0f s; the server says: %s",
+                             said - started, _last_line(server_log))
+                state = cannot or _state(rank, server, server_log, client, deadline)
+                if state == "running" and waiting is not None:
+                    state = waiting.state()
+                reports = comm.allgather((state, *_activity(rank, server, client),
+                                          stopping.requested()))
+                stopping.raise_if_requested([r[3] for r in reports])
+                states = [r[0] for r in reports]
+                failed = [s for s in states if s not in ("running", "done")]
+                if not failed and "running" in states:
+                    failed = [f for f in [stalled.state(reports)] if f]
+                if failed:
+                    raise SolveFailed(f"the distributed Poisson solve failed: {failed[0]}")
+                if all(s == "done" for s in states):
+                    break
+                time.sleep(POLL_SECONDS)
     finally:
         _stop([server, client])
     if client is not None and timeline is not None:  # the solver's phases in the timeline
@@ -296,6 +320,49 @@ class _ConnectionWatch:
         return (f"{seen} of {self.clients} slab connections reached the server at {host}:{port} "
                 f"within {connect_seconds():g} s{strangers} (the nodes must reach rank 0's "
                 f"node over TCP; on several networks set {PREFIX_ENV} to the one they share)")
+
+
+def _activity(rank, server, client) -> tuple[int, str]:
+    """This rank's solver processes: their CPU ticks so far, and which are stopped."""
+    ticks, stopped = 0, []
+    for name, proc in (("the server", server), (f"the client on rank {rank}", client)):
+        if proc is not None:
+            ticks += proc.ticks
+            if proc.stopped and proc.code is None:
+                stopped.append(name)
+    return ticks, " and ".join(stopped)
+
+
+class _StallWatch:
+    """On every rank alike: the solve has stalled when the solver's processes on all ranks
+    together have used less than IDLE_SHARE of one core over the last stall_seconds() (a
+    process stopped with SIGSTOP or hung: the others then wait on it, their network loops
+    taking a few ticks a second). The window is counted in polls, so a job that the scheduler
+    suspends as a whole (the ranks stopped too) does not count its suspension."""
+
+    def __init__(self):
+        self.limit = max(1, round(stall_seconds() / POLL_SECONDS))
+        self.budget = IDLE_SHARE * self.limit * POLL_SECONDS * os.sysconf("SC_CLK_TCK")
+        self.history: collections.deque[int] = collections.deque(maxlen=self.limit + 1)
+
+    def state(self, reports) -> str | None:
+        self.history.append(sum(r[1] for r in reports))
+        if len(self.history) <= self.limit or self.history[-1] - self.history[0] >= self.budget:
+            return None
+        stopped = [r[2] for r in reports if r[2]]
+        why = (f"{' and '.join(stopped)} {'is' if len(stopped) == 1 else 'are'} stopped "
+               "(SIGSTOP, or a debugger)" if stopped else "a process hangs")
+        return (f"the solver's processes have not computed for {stall_seconds():g} s (under "
+                f"{IDLE_SHARE:.0%} of one core together; {STALL_ENV}): {why}")
+
+
+def stall_seconds() -> float:
+    """How long the solver's processes may all be idle: $MPIRECON_SOLVER_STALL_SECONDS or
+    300."""
+    try:
+        return float(os.environ.get(STALL_ENV, "300"))
+    except ValueError:
+        return 300.0
 
 
 def connect_seconds() -> float:

@@ -39,11 +39,11 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import tempfile
 import time
 
 import numpy as np
 
+from ..atomic import temporary_dir
 from ..errors import ChunkError, ConfigError, InputError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import raise_if_any
@@ -227,7 +227,7 @@ def _shared_temp_dir(comm, scratch: str) -> str:
     made, error = None, None
     if comm.Get_rank() == 0:
         try:
-            made = tempfile.mkdtemp(prefix=".mpirecon-solve-", dir=scratch)
+            made = temporary_dir("solve", scratch)
         except OSError as exc:
             error = SolveFailed(f"{scratch}: cannot make the distributed solve's temporary "
                                f"directory there: {exc}")

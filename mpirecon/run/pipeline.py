@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..atomic import check_directory
+from ..atomic import check_directory, remove_leftovers
 from ..config import ReconstructionConfig, refusal
 from ..errors import InputError
 from ..geometry.run import RunGeometry
@@ -190,6 +190,9 @@ def _checked_inputs(comm, config, request: RunRequest):
         return meta, digest
 
     meta, digest = on_root(comm, check)
+    _remove_leftovers(comm, [request.output, request.report_path, request.tiles,
+                             request.solver_dir, workdir and workdir.chunk_dir,
+                             workdir and workdir.merge_dir])
     files = ChunkFiles(workdir, digest, reuse=request.resume, load_only=request.merge_only,
                        log_dir=None if request.merge_only else log_dir,
                        scratch=request.solver_dir,
@@ -248,6 +251,18 @@ def _log_plan(ctx: RunContext, chunks: int) -> None:
              ctx.threads, config.method, g.cell,
              config.poisson.effective_depth_rule if config.method == "poisson"
              else "point spacing", g.spacing_xy, g.support, g.duplicates)
+
+
+def _remove_leftovers(comm, places) -> None:
+    """What runs killed on this node left in the run's directories (their temporary files
+    and directories, by name: atomic.remove_leftovers), removed by every rank for its node."""
+    folders = {p if os.path.isdir(p) else os.path.dirname(os.path.abspath(p))
+               for p in places if p}
+    for folder in sorted(folders):
+        removed = remove_leftovers(folder)
+        if removed:
+            log.warning("rank %d: removed what a killed run left in %s: %s", comm.Get_rank(),
+                        folder, ", ".join(sorted(removed)))
 
 
 def _check_workdir(workdir: WorkDir, store, config, meta, merge_only: bool) -> str:

@@ -11,13 +11,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import shutil
-import tempfile
 import time
 import traceback
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..atomic import temporary_dir
 from ..errors import ChunkError, InputError, MpireconError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import allreduce_quantile, raise_if_any
@@ -101,8 +101,7 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
         # too, beside the solver's files, so that a rank holds its surfaces, not also every
         # finished mesh (they would add up to its whole share of the mesh until the write)
         try:
-            files.held_dir = spill_to = tempfile.mkdtemp(prefix=".mpirecon-held-",
-                                                         dir=files.scratch)
+            files.held_dir = spill_to = temporary_dir("held", files.scratch)
         except OSError as exc:  # this rank's meshes wait in memory instead
             log.warning("rank %d: finished meshes wait in memory (%s: %s)", rank,
                         files.scratch, exc)

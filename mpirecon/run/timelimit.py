@@ -7,12 +7,12 @@ copying the rank (parallel/spawn.py: a fork of an MPI rank is unsafe on RDMA net
 
     python -m mpirecon.run.timelimit TASK OUT
 
-TASK holds the work as a pickled function and its arguments (the chunk's points among them);
-the child never starts MPI (the launcher's variables are not passed on, and mpi4py is told not
-to initialise). It streams what it logs to OUT, then its outcome; the rank replays the log
-records into its own logging (the chunk's log file included) and goes on with its next chunk.
-Its start (the interpreter, Open3D's import) counts in the limit. With no limit, chunks run in
-the rank itself.
+TASK (in a temporary directory of its own) holds the work as a pickled function and its
+arguments (the chunk's points among them); the child never starts MPI (the launcher's
+variables are not passed on, and mpi4py is told not to initialise). It streams what it logs
+to OUT, then its outcome; the rank replays the log records into its own logging (the chunk's
+log file included) and goes on with its next chunk. Its start (the interpreter, Open3D's
+import) counts in the limit. With no limit, chunks run in the rank itself.
 """
 
 from __future__ import annotations
@@ -20,11 +20,12 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import shutil
 import sys
-import tempfile
 import time
 import traceback
 
+from ..atomic import temporary_dir
 from ..errors import ChildFailed, ChunkTimeout, MpireconError
 from ..parallel.spawn import python_executable, spawn
 
@@ -40,11 +41,11 @@ def run_with_time_limit(task, args: tuple, seconds: float | None, what: str,
     its traceback for anything else (a crash included)."""
     if seconds is None:
         return task(*args)
-    fd, task_path = tempfile.mkstemp(prefix="mpirecon-chunk-", suffix=".task", dir=scratch)
-    out_path = task_path[:-len(".task")] + ".out"
-    start = time.monotonic()
+    folder = temporary_dir("chunk", scratch)  # named so that a killed run's is found
+    task_path, out_path = os.path.join(folder, "task"), os.path.join(folder, "out")
+    start, child = time.monotonic(), None
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(task_path, "wb") as fh:
             level = logging.getLogger("mpirecon").getEffectiveLevel()
             pickle.dump((task, args, level), fh, protocol=pickle.HIGHEST_PROTOCOL)
         child = spawn([python_executable(), "-m", __name__, task_path, out_path],
@@ -55,9 +56,9 @@ def run_with_time_limit(task, args: tuple, seconds: float | None, what: str,
             child.kill()
         records, outcome = _read_stream(out_path)
     finally:
-        for path in (task_path, out_path):
-            if os.path.exists(path):
-                os.remove(path)
+        if child is not None:
+            child.kill()  # a no-op when it ended; else the rank was told to stop meanwhile
+        shutil.rmtree(folder, ignore_errors=True)
     for record in records:  # what the child logged, as if the rank had
         logging.getLogger(record.name).handle(record)
     if timed_out:

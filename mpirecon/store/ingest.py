@@ -30,7 +30,7 @@ import os
 
 import numpy as np
 
-from ..atomic import check_directory
+from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
 from ..parallel.collective import on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
@@ -250,10 +250,8 @@ def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, 
     gathered from every spilled run (in run order, so input order is kept within a cell) and
     written as a few long runs of rows."""
     import shutil
-    import tempfile
 
-    spill = tempfile.mkdtemp(prefix=".mpirecon-spill-",
-                             dir=os.path.dirname(os.path.abspath(output)))
+    spill = temporary_dir("spill", os.path.dirname(os.path.abspath(output)))
     try:
         runs = []
         for i in mine:
