@@ -229,7 +229,8 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
                 if not failed and "running" in states:
                     failed = [f for f in [stalled.state(reports)] if f]
                 if failed:
-                    raise SolveFailed(f"the distributed Poisson solve failed: {failed[0]}")
+                    raise SolveFailed(f"the distributed Poisson solve failed"
+                                      f"{disk_note(work)}: {failed[0]}")
                 if all(s == "done" for s in states):
                     break
                 time.sleep(POLL_SECONDS)
@@ -248,7 +249,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
                          if rank == 0 else None, root=0)
     if missing:
         raise SolveFailed(f"the distributed Poisson solve wrote no mesh for slab "
-                          f"{missing[0]} (of {slabs}): {text[-2000:]}")
+                          f"{missing[0]} (of {slabs}){disk_note(work)}: {text[-2000:]}")
     return run
 
 
@@ -289,10 +290,13 @@ def _wait_for_address(server, log_path: str) -> tuple[str, int]:
             return found
         if server.poll() is not None:
             raise SolveFailed(f"the Poisson server stopped ({server.code}) before "
-                             f"listening: {_tail(log_path)}")
+                             f"listening{disk_note(log_path)}: {_tail(log_path)}")
+        space = free_space(log_path)
+        if space and space[1] < FULL_BYTES and not _tail(log_path, 1):  # no log: no address
+            raise SolveFailed(f"the Poisson server cannot write its log{disk_note(log_path)}")
         time.sleep(0.05)
-    raise SolveFailed(f"the Poisson server did not listen within {LISTEN_SECONDS} s: "
-                     f"{_tail(log_path)}")
+    raise SolveFailed(f"the Poisson server did not listen within {LISTEN_SECONDS} s"
+                     f"{disk_note(log_path)}: {_tail(log_path)}")
 
 
 class _ConnectionWatch:
@@ -363,6 +367,34 @@ def stall_seconds() -> float:
         return float(os.environ.get(STALL_ENV, "300"))
     except ValueError:
         return 300.0
+
+
+FULL_BYTES = 1 << 20    # a file system with less than this free is full
+
+
+def free_space(path: str) -> tuple[str, float, float] | None:
+    """(directory, bytes free, bytes in all) of the file system of ``path`` (a file or a
+    directory); None where the system does not say."""
+    folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return None
+    return folder, st.f_bavail * st.f_frsize, st.f_blocks * st.f_frsize
+
+
+def disk_note(path: str) -> str:
+    """' (DIR: N MB free of M MB)', or ' (DIR is full: ...)' under FULL_BYTES free: for the
+    solver's failures, since a full disk makes its programs abort or fall silent without
+    saying why."""
+    space = free_space(path)
+    if space is None:
+        return ""
+    folder, free, total = space
+    if free >= FULL_BYTES:
+        return f" ({folder}: {free / 1e6:,.0f} MB free of {total / 1e6:,.0f} MB)"
+    return (f" ({folder} is full, {free / 1e6:.1f} MB free of {total / 1e6:,.0f} MB: give "
+            "--solver-dir a directory with room for the points file and the solver's meshes)")
 
 
 def connect_seconds() -> float:

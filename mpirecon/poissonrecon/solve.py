@@ -61,7 +61,7 @@ from ..surface.chunk import (
 )
 from ..surface.lattice import Lattice
 from .cut import cut_surfaces
-from .processes import solve
+from .processes import disk_note, solve
 from .programs import POINT_DTYPE, find_programs, point_records, points_header
 from .slabmesh import read_slab_header, slab_path
 from .slabs import (
@@ -298,14 +298,22 @@ def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:
         pieces.insert(0, (0, anchor_records(lattice)))
     error = None
     fh = MPI.File.Open(comm, path, MPI.MODE_WRONLY | MPI.MODE_CREATE)
+
+    def write_at(offset: int, data: np.ndarray) -> None:
+        status = MPI.Status()  # a full disk can give a short write and no error
+        fh.Write_at(offset, data, status)
+        if status.Get_count(MPI.BYTE) != len(data):
+            raise OSError(f"wrote {status.Get_count(MPI.BYTE)} of {len(data)} bytes at "
+                          f"offset {offset}{disk_note(path)}")
+
     try:
         if comm.Get_rank() == 0:
-            fh.Write_at(0, np.frombuffer(header, np.uint8))
+            write_at(0, np.frombuffer(header, np.uint8))
         for first, part in pieces:
             raw = np.ascontiguousarray(part).view(np.uint8).reshape(-1)
             offset = len(header) + first * size
             for start in range(0, len(raw), WRITE_PIECE):
-                fh.Write_at(offset + start, raw[start:start + WRITE_PIECE])
+                write_at(offset + start, raw[start:start + WRITE_PIECE])
     except Exception as exc:  # noqa: BLE001 - agreed on below
         error = SolveFailed(f"{path}: cannot write the points for the distributed solve: {exc}")
     finally:
