@@ -13,6 +13,8 @@ from __future__ import annotations
 import logging
 import time
 
+from . import stopping
+
 log = logging.getLogger(__name__)
 
 TAG_PROGRESS = 21
@@ -36,8 +38,12 @@ class Progress:
             self.requests.append(self.comm.isend(points, dest=0, tag=TAG_PROGRESS))
 
     def finish(self) -> None:
-        """Every rank, after its last chunk, before the next collective."""
+        """Every rank, after its last chunk, before the next collective (not when told to
+        stop: the other ranks may be gone, and nothing would come)."""
         from mpi4py import MPI
+
+        if stopping.requested() is not None:
+            return
 
         if self.comm.Get_rank() != 0:
             self.requests.append(self.comm.isend(None, dest=0, tag=TAG_PROGRESS))

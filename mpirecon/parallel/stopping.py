@@ -50,8 +50,11 @@ def agreed():
         yield
     finally:
         _agreeing -= 1
-    if _requested is not None and not _agreeing:  # noted after the block's last agreement
-        raise Terminated(_requested)
+        # noted after the block's last agreement, or while it failed (a scheduler's SIGTERM
+        # reaches the solver's processes too, whose deaths end the block first): the stop
+        # wins over the block's own error, which would start a fallback
+        if _requested is not None and not _agreeing:
+            raise Terminated(_requested)
 
 
 def raise_if_requested(signals) -> None:

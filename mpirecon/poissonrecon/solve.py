@@ -46,6 +46,7 @@ import numpy as np
 from ..atomic import temporary_dir
 from ..errors import ChunkError, ConfigError, InputError, SolveFailed
 from ..geometry.mesh import Mesh
+from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.context import RunContext
 from ..parallel.progress import Progress
@@ -200,10 +201,13 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
                 reader.bytes_read)
     finally:
-        reader.close()  # collective: reached on every rank, failed or not
-        comm.Barrier()  # nobody reads the solver's files any more
-        if comm.Get_rank() == 0:
-            shutil.rmtree(work, ignore_errors=True)
+        reader.close()  # collective: reached on every rank, failed or not (not when told
+        if stopping.requested() is not None:  # to stop: the other ranks may be gone), so
+            shutil.rmtree(work, ignore_errors=True)  # then the files go at once
+        else:
+            comm.Barrier()  # nobody reads the solver's files any more
+            if comm.Get_rank() == 0:
+                shutil.rmtree(work, ignore_errors=True)
 
 
 def _slab_headers(comm, out: str, slabs: int):

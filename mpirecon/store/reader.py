@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.grid import Box
+from ..parallel import stopping
 from .format import ATTRIBUTE_DTYPES, StoreMeta, mpio_available, read_cell_offsets, row_ranges
 from .inputs import PointCloud
 
@@ -29,7 +30,10 @@ class StoreReader:
         self.bytes_read += self._offsets.nbytes
 
     def close(self) -> None:
-        self._file.close()
+        """Collective where the file is open with MPI-IO; when this rank was told to stop,
+        left to the process's end (the other ranks may be gone)."""
+        if stopping.requested() is None:
+            self._file.close()
 
     def __enter__(self):
         return self
