@@ -14,5 +14,8 @@ MPIRECON_HOME=${MPIRECON_HOME:-${SLURM_SUBMIT_DIR:-$(pwd)}}
 WORKDIR=${WORKDIR:-$MPIRECON_HOME/out/work}
 MESH=${MESH:-$MPIRECON_HOME/out/montpellier-array.ply}
 RANKS=${SLURM_NTASKS:?run under Slurm (sbatch), or set SLURM_NTASKS}
+# Open MPI: told to stop (the scheduler's SIGTERM), mpirun gives its ranks 1 s before SIGKILL;
+# 8 s lets them stop the solver and remove their temporary files (the schedulers allow 10 s+)
+export OMPI_MCA_odls_base_sigkill_timeout=${OMPI_MCA_odls_base_sigkill_timeout:-8}
 exec ${MPIRUN:-mpirun} -n "$RANKS" --bind-to none "$MPIRECON_HOME/.venv/bin/python" -m mpirecon \
     merge "$WORKDIR" -o "$MESH" --threads 1 --report "${MESH%.*}-report.json"

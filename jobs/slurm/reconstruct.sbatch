@@ -19,6 +19,9 @@ GRID=${GRID:-4x4}
 THREADS=${SLURM_CPUS_PER_TASK:-1}
 RANKS=${SLURM_NTASKS:?run under Slurm (sbatch), or set SLURM_NTASKS}
 export OMP_NUM_THREADS=$THREADS
+# Open MPI: told to stop (the scheduler's SIGTERM), mpirun gives its ranks 1 s before SIGKILL;
+# 8 s lets them stop the solver and remove their temporary files (the schedulers allow 10 s+)
+export OMPI_MCA_odls_base_sigkill_timeout=${OMPI_MCA_odls_base_sigkill_timeout:-8}
 exec ${MPIRUN:-mpirun} -n "$RANKS" --bind-to none "$MPIRECON_HOME/.venv/bin/python" -m mpirecon \
     reconstruct "$STORE" -o "$MESH" --grid "$GRID" --threads "$THREADS" \
     --report "${MESH%.*}-report.json" ${EXTRA_FLAGS:-}

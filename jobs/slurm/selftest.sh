@@ -98,7 +98,13 @@ wait_job() {  # until the job has ended; prints its state
     done
     echo "$s"
 }
-solver_left() { pgrep -f "PoissonRecon(Server|Client)" >/dev/null && return 1 || return 0; }
+solver_left() {  # true when no solver process runs in a folder of this selftest
+    local pid
+    for pid in $(pgrep -f "PoissonRecon(Server|Client)"); do
+        [[ "$(readlink "/proc/$pid/cwd")" == "$W"* ]] && return 1
+    done
+    return 0
+}
 no_temporaries() { ! ls -A "$1" | grep -qE '^\.mpirecon-|\.tmp-'; }
 wait_for_solve() {  # until a solver client of the job runs
     for _ in $(seq 300); do pgrep -f PoissonReconClient >/dev/null && return 0; sleep 0.5; done
@@ -144,7 +150,7 @@ id=$(cd "$W/late" && STORE="$W/montpellier.h5" MESH="$W/late/m.ply" GRID=2x2 \
      "$REPO/jobs/slurm/reconstruct.sbatch")
 started=$(date +%s)
 state=$(wait_job "$id")
-sleep 2
+sleep 5  # the batch step's processes are gone a moment after its state changes
 check "past --time=1: $state after $(( $(date +%s) - started )) s" test "$state" = TIMEOUT
 check "no solver process left" solver_left
 check "no temporary directory or file left" no_temporaries "$W/late"
@@ -154,7 +160,7 @@ grep -h "stopped by SIGTERM" "$W/late"/mpirecon.*.err | head -n 2
 # ---- 4. with --workdir, then --resume ----------------------------------------------------
 # four copies of the block (benchmarks/ingest_benchmark.make_input), 16 chunks on one task: it
 # takes minutes, so the limit falls in the middle of its chunks
-mkdir -p "$W/resume"
+mkdir -p "$W/resume/tiles"
 "$PY" -c 'import sys; sys.path.insert(0, "benchmarks")
 from ingest_benchmark import make_input
 print("\n".join(make_input(sys.argv[1], 4, 2)[0]))' "$W/resume/tiles" > "$W/resume/tiles.txt"
@@ -185,7 +191,7 @@ id=$(cd "$W/cancel" && STORE="$W/montpellier.h5" MESH="$W/cancel/m.ply" GRID=2x2
 wait_for_solve && sleep 2
 scancel "$id"
 state=$(wait_job "$id")
-sleep 2
+sleep 5
 check "scancel mid-solve: $state" test "$state" = CANCELLED
 check "no solver process left" solver_left
 check "no temporary directory or file left" no_temporaries "$W/cancel"

@@ -66,14 +66,15 @@ class Spawned:
             time.sleep(min(step, left))
         return self.code
 
-    def kill(self) -> None:
-        """SIGKILL, and reaped: no zombie, no process left when this returns."""
+    def kill(self, wait: bool = True) -> None:
+        """SIGKILL, and (``wait``) reaped: no zombie, no process left when this returns."""
         if self.poll() is None:
             try:
                 os.kill(self.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-            self.wait()
+            if wait:
+                self.wait()
 
     def _reaped(self, status, usage) -> None:
         self.code = os.waitstatus_to_exitcode(status)

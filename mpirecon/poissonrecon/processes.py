@@ -86,10 +86,11 @@ class _Child:
                 self._reaped()
         return self.process.code
 
-    def kill(self) -> None:
+    def kill(self, wait: bool = True) -> None:
         if self.poll() is None:
-            self.process.kill()
-            self._reaped()
+            self.process.kill(wait)
+            if wait:
+                self._reaped()
 
     def _reaped(self) -> None:
         if not self.peak and self.process.usage is not None:  # gone before a sample: rusage
@@ -423,6 +424,10 @@ def _state(rank, server, server_log, client, deadline) -> str:
 
 
 def _stop(processes) -> None:
-    for proc in processes:
-        if proc is not None:
-            proc.kill()
+    """Every process killed at once, then reaped (a process of gigabytes takes a moment to
+    go, and a job told to stop has seconds left)."""
+    running = [p for p in processes if p is not None]
+    for proc in running:
+        proc.kill(wait=False)
+    for proc in running:
+        proc.kill()

@@ -191,8 +191,8 @@ def _checked_inputs(comm, config, request: RunRequest):
 
     meta, digest = on_root(comm, check)
     _remove_leftovers(comm, [request.output, request.report_path, request.tiles,
-                             request.solver_dir, workdir and workdir.chunk_dir,
-                             workdir and workdir.merge_dir])
+                             request.solver_dir, workdir and workdir.path,
+                             workdir and workdir.chunk_dir, workdir and workdir.merge_dir])
     files = ChunkFiles(workdir, digest, reuse=request.resume, load_only=request.merge_only,
                        log_dir=None if request.merge_only else log_dir,
                        scratch=request.solver_dir,
