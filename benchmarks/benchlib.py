@@ -149,9 +149,11 @@ def _pss(pid: int) -> int:
     return 0
 
 
-def run_measured(ranks: int, *args: str) -> tuple[subprocess.CompletedProcess, float, dict]:
-    """``mpirun -n RANKS python -m mpirecon ARGS`` with its process tree's memory followed
-    (JobMemory): (the finished process, wall seconds, the memory figures)."""
+def run_measured(ranks: int, *args: str, sampler=JobMemory
+                 ) -> tuple[subprocess.CompletedProcess, float, dict]:
+    """``mpirun -n RANKS python -m mpirecon ARGS`` with its process tree followed by
+    ``sampler(pid)`` (JobMemory or a subclass): (the finished process, wall seconds, the
+    sampler's figures)."""
     import time
 
     cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
@@ -159,7 +161,7 @@ def run_measured(ranks: int, *args: str) -> tuple[subprocess.CompletedProcess, f
     began = time.perf_counter()
     proc = subprocess.Popen(cmd, env=mpi_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    memory = JobMemory(proc.pid)
+    memory = sampler(proc.pid)
     out, err = proc.communicate()
     wall = time.perf_counter() - began
     figures = memory.stop()

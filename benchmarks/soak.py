@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 import threading
-import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from benchlib import JobMemory, example_store, mpi_env, print_table, write_json  # noqa: E402
+from benchlib import JobMemory, example_store, print_table, run_measured, write_json  # noqa: E402
 
 RUN = ["--grid", "2x2", "--depth", "9", "--threads", "1", "-q"]
 
@@ -53,6 +51,9 @@ class OpenFiles(JobMemory):
                     pass
             self._stop.wait(0.5)
 
+    def stop(self) -> dict:
+        return dict(super().stop(), most_open_files=self.most_fds)
+
 
 def temporaries() -> set[str]:
     """What mpirecon or Open MPI may leave in the shared temporary places."""
@@ -79,15 +80,9 @@ def main() -> None:
     first, rows = None, []
     for run in range(1, args.runs + 1):
         before = temporaries()
-        cmd = ["mpirun", "-n", "2", "--bind-to", "none", sys.executable, "-m", "mpirecon",
-               "reconstruct", store, "-o", mesh, *RUN]
-        began = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=mpi_env(), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
-        sampler = OpenFiles(proc.pid)
-        _, err = proc.communicate()
-        wall = time.perf_counter() - began
-        memory = sampler.stop()
+        proc, wall, memory = run_measured(2, "reconstruct", store, "-o", mesh, *RUN,
+                                          sampler=OpenFiles)
+        err = proc.stderr
         data = open(mesh, "rb").read() if proc.returncode == 0 else b""
         first = data if first is None else first
         left = sorted(set(os.listdir(out)) - {"m.ply"})
@@ -95,7 +90,7 @@ def main() -> None:
         rows.append({"run": run, "exit": proc.returncode, "seconds": round(wall, 1),
                      "job_pss_mb": round(memory["job_peak_bytes"] / 1e6),
                      "largest_process_mb": round(memory["processes"][0]["peak_bytes"] / 1e6),
-                     "most_open_files": sampler.most_fds, "left_in_output": left,
+                     "most_open_files": memory["most_open_files"], "left_in_output": left,
                      "new_temporaries": new_temps, "same_mesh": data == first and bool(data),
                      "error": err.strip().splitlines()[-1][:120] if proc.returncode else ""})
         print(f"run {run}: {rows[-1]}", flush=True)

@@ -41,11 +41,11 @@ def _maker(name: str) -> tuple[str, int] | None:
 
 def _gone(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        os.kill(pid, 0)  # signal 0: only asks whether it exists
     except ProcessLookupError:
         return True
     except PermissionError:  # someone else's live process
-        return False
+        pass
     return False
 
 

@@ -14,6 +14,7 @@ import time
 import pytest
 from conftest import REPO, mpi_env
 from forktrace import creations_by, processes_where, read_trace, run_traced
+from procs import alive
 
 from mpirecon.parallel.spawn import spawn
 
@@ -84,21 +85,13 @@ def test_a_spawned_program_dies_with_the_process_that_started_it(tmp_path):
          "print(spawn(['/bin/sleep', '300']).pid, flush=True)\ntime.sleep(300)\n"],
         stdout=subprocess.PIPE, text=True, cwd=REPO)
     child = int(parent.stdout.readline())
-    assert _alive(child)
+    assert alive(child)
     parent.send_signal(signal.SIGKILL)
     parent.wait()
     deadline = time.monotonic() + 10
-    while _alive(child) and time.monotonic() < deadline:
+    while alive(child) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not _alive(child)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+    assert not alive(child)
 
 
 def test_a_spawned_program_gets_no_descriptors_and_the_hard_file_limit(tmp_path):
@@ -131,4 +124,4 @@ def test_a_killed_spawned_program_is_reaped():
     proc = spawn(["/bin/sleep", "300"])
     assert proc.wait(0.2) is None
     proc.kill()
-    assert proc.code == -signal.SIGKILL and not _alive(proc.pid)
+    assert proc.code == -signal.SIGKILL and not alive(proc.pid)

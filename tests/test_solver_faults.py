@@ -14,6 +14,7 @@ import time
 
 import pytest
 from conftest import REPO, mpi_env
+from procs import alive, session
 
 PYTHON = os.path.join(REPO, ".venv", "bin", "python")
 RUN = ["--grid", "2x2", "--depth", "9", "--threads", "1"]
@@ -42,16 +43,7 @@ class Job:
     def solver_processes(self) -> dict[int, str]:
         """The solver's processes now running in this job's session (mpirun leads it; every
         process it starts stays in it, orphans included)."""
-        found = {}
-        for path in glob.glob("/proc/[0-9]*/stat"):
-            try:
-                fields = open(path).read().rsplit(")", 1)[1].split()
-                program = os.path.basename(open(path[:-4] + "exe").name and
-                                           os.readlink(path[:-4] + "exe"))
-            except OSError:
-                continue
-            if program in SOLVERS and int(fields[3]) == self.proc.pid and fields[0] != "Z":
-                found[int(path.split("/")[2])] = program
+        found = {pid: name for pid, name in session(self.proc.pid).items() if name in SOLVERS}
         self.seen.update(found)
         return found
 
@@ -69,16 +61,11 @@ class Job:
 
     def kill_everything(self) -> None:
         """SIGKILL to every process of the job at once, as a scheduler's last word."""
-        for path in glob.glob("/proc/[0-9]*/stat"):
+        for pid in session(self.proc.pid):
             try:
-                fields = open(path).read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[3]) == self.proc.pid:
-                try:
-                    os.kill(int(path.split("/")[2]), signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
     def finish(self, timeout=300) -> tuple[int, float]:
         started = time.monotonic()
@@ -94,17 +81,9 @@ class Job:
         """No solver process left, no temporary directory or file left."""
         time.sleep(0.5)  # a process killed by its parent's death needs a moment to go
         assert self.solver_processes() == {}
-        assert [p for p in self.seen if _alive(p)] == []
+        assert [p for p in self.seen if alive(p)] == []
         assert os.listdir(self.solve_dir) == []
         assert [n for n in os.listdir(self.out_dir) if ".tmp-" in n] == []
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _kill(pids: dict[int, str], program: str, sig) -> int:

@@ -103,11 +103,6 @@ class _Child:
 
     def _sample(self) -> None:
         try:
-            with open(f"/proc/{self.process.pid}/stat") as fh:
-                self.stopped = fh.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
-        except (OSError, IndexError):
-            pass
-        try:
             with open(f"/proc/{self.process.pid}/status") as fh:
                 for line in fh:
                     if line.startswith("VmHWM:"):
@@ -127,6 +122,8 @@ class _Child:
             except (OSError, IndexError):
                 continue
             self.cpu[tid] = int(fields[11]) + int(fields[12])  # utime + stime
+            if tid == str(self.process.pid):  # the main thread's state is the process's
+                self.stopped = fields[0] in ("T", "t")
 
 
 def _tail(path: str, chars: int | None = 2000) -> str:

@@ -201,9 +201,11 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
                 reader.bytes_read)
     finally:
-        reader.close()  # collective: reached on every rank, failed or not (not when told
-        if stopping.requested() is not None:  # to stop: the other ranks may be gone), so
-            shutil.rmtree(work, ignore_errors=True)  # then the files go at once
+        # collectives reached on every rank, failed or not; told to stop, none (the other
+        # ranks may be gone: the store's close skips its own) and the files go at once
+        reader.close()
+        if stopping.requested() is not None:
+            shutil.rmtree(work, ignore_errors=True)
         else:
             comm.Barrier()  # nobody reads the solver's files any more
             if comm.Get_rank() == 0:
