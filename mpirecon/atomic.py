@@ -46,7 +46,11 @@ def _gone(pid: int) -> bool:
         return True
     except PermissionError:  # someone else's live process
         pass
-    return False
+    try:  # a zombie has ended too (a container's init may be slow to reap a killed job's)
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
 
 
 def remove_leftovers(directory: str) -> list[str]:

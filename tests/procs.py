@@ -31,6 +31,6 @@ def session(sid: int) -> dict[int, str]:
             continue
         try:
             found[int(entry)] = os.path.basename(os.readlink(f"/proc/{entry}/exe"))
-        except OSError:
-            continue
+        except OSError:  # exiting, or not ours to read: still one of the session's
+            found[int(entry)] = ""
     return found

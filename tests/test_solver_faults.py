@@ -161,7 +161,9 @@ def test_what_a_killed_job_left_is_removed_by_the_next_run(montpellier_store, tm
     job.wait_mid_solve()
     job.kill_everything()
     job.finish(timeout=60)
-    time.sleep(0.5)
+    deadline = time.monotonic() + 30  # the killed processes take a moment to go
+    while session(job.proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert job.solver_processes() == {}
     left = os.listdir(job.solve_dir)
     assert len(left) == 1 and left[0].startswith(".mpirecon-solve-"), left  # SIGKILL: no cleanup
