@@ -36,7 +36,8 @@ FIELDS = {
     "--fill-holes": "bpa.fill_holes", "--alpha": "alpha.alpha",
     "--keep-classes": "filters.keep_classes", "--drop-classes": "filters.drop_classes",
     "--bbox": "filters.bbox", "--voxel": "filters.voxel",
-    "--duplicate-tolerance": "filters.duplicate_tolerance", "--depth": "poisson.depth",
+    "--duplicate-tolerance": "filters.duplicate_tolerance",
+    "--keep-z-outliers": "filters.keep_z_outliers", "--depth": "poisson.depth",
     "--resolution": "poisson.resolution", "--scale": "poisson.scale",
     "--samples-per-node": "poisson.samples_per_node", "--point-weight": "poisson.point_weight",
     "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
@@ -127,6 +128,10 @@ class PointFilter:
     # points closer than this (3-D) to an earlier point are left out; None: a tenth of the
     # point spacing (filters.DUPLICATE_SPACINGS); 0: every point is kept
     duplicate_tolerance: float | None = None
+    keep_z_outliers: bool = False                # keep the points isolated beyond the
+    #                                              store's surface_z (store/zrange.py)
+    z_range: tuple[float, float] | None = None   # set by the run from the store: points
+    #                                              beyond are left out
 
     def validate(self) -> None:
         for name, classes in (("--keep-classes", self.keep_classes),

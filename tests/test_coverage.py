@@ -1,5 +1,7 @@
 """Issue 18: a survey with duplicates gives the mesh it gives without them, and a run whose mesh
-covers far less than its input says so (exit status 5, outputs marked incomplete)."""
+covers far less than its input says so (exit status 5, outputs marked incomplete). Issue 23:
+the ground the points stand for is measured too (area probes), so that a much sparser region
+left out is reported, not hidden among the points."""
 
 import json
 
@@ -12,6 +14,8 @@ from mpirecon.geometry.distance import mesh_to_mesh
 from mpirecon.output.read import read_mesh
 from mpirecon.store.ingest import ingest
 from mpirecon.surface.coverage import (
+    area_probes,
+    area_sums,
     chunk_coverage,
     chunk_fraction,
     covered_probes,
@@ -46,6 +50,46 @@ def test_the_run_weighs_each_chunk_by_its_points():
     assert [chunk_fraction(r) for r in rows] == [0.9, 0.1, 0.0, None, None]
     covered, points = weighted_sums(rows)
     assert points == 4500 and covered == pytest.approx(900 + 300)
+
+
+def two_densities(seed=0):
+    """A 100 x 50 plane: its west half at 10 points per m^2, its east half at 0.01."""
+    rng = np.random.default_rng(seed)
+    dense = rng.uniform([0, 0], [50, 50], (25_000, 2))
+    sparse = rng.uniform([50, 0], [100, 50], (25, 2))
+    xy = np.vstack([dense, sparse])
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def test_area_probes_spread_over_the_ground_not_over_the_points():
+    xyz = two_densities()
+    probes, area = area_probes(xyz, np.ones(len(xyz), dtype=bool))
+    assert 0.7 * 5000 < area < 1.3 * 5000
+    east = (probes[:, 0] > 50).mean()  # a thousandth of the points, half the ground
+    assert 0.3 < east < 0.7
+    assert np.array_equal(probes, area_probes(xyz, np.ones(len(xyz), dtype=bool))[0])
+    assert (probe_points(xyz)[:, 0] > 50).mean() < 0.01  # what the point probes see
+    # the core alone is probed; its overlap only measures the density at its edge
+    core = xyz[:, 1] < 25
+    probes, half = area_probes(xyz, core)
+    assert (probes[:, 1] < 25).all() and half == pytest.approx(area / 2, rel=0.2)
+    assert area_probes(xyz, np.zeros(len(xyz), dtype=bool))[1] == 0.0
+
+
+def test_the_ground_a_mesh_leaves_out_is_measured_and_located():
+    xyz = two_densities()
+    ground = area_probes(xyz, np.ones(len(xyz), dtype=bool))
+    vertices = xyz[xyz[:, 0] < 50]  # a mesh of the dense half only
+    got = chunk_coverage(vertices, probe_points(xyz), 1.0, ground)
+    assert got["covered"] / got["probes"] > 0.99  # the points say all is well
+    assert 0.3 < got["area_covered"] / got["area_probes"] < 0.7
+    x0, y0, x1, y1 = got["uncovered_xy"]
+    assert x0 > 50 and x1 <= 100
+    assert chunk_coverage(xyz, probe_points(xyz), 1.0, ground)["uncovered_xy"] is None
+    rows = [{"points": 10, "status": "done", "input_area": 300.0, "coverage_area": 0.5},
+            {"points": 10, "status": "empty", "input_area": 100.0},  # none of it covered
+            {"points": 10, "status": "done"}]                       # not measured
+    assert area_sums(rows) == (150.0, 400.0)
 
 
 CELL = 0.64   # the synthetic survey at --depth 7 on a 2x2 grid: the finest cell (metres)

@@ -89,8 +89,9 @@ def raise_if_coverage_too_low(report: dict, output) -> None:
     coverage = report.get("coverage") or {}
     if not coverage.get("too_low"):
         return
+    from ..run.write import coverage_words
+
     raise LowCoverageError(
-        f"the mesh covers only {100 * coverage['fraction']:.1f}% of the input points (fewer "
-        f"than --min-coverage {coverage['min_coverage']:g}): {output} is written but marked "
+        f"{coverage_words(coverage)}: {output} is written but marked "
         "incomplete; see the log and the report's chunks (coverage) for where the surface was "
         "lost, and give --min-coverage 0 if this is expected")

@@ -19,6 +19,17 @@ def cell_histogram(counts: np.ndarray) -> list[tuple[str, int]]:
     return rows
 
 
+def surface_line(meta) -> str:
+    """The z range of the store's surfaces, and the isolated points beyond (zrange.py)."""
+    if meta.surface_z is None:
+        return "surfaces z    not found (a store made before mpirecon found them: ingest again)"
+    (lo, hi), (below, above) = meta.surface_z, meta.z_outliers
+    return (f"surfaces z    {lo:.3f} .. {hi:.3f}; "
+            + (f"{below:,} points isolated below, {above:,} above (birds, multipath, noise): "
+               "runs leave them out unless --keep-z-outliers" if below or above
+               else "no isolated point beyond"))
+
+
 def describe(path: str) -> str:
     meta = read_meta(path)
     counts = np.diff(read_cell_offsets(meta))
@@ -28,6 +39,7 @@ def describe(path: str) -> str:
              f"bounding box  x {b[0]:.3f} .. {b[3]:.3f}  ({b[3] - b[0]:.3f})",
              f"              y {b[1]:.3f} .. {b[4]:.3f}  ({b[4] - b[1]:.3f})",
              f"              z {b[2]:.3f} .. {b[5]:.3f}  ({b[5] - b[2]:.3f})",
+             surface_line(meta),
              f"attributes    xyz (float64), {', '.join(meta.attributes) or 'no others'}"
              + ("  (RGB fields all zero: meshes get no colour)"
                 if "rgb" in meta.attributes and meta.rgb_max == 0 else ""),

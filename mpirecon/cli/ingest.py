@@ -22,6 +22,9 @@ def add_parser(sub, common) -> None:
                      help="points read at a time per rank: bounds memory (default 1000000)")
     ing.add_argument("--allow-mixed-crs", action="store_true",
                      help="ingest files whose coordinate systems differ (refused by default)")
+    ing.add_argument("--allow-scattered", action="store_true",
+                     help="ingest files that lie so far apart that one is likely in other "
+                          "units or another coordinate system (refused by default)")
 
 
 def run(args) -> int:
@@ -35,7 +38,8 @@ def run(args) -> int:
 
     def work() -> int:
         meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
-                      batch=args.batch, allow_mixed_crs=args.allow_mixed_crs)
+                      batch=args.batch, allow_mixed_crs=args.allow_mixed_crs,
+                      allow_scattered=args.allow_scattered)
         logging.getLogger("mpirecon.store.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
                                                   peak_rss_bytes() // 2**20)
         if comm.Get_rank() == 0:

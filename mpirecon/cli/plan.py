@@ -10,6 +10,7 @@ import math
 from ..config import PoissonConfig, ReconstructionConfig
 from ..geometry.grid import parse_grid
 from ..planning.plan import RunPlan, choose_grid, make_plan
+from ..store.filters import without_z_outliers
 from ..store.format import read_meta
 from .args import memory, number, positive_int
 
@@ -75,6 +76,7 @@ def plan_cli(args) -> None:
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, solver=solver,
                               slabs=args.solver_slabs,
                               slab_memory=args.solver_slab_memory)).validate()
+    meta, _ = without_z_outliers(meta, config.filters)  # as reconstruct plans it, by default
     limit = args.max_memory_per_rank
     if limit is not None:
         grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir)

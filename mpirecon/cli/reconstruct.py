@@ -145,6 +145,10 @@ def add_parser(sub, common):
                      help="leave out points closer than D (3-D) to another point: exact and "
                           "near duplicates (default: a tenth of the point spacing; 0: keep "
                           "every point)")
+    pts.add_argument("--keep-z-outliers", action="store_true",
+                     help="keep the points that ingest found isolated far above or below "
+                          "every surface (birds, multipath; 'mpirecon info' counts them): "
+                          "the lattice then spans them too, and its cells grow with it")
     run = rec.add_argument_group("runs")
     run.add_argument("--on-chunk-error", default="skip", choices=["skip", "fail"],
                      help="skip (default): a chunk that cannot be meshed is reported and left "
@@ -265,7 +269,8 @@ def config_from_args(args):
         alpha=AlphaConfig(alpha=args.alpha),
         filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
                             bbox=args.bbox, voxel=args.voxel,
-                            duplicate_tolerance=args.duplicate_tolerance),
+                            duplicate_tolerance=args.duplicate_tolerance,
+                            keep_z_outliers=args.keep_z_outliers),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,

@@ -40,7 +40,15 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         # what the configuration resolved to for this store and grid
         "resolved": resolved or {},
         "store_summary": {"points": store_meta.point_count, "bbox": list(store_meta.bbox),
-                          "crs": store_meta.crs[:200]},
+                          "crs": store_meta.crs[:200],
+                          # the z range of the store's surfaces, and the points isolated
+                          # beyond it (store/zrange.py): left out unless --keep-z-outliers
+                          "surface_z": (list(store_meta.surface_z) if store_meta.surface_z
+                                        else None),
+                          "z_outliers": {"below": store_meta.z_outliers[0],
+                                         "above": store_meta.z_outliers[1],
+                                         "left_out": bool((config.get("filters") or {})
+                                                          .get("z_range"))}},
         "chunks": chunks,
         "seams": list(seams),
         # the merged mesh's own figures (merge/quality.merged_quality)

@@ -4,8 +4,10 @@ store and the HDF5 mesh share this).
 The file is created under a temporary name, on every rank through MPI-IO when ``parallel``,
 else on rank 0 only; ``create(fh)`` lays it out (collectively under MPI-IO), the ranks agree
 that it worked, ``write(fh)`` fills it (``fh`` is None on ranks without the file; it may
-communicate), the file is closed, the ranks agree again, and rank 0 renames it, or removes it
-on any error. Every rank then raises the same OutputError, or none.
+communicate), the file is closed, the ranks agree again, ``finish(path)`` (if given) may read
+the closed file on every rank and add to it (collective; it returns an error message or
+None), and rank 0 renames it, or removes it on any error. Every rank then raises the same
+OutputError, or none.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from ..errors import MpireconError, OutputError
 from .collective import first_error
 
 
-def write_hdf5_atomically(comm, path: str, parallel: bool, create, write, what: str) -> None:
+def write_hdf5_atomically(comm, path: str, parallel: bool, create, write, what: str,
+                          finish=None) -> None:
     """Collective. ``write`` returns an error message or None; exceptions of h5py and of
     mpirecon in either callback become the message, naming ``path`` and ``what``."""
     import h5py
@@ -53,6 +56,12 @@ def write_hdf5_atomically(comm, path: str, parallel: bool, create, write, what: 
             except (OSError, ValueError) as exc:
                 error = error or failed(exc)
     error = first_error(comm, error)
+    if error is None and finish is not None:
+        try:
+            error = finish(tmp)
+        except (MpireconError, OSError, ValueError) as exc:
+            error = failed(exc)
+        error = first_error(comm, error)
     if rank == 0:
         if error is None:
             try:

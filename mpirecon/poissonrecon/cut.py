@@ -18,7 +18,7 @@ from ..geometry.topology import edge_use_counts, manifold_triangles
 from ..parallel.context import RunContext
 from ..store.filters import read_chunk
 from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
-from ..surface.coverage import chunk_coverage, probe_points
+from ..surface.coverage import area_probes, chunk_coverage, probe_points
 from ..surface.trim import support_mask
 from .slabmesh import SlabCut, cut_slabs, slab_offsets, slabs_reaching
 
@@ -49,10 +49,12 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
         cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         points = int(core.sum())
-        if len(cut.triangles) == 0:
+        ground = area_probes(cloud.xyz, core)
+        if len(cut.triangles) == 0:  # none of its ground covered
             out.append(ChunkResult(chunk, Mesh.empty(meta.has_colours), "empty", points,
                                    len(cloud), time.perf_counter() - began,
-                                   message="the solve's surface does not reach this chunk"))
+                                   message="the solve's surface does not reach this chunk",
+                                   coverage={"area": ground[1]}))
             progress.chunk_done(len(cloud))
             continue
         mesh, density, ids = cut_mesh(cut, corner)
@@ -65,7 +67,8 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
                                 "support_radius": float(geometry.support),
                                 "cell": float(geometry.cell), "extent_xy": tuple(meta.bbox_xy),
                                 "duplicates_merged": merged.get(chunk.id, 0)},
-                               counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]))
+                               counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]),
+                               ground=ground)
         surface.started = began - ctx.started
         out.append(surface)
         progress.chunk_done(len(cloud))
@@ -127,7 +130,8 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
                                                                      mesh.vertices[:, 1])
         mine &= inside[tri].all(axis=1)
     cut = keep_triangles(Mesh(mesh.vertices, tri, mesh.colors, normals), mine)
-    coverage = chunk_coverage(cut.vertices, surface.probes, surface.details.get("cell"))
+    coverage = chunk_coverage(cut.vertices, surface.probes, surface.details.get("cell"),
+                              surface.ground)
     used, _ = used_vertices(mesh.n_vertices, tri[mine])  # which of the shared mesh's ids
     # a vertex that another chunk's triangles use too lies on an open edge of this part (the
     # fan around it changes hands at such an edge); the data's own borders come along, and

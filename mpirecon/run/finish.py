@@ -15,7 +15,7 @@ from ..output.report import build_report, peak_rss_bytes, write_report
 from ..output.tiles import write_tile_index
 from ..parallel.collective import on_root
 from ..parallel.context import RunContext
-from ..surface.coverage import COVERAGE_CELLS, PROBES, weighted_sums
+from ..surface.coverage import AREA_WARNING, COVERAGE_CELLS, PROBES, area_sums, weighted_sums
 from .write import Written, coverage_words
 
 log = logging.getLogger(__name__)
@@ -24,12 +24,17 @@ log = logging.getLogger(__name__)
 def run_coverage(comm, summaries, minimum: float) -> dict:
     """Collective: how much of the run's input its mesh covers (surface/coverage.py), on
     every rank (the outputs of a run that covers too little are marked incomplete)."""
-    covered, points = comm.allreduce(np.array(weighted_sums(summaries)))
+    covered, points, ground_covered, ground = comm.allreduce(
+        np.array([*weighted_sums(summaries), *area_sums(summaries)]))
     fraction = float(covered / points) if points > 0 else None
+    area = float(ground_covered / ground) if ground > 0 else None
     return {"fraction": None if fraction is None else round(fraction, 4),
             "points": int(points), "probes_per_chunk": PROBES, "radius_cells": COVERAGE_CELLS,
+            # the share of the ground the input's points stand for (coverage.area_probes)
+            "area_fraction": None if area is None else round(area, 4),
+            "area": round(float(ground), 3),
             "min_coverage": minimum,
-            "too_low": fraction is not None and fraction < minimum}
+            "too_low": any(f is not None and f < minimum for f in (fraction, area))}
 
 
 def rank_rows(ctx: RunContext, results, bytes_read: int, peak_before_merge: int):
@@ -102,21 +107,34 @@ def _log_outcome(report: dict, output: str, coverage: dict, written: Written) ->
 
 
 def _log_coverage(chunks, coverage: dict) -> None:
-    """Rank 0: the run's coverage, loudly when too low (with the chunks that cover least)."""
+    """Rank 0: the run's coverage, loudly when too low (with the chunks that cover least),
+    and a warning where it leaves much of the ground out (a sparse region: coverage.py)."""
     if coverage["fraction"] is None:
         return
-    if not coverage["too_low"]:
-        log.info("the mesh covers %.1f%% of the input points (within %g cells of a vertex)",
-                 100 * coverage["fraction"], coverage["radius_cells"])
+    area = coverage.get("area_fraction")
+    if coverage["too_low"]:
+        worst = sorted((c for c in chunks if c.get("coverage") is not None and c["points"]),
+                       key=lambda c: c["coverage"])[:3]
+        log.error("%s: nearly nothing of the input was meshed. The support trim or the "
+                  "density trim may have removed the surface (resolved.support_radius, "
+                  "--support-radius, --trim-quantile). Chunks covering least: %s. Give "
+                  "--min-coverage 0 if this is expected", coverage_words(coverage),
+                  ", ".join(f"{c['id']} ({100 * c['coverage']:.1f}% of {c['points']} points)"
+                            for c in worst) or "none measured")
         return
-    worst = sorted((c for c in chunks if c.get("coverage") is not None and c["points"]),
-                   key=lambda c: c["coverage"])[:3]
-    log.error("%s: nearly nothing of the input was meshed. The support trim or the density "
-              "trim may have removed the surface (resolved.support_radius, --support-radius, "
-              "--trim-quantile). Chunks covering least: %s. Give --min-coverage 0 if this is "
-              "expected", coverage_words(coverage),
-              ", ".join(f"{c['id']} ({100 * c['coverage']:.1f}% of {c['points']} points)"
-                        for c in worst) or "none measured")
+    log.info("the mesh covers %.1f%% of the input points%s (within %g cells of a vertex)",
+             100 * coverage["fraction"], "" if area is None
+             else f" and {100 * area:.1f}% of the ground they stand for",
+             coverage["radius_cells"])
+    if area is not None and area < AREA_WARNING:
+        worst = sorted((c for c in chunks if c.get("coverage_area") is not None
+                        and c["coverage_area"] < AREA_WARNING), key=lambda c: c["coverage_area"])
+        log.warning("the mesh leaves %.0f%% of the ground the input stands for uncovered: a "
+                    "region much sparser than the rest is not meshed at this cell (a coarser "
+                    "--resolution meshes it; see docs/limitations.md). Chunks, with the x-y "
+                    "box of their uncovered ground: %s", 100 * (1 - area),
+                    "; ".join(f"{c['id']} ({100 * c['coverage_area']:.0f}% covered, "
+                              f"{c['uncovered_xy']})" for c in worst[:6]) or "none measured")
 
 
 def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_path,

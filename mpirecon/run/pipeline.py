@@ -38,7 +38,7 @@ from ..parallel.context import RunContext
 from ..parallel.node import node_memory_per_rank, ranks_on_this_node, threads_per_rank
 from ..planning.plan import make_plan, warn_if_finer_than_the_data
 from ..poissonrecon.solve import choose_solver
-from ..store.filters import clip_extent
+from ..store.filters import clip_extent, without_z_outliers
 from ..store.format import mpio_available, read_meta
 from .finish import chunk_job_report, final_report, rank_rows, run_coverage
 from .stages import ChunkFiles, mesh_chunks
@@ -207,6 +207,16 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
     memory), this rank's chunks, the run context every stage takes, and what the report says
     the run resolved to."""
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
+    whole = meta
+    meta, filters = without_z_outliers(meta, config.filters)
+    if filters is not config.filters:
+        config = dataclasses.replace(config, filters=filters)
+        if comm.Get_rank() == 0:
+            log.warning("%d points isolated below z %.6g and %d above z %.6g (birds, "
+                        "multipath, noise: found at ingest) are left out: the lattice spans "
+                        "the surfaces' z range, not the store's %.6g to %.6g "
+                        "(--keep-z-outliers keeps them)", meta.z_outliers[0], meta.bbox[2],
+                        meta.z_outliers[1], meta.bbox[5], whole.bbox[2], whole.bbox[5])
     if config.filters.bbox is not None:  # the run's extent: the store's, narrowed
         x0, y0, x1, y1 = clip_extent(meta.bbox_xy, config.filters)
         meta = dataclasses.replace(meta, bbox=(x0, y0, meta.bbox[2], x1, y1, meta.bbox[5]))

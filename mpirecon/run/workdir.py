@@ -47,7 +47,8 @@ def config_hash(config: ReconstructionConfig, meta) -> str:
     settings = {k: v for k, v in config.as_dict().items() if k not in NOT_HASHED}
     identity = {"points": meta.point_count, "bbox": list(meta.bbox),
                 "cell_size": meta.cell_size, "cell_shape": list(meta.cell_shape),
-                "attributes": sorted(meta.attributes)}
+                "attributes": sorted(meta.attributes),
+                "surface_z": list(meta.surface_z) if meta.surface_z else None}
     text = json.dumps({"config": settings, "store": identity, "version": __version__},
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -207,6 +208,9 @@ class WorkDir:
                 arrays["densities"], arrays["keep"] = got.densities, got.keep
             if got.probes is not None:
                 arrays["probes"] = got.probes
+            if got.ground is not None:
+                arrays["area_probes"] = got.ground[0]
+                status["area"] = got.ground[1]
             write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
             status.update(status="done", details=got.details, vertices=got.mesh.n_vertices,
                           triangles=got.mesh.n_triangles)
@@ -238,7 +242,9 @@ class WorkDir:
         mesh = Mesh(arrays["vertices"], arrays["triangles"], arrays.get("colors"))
         return ChunkSurface(chunk, mesh, arrays.get("densities"), arrays.get("keep"),
                             status["points"], status["points_read"], status["seconds"],
-                            status.get("details", {}), probes=arrays.get("probes"))
+                            status.get("details", {}), probes=arrays.get("probes"),
+                            ground=(arrays["area_probes"], status["area"])
+                            if "area_probes" in arrays else None)
 
 
 @dataclass

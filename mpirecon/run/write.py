@@ -113,8 +113,11 @@ def _header_comments(ctx: RunContext, results, coverage: dict) -> dict:
 
 
 def coverage_words(coverage: dict) -> str:
-    return (f"the mesh covers {100 * coverage['fraction']:.1f}% of the input points (less "
-            f"than --min-coverage {coverage['min_coverage']:g})")
+    """What the mesh covers, points and ground (surface/coverage.py), against the minimum."""
+    area = coverage.get("area_fraction")
+    ground = "" if area is None else f" and {100 * area:.1f}% of the ground they stand for"
+    return (f"the mesh covers only {100 * coverage['fraction']:.1f}% of the input points{ground} "
+            f"(less than --min-coverage {coverage['min_coverage']:g})")
 
 
 def _final_parts(results, my_plans, ctx: RunContext) -> tuple[LazyParts, list[dict]]:

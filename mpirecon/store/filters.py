@@ -1,4 +1,5 @@
-"""Filters applied to the points as each chunk reads them: by classification, decimation to a
+"""Filters applied to the points as each chunk reads them: the z range of the store's
+surfaces (the isolated points beyond it left out: zrange.py), by classification, decimation to a
 minimum spacing for quick previews, and the merging of duplicates. (The x-y box filter narrows
 the run's extent instead: pipeline.)
 
@@ -33,6 +34,9 @@ def read_chunk(reader, chunk, flt: PointFilter, anchor) -> PointCloud:
 
 def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
     keep = np.ones(len(cloud), dtype=bool)
+    if flt.z_range is not None:  # the points isolated beyond the surfaces (zrange.py)
+        z = cloud.xyz[:, 2]
+        keep &= (z >= flt.z_range[0]) & (z <= flt.z_range[1])
     if flt.keep_classes is not None or flt.drop_classes is not None:
         if cloud.classification is None:
             raise InputError("--keep-classes/--drop-classes: the store has no classification")
@@ -50,6 +54,21 @@ def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
         return cloud
     kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
     return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept)
+
+
+def without_z_outliers(meta, flt: PointFilter):
+    """The run's store metadata and filter with the points ingest found isolated beyond the
+    store's surfaces left out (zrange.py): the z extent narrowed to them, so that the lattice
+    spans the surfaces alone. Unchanged with --keep-z-outliers, or where the store has none
+    (or was made before they were found)."""
+    import dataclasses
+
+    if flt.keep_z_outliers or meta.surface_z is None or not any(meta.z_outliers):
+        return meta, flt
+    lo, hi = meta.surface_z
+    b = meta.bbox
+    return (dataclasses.replace(meta, bbox=(b[0], b[1], lo, b[3], b[4], hi)),
+            dataclasses.replace(flt, z_range=(lo, hi)))
 
 
 def duplicate_tolerance(flt: PointFilter, spacing_xy: float) -> float:

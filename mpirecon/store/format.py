@@ -11,7 +11,12 @@ Layout (``format_version`` 1, documented in docs/store.md):
     /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
                      cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
-                     sources (JSON), rgb_max
+                     sources (JSON), rgb_max,
+                     surface_z [zlo zhi]   the z range of its surfaces: points beyond it are
+                                           isolated (birds, multipath; zrange.py)
+                     z_outliers [below above]   how many points lie beyond it
+                     (both absent in stores made before mpirecon found them: runs then use
+                     the whole z range)
 
 Cells are numbered row-major, c = iy * NCX + ix, so the cells of one grid row under a box are one
 contiguous range of points: reading a box is one hyperslab per cell row it touches.
@@ -51,6 +56,8 @@ class StoreMeta:
     attributes: tuple[str, ...]       # optional datasets present under /points
     sources: tuple
     rgb_max: int = 0                  # largest RGB value: 0 means blank colour fields
+    surface_z: tuple[float, float] | None = None  # z range of the surfaces (None: not found)
+    z_outliers: tuple[int, int] = (0, 0)  # isolated points below and above surface_z
 
     @property
     def bbox_xy(self) -> tuple[float, float, float, float]:
@@ -190,7 +197,10 @@ def read_meta(path: str) -> StoreMeta:
                          cell_origin=tuple(float(v) for v in f.attrs["cell_origin"]),
                          cell_size=float(f.attrs["cell_size"]), cell_shape=shape, crs=crs,
                          attributes=tuple(attributes), sources=sources,
-                         rgb_max=int(f.attrs.get("rgb_max", 0)))
+                         rgb_max=int(f.attrs.get("rgb_max", 0)),
+                         surface_z=(tuple(float(v) for v in f.attrs["surface_z"])
+                                    if "surface_z" in f.attrs else None),
+                         z_outliers=tuple(int(v) for v in f.attrs.get("z_outliers", (0, 0))))
 
 
 def mpio_available() -> bool:

@@ -11,7 +11,12 @@ sliced), three times:
      first row for its points (after the points of the lower ranks' files);
   3. the points: each batch sorted by cell (stable) and spilled to a temporary file beside the
      output, then gathered back in windows of consecutive cells and written as long runs of
-     rows, every rank into the same file through MPI-IO (see _write_points).
+     rows, every rank into the same file through MPI-IO (see _write_points); each window's
+     lowest and highest z per cell are kept.
+
+Once the file is closed, and before it gets its name, the ranks read it back around the cells
+with the highest and lowest points and find the z range of its surfaces, past which the
+points are isolated (birds, multipath: zrange.py); it is written as two attributes.
 
 So within a cell the points keep the input order (file order, then point order), whatever the
 number of ranks: 1 and N ranks write identical stores. Peak memory per rank is a few batches
@@ -19,12 +24,14 @@ plus two int64 arrays over the cells; it does not grow with the input. Without p
 (or on one rank) rank 0 does all three passes over all files and the others wait.
 
 Non-finite points are dropped and counted per file. Files in different coordinate systems are
-refused unless ``allow_mixed_crs``. The store is written under a temporary name and renamed when
-complete; any error on any rank removes it and is raised on every rank.
+refused unless ``allow_mixed_crs``, and files lying so far apart that one is likely in other
+units (sources.py) unless ``allow_scattered``. The store is written under a temporary name
+and renamed when complete; any error on any rank removes it and is raised on every rank.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 
@@ -32,7 +39,7 @@ import numpy as np
 
 from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
-from ..parallel.collective import on_root, raise_if_any
+from ..parallel.collective import first_error, on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
 from .format import (
     ATTRIBUTE_DTYPES,
@@ -43,6 +50,8 @@ from .format import (
     mpio_available,
 )
 from .inputs import PointCloud, expand_inputs, iter_batches
+from .sources import crs_words, refuse_scattered
+from .zrange import agree, search_extremes, widen_extremes
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +69,8 @@ def split_files(inputs: list[str], n: int) -> list[list[int]]:
 
 
 def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
-           batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False) -> StoreMeta:
+           batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False,
+           allow_scattered: bool = False) -> StoreMeta:
     """Build the store from the input files. Collective on ``comm`` (None: this process
     alone), which is duplicated so that ingest's messages never meet the caller's. Returns the
     store's metadata on every rank; raises the same InputError on every rank on failure,
@@ -69,12 +79,13 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
 
     comm = (MPI.COMM_SELF if comm is None else comm).Dup()
     try:
-        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs)
+        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs, allow_scattered)
     finally:
         comm.Free()
 
 
-def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMeta:
+def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
+            allow_scattered) -> StoreMeta:
     from mpi4py import MPI
 
     # a directory: its point files, listed once (not by every rank on a shared filesystem)
@@ -96,7 +107,8 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMet
     except InputError as exc:
         error = exc
     raise_if_any(comm, error)
-    meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs)
+    meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs,
+                              allow_scattered)
 
     counts, error = None, None
     n_cells = meta.cell_shape[0] * meta.cell_shape[1]
@@ -119,9 +131,9 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs) -> StoreMet
     first_row += offsets[:-1]
     del total
 
-    _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
-           parallel, active)
-    return meta
+    surface = _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine,
+                     batch, parallel, active)
+    return dataclasses.replace(meta, **surface)
 
 
 def _finite_batches(path: str, batch: int):
@@ -160,7 +172,7 @@ def _file_stats(index: int, path: str, batch: int) -> dict:
             "attributes": sorted(names or ()), "rgb_max": rgb_max}
 
 
-def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs):
+def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scattered):
     """Every rank's file statistics put together: the store's metadata, the same everywhere."""
     every = sorted((s for part in comm.allgather(stats) for s in part),
                    key=lambda s: s["index"])
@@ -173,10 +185,12 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs):
             crs_seen.setdefault(s["crs"], []).append(s["path"])
     if len(crs_seen) > 1 and not allow_mixed_crs:
         raise InputError("inputs are in different coordinate systems: "
-                         + "; ".join(f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0]
-                                     for v in crs_seen.values())
+                         + "; ".join((f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0])
+                                     + f" in {crs_words(k)}" for k, v in crs_seen.items())
                          + " (--allow-mixed-crs to ingest them anyway)")
     with_points = [s for s in every if s["points"]]
+    if not allow_scattered:
+        refuse_scattered(with_points)
     names = set.intersection(*(set(s["attributes"]) for s in with_points))
     dropped = set.union(*(set(s["attributes"]) for s in with_points)) - names
     if dropped and comm.Get_rank() == 0:
@@ -204,17 +218,61 @@ def _cells(cloud: PointCloud, meta: StoreMeta) -> np.ndarray:
 def _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
            parallel, active):
     """Pass 3: every active rank writes its points at their rows, into a file that appears
-    only when complete."""
+    only when complete, with its surfaces' z range (returned as StoreMeta fields)."""
+    n_cells = len(counts)
+    surface = {}
+    extremes = [np.full(n_cells, np.inf), np.full(n_cells, -np.inf)]  # this rank's, per cell
+
     def write(fh):
         if active:
-            _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts)
+            _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,
+                          extremes)
         return None
 
     write_hdf5_atomically(
         comm, output, parallel,
         lambda fh: _create_layout(fh, meta, attributes, offsets,
                                   write_index=comm.Get_rank() == 0),
-        write, "store")
+        write, "store",
+        finish=lambda tmp: _surface_z(comm, tmp, output, meta, offsets, *extremes, surface))
+    return surface
+
+
+def _surface_z(comm, tmp, output, meta, offsets, cell_lo, cell_hi, surface: dict):
+    """Collective, on the closed store: every rank searches its share of the cells for the
+    highest and lowest points that are not isolated (zrange.py); rank 0 writes the range
+    found as attributes; ``surface`` gets them as StoreMeta fields. An error message or
+    None."""
+    import h5py
+    from mpi4py import MPI
+
+    comm.Allreduce(MPI.IN_PLACE, cell_lo, op=MPI.MIN)
+    comm.Allreduce(MPI.IN_PLACE, cell_hi, op=MPI.MAX)
+    found, error = None, None
+    try:
+        with h5py.File(tmp, "r") as f:
+            found = search_extremes(f["points/xyz"], offsets, meta.cell_shape, meta.cell_size,
+                                    cell_lo, cell_hi, comm.Get_rank(), comm.Get_size())
+    except (OSError, ValueError) as exc:
+        error = f"{output}: cannot read the store back to find its z range: {exc}"
+    error = first_error(comm, error)
+    if error is not None:
+        return error
+    z = agree(comm, found)  # every rank has closed the file: rank 0 may open it to write
+    lo, hi = (z.lo, z.hi) if z is not None else (meta.bbox[2], meta.bbox[5])
+    outliers = (z.below, z.above) if z is not None else (0, 0)
+    surface.update(surface_z=(lo, hi), z_outliers=outliers)
+    if comm.Get_rank() != 0:
+        return None
+    with h5py.File(tmp, "r+") as f:
+        f.attrs["surface_z"] = np.array([lo, hi])
+        f.attrs["z_outliers"] = np.array(outliers, dtype=np.int64)
+    if any(outliers):
+        log.warning("%d points lie isolated below z %.6g and %d above z %.6g (birds, multipath, "
+                    "noise; the store's z range is %.6g to %.6g): runs leave them out "
+                    "(--keep-z-outliers keeps them)", outliers[0], lo, outliers[1], hi,
+                    meta.bbox[2], meta.bbox[5])
+    return None
 
 
 def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) -> None:
@@ -241,14 +299,16 @@ def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) 
     fh.attrs["rgb_max"] = meta.rgb_max
 
 
-def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts):
+def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,
+                  extremes):
     """This rank's points into the store, in cell order. Input files are in scan order, so
     a batch holds a few points of many cells: written as it comes, every cell would be a write
     of its own. Instead each batch is sorted by cell and spilled to a temporary file next to
     the output (an external sort: the spill is the size of this rank's share of the store);
     then windows of consecutive cells holding at most ``batch`` of this rank's points are
     gathered from every spilled run (in run order, so input order is kept within a cell) and
-    written as a few long runs of rows."""
+    written as a few long runs of rows. ``extremes``: this rank's lowest and highest z per
+    cell, lowered and raised here."""
     import shutil
 
     spill = temporary_dir("spill", os.path.dirname(os.path.abspath(output)))
@@ -266,6 +326,7 @@ def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, 
             window = _gather_window(runs, c0, c1, attributes)
             if window is not None:
                 _write_sorted(fh, window, first_row, attributes)
+                widen_extremes(*extremes, window["cells"], window["xyz"][:, 2])
             c0 = c1
     finally:
         shutil.rmtree(spill, ignore_errors=True)

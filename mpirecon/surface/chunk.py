@@ -25,7 +25,7 @@ from ..geometry.spacing import cloud_spacing
 from ..geometry.topology import edge_manifold
 from ..store.filters import duplicate_tolerance, merge_duplicates
 from ..store.inputs import PointCloud
-from .coverage import chunk_coverage, probe_points
+from .coverage import area_probes, chunk_coverage, probe_points
 from .lattice import lattice_cell, lattice_cube, lattice_margin
 from .methods import ALPHA_SPACINGS, RADII_SPACINGS, alpha_shape, ball_pivoting, poisson
 from .normals import (
@@ -77,11 +77,24 @@ class ChunkResult:
             surface_seconds=None if self.surface_seconds is None
             else round(self.surface_seconds, 3),
             coverage=None if fraction is None else round(fraction, 4),
-            coverage_probes=covered.get("probes"), coverage_covered=covered.get("covered"))
+            coverage_probes=covered.get("probes"), coverage_covered=covered.get("covered"),
+            **ground_figures(covered))
 
     def borders(self) -> ChunkBorders:
         """What the merge plan needs of this chunk's edges (rank 0 gathers them)."""
         return ChunkBorders(self.chunk.id, self.seams, self.corners, self.folds, self.shared)
+
+
+def ground_figures(covered: dict) -> dict:
+    """The report row's figures of the ground a chunk's mesh covers (coverage.area_probes):
+    none where not measured."""
+    if "area" not in covered:
+        return {}
+    probes = covered.get("area_probes")
+    return {"input_area": round(covered["area"], 3),
+            "coverage_area": (round(covered["area_covered"] / probes, 4) if probes
+                              else None),
+            "uncovered_xy": covered.get("uncovered_xy")}
 
 
 def chunk_summary(outcome, rank: int, n_vertices: int, n_triangles: int, status: str,
@@ -149,6 +162,7 @@ class ChunkSurface:
     counted: np.ndarray | None = None
     ids: np.ndarray | None = None  # a cut of one shared mesh: each vertex's index in it
     probes: np.ndarray | None = None  # an even sample of the core points (coverage.py)
+    ground: tuple | None = None  # (area probes, the ground the core stands for): coverage.py
 
     def summary(self, rank: int) -> dict:
         return surface_summary(self, rank, self.mesh.n_vertices, self.mesh.n_triangles)
@@ -236,6 +250,7 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
         return sparse
     core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
     points, probes, points_read = int(core.sum()), probe_points(cloud.xyz[core]), len(cloud)
+    ground = area_probes(cloud.xyz, core)
     refuse_collinear(cloud.xyz)
     cloud, merged = without_duplicates(chunk, cloud, config, duplicate_tolerance, with_colours)
     if isinstance(cloud, ChunkResult):
@@ -272,7 +287,7 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
     if config.method != "poisson":  # radii and alpha follow from it, and the coverage radius
         details["point_spacing"] = float(spacing)
     return ChunkSurface(chunk, mesh, densities, keep, points, points_read,
-                        time.perf_counter() - start, details, probes=probes)
+                        time.perf_counter() - start, details, probes=probes, ground=ground)
 
 
 def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
@@ -298,7 +313,7 @@ def finish_chunk(surface: ChunkSurface, config: ReconstructionConfig,
     # from the clipped triangles: the method's own normals would be those of the uncut surface
     mesh.normals = vertex_normals(mesh.vertices, mesh.triangles)
     coverage = chunk_coverage(mesh.vertices, surface.probes,
-                              details.get("cell") or details.get("point_spacing"))
+                              details.get("cell") or details.get("point_spacing"), surface.ground)
     seconds = surface.seconds + time.perf_counter() - start
     log.info("chunk %d: %d points read, %s, %d triangles, %.1f s", chunk.id,
              surface.points_read, config.method, mesh.n_triangles, seconds)

@@ -8,6 +8,14 @@ coverage is the chunks' fractions weighted by their core points; a chunk that ma
 (too few points, or none left after trimming) covers none of its points. Failed chunks are
 reported on their own (exit status 3) and left out.
 
+Points say how much of the input is meshed, not how much of the ground: a region 1,000 times
+sparser than the rest holds a thousandth of the points per m^2, and a mesh that leaves it out
+still covers 99.9% of them. So every chunk also keeps area probes, drawn at even steps of the
+ground its core points stand for (each point the square of its local spacing, measured on the
+chunk's own points: geometry/density.py), and the run reports the share of that ground the
+mesh covers beside the share of the points; it warns below AREA_WARNING and fails below the
+same threshold as the points.
+
 A mesh vertex lies within about a cell of the surface it samples, so a point of a surface the
 mesh follows is within a cell or two of a vertex; three cells leave room for the points that
 Poisson smooths over (tree crowns, wires, noise). On the example block 99% of the points are
@@ -21,8 +29,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-PROBES = 4096          # core points sampled per chunk
+from ..geometry.density import local_spacing
+
+PROBES = 4096          # core points sampled per chunk (and as many area probes)
 COVERAGE_CELLS = 3.0   # a probe within this many cells of a mesh vertex is covered
+AREA_CELLS = 256       # cells across a chunk's own density grid (area probes)
+AREA_WARNING = 0.9     # a mesh covering less of the input's ground is reported loudly
 
 
 def probe_points(xyz: np.ndarray, probes: int = PROBES) -> np.ndarray:
@@ -31,6 +43,30 @@ def probe_points(xyz: np.ndarray, probes: int = PROBES) -> np.ndarray:
         return np.array(xyz, dtype=np.float64).reshape(-1, 3)
     rows = np.linspace(0, len(xyz) - 1, probes).astype(np.int64)
     return np.asarray(xyz[rows], dtype=np.float64)
+
+
+def area_probes(xyz: np.ndarray, core: np.ndarray, probes: int = PROBES):
+    """Core points drawn at even steps of the ground they stand for, in row order
+    (deterministic), and that ground (the store's units squared). ``xyz``: the chunk's points,
+    its overlap included (so the density at the core's edge is measured on both sides);
+    ``core``: which of them are its own."""
+    rows = np.flatnonzero(core)
+    if len(rows) == 0:
+        return np.empty((0, 3)), 0.0
+    xy = np.asarray(xyz[:, :2], dtype=np.float64)
+    lo = xy.min(axis=0)
+    span = xy.max(axis=0) - lo
+    size = max(float(span.max()), 1e-9) / AREA_CELLS
+    nx, ny = (np.floor(span / size).astype(np.int64) + 1)
+    ix = np.minimum(((xy[:, 0] - lo[0]) / size).astype(np.int64), nx - 1)
+    iy = np.minimum(((xy[:, 1] - lo[1]) / size).astype(np.int64), ny - 1)
+    counts = np.bincount(iy * nx + ix, minlength=nx * ny).reshape(ny, nx)
+    ground = local_spacing(counts, size)[iy[rows], ix[rows]] ** 2  # each core point's share
+    total = np.cumsum(ground)
+    n = min(probes, len(rows))
+    picked = np.searchsorted(total, (np.arange(n) + 0.5) * total[-1] / n)
+    return np.asarray(xyz[rows[np.minimum(picked, len(rows) - 1)]], dtype=np.float64), \
+        float(total[-1])
 
 
 def covered_probes(vertices: np.ndarray, probes: np.ndarray, radius: float) -> int:
@@ -42,14 +78,29 @@ def covered_probes(vertices: np.ndarray, probes: np.ndarray, radius: float) -> i
 
 
 def chunk_coverage(vertices: np.ndarray, probes: np.ndarray | None,
-                   cell: float | None) -> dict | None:
+                   cell: float | None, ground=None) -> dict | None:
     """A finished chunk's probes and how many its mesh covers (None without probes or a cell:
-    a chunk kept by an older version, a surface made outside the pipeline)."""
+    a chunk kept by an older version, a surface made outside the pipeline); with ``ground``
+    (area probes, the ground they stand for) the same of the ground, and the x-y box of the
+    area probes left uncovered."""
     if probes is None or not cell:
         return None
     radius = COVERAGE_CELLS * cell
-    return {"probes": int(len(probes)), "covered": covered_probes(vertices, probes, radius),
-            "radius": float(radius)}
+    out = {"probes": int(len(probes)), "covered": covered_probes(vertices, probes, radius),
+           "radius": float(radius)}
+    if ground is not None and ground[0] is not None and len(ground[0]):
+        on, area = ground
+        if len(vertices):
+            dist, _ = cKDTree(vertices).query(on, k=1, distance_upper_bound=radius)
+            missed = on[~(dist <= radius)]
+        else:
+            missed = on
+        out.update(area_probes=int(len(on)), area_covered=int(len(on) - len(missed)),
+                   area=float(area),
+                   uncovered_xy=([round(float(v), 3) for v in (*missed[:, :2].min(axis=0),
+                                                               *missed[:, :2].max(axis=0))]
+                                 if len(missed) else None))
+    return out
 
 
 def chunk_fraction(summary: dict) -> float | None:
@@ -64,6 +115,20 @@ def chunk_fraction(summary: dict) -> float | None:
     if not probes:
         return None
     return summary["coverage_covered"] / probes
+
+
+def area_sums(summaries) -> tuple[float, float]:
+    """(covered ground, ground) over chunk report rows that measured it; a chunk that has
+    points but no mesh covers none of its ground."""
+    covered, ground = 0.0, 0.0
+    for s in summaries:
+        area = s.get("input_area")
+        if not area or s.get("points", 0) == 0:
+            continue
+        if s.get("status") == "done" and s.get("coverage_area") is not None:
+            covered += s["coverage_area"] * area
+        ground += area
+    return covered, ground
 
 
 def weighted_sums(summaries) -> tuple[float, int]:

@@ -165,3 +165,30 @@ def test_without_mpi_h5py_rank0_writes_the_same_store(comm, shared_dir, monkeypa
     if comm.rank == 0:
         assert_same_store(serial, parallel)
     comm.Barrier()
+
+
+@pytest.mark.mpi(min_size=2)
+def test_outliers_in_z_are_found_alike_whatever_the_ranks(comm, shared_dir):
+    # a gently sloping ground at 4 points per m^2 in three files, with points isolated far
+    # above and below spread over all of them: each rank searches its own share of the cells
+    rng = np.random.default_rng(11)
+    n = 4 * 120 * 80
+    x, y = rng.uniform(0, 120, n), rng.uniform(0, 80, n)
+    ground = np.column_stack([x, y, 0.05 * x + rng.normal(0, 0.05, n)])
+    far = ground[rng.choice(n, 30, replace=False)] + np.repeat([[0, 0, 2000.0], [0, 0, -300.0]],
+                                                                15, axis=0)
+    xyz = np.vstack([ground, far])
+    paths = [os.path.join(shared_dir, f"noisy{i}.npy") for i in range(3)]
+    if comm.rank == 0:
+        for path, part in zip(paths, np.array_split(rng.permutation(xyz), 3)):
+            np.save(path, part)
+    comm.Barrier()
+    parallel = os.path.join(shared_dir, "noisy.h5")
+    meta = ingest(paths, parallel, comm=comm, batch=5_000)
+    assert meta.z_outliers == (15, 15)
+    assert meta.surface_z == (ground[:, 2].min(), ground[:, 2].max())
+    alone = os.path.join(shared_dir, "noisy-alone.h5")
+    if comm.rank == 0:
+        ingest(paths, alone, comm=MPI.COMM_SELF)
+        assert_same_store(parallel, alone)
+    comm.Barrier()
