@@ -37,7 +37,8 @@ FIELDS = {
     "--keep-classes": "filters.keep_classes", "--drop-classes": "filters.drop_classes",
     "--bbox": "filters.bbox", "--voxel": "filters.voxel",
     "--duplicate-tolerance": "filters.duplicate_tolerance",
-    "--keep-z-outliers": "filters.keep_z_outliers", "--depth": "poisson.depth",
+    "--keep-z-outliers": "filters.keep_z_outliers", "--returns": "filters.returns",
+    "--depth": "poisson.depth",
     "--resolution": "poisson.resolution", "--scale": "poisson.scale",
     "--samples-per-node": "poisson.samples_per_node", "--point-weight": "poisson.point_weight",
     "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
@@ -117,6 +118,9 @@ class AlphaConfig:
         _positive(self.alpha, "--alpha")
 
 
+RETURNS = ("first", "last", "intermediate", "only")  # of a pulse's returns (as PDAL names them)
+
+
 @dataclass(frozen=True)
 class PointFilter:
     """Which of the store's points a run uses (applied as each chunk reads its points)."""
@@ -128,6 +132,8 @@ class PointFilter:
     # points closer than this (3-D) to an earlier point are left out; None: a tenth of the
     # point spacing (filters.DUPLICATE_SPACINGS); 0: every point is kept
     duplicate_tolerance: float | None = None
+    returns: tuple[str, ...] | None = None       # keep these returns of each pulse:
+    #                                              first, last, intermediate, only (PDAL's)
     keep_z_outliers: bool = False                # keep the points isolated beyond the
     #                                              store's surface_z (store/zrange.py)
     z_range: tuple[float, float] | None = None   # set by the run from the store: points
@@ -145,6 +151,10 @@ class PointFilter:
                                               and self.bbox[1] < self.bbox[3])):
             raise refusal(f"--bbox must be XMIN,YMIN,XMAX,YMAX with min < max, got "
                               f"{self.bbox}")
+        if self.returns is not None and (not self.returns
+                                         or not set(self.returns) <= set(RETURNS)):
+            raise refusal(f"--returns must be some of {','.join(RETURNS)}, got "
+                          f"{','.join(self.returns) or '(none)'}")
         _positive(self.voxel, "--voxel")
         if self.duplicate_tolerance is not None and not (self.duplicate_tolerance >= 0 and
                                                          math.isfinite(self.duplicate_tolerance)):

@@ -3,6 +3,7 @@
 #   1. system packages: Open MPI, parallel HDF5 (Debian/Ubuntu, when root; otherwise says what to install)
 #   2. a virtual environment in .venv
 #   3. mpi4py, parallel h5py (built from source against hdf5-openmpi), open3d, laspy, test tools
+#   4. the solver's programs, and the glTF validator the tests run (npm)
 # Environment: PYTHON (interpreter for the venv, default python3), VENV (default .venv),
 #              MPIRECON_SKIP_APT=1 to never touch system packages (cluster with modules).
 set -euo pipefail
@@ -39,6 +40,8 @@ if command -v dpkg-query >/dev/null 2>&1; then
     "$PYTHON" -c 'import ensurepip, venv' 2>/dev/null || need_apt+=(python3-venv)
     # the fork-safety test traces the ranks' process calls (tests/test_fork_safety.py)
     command -v strace >/dev/null || need_apt+=(strace)
+    # the glTF test runs Khronos' validator, which npm gives (tests/test_outputs.py)
+    command -v node >/dev/null && command -v npm >/dev/null || need_apt+=(nodejs npm)
 fi
 if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
     if [[ $(id -u) -eq 0 ]]; then
@@ -104,6 +107,14 @@ if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
     fi
     say "warning: PoissonReconServer/PoissonReconClient not built (g++ with Boost, zlib, libpng"
     say "and libjpeg headers needed); --solver distributed is unavailable, the rest works"
+fi
+# the Khronos glTF validator the tests run on every .glb (tests/test_outputs.py)
+VALIDATOR=build/gltf-validator
+if command -v npm >/dev/null && [[ ! -f "$VALIDATOR/node_modules/gltf-validator/package.json" ]]; then
+    say "installing the Khronos glTF validator (npm) for the tests"
+    npm install --silent --no-audit --no-fund --prefix "$VALIDATOR" gltf-validator@2.0.0-dev.3.10 \
+        >/tmp/mpirecon-npm.log 2>&1 \
+        || { tail -n 20 /tmp/mpirecon-npm.log; say "warning: no glTF validator: its test will fail"; }
 fi
 touch "$STAMP"
 say "done: $("$PY" -c 'import mpi4py, h5py, open3d, numpy; print("mpi4py", mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi, "| open3d", open3d.__version__, "| numpy", numpy.__version__)')"

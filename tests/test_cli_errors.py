@@ -248,3 +248,24 @@ def test_config_files_without_a_toml_reader_say_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "tomli", None)    # ... without the backport
     with pytest.raises(ConfigError, match="pip install tomli"):
         toml_reader()
+
+
+def test_every_reconstruct_flag_has_help_in_the_readmes_groups():
+    import re
+
+    from mpirecon.cli.main import build_parser
+
+    rec = build_parser().reconstruct_parser
+    groups = {g.title: g for g in rec._action_groups}
+    # the groups the README names, in its words
+    readme = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                               "README.md")).read()
+    listed = re.search(r"groups \(([^)]*)\)", readme).group(1)
+    for title in ("outputs", "chunks", "poisson", "normals", "seams", "points", "runs"):
+        assert title in groups and title in listed, (title, listed)
+    loose = [a.option_strings for a in groups["options"]._group_actions
+             if a.option_strings and a.dest not in ("help", "verbose", "quiet")]
+    assert loose == []  # every flag of its own sits in a group
+    for action in rec._actions:
+        if action.option_strings and action.dest != "help":
+            assert action.help and len(action.help) > 10, action.option_strings

@@ -1,5 +1,5 @@
-"""Read-time filters: classes, decimation, and the --bbox extent; then a filtered run end to
-end under mpirun -n 2."""
+"""Read-time filters: classes, returns, decimation, and the --bbox extent; then a filtered run
+end to end under mpirun -n 2."""
 
 import json
 
@@ -30,6 +30,53 @@ def test_class_filters():
     assert len(kept) == int(np.isin(c.classification, [2, 6]).sum())
     with pytest.raises(InputError, match="no classification"):
         apply_filters(PointCloud(xyz=c.xyz), PointFilter(drop_classes=(7,)), (0, 0, 0))
+
+
+def test_returns_filters_follow_pdals_names():
+    # pulses of 1, 2 and 3 returns: (return number, number of returns) of each point
+    pairs = np.array([(1, 1), (1, 2), (2, 2), (1, 3), (2, 3), (3, 3)], dtype=np.uint8)
+    c = PointCloud(xyz=np.arange(18, dtype=np.float64).reshape(6, 3),
+                   return_number=pairs[:, 0].copy(), number_of_returns=pairs[:, 1].copy())
+
+    def kept(*returns):
+        out = apply_filters(c, PointFilter(returns=returns), (0, 0, 0))
+        return [tuple(p) for p in zip(out.return_number, out.number_of_returns)]
+
+    assert kept("first") == [(1, 2), (1, 3)]
+    assert kept("last") == [(2, 2), (3, 3)]
+    assert kept("intermediate") == [(2, 3)]
+    assert kept("only") == [(1, 1)]
+    assert kept("last", "only") == [(1, 1), (2, 2), (3, 3)]  # the ground under trees
+    with pytest.raises(InputError, match="no return numbers"):
+        apply_filters(PointCloud(xyz=c.xyz, return_number=c.return_number),
+                      PointFilter(returns=("last",)), (0, 0, 0))
+    with pytest.raises(ConfigError, match="returns must be some of"):
+        PointFilter(returns=("second",)).validate()
+
+
+def test_a_las_store_keeps_the_number_of_returns(tmp_path):
+    import glob
+    import os
+
+    from mpirecon.store.ingest import ingest
+    from mpirecon.store.reader import StoreReader
+
+    tile = sorted(glob.glob(os.path.join(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__))), "examples", "data", "montpellier", "*.laz")))[0]
+    meta = ingest([tile], str(tmp_path / "s.h5"))
+    assert "number_of_returns" in meta.attributes
+    from mpirecon.geometry.grid import Box
+
+    reader = StoreReader(meta)
+    try:
+        whole = reader.read_box(Box(*meta.bbox_xy, closed_x=True, closed_y=True))
+    finally:
+        reader.close()
+    assert whole.number_of_returns.max() > 1  # trees: pulses of several returns
+    last = apply_filters(whole, PointFilter(returns=("last", "only")), (0, 0, 0))
+    first = apply_filters(whole, PointFilter(returns=("first", "only")), (0, 0, 0))
+    assert len(last) < len(whole) and len(first) < len(whole)
+    assert (last.return_number == last.number_of_returns).all()
 
 
 def test_voxel_decimation_keeps_the_same_points_in_overlapping_reads():

@@ -152,3 +152,55 @@ def test_a_directory_of_tiles_is_ingested_as_its_point_files(tmp_path):
     with pytest.raises(InputError, match="a directory without point files"):
         ingest([str(tmp_path / "nothing")], str(tmp_path / "none.h5"))
     assert not (tmp_path / "none.h5").exists()
+
+
+DECODE_AND_COUNT = """
+import os, sys
+from mpirecon.store import inputs
+inputs.set_decoder_threads(None if sys.argv[1] == "none" else int(sys.argv[1]))
+before = len(os.listdir("/proc/self/task"))
+inputs.read_points(sys.argv[2])
+print(len(os.listdir("/proc/self/task")) - before)
+"""
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_the_laz_decoder_takes_the_ranks_threads_not_every_core(threads):
+    # each in a fresh interpreter: lazrs's thread pool is made once per process
+    import os
+    import subprocess
+    import sys
+
+    laz = os.path.join(os.path.dirname(__file__), "data", "autzen_trim.laz")
+    env = {k: v for k, v in os.environ.items() if k != "RAYON_NUM_THREADS"}
+
+    def new_threads(setting):
+        out = subprocess.run([sys.executable, "-c", DECODE_AND_COUNT, setting, laz], env=env,
+                             capture_output=True, text=True, check=True, timeout=120)
+        return int(out.stdout.split()[-1])
+
+    # one thread: the serial decoder, no pool at all; more: a pool of that size (laspy's own
+    # choice is a pool of every core, in every rank)
+    assert new_threads(str(threads)) == (0 if threads == 1 else threads)
+    assert new_threads("none") >= 1  # as many as Rust counts cores (cgroup quotas included)
+
+
+def test_ingest_says_how_far_each_pass_has_got(tmp_path):
+    import glob
+    import os
+    import subprocess
+    import sys
+
+    from conftest import mpi_env
+
+    tiles = sorted(glob.glob(os.path.join(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__))), "examples", "data", "montpellier", "*.laz")))[:2]
+    env = {**mpi_env(), "MPIRECON_PROGRESS_SECONDS": "0"}  # every batch, not every 10 s
+    proc = subprocess.run([sys.executable, "-m", "mpirecon", "ingest", *tiles, "-o",
+                           str(tmp_path / "s.h5"), "--batch", "20000"], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for what in ("pass 2 of 3 (counting)", "pass 3 of 3 (sorting and writing)"):
+        lines = [line for line in proc.stderr.splitlines() if what in line]
+        assert len(lines) > 3, proc.stderr[-2000:]  # several batches, each said
+        assert lines[-1].endswith("(done)") and ": 100% of its" in lines[-1]

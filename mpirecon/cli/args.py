@@ -58,3 +58,28 @@ class Parser(argparse.ArgumentParser):
         prog = self.prog.split(" ", 1)[1] if " " in self.prog else ""
         raise ConfigError(f"{prog}: {message}" if prog else message)
 
+
+
+def word_list(text: str) -> tuple[str, ...]:
+    return tuple(w.strip() for w in text.split(",") if w.strip())
+
+
+def add_frame_flags(group) -> None:
+    """--origin and --float32: the frame of the output mesh's vertices (output/frame.py)."""
+    group.add_argument("--origin", type=origin, default=None, metavar="auto|none|X,Y,Z",
+                       help="subtract this point from the output's vertices and record it in "
+                            "the file (auto: the extent's middle, rounded; default: auto for "
+                            ".glb and .obj, none for .ply)")
+    group.add_argument("--float32", action="store_true",
+                       help=".ply: single-precision vertices less the origin (auto unless "
+                            "given), for viewers; .glb is always float32")
+
+
+def origin(text: str):
+    from ..errors import ConfigError
+    from ..output.frame import parse_origin
+
+    try:
+        return parse_origin(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..store.crs import epsg_of
 from ..store.format import FORMAT_VERSION, read_cell_offsets, read_meta
 
 
@@ -17,6 +18,16 @@ def cell_histogram(counts: np.ndarray) -> list[tuple[str, int]]:
         rows.append((f"{lo}-{hi - 1}", int(((counts >= lo) & (counts < hi)).sum())))
         lo = hi
     return rows
+
+
+def crs_line(wkt: str) -> str:
+    """The store's coordinate system: its EPSG code where PROJ knows one, and its WKT's head."""
+    if not wkt:
+        return "(none recorded)"
+    epsg = epsg_of(wkt)
+    text = " ".join(wkt.split())
+    head = text[:160] + (" ..." if len(text) > 160 else "")
+    return (f"EPSG:{epsg}  " if epsg else "") + head
 
 
 def surface_line(meta) -> str:
@@ -47,9 +58,7 @@ def describe(path: str) -> str:
              f"{meta.cell_size:.4g}, origin ({meta.cell_origin[0]:.3f}, "
              f"{meta.cell_origin[1]:.3f}); {int((counts > 0).sum()):,} cells hold points, "
              f"at most {int(counts.max()):,} in one",
-             "crs           " + (" ".join(meta.crs.split())[:160] + (" ..." if len(meta.crs) > 160
-                                                                     else "")
-                                 if meta.crs else "(none recorded)"),
+             "crs           " + crs_line(meta.crs),
              f"sources       {len(meta.sources)} file(s)"]
     for s in meta.sources:
         dropped = s.get("dropped_non_finite", 0)

@@ -20,6 +20,9 @@ def add_parser(sub, common) -> None:
                      help="x-y cell width of the store's index (default: extent / 512)")
     ing.add_argument("--batch", type=positive_int, default=1_000_000,
                      help="points read at a time per rank: bounds memory (default 1000000)")
+    ing.add_argument("--threads", type=positive_int, default=None,
+                     help="LAZ decoding threads per rank (default: the node's cores divided "
+                          "among its ranks)")
     ing.add_argument("--allow-mixed-crs", action="store_true",
                      help="ingest files whose coordinate systems differ (refused by default)")
     ing.add_argument("--allow-scattered", action="store_true",
@@ -39,7 +42,7 @@ def run(args) -> int:
     def work() -> int:
         meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
                       batch=args.batch, allow_mixed_crs=args.allow_mixed_crs,
-                      allow_scattered=args.allow_scattered)
+                      allow_scattered=args.allow_scattered, threads=args.threads)
         logging.getLogger("mpirecon.store.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
                                                   peak_rss_bytes() // 2**20)
         if comm.Get_rank() == 0:

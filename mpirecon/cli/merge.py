@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .args import number, positive_int
+from .args import add_frame_flags, number, positive_int
 from .common import (
     on_every_rank,
     raise_if_chunks_failed,
@@ -17,7 +17,8 @@ def add_parser(sub, common) -> None:
     mer = sub.add_parser("merge", parents=[common],
                          help="merge the chunks kept in a work directory into one mesh")
     mer.add_argument("workdir", help="work directory of runs with --workdir / --chunks")
-    mer.add_argument("-o", "--output", required=True, help="mesh to write (.ply or .h5)")
+    mer.add_argument("-o", "--output", required=True,
+                     help="mesh to write (.ply, .h5, .glb or .obj)")
     mer.add_argument("--report", default=None, help="write the JSON report here")
     mer.add_argument("--tiles", default=None, metavar="DIR",
                      help="also write one PLY per chunk and an index tiles.json into DIR")
@@ -25,6 +26,7 @@ def add_parser(sub, common) -> None:
                      help="threads per rank (default: node cores / ranks on the node)")
     mer.add_argument("--min-coverage", type=number, default=None, metavar="FRACTION",
                      help="as reconstruct's (default: the run's own)")
+    add_frame_flags(mer)
 
 
 def run(args) -> int:
@@ -37,7 +39,8 @@ def run(args) -> int:
 
     def work() -> int:
         report = merge(args.workdir, args.output, comm, report_path=args.report,
-                       tiles=args.tiles, threads=args.threads, min_coverage=args.min_coverage)
+                       tiles=args.tiles, threads=args.threads, min_coverage=args.min_coverage,
+                       origin=args.origin, float32=args.float32)
         raise_if_chunks_failed(report, args.output, args.workdir, merging=True)
         raise_if_coverage_too_low(report, args.output)
         return 0

@@ -8,7 +8,16 @@ import argparse
 
 from ..config import MIN_COVERAGE
 from ..errors import ConfigError, MpireconError
-from .args import int_list, memory, number, number_list, positive_int, triple
+from .args import (
+    add_frame_flags,
+    int_list,
+    memory,
+    number,
+    number_list,
+    positive_int,
+    triple,
+    word_list,
+)
 from .common import (
     on_every_rank,
     print_error,
@@ -26,11 +35,13 @@ def add_parser(sub, common):
     rec.add_argument("store", help="point store made by 'mpirecon ingest'")
     out = rec.add_argument_group("outputs")
     out.add_argument("-o", "--output", default=None,
-                     help="mesh to write: .ply (binary, double-precision vertices) or .h5 "
-                          "(HDF5, written in parallel)")
+                     help="mesh to write: .ply (binary, double-precision vertices), .h5 "
+                          "(HDF5, written in parallel, with an XDMF sidecar), .glb (binary "
+                          "glTF, float32 less an origin) or .obj (text)")
     out.add_argument("--report", default=None, help="write the JSON report here")
     out.add_argument("--tiles", default=None, metavar="DIR",
                      help="also write one PLY per chunk and an index tiles.json into DIR")
+    add_frame_flags(out)
     grid = rec.add_argument_group("chunks")
     grid.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
     grid.add_argument("--split", default="uniform",
@@ -137,6 +148,10 @@ def add_parser(sub, common):
                      help="use only points of these classes (e.g. 2,6: ground and buildings)")
     pts.add_argument("--drop-classes", type=int_list, default=None, metavar="C[,C...]",
                      help="leave out points of these classes (e.g. 7,18: noise)")
+    pts.add_argument("--returns", type=word_list, default=None, metavar="R[,R...]",
+                     help="use only these returns of each pulse: first, last (of several), "
+                          "intermediate, only (single returns); e.g. last,only for the ground "
+                          "under trees, first,only for the canopy and roofs")
     pts.add_argument("--bbox", type=number_list, default=None, metavar="XMIN,YMIN,XMAX,YMAX",
                      help="mesh only this x-y box of the store")
     pts.add_argument("--voxel", type=number, default=None, metavar="SIZE",
@@ -270,7 +285,7 @@ def config_from_args(args):
         filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
                             bbox=args.bbox, voxel=args.voxel,
                             duplicate_tolerance=args.duplicate_tolerance,
-                            keep_z_outliers=args.keep_z_outliers),
+                            keep_z_outliers=args.keep_z_outliers, returns=args.returns),
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
                               samples_per_node=args.samples_per_node,
                               point_weight=args.point_weight, full_depth=args.full_depth,
@@ -299,7 +314,8 @@ def run(args) -> int:
         report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
                              tiles=args.tiles, workdir=args.workdir, resume=args.resume,
                              chunks=args.chunks, log_dir=args.log_dir,
-                             solver_dir=args.solver_dir)
+                             solver_dir=args.solver_dir, origin=args.origin,
+                             float32=args.float32)
         raise_if_chunks_failed(report, args.output, args.workdir)
         raise_if_coverage_too_low(report, args.output)
         return 0

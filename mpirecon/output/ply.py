@@ -1,27 +1,28 @@
 """Binary PLY output: one mesh (``write_ply``) and the merged mesh, streamed into one file by
-rank 0 one chunk at a time (``write_merged_ply``).
+rank 0 one chunk at a time (``write_merged_ply``, through output/streamed.py).
 
 PLY puts all vertices before all faces. The layout (merge/layout.py) gives the offset of every
 chunk's vertices and faces, so rank 0 writes both as soon as the chunk arrives, in chunk-id
 order: the file is the same whatever rank meshed which chunk. The seam strips come last.
 Vertices are double precision: georeferenced coordinates (6.3e6) would lose centimetres in
-float32.
+float32; with --float32 they are single precision less an origin, recorded in a comment
+(output/frame.py).
 """
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-from ..atomic import temporary_name, write_atomically
-from ..errors import OutputError
+from ..atomic import write_atomically
 from ..geometry.mesh import Mesh, vertex_normals
-from ..parallel.streaming import stream_parts
+from .frame import Frame
+from .streamed import write_streamed
 
 
-def vertex_dtype(with_colors: bool, with_normals: bool = False) -> np.dtype:
-    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+def vertex_dtype(with_colors: bool, with_normals: bool = False,
+                 float32: bool = False) -> np.dtype:
+    coordinate = "<f4" if float32 else "<f8"
+    fields = [("x", coordinate), ("y", coordinate), ("z", coordinate)]
     if with_normals:
         fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     if with_colors:
@@ -49,13 +50,16 @@ def face_dtype(n_vertices: int) -> np.dtype:
 
 
 def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=(),
-               with_normals: bool = False) -> bytes:
-    """Header of a binary little-endian PLY with double-precision vertex coordinates: the
-    Montpellier coordinates (6.3e6) would lose centimetres in float32."""
+               with_normals: bool = False, float32: bool = False) -> bytes:
+    """Header of a binary little-endian PLY with double-precision vertex coordinates (the
+    Montpellier coordinates, 6.3e6, would lose centimetres in float32), or single precision
+    for coordinates less an origin (--float32). A comment is one line of at most
+    COMMENT_CHARACTERS: line breaks in one become spaces."""
+    coordinate = "float" if float32 else "double"
     lines = ["ply", "format binary_little_endian 1.0"]
-    lines += [f"comment {c}" for c in comments]
-    lines += [f"element vertex {n_vertices}",
-              "property double x", "property double y", "property double z"]
+    lines += [f"comment {_one_line(c)}" for c in comments]
+    lines += [f"element vertex {n_vertices}"]
+    lines += [f"property {coordinate} {axis}" for axis in "xyz"]
     if with_normals:
         lines += ["property float nx", "property float ny", "property float nz"]
     if with_colors:
@@ -65,9 +69,20 @@ def ply_header(n_vertices: int, n_triangles: int, with_colors: bool, comments=()
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def vertex_records(mesh: Mesh, with_colors: bool, with_normals: bool = False) -> np.ndarray:
-    rec = np.empty(mesh.n_vertices, dtype=vertex_dtype(with_colors, with_normals))
-    rec["x"], rec["y"], rec["z"] = mesh.vertices.T
+COMMENT_CHARACTERS = 900  # RPly (Open3D's reader) aborts on a header line past 1,024 bytes
+
+
+def _one_line(comment) -> str:
+    text = " ".join(str(comment).split())
+    return text if len(text) <= COMMENT_CHARACTERS else text[:COMMENT_CHARACTERS - 4] + " ..."
+
+
+def vertex_records(mesh: Mesh, with_colors: bool, with_normals: bool = False,
+                   frame: Frame | None = None) -> np.ndarray:
+    frame = frame or Frame()
+    rec = np.empty(mesh.n_vertices, dtype=vertex_dtype(with_colors, with_normals,
+                                                       frame.float32))
+    rec["x"], rec["y"], rec["z"] = frame.place(mesh.vertices).T
     if with_normals:
         normals = (mesh.normals if mesh.normals is not None
                    else vertex_normals(mesh.vertices, mesh.triangles))
@@ -104,67 +119,47 @@ def write_ply(path: str, mesh: Mesh, comments=()) -> None:
 
 
 def write_merged_ply(comm, path: str, parts, layout, with_colours: bool,
-                     with_normals: bool = True, comments=()) -> None:
+                     with_normals: bool = True, comments=(), frame: Frame | None = None) -> None:
     """Collective. ``parts``: this rank's chunks in final form (merge/layout.finalize_part), a
     mapping read once per chunk (a LazyParts);
-    ``layout`` (rank 0 only; None elsewhere): offsets and strip faces. The file appears under
-    its name only when complete (temporary name, renamed); on error it does not appear at all
-    and every rank raises OutputError."""
-    fields = (with_colours, with_normals)
-    state = {"fh": None, "error": None}
-    if comm.Get_rank() == 0:
-        header = ply_header(layout.vertices, layout.faces, with_colours, comments, with_normals)
-        vsize = vertex_dtype(with_colours, with_normals).itemsize
-        fsize = face_dtype(layout.vertices).itemsize
-        face_base = len(header) + layout.vertices * vsize
-        tmp = temporary_name(path)
-        try:
-            state["fh"] = open(tmp, "wb")
-            state["fh"].write(header)
-            state["fh"].truncate(face_base + layout.faces * fsize)
-        except OSError as exc:
-            state["error"] = f"{path}: cannot write the mesh: {exc}"
-
-    def sink(cid, mesh):
-        if state["error"] is not None:
-            return state["error"]
-        plan, fh = layout.parts[cid], state["fh"]
-        try:
-            fh.seek(len(header) + plan.first_vertex * vsize)
-            fh.write(vertex_records(mesh, with_colours, with_normals).tobytes())
-            fh.seek(face_base + plan.first_face * fsize)
-            fh.write(face_records(mesh.triangles, layout.vertices).tobytes())
-        except (OSError, ValueError) as exc:
-            return f"{path}: cannot write the mesh: {exc}"
-        return None
-
-    error = stream_parts(comm, parts, sink, fields)
-    if comm.Get_rank() == 0:
-        error = _finish_ply(path, tmp, state["fh"], error, layout, face_base)
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise OutputError(error)
+    ``layout`` (rank 0 only; None elsewhere): offsets and strip faces. ``frame``: float64 as
+    they are (the default), or less an origin, in float32 with --float32 (frame.py). The file
+    appears under its name only when complete (temporary name, renamed); on error it does not
+    appear at all and every rank raises OutputError."""
+    write_streamed(comm, path, parts, layout, (with_colours, with_normals),
+                   lambda fh, layout, frame: PlyWriter(fh, layout, frame, with_colours,
+                                                       with_normals, comments), frame)
 
 
-def _finish_ply(path, tmp, fh, error, layout, face_base):
-    """Rank 0: the strips, then close and rename (or remove the temporary file)."""
-    if error is None and len(layout.strip_faces):
-        try:
-            fsize = face_dtype(layout.vertices).itemsize
-            fh.seek(face_base + (layout.faces - len(layout.strip_faces)) * fsize)
-            fh.write(face_records(layout.strip_faces, layout.vertices).tobytes())
-        except (OSError, ValueError) as exc:
-            error = f"{path}: cannot write the mesh: {exc}"
-    if fh is not None:
-        try:
-            fh.close()
-        except OSError as exc:
-            error = error or f"{path}: cannot write the mesh: {exc}"
-    if error is None:
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            error = f"{path}: cannot write the mesh: {exc}"
-    if os.path.exists(tmp):
-        os.remove(tmp)
-    return error
+class PlyWriter:
+    """Writes one binary PLY at the layout's offsets: ``part(plan, mesh)`` per chunk,
+    ``strips(faces)``, ``finish()`` (output/streamed.py)."""
+
+    def __init__(self, fh, layout, frame: Frame, with_colours: bool, with_normals: bool,
+                 comments=()):
+        self.fh, self.frame = fh, frame
+        self.fields = (with_colours, with_normals)
+        self.n_vertices, self.n_faces = layout.vertices, layout.faces
+        if frame.shifted:
+            comments = [*comments, f"mpirecon {frame.words()}"]
+        self.header = ply_header(layout.vertices, layout.faces, with_colours, comments,
+                                 with_normals, frame.float32)
+        self.vsize = vertex_dtype(with_colours, with_normals, frame.float32).itemsize
+        self.fsize = face_dtype(layout.vertices).itemsize
+        self.face_base = len(self.header) + layout.vertices * self.vsize
+        fh.write(self.header)
+        fh.truncate(self.face_base + layout.faces * self.fsize)
+
+    def part(self, plan, mesh) -> None:
+        self.fh.seek(len(self.header) + plan.first_vertex * self.vsize)
+        self.fh.write(vertex_records(mesh, *self.fields, frame=self.frame).tobytes())
+        self.fh.seek(self.face_base + plan.first_face * self.fsize)
+        self.fh.write(face_records(mesh.triangles, self.n_vertices).tobytes())
+
+    def strips(self, faces) -> None:
+        if len(faces):
+            self.fh.seek(self.face_base + (self.n_faces - len(faces)) * self.fsize)
+            self.fh.write(face_records(faces, self.n_vertices).tobytes())
+
+    def finish(self) -> None:
+        pass

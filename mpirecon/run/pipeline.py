@@ -31,6 +31,7 @@ from ..config import ReconstructionConfig, refusal
 from ..errors import InputError
 from ..geometry.run import RunGeometry
 from ..output.formats import output_format
+from ..output.frame import check_frame
 from ..output.report import peak_rss_bytes
 from ..output.tiles import prepare_tile_dir
 from ..parallel.collective import on_root
@@ -54,7 +55,7 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
                 report_path: str | None = None, tiles: str | None = None, *,
                 workdir: str | None = None, resume: bool = False,
                 chunks: list[int] | None = None, log_dir: str | None = None,
-                solver_dir: str | None = None) -> dict:
+                solver_dir: str | None = None, origin=None, float32: bool = False) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY, or HDF5 for .h5) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
     Raises the same MpireconError on every rank when the run fails.
@@ -63,7 +64,9 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     logs/); ``resume`` takes the chunks already finished there with the same configuration;
     ``chunks`` (ids) processes only those into ``workdir``, without ``output``: an independent
     chunk job, merged later by ``merge``. ``solver_dir``: with ``--solver distributed``, where
-    the solve's temporary files go (a directory every rank sees; default: the output's)."""
+    the solve's temporary files go (a directory every rank sees; default: the output's).
+    ``origin`` ("auto", "none", (x, y, z)) and ``float32``: the frame of the output's vertices
+    (output/frame.py; .glb and .obj are always written less an origin)."""
     config.validate()
     if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
         raise refusal("--solver distributed solves all chunks at once: --workdir, "
@@ -78,7 +81,7 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     elif output is None:
         raise refusal("an output mesh (-o) is needed, unless --chunks is given")
     else:
-        output_format(output)
+        check_frame(output_format(output), origin, float32)
     if resume and workdir is None:
         raise refusal("--resume needs --workdir (where the finished chunks are kept)")
     comm = comm.Dup()  # library traffic stays off the caller's communicator
@@ -87,7 +90,8 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
         return _run(comm, config, RunRequest(
             store, output, report_path, tiles, workdir, resume, chunks, log_dir,
             merge_only=False, solver=solver,
-            solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or "."))))
+            solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or ".")),
+            frame=(origin, float32)))
     finally:
         comm.Free()
 
@@ -103,11 +107,12 @@ def _chunk_by_chunk_only(workdir, chunks) -> str | None:
 
 def merge(workdir: str, output: str, comm, report_path: str | None = None,
           tiles: str | None = None, threads: int | None = None,
-          min_coverage: float | None = None) -> dict:
+          min_coverage: float | None = None, origin=None, float32: bool = False) -> dict:
     """Merge the chunks kept in ``workdir`` (by runs with --chunks or --workdir) into
     ``output``, seamlessly, with the configuration they were made with; chunks that are not
-    done there are reported failed and the output marked incomplete. Collective."""
-    output_format(output)
+    done there are reported failed and the output marked incomplete. Collective. ``origin``
+    and ``float32``: as for reconstruct."""
+    check_frame(output_format(output), origin, float32)
     comm = comm.Dup()
     try:
         store, config = on_root(comm, lambda: WorkDir(workdir).run_config()[:2])
@@ -117,7 +122,7 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
             config = dataclasses.replace(config, min_coverage=min_coverage).validate()
         return _run(comm, config, RunRequest(store, output, report_path, tiles, workdir,
                                              resume=True, chunks=None, log_dir=None,
-                                             merge_only=True))
+                                             merge_only=True, frame=(origin, float32)))
     finally:
         comm.Free()
 
@@ -137,6 +142,7 @@ class RunRequest:
     merge_only: bool
     solver_dir: str = "."
     solver: dict | None = None  # choose_solver's account, for the report
+    frame: tuple = (None, False)  # --origin, --float32 (output/frame.py)
 
 
 def _run(comm, config, request: RunRequest) -> dict:
@@ -157,7 +163,7 @@ def _run(comm, config, request: RunRequest) -> dict:
         summaries = [r.summary(ctx.rank) for r in results]
         coverage = run_coverage(comm, summaries, config.min_coverage)
         written = write_outputs(ctx, results, request.output, request.tiles, coverage,
-                                files.workdir)
+                                files.workdir, request.frame)
     finally:
         files.remove_held()  # the finished meshes that waited on disk: written, or not to be
     ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)

@@ -1,8 +1,9 @@
 """The merged mesh written from every rank's finished chunks: rank 0 plans the merge from the
 chunks' borders (merge/plan.py), each rank turns its chunks into their final parts one at a
 time as the writer takes them (with a work directory the finished meshes wait on disk until
-then: held.py), the PLY or HDF5 writer and the tiles take them, and the merged mesh's figures
-are put together from each part's share. Collective: every rank reaches every step."""
+then: held.py), the writer of the output's format (PLY, HDF5, glTF, OBJ) and the tiles take
+them, and the merged mesh's figures are put together from each part's share. Collective:
+every rank reaches every step."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import OutputError
 from ..geometry.borders import seam_vertex_mask
 from ..geometry.grid import interior_seams
 from ..geometry.mesh import loaded
@@ -17,11 +19,18 @@ from ..merge.layout import finalize_part, global_indices
 from ..merge.plan import plan_merge
 from ..merge.quality import part_quality
 from ..output.formats import output_format
+from ..output.frame import frame_for
+from ..output.glb import GlbWriter
 from ..output.mesh_h5 import write_merged_h5
+from ..output.obj import ObjWriter
 from ..output.ply import write_merged_ply
+from ..output.sidecars import prj_path, write_prj
+from ..output.streamed import write_streamed
 from ..output.tiles import write_tiles
+from ..output.xdmf import write_xdmf, xdmf_path
 from ..parallel.collective import on_root
 from ..parallel.context import RunContext
+from ..store.crs import epsg_of
 from .held import LazyParts, let_go
 
 
@@ -37,10 +46,10 @@ class Written:
 
 
 def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, coverage: dict,
-                  workdir=None) -> Written:
+                  workdir=None, frame_options=(None, False)) -> Written:
     """Collective: the merged mesh into ``output`` (and the tiles into ``tiles``), marked
     incomplete where chunks failed or the mesh covers too little of its input. Every rank's
-    finished meshes are let go, written or not."""
+    finished meshes are let go, written or not. ``frame_options``: --origin, --float32."""
     comm, rank = ctx.comm, ctx.rank
     try:
         with ctx.timeline.stage("merge plan (seams, weld)"):
@@ -53,12 +62,7 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
         parts, pieces = _final_parts(results, my_plans, ctx)
         layout = merge.layout if rank == 0 else None
         with ctx.timeline.stage("write mesh"):
-            if output_format(output) == "h5":
-                write_merged_h5(comm, output, parts, layout, ctx.meta.has_colours,
-                                comments["h5"])
-            else:
-                write_merged_ply(comm, output, parts, layout, ctx.meta.has_colours,
-                                 comments=comments["ply"])
+            _write_mesh(ctx, output, parts, layout, comments, frame_options)
     finally:  # what a failed write did not take
         for r in results:
             let_go(r.mesh)
@@ -69,6 +73,42 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
     if rank != 0:
         return Written()
     return Written(merge.layout.vertices, merge.layout.faces, merge.rows, quality, tile_rows)
+
+
+def _write_mesh(ctx: RunContext, output: str, parts, layout, comments: dict,
+                frame_options) -> None:
+    """Collective: the merged mesh in the format its name asks for."""
+    comm, colours = ctx.comm, ctx.meta.has_colours
+    fmt = output_format(output)
+    frame = frame_for(fmt, *frame_options, ctx.meta.bbox)
+    if fmt == "h5":  # with the XDMF sidecar that ParaView and meshio open it by
+        write_merged_h5(comm, output, parts, layout, colours, comments["h5"])
+        on_root(comm, lambda: _sidecar(output, xdmf_path(output), "XDMF", lambda: write_xdmf(
+            output, layout.vertices, layout.faces, colours)))
+        return
+    if fmt == "ply":
+        write_merged_ply(comm, output, parts, layout, colours, comments=comments["ply"],
+                         frame=frame)
+    elif fmt == "obj":
+        write_streamed(comm, output, parts, layout, (colours, True),
+                       lambda fh, layout, frame: ObjWriter(fh, layout, frame, colours,
+                                                           comments["ply"]), frame)
+    else:
+        extras = {"crs": ctx.meta.crs, "epsg": epsg_of(ctx.meta.crs),
+                  "mpirecon": comments["ply"]} if comm.Get_rank() == 0 else {}
+        write_streamed(comm, output, parts, layout, (colours, True),
+                       lambda fh, layout, frame: GlbWriter(fh, layout, frame, colours, extras),
+                       frame)
+    if ctx.meta.crs:  # the CRS in full, as GIS tools read it beside a file
+        on_root(comm, lambda: _sidecar(output, prj_path(output), "CRS (.prj)",
+                                       lambda: write_prj(output, ctx.meta.crs)))
+
+
+def _sidecar(output: str, path: str, what: str, write) -> None:
+    try:
+        write()
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write the {what} sidecar of {output}: {exc}") from None
 
 
 def _merge_plan(ctx: RunContext, results):
@@ -98,7 +138,11 @@ def _header_comments(ctx: RunContext, results, coverage: dict) -> dict:
     failed = sorted(c for part in ctx.comm.allgather([r.chunk.id for r in results
                                                       if r.status == "failed"]) for c in part)
     ply = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
-           f"merge {config.merge}", f"crs_wkt_head {meta.crs[:60].replace(chr(10), ' ')}"]
+           f"merge {config.merge}"]
+    if meta.crs:  # in full in the .prj sidecar: readers built on RPly (Open3D) crash on
+        epsg = epsg_of(meta.crs)  # a header line past 1 kB
+        ply += ([f"crs EPSG:{epsg}"] if epsg else []) + [
+            f"crs_wkt_head {' '.join(meta.crs.split())[:60]}"]
     if failed:  # the mesh is written, but must not look complete
         ply.insert(0, f"mpirecon INCOMPLETE: chunks {' '.join(map(str, failed))} failed (see "
                       "the report)")

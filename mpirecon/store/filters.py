@@ -44,6 +44,8 @@ def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
             keep &= np.isin(cloud.classification, flt.keep_classes)
         if flt.drop_classes is not None:
             keep &= ~np.isin(cloud.classification, flt.drop_classes)
+    if flt.returns is not None:
+        keep &= returns_mask(cloud, flt.returns)
     if flt.voxel is not None and keep.any():
         rows = np.flatnonzero(keep)
         keys = np.floor((cloud.xyz[rows] - np.asarray(anchor)) / flt.voxel).astype(np.int64)
@@ -54,6 +56,23 @@ def apply_filters(cloud: PointCloud, flt: PointFilter, anchor) -> PointCloud:
         return cloud
     kept = {name: arr[keep] for name, arr in cloud.attributes().items()}
     return PointCloud(xyz=cloud.xyz[keep], crs=cloud.crs, **kept)
+
+
+def returns_mask(cloud: PointCloud, returns) -> np.ndarray:
+    """Which points are one of ``returns`` of their pulse: "first" and "last" of several,
+    "intermediate" (neither), "only" (a pulse of one return), as PDAL's filters.returns."""
+    if cloud.return_number is None or cloud.number_of_returns is None:
+        raise InputError("--returns: the store has no return numbers and numbers of returns "
+                         "(LAS inputs carry them; a store made before mpirecon kept the number "
+                         "of returns needs 'mpirecon ingest' again)")
+    number = cloud.return_number.astype(np.int64)
+    of = cloud.number_of_returns.astype(np.int64)
+    kinds = {"first": (number == 1) & (of > 1), "last": (number == of) & (of > 1),
+             "intermediate": (number > 1) & (number < of), "only": of == 1}
+    keep = np.zeros(len(cloud), dtype=bool)
+    for kind in returns:
+        keep |= kinds[kind]
+    return keep
 
 
 def without_z_outliers(meta, flt: PointFilter):

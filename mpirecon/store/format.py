@@ -8,6 +8,7 @@ Layout (``format_version`` 1, documented in docs/store.md):
     /points/intensity       (N,)   uint16    optional
     /points/classification  (N,)   uint8     optional
     /points/return_number   (N,)   uint8     optional
+    /points/number_of_returns (N,) uint8     optional (the pulse's returns: --returns)
     /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
                      cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
@@ -38,7 +39,8 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 ATTRIBUTE_DTYPES = {"rgb": np.uint16, "normal": np.float32, "intensity": np.uint16,
-                    "classification": np.uint8, "return_number": np.uint8}
+                    "classification": np.uint8, "return_number": np.uint8,
+                    "number_of_returns": np.uint8}
 DEFAULT_CELLS_ACROSS = 512
 
 

@@ -41,6 +41,7 @@ from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
 from ..parallel.collective import first_error, on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
+from .crs import same_crs
 from .format import (
     ATTRIBUTE_DTYPES,
     FORMAT_VERSION,
@@ -49,7 +50,8 @@ from .format import (
     choose_cell_grid,
     mpio_available,
 )
-from .inputs import PointCloud, expand_inputs, iter_batches
+from .ingest_progress import PassProgress
+from .inputs import PointCloud, expand_inputs, iter_batches, set_decoder_threads
 from .sources import crs_words, refuse_scattered
 from .zrange import agree, search_extremes, widen_extremes
 
@@ -70,14 +72,18 @@ def split_files(inputs: list[str], n: int) -> list[list[int]]:
 
 def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
            batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False,
-           allow_scattered: bool = False) -> StoreMeta:
+           allow_scattered: bool = False, threads: int | None = None) -> StoreMeta:
     """Build the store from the input files. Collective on ``comm`` (None: this process
     alone), which is duplicated so that ingest's messages never meet the caller's. Returns the
     store's metadata on every rank; raises the same InputError on every rank on failure,
-    leaving no store behind."""
+    leaving no store behind. ``threads``: LAZ decoding threads per rank (default: the node's
+    cores divided among its ranks)."""
     from mpi4py import MPI
 
+    from ..parallel.node import ranks_on_this_node, threads_per_rank
+
     comm = (MPI.COMM_SELF if comm is None else comm).Dup()
+    set_decoder_threads(threads_per_rank(threads, ranks_on_this_node(comm)))
     try:
         return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs, allow_scattered)
     finally:
@@ -112,12 +118,16 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
 
     counts, error = None, None
     n_cells = meta.cell_shape[0] * meta.cell_shape[1]
+    mine_points = sum(s["points"] for s in stats or [])
     try:
         counts = np.zeros(n_cells, dtype=np.int64)
         if active:
+            progress = PassProgress(rank, "pass 2 of 3 (counting)", mine_points)
             for i in mine:
                 for cloud in _finite_batches(inputs[i], batch):
                     counts += np.bincount(_cells(cloud, meta), minlength=n_cells)
+                    progress.add(len(cloud))
+            progress.finish()
     except InputError as exc:
         error = exc
     raise_if_any(comm, error)
@@ -132,7 +142,7 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
     del total
 
     surface = _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine,
-                     batch, parallel, active)
+                     batch, parallel, active, mine_points)
     return dataclasses.replace(meta, **surface)
 
 
@@ -179,10 +189,11 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scatte
     total = sum(s["points"] for s in every)
     if total == 0:
         raise InputError("the inputs hold no points: " + ", ".join(inputs))
-    crs_seen: dict = {}
+    crs_seen: dict = {}  # one key per system, by meaning (two spellings of one are one)
     for s in every:
         if s["crs"]:
-            crs_seen.setdefault(s["crs"], []).append(s["path"])
+            key = next((k for k in crs_seen if same_crs(k, s["crs"])), s["crs"])
+            crs_seen.setdefault(key, []).append(s["path"])
     if len(crs_seen) > 1 and not allow_mixed_crs:
         raise InputError("inputs are in different coordinate systems: "
                          + "; ".join((f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0])
@@ -216,7 +227,7 @@ def _cells(cloud: PointCloud, meta: StoreMeta) -> np.ndarray:
 
 
 def _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, mine, batch,
-           parallel, active):
+           parallel, active, mine_points):
     """Pass 3: every active rank writes its points at their rows, into a file that appears
     only when complete, with its surfaces' z range (returned as StoreMeta fields)."""
     n_cells = len(counts)
@@ -226,7 +237,8 @@ def _write(comm, output, meta, attributes, offsets, first_row, counts, inputs, m
     def write(fh):
         if active:
             _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,
-                          extremes)
+                          extremes, PassProgress(comm.Get_rank(), "pass 3 of 3 (sorting and "
+                                                 "writing)", mine_points, steps=2))
         return None
 
     write_hdf5_atomically(
@@ -300,7 +312,7 @@ def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) 
 
 
 def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,
-                  extremes):
+                  extremes, progress):
     """This rank's points into the store, in cell order. Input files are in scan order, so
     a batch holds a few points of many cells: written as it comes, every cell would be a write
     of its own. Instead each batch is sorted by cell and spilled to a temporary file next to
@@ -308,7 +320,7 @@ def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, 
     then windows of consecutive cells holding at most ``batch`` of this rank's points are
     gathered from every spilled run (in run order, so input order is kept within a cell) and
     written as a few long runs of rows. ``extremes``: this rank's lowest and highest z per
-    cell, lowered and raised here."""
+    cell, lowered and raised here. ``progress`` counts every point twice: spilled, written."""
     import shutil
 
     spill = temporary_dir("spill", os.path.dirname(os.path.abspath(output)))
@@ -317,6 +329,7 @@ def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, 
         for i in mine:
             for cloud in _finite_batches(inputs[i], batch):
                 runs.append(_spill(spill, len(runs), cloud, _cells(cloud, meta), attributes))
+                progress.add(len(cloud))
         ends = np.cumsum(counts)
         c0 = 0
         while c0 < len(counts):
@@ -327,7 +340,9 @@ def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, 
             if window is not None:
                 _write_sorted(fh, window, first_row, attributes)
                 widen_extremes(*extremes, window["cells"], window["xyz"][:, 2])
+                progress.add(len(window["cells"]))
             c0 = c1
+        progress.finish()
     finally:
         shutil.rmtree(spill, ignore_errors=True)
 

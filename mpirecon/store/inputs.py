@@ -42,6 +42,7 @@ class PointCloud:
     intensity: np.ndarray | None = None   # (N,) uint16
     classification: np.ndarray | None = None  # (N,) uint8
     return_number: np.ndarray | None = None   # (N,) uint8
+    number_of_returns: np.ndarray | None = None  # (N,) uint8: of the pulse the point is from
     crs: str = ""                         # WKT when the file says
     extra: dict = field(default_factory=dict)
 
@@ -50,7 +51,8 @@ class PointCloud:
 
     def attributes(self) -> dict[str, np.ndarray]:
         """The optional per-point arrays this cloud carries, by store dataset name."""
-        names = ("rgb", "normal", "intensity", "classification", "return_number")
+        names = ("rgb", "normal", "intensity", "classification", "return_number",
+                 "number_of_returns")
         return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
 
 
@@ -79,10 +81,32 @@ def read_points(path: str) -> PointCloud:
 
 # ---- LAS / LAZ ---------------------------------------------------------------------------------
 
+_decoder_threads: int | None = None  # LAZ decoding threads of this process (None: laspy's)
+
+
+def set_decoder_threads(threads: int | None) -> None:
+    """Decode LAZ with ``threads`` threads: one, lazrs's serial decoder (no thread pool); more,
+    its parallel decoder on a pool of that size (RAYON_NUM_THREADS, which the pool reads when
+    it starts: before the first LAZ file; a value the user set wins). None: laspy's choice,
+    which is a pool of every core of the node in every rank."""
+    global _decoder_threads
+    _decoder_threads = threads
+    if threads is not None and threads > 1:
+        os.environ.setdefault("RAYON_NUM_THREADS", str(threads))
+
+
+def _laz_backend():
+    import laspy
+
+    if _decoder_threads is None:
+        return None
+    return laspy.LazBackend.Lazrs if _decoder_threads <= 1 else laspy.LazBackend.LazrsParallel
+
+
 def _read_las(path: str) -> PointCloud:
     import laspy
 
-    with laspy.open(path) as reader:
+    with laspy.open(path, laz_backend=_laz_backend()) as reader:
         return _las_cloud(reader.read(), las_crs(reader.header))
 
 
@@ -118,7 +142,8 @@ def _las_cloud(las, crs: str) -> PointCloud:
 
     return PointCloud(xyz=xyz, rgb=rgb, intensity=field("intensity", np.uint16),
                       classification=field("classification", np.uint8),
-                      return_number=field("return_number", np.uint8), crs=crs)
+                      return_number=field("return_number", np.uint8),
+                      number_of_returns=field("number_of_returns", np.uint8), crs=crs)
 
 
 def iter_batches(path: str, batch: int):
@@ -137,7 +162,7 @@ def iter_batches(path: str, batch: int):
     import laspy
 
     try:
-        with laspy.open(path) as reader:
+        with laspy.open(path, laz_backend=_laz_backend()) as reader:
             crs = las_crs(reader.header)
             if reader.header.point_count == 0:
                 yield PointCloud(xyz=np.zeros((0, 3)), crs=crs)

@@ -23,7 +23,14 @@ _UNIT = re.compile(r'(?:UNIT|LENGTHUNIT)\[\s*"([^"]*)"', re.IGNORECASE)
 
 
 def crs_words(wkt: str) -> str:
-    """A coordinate system's WKT in a few words: its name and its linear units."""
+    """A coordinate system's WKT in a few words: its name and the units of its axes (pyproj's
+    reading; the WKT's own UNIT names, angular ones aside, where pyproj cannot read it)."""
+    from .crs import axis_units
+
+    read = axis_units(wkt)
+    if read is not None:
+        name, units = read
+        return f"{name} ({', '.join(units)})" if units else name
     match = _NAME.match(wkt)
     name = match.group(1) if match else " ".join(wkt.split())[:60]
     units = []

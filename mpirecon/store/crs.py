@@ -1,0 +1,75 @@
+"""Coordinate systems by meaning, with pyproj (PROJ): two spellings of one system (a WKT1 and
+a WKT2 of EPSG:2154, an ESRI and an OGC name) are the same system; its EPSG code where it has
+one; its WKT in the dialect a sidecar needs. Where pyproj cannot read a text the text itself
+is all there is: two texts are then the same system only when they are equal."""
+
+from __future__ import annotations
+
+import functools
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed(wkt: str):
+    try:
+        from pyproj import CRS
+        from pyproj.exceptions import CRSError
+    except ImportError:  # a dependency: only a broken install lacks it
+        return None
+    try:
+        return CRS.from_user_input(wkt)
+    except (CRSError, ValueError, TypeError):
+        return None
+
+
+def same_crs(a: str, b: str) -> bool:
+    """Whether two WKTs name the same coordinate system (axis order aside)."""
+    if a == b:
+        return True
+    ca, cb = _parsed(a), _parsed(b)
+    if ca is None or cb is None:
+        return False
+    return bool(ca.equals(cb, ignore_axis_order=True))
+
+
+def epsg_of(wkt: str) -> int | None:
+    """The EPSG code of the system (PROJ's identification, 70% confidence), or None."""
+    crs = _parsed(wkt) if wkt else None
+    if crs is None:
+        return None
+    try:
+        return crs.to_epsg(min_confidence=70)
+    except Exception:  # identification can fail deep in PROJ on odd systems: then no code
+        return None
+
+
+def axis_units(wkt: str):
+    """(name, the distinct units of its axes) of the system, or None where pyproj cannot
+    read it."""
+    crs = _parsed(wkt) if wkt else None
+    if crs is None:
+        return None
+    units: list[str] = []
+    for axis in crs.axis_info:
+        if axis.unit_name and axis.unit_name not in units:
+            units.append(axis.unit_name)
+    return crs.name, units
+
+
+def esri_wkt(wkt: str) -> str:
+    """The system as ESRI WKT (what a ``.prj`` sidecar holds), or the text as it is."""
+    crs = _parsed(wkt) if wkt else None
+    if crs is None:
+        return wkt
+    try:
+        return crs.to_wkt("WKT1_ESRI")
+    except Exception:  # a system ESRI's dialect cannot say (a compound one): keep the WKT
+        return crs.to_wkt()
+
+
+def group_by_meaning(texts) -> list[str]:
+    """The distinct systems among ``texts``, the first spelling of each kept."""
+    kept: list[str] = []
+    for text in texts:
+        if not any(same_crs(text, k) for k in kept):
+            kept.append(text)
+    return kept

@@ -1,0 +1,178 @@
+"""Issue 22: every output format reopened by another library, with the vertices it holds, and
+the coordinate system carried from the LAS files to each output. The merged mesh of two real
+Montpellier tiles (Lambert-93 in their WKT) is written once per format by ``mpirecon merge``
+from one work directory, so every file holds the same mesh: the float64 PLY is the
+reference."""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import subprocess
+
+import h5py
+import numpy as np
+import pytest
+from conftest import run_mpirecon
+
+from mpirecon.output.read import read_mesh
+from mpirecon.store.crs import epsg_of, same_crs
+from mpirecon.store.format import read_meta
+from mpirecon.store.ingest import ingest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TILES = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier", "*.laz")))
+VALIDATE = os.path.join(REPO, "scripts", "gltf_validate.js")
+
+
+@pytest.fixture(scope="module")
+def merged(tmp_path_factory):
+    """(folder, store, merge(name, *flags) -> path): a work directory of the two tiles' chunks,
+    and a merge of it into any output."""
+    out = tmp_path_factory.mktemp("outputs")
+    store = str(out / "mont.h5")
+    ingest(TILES[:2], store)
+    work = str(out / "work")
+    proc = run_mpirecon(["reconstruct", store, "--grid", "2x2", "--depth", "7", "--threads",
+                         "1", "--solver", "open3d", "--workdir", work, "--chunks", "0,1,2,3"],
+                        n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    def merge(name, *flags):
+        path = str(out / name)
+        proc = run_mpirecon(["merge", work, "-o", path, "--threads", "1", *flags], n=2)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return path
+
+    return out, store, merge
+
+
+@pytest.fixture(scope="module")
+def reference(merged):
+    return read_mesh(merged[2]("mesh.ply"))
+
+
+def comment_origin(comments) -> np.ndarray:
+    line = next(c for c in comments if c.startswith("mpirecon origin "))
+    return np.array([float(v) for v in line.split()[2:5]])
+
+
+@pytest.mark.slow
+def test_glb_passes_the_khronos_validator_and_opens_in_two_libraries(merged, reference):
+    import pygltflib
+    import trimesh
+
+    path = merged[2]("mesh.glb")
+    proc = subprocess.run(["node", VALIDATE, path], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads(proc.stdout.splitlines()[-1])
+    assert (result["errors"], result["warnings"]) == (0, 0), result["messages"]
+    gltf = pygltflib.GLTF2().load(path)
+    extras = gltf.nodes[0].extras
+    assert extras["epsg"] == 2154 and same_crs(extras["crs"], read_meta(merged[1]).crs)
+    accessor = gltf.accessors[gltf.meshes[0].primitives[0].attributes.POSITION]
+    view = gltf.bufferViews[accessor.bufferView]
+    blob = gltf.binary_blob()[view.byteOffset:view.byteOffset + view.byteLength]
+    positions = np.frombuffer(blob, dtype="<f4").reshape(-1, 3)
+    assert positions.dtype == np.float32 and len(positions) == reference.n_vertices
+    # float32 less an origin near the data: a millimetre of the float64 coordinates
+    assert np.abs(positions + np.array(extras["origin"]) - reference.vertices).max() < 1e-3
+    mesh = trimesh.load(path, force="mesh", process=False)
+    assert len(mesh.vertices) == reference.n_vertices
+    assert len(mesh.faces) == reference.n_triangles
+    # the node turns the z-up mesh y-up: trimesh's y is the store's height
+    assert np.allclose(mesh.vertices[:, 1], positions[:, 2], atol=1e-4)
+
+
+@pytest.mark.slow
+def test_obj_opens_in_trimesh(merged, reference):
+    import trimesh
+
+    path = merged[2]("mesh.obj")
+    with open(path) as fh:
+        comments = [line[2:].strip() for line in fh if line.startswith("#")][:10]
+    mesh = trimesh.load(path, force="mesh", process=False)
+    assert np.abs(mesh.vertices + comment_origin(comments) - reference.vertices).max() < 1e-5
+    np.testing.assert_array_equal(mesh.faces, reference.triangles)
+    assert "crs EPSG:2154" in comments
+    with open(os.path.splitext(path)[0] + ".prj") as fh:
+        assert epsg_of(fh.read()) == 2154
+
+
+@pytest.mark.slow
+def test_float32_ply_opens_in_plyfile_and_open3d(merged, reference):
+    import open3d as o3d
+    import plyfile
+
+    path = merged[2]("mesh32.ply", "--float32")
+    ply = plyfile.PlyData.read(path)
+    vertex = ply["vertex"]
+    assert vertex["x"].dtype == np.float32
+    xyz = np.column_stack([vertex["x"], vertex["y"], vertex["z"]]).astype(np.float64)
+    assert np.abs(xyz + comment_origin(ply.comments) - reference.vertices).max() < 1e-3
+    faces = np.vstack(ply["face"]["vertex_indices"])
+    np.testing.assert_array_equal(faces, reference.triangles)
+    assert "crs EPSG:2154" in ply.comments
+    with open(os.path.splitext(path)[0] + ".prj") as fh:  # the whole CRS, beside it
+        assert same_crs(fh.read(), read_meta(merged[1]).crs)
+    # mpirecon's own reader (preview, evaluate) puts the origin back
+    assert np.abs(read_mesh(path).vertices - reference.vertices).max() < 1e-3
+    mesh = o3d.io.read_triangle_mesh(path)
+    assert len(mesh.vertices) == reference.n_vertices
+    assert len(mesh.triangles) == reference.n_triangles
+    # the float64 PLY as it was: georeferenced, no origin
+    assert plyfile.PlyData.read(merged[2]("mesh.ply"))["vertex"]["x"].dtype == np.float64
+
+
+@pytest.mark.slow
+def test_hdf5_mesh_opens_in_meshio_through_its_xdmf(merged, reference):
+    import meshio
+
+    path = merged[2]("mesh.h5")
+    sidecar = os.path.splitext(path)[0] + ".xdmf"
+    mesh = meshio.read(sidecar)
+    np.testing.assert_array_equal(mesh.points, reference.vertices)
+    np.testing.assert_array_equal(mesh.cells_dict["triangle"], reference.triangles)
+    assert mesh.point_data["normals"].shape == (reference.n_vertices, 3)
+    with h5py.File(path) as f:
+        assert same_crs(f.attrs["crs"], read_meta(merged[1]).crs)
+
+
+def test_a_crs_in_geotiff_keys_is_read_and_two_spellings_are_one(tmp_path):
+    import laspy
+    import pyproj
+
+    rng = np.random.default_rng(0)
+    paths = []
+    for i, (version, spelling) in enumerate([("1.2", None), ("1.4", "WKT1_GDAL"),
+                                             ("1.4", "WKT2_2019")]):
+        header = laspy.LasHeader(point_format=3 if version == "1.2" else 6, version=version)
+        if spelling is None:  # LAS 1.2: the CRS as GeoTIFF keys
+            header.add_crs(pyproj.CRS.from_epsg(2154))
+        else:
+            header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(
+                pyproj.CRS.from_epsg(2154).to_wkt(spelling)))
+        las = laspy.LasData(header)
+        xyz = rng.uniform([770000 + 50 * i, 6277000, 20], [770050 + 50 * i, 6277050, 30],
+                          (2000, 3))
+        las.x, las.y, las.z = xyz.T
+        paths.append(str(tmp_path / f"t{i}.las"))
+        las.write(paths[-1])
+    meta = ingest(paths, str(tmp_path / "s.h5"))  # not refused as mixed
+    assert epsg_of(meta.crs) == 2154
+    assert {epsg_of(s["crs"]) for s in meta.sources} == {2154}
+    info = run_mpirecon(["info", str(tmp_path / "s.h5")])
+    assert "EPSG:2154" in info.stdout
+
+
+@pytest.mark.parametrize("output,flags,words", [
+    ("m.glb", ["--origin", "none"], "float32 vertices need an origin"),
+    ("m.h5", ["--float32"], "the .h5 mesh keeps the store's float64"),
+    ("m.ply", ["--origin", "1,2"], "--origin must be auto, none or X,Y,Z")])
+def test_a_frame_that_does_not_fit_the_output_is_refused(tmp_path, output, flags, words):
+    proc = run_mpirecon(["reconstruct", os.path.join(REPO, "no-such-store.h5"), "-o",
+                         str(tmp_path / output), *flags])
+    assert proc.returncode == 2 and words in proc.stderr, proc.stderr
+    assert not os.listdir(tmp_path)
