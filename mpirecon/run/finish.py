@@ -34,7 +34,9 @@ def run_coverage(comm, summaries, minimum: float) -> dict:
             "area_fraction": None if area is None else round(area, 4),
             "area": round(float(ground), 3),
             "min_coverage": minimum,
-            "too_low": any(f is not None and f < minimum for f in (fraction, area))}
+            # the points decide: a survey can honestly be mostly sparse ground (water,
+            # fields) that a mesh leaves out; the ground is a warning (_log_coverage)
+            "too_low": fraction is not None and fraction < minimum}
 
 
 def rank_rows(ctx: RunContext, results, bytes_read: int, peak_before_merge: int):

@@ -56,7 +56,8 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
                 workdir: str | None = None, resume: bool = False,
                 chunks: list[int] | None = None, log_dir: str | None = None,
                 solver_dir: str | None = None, origin=None, float32: bool = False) -> dict:
-    """Mesh ``store`` into ``output`` (binary PLY, or HDF5 for .h5) on every rank of ``comm``,
+    """Mesh ``store`` into ``output`` (binary PLY; HDF5 for .h5, binary glTF for .glb, OBJ for
+    .obj: by its extension) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
     Raises the same MpireconError on every rank when the run fails.
 

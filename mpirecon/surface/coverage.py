@@ -13,8 +13,9 @@ sparser than the rest holds a thousandth of the points per m^2, and a mesh that 
 still covers 99.9% of them. So every chunk also keeps area probes, drawn at even steps of the
 ground its core points stand for (each point the square of its local spacing, measured on the
 chunk's own points: geometry/density.py), and the run reports the share of that ground the
-mesh covers beside the share of the points; it warns below AREA_WARNING and fails below the
-same threshold as the points.
+mesh covers beside the share of the points, and warns below AREA_WARNING (the points alone
+decide whether the run failed: a survey may honestly be mostly sparse ground, water or
+fields, that the mesh leaves out).
 
 A mesh vertex lies within about a cell of the surface it samples, so a point of a surface the
 mesh follows is within a cell or two of a vertex; three cells leave room for the points that
