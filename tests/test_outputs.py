@@ -176,3 +176,20 @@ def test_a_frame_that_does_not_fit_the_output_is_refused(tmp_path, output, flags
                          str(tmp_path / output), *flags])
     assert proc.returncode == 2 and words in proc.stderr, proc.stderr
     assert not os.listdir(tmp_path)
+
+
+def test_ingest_crs_gives_inputs_without_one_their_system(tmp_path):
+    from mpirecon.errors import InputError
+
+    xyz = np.random.default_rng(1).uniform([770000, 6277000, 20], [770050, 6277050, 30],
+                                           (3000, 3))
+    np.save(tmp_path / "bare.npy", xyz)  # NPY records no CRS
+    meta = ingest([str(tmp_path / "bare.npy")], str(tmp_path / "a.h5"), crs="EPSG:2154")
+    assert epsg_of(meta.crs) == 2154 and epsg_of(read_meta(str(tmp_path / "a.h5")).crs) == 2154
+    # a LAS that records Lambert-93 agrees with --crs EPSG:2154, not with UTM 31N
+    ingest([TILES[0], str(tmp_path / "bare.npy")], str(tmp_path / "b.h5"), crs="EPSG:2154")
+    with pytest.raises(InputError, match="--crs says WGS 84 / UTM zone 31N .* records RGF93"):
+        ingest([TILES[0]], str(tmp_path / "c.h5"), crs="EPSG:32631")
+    with pytest.raises(InputError, match="not a coordinate system PROJ knows"):
+        ingest([str(tmp_path / "bare.npy")], str(tmp_path / "d.h5"), crs="EPSG:99999999")
+    assert not (tmp_path / "c.h5").exists() and not (tmp_path / "d.h5").exists()

@@ -23,6 +23,9 @@ def add_parser(sub, common) -> None:
     ing.add_argument("--threads", type=positive_int, default=None,
                      help="LAZ decoding threads per rank (default: the node's cores divided "
                           "among its ranks)")
+    ing.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
+                     help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
+                          "without one); inputs that record another are refused")
     ing.add_argument("--allow-mixed-crs", action="store_true",
                      help="ingest files whose coordinate systems differ (refused by default)")
     ing.add_argument("--allow-scattered", action="store_true",
@@ -42,7 +45,8 @@ def run(args) -> int:
     def work() -> int:
         meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
                       batch=args.batch, allow_mixed_crs=args.allow_mixed_crs,
-                      allow_scattered=args.allow_scattered, threads=args.threads)
+                      allow_scattered=args.allow_scattered, threads=args.threads,
+                      crs=args.crs)
         logging.getLogger("mpirecon.store.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
                                                   peak_rss_bytes() // 2**20)
         if comm.Get_rank() == 0:

@@ -21,6 +21,20 @@ def _parsed(wkt: str):
         return None
 
 
+def given_crs(text: str | None) -> str:
+    """A coordinate system given by the user ("EPSG:2154", a WKT, a PROJ string) as WKT; ""
+    for None. InputError where PROJ does not know it."""
+    from ..errors import InputError
+
+    if not text:
+        return ""
+    crs = _parsed(text)
+    if crs is None:
+        raise InputError(f"--crs {text!r}: not a coordinate system PROJ knows (give e.g. "
+                         "EPSG:2154, or a WKT)")
+    return crs.to_wkt()
+
+
 def same_crs(a: str, b: str) -> bool:
     """Whether two WKTs name the same coordinate system (axis order aside)."""
     if a == b:

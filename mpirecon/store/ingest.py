@@ -41,7 +41,7 @@ from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
 from ..parallel.collective import first_error, on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
-from .crs import same_crs
+from .crs import given_crs, same_crs
 from .format import (
     ATTRIBUTE_DTYPES,
     FORMAT_VERSION,
@@ -72,12 +72,15 @@ def split_files(inputs: list[str], n: int) -> list[list[int]]:
 
 def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
            batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False,
-           allow_scattered: bool = False, threads: int | None = None) -> StoreMeta:
+           allow_scattered: bool = False, threads: int | None = None,
+           crs: str | None = None) -> StoreMeta:
     """Build the store from the input files. Collective on ``comm`` (None: this process
     alone), which is duplicated so that ingest's messages never meet the caller's. Returns the
     store's metadata on every rank; raises the same InputError on every rank on failure,
     leaving no store behind. ``threads``: LAZ decoding threads per rank (default: the node's
-    cores divided among its ranks)."""
+    cores divided among its ranks). ``crs`` ("EPSG:2154", a WKT): the coordinate system of
+    inputs that record none (XYZ, NPY, LAS without one); inputs that record another are
+    refused."""
     from mpi4py import MPI
 
     from ..parallel.node import ranks_on_this_node, threads_per_rank
@@ -85,13 +88,14 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
     comm = (MPI.COMM_SELF if comm is None else comm).Dup()
     set_decoder_threads(threads_per_rank(threads, ranks_on_this_node(comm)))
     try:
-        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs, allow_scattered)
+        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs, allow_scattered,
+                       given_crs(crs))
     finally:
         comm.Free()
 
 
 def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
-            allow_scattered) -> StoreMeta:
+            allow_scattered, crs="") -> StoreMeta:
     from mpi4py import MPI
 
     # a directory: its point files, listed once (not by every rank on a shared filesystem)
@@ -114,7 +118,7 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
         error = exc
     raise_if_any(comm, error)
     meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs,
-                              allow_scattered)
+                              allow_scattered, crs)
 
     counts, error = None, None
     n_cells = meta.cell_shape[0] * meta.cell_shape[1]
@@ -182,7 +186,8 @@ def _file_stats(index: int, path: str, batch: int) -> dict:
             "attributes": sorted(names or ()), "rgb_max": rgb_max}
 
 
-def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scattered):
+def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scattered,
+           crs=""):
     """Every rank's file statistics put together: the store's metadata, the same everywhere."""
     every = sorted((s for part in comm.allgather(stats) for s in part),
                    key=lambda s: s["index"])
@@ -199,6 +204,10 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scatte
                          + "; ".join((f"{v[0]} and {len(v) - 1} more" if len(v) > 1 else v[0])
                                      + f" in {crs_words(k)}" for k, v in crs_seen.items())
                          + " (--allow-mixed-crs to ingest them anyway)")
+    recorded = next(iter(crs_seen), "")
+    if crs and recorded and not same_crs(crs, recorded) and not allow_mixed_crs:
+        raise InputError(f"--crs says {crs_words(crs)}, but {crs_seen[recorded][0]} records "
+                         f"{crs_words(recorded)} (leave --crs out, or --allow-mixed-crs)")
     with_points = [s for s in every if s["points"]]
     if not allow_scattered:
         refuse_scattered(with_points)
@@ -216,7 +225,7 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scatte
                     for s in every)
     meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
                      cell_origin=origin, cell_size=cs, cell_shape=shape,
-                     crs=next(iter(crs_seen), ""), attributes=attributes, sources=sources,
+                     crs=recorded or crs, attributes=attributes, sources=sources,
                      rgb_max=max(s["rgb_max"] for s in every) if "rgb" in names else 0)
     return meta, attributes
 
