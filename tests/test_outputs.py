@@ -193,3 +193,111 @@ def test_ingest_crs_gives_inputs_without_one_their_system(tmp_path):
     with pytest.raises(InputError, match="not a coordinate system PROJ knows"):
         ingest([str(tmp_path / "bare.npy")], str(tmp_path / "d.h5"), crs="EPSG:99999999")
     assert not (tmp_path / "c.h5").exists() and not (tmp_path / "d.h5").exists()
+
+
+def tileset_schema():
+    """A validator of 3D Tiles 1.1's tileset.schema.json (tests/data/3dtiles-schema), its
+    references found by file name."""
+    import jsonschema
+    from referencing import Registry, Resource
+
+    root = os.path.join(REPO, "tests", "data", "3dtiles-schema")
+    files = {name: os.path.join(d, name) for d, _, names in os.walk(root) for name in names
+             if name.endswith(".schema.json")}
+
+    def retrieve(uri):
+        with open(files[uri.rsplit("/", 1)[-1]]) as fh:
+            return Resource.from_contents(json.load(fh))
+
+    with open(files["tileset.schema.json"]) as fh:
+        schema = json.load(fh)
+    return jsonschema.Draft202012Validator(schema, registry=Registry(retrieve=retrieve))
+
+
+def glb_arrays(path):
+    """(positions, triangles) of a glb's one primitive, as stored (pygltflib)."""
+    import pygltflib
+
+    gltf = pygltflib.GLTF2().load(path)
+    primitive = gltf.meshes[0].primitives[0]
+    blob = gltf.binary_blob()
+
+    def read(index, dtype, width):
+        accessor = gltf.accessors[index]
+        view = gltf.bufferViews[accessor.bufferView]
+        data = blob[view.byteOffset:view.byteOffset + view.byteLength]
+        return np.frombuffer(data, dtype=dtype).reshape(-1, width)
+
+    return read(primitive.attributes.POSITION, "<f4", 3), read(primitive.indices, "<u4", 3)
+
+
+def open_edges(positions, triangles) -> set:
+    """The open edges of a triangle mesh, as pairs of vertex positions (exact)."""
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
+                                    triangles[:, [2, 0]]]), axis=1)
+    keys, counts = np.unique(edges, axis=0, return_counts=True)
+    return {tuple(sorted((tuple(positions[a]), tuple(positions[b]))))
+            for a, b in keys[counts == 1]}
+
+
+@pytest.mark.slow
+def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, reference):
+    from pyproj import Transformer
+    from scipy.spatial import cKDTree
+
+    out, store, merge = merged
+    folder = out / "tiles3d"
+    merge("mesh-3dtiles.ply", "--3dtiles", str(folder))
+    tileset = json.load(open(folder / "tileset.json"))
+    assert tileset["asset"]["version"] == "1.1"
+    assert list(tileset_schema().iter_errors(tileset)) == []  # 3D Tiles 1.1's own schema
+    files = sorted(glob.glob(str(folder / "tiles" / "*.glb")))
+    proc = subprocess.run(["node", VALIDATE, *files], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr
+    for line in proc.stdout.splitlines():
+        result = json.loads(line)
+        assert (result["errors"], result["warnings"]) == (0, 0), result
+    root = tileset["root"]
+    origin = np.array(root["transform"][12:15])
+    levels: dict = {}
+
+    def walk(tile, depth):
+        positions, triangles = glb_arrays(str(folder / tile["content"]["uri"]))
+        # stored Earth-centred less the origin: the glb's node turns them y-up, as glTF
+        # wants, and a 3D Tiles viewer turns them back
+        ecef = positions.astype(np.float64)
+        box = np.array(tile["boundingVolume"]["box"])
+        assert np.all(np.abs(ecef - box[:3]) <= box[[3, 7, 11]] + 1e-3)  # inside its box
+        levels.setdefault(depth, []).append((ecef, triangles))
+        for child in tile.get("children", []):
+            assert child["geometricError"] < tile["geometricError"]
+            walk(child, depth + 1)
+        if not tile.get("children"):
+            assert tile["geometricError"] == 0.0
+
+    walk(root, 0)
+    assert sorted(levels) == [0, 1] and len(levels[1]) == 4  # 2x2 chunks: leaves and a root
+    # georeferenced: the leaves back in Lambert-93 lie on the merged mesh's vertices
+    back = Transformer.from_crs("EPSG:4978", read_meta(store).crs, always_xy=True)
+    leaves = np.vstack([ecef for ecef, _ in levels[1]]).astype(np.float64) + origin
+    x, y, z = back.transform(leaves[:, 0], leaves[:, 1], leaves[:, 2])
+    gap, _ = cKDTree(reference.vertices).query(np.column_stack([x, y, z]))
+    assert np.percentile(gap, 99) < 0.01
+    # crack-free: every level keeps the leaves' open edges (borders and holes) exactly, so
+    # no two neighbouring tiles of any levels open a gap between them
+    edges = {depth: set().union(*(open_edges(e, t) for e, t in tiles))
+             for depth, tiles in levels.items()}
+    assert edges[0] == edges[1] and len(edges[0]) > 100
+    n_root = sum(len(t) for _, t in levels[0])
+    assert n_root < 0.5 * sum(len(t) for _, t in levels[1])  # the root is coarser
+
+
+def test_3d_tiles_of_a_store_without_a_crs_are_refused_before_any_work(tmp_path):
+    np.save(tmp_path / "bare.npy", np.random.default_rng(2).uniform(0, 50, (3000, 3)))
+    store = str(tmp_path / "bare.h5")
+    ingest([str(tmp_path / "bare.npy")], store)
+    proc = run_mpirecon(["reconstruct", store, "-o", str(tmp_path / "m.ply"), "--3dtiles",
+                         str(tmp_path / "tiles")], n=2)
+    assert proc.returncode != 0 and "ingest again with --crs EPSG:N" in proc.stderr
+    assert not (tmp_path / "m.ply").exists() and not (tmp_path / "tiles").exists()

@@ -27,6 +27,9 @@ def add_parser(sub, common) -> None:
     mer.add_argument("--min-coverage", type=number, default=None, metavar="FRACTION",
                      help="as reconstruct's (default: the run's own)")
     add_frame_flags(mer)
+    mer.add_argument("--3dtiles", dest="tiles3d", default=None, metavar="DIR",
+                     help="also write a 3D Tiles 1.1 tileset with levels of detail into DIR "
+                          "(tileset.json, one glb per tile; needs the store's CRS)")
 
 
 def run(args) -> int:
@@ -40,7 +43,7 @@ def run(args) -> int:
     def work() -> int:
         report = merge(args.workdir, args.output, comm, report_path=args.report,
                        tiles=args.tiles, threads=args.threads, min_coverage=args.min_coverage,
-                       origin=args.origin, float32=args.float32)
+                       origin=args.origin, float32=args.float32, tiles3d=args.tiles3d)
         raise_if_chunks_failed(report, args.output, args.workdir, merging=True)
         raise_if_coverage_too_low(report, args.output)
         return 0

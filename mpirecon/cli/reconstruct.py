@@ -42,6 +42,9 @@ def add_parser(sub, common):
     out.add_argument("--tiles", default=None, metavar="DIR",
                      help="also write one PLY per chunk and an index tiles.json into DIR")
     add_frame_flags(out)
+    out.add_argument("--3dtiles", dest="tiles3d", default=None, metavar="DIR",
+                     help="also write a 3D Tiles 1.1 tileset with levels of detail into DIR "
+                          "(tileset.json, one glb per tile; needs the store's CRS)")
     grid = rec.add_argument_group("chunks")
     grid.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
     grid.add_argument("--split", default="uniform",
@@ -315,7 +318,7 @@ def run(args) -> int:
                              tiles=args.tiles, workdir=args.workdir, resume=args.resume,
                              chunks=args.chunks, log_dir=args.log_dir,
                              solver_dir=args.solver_dir, origin=args.origin,
-                             float32=args.float32)
+                             float32=args.float32, tiles3d=args.tiles3d)
         raise_if_chunks_failed(report, args.output, args.workdir)
         raise_if_coverage_too_low(report, args.output)
         return 0

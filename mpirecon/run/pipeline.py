@@ -34,6 +34,7 @@ from ..output.formats import output_format
 from ..output.frame import check_frame
 from ..output.report import peak_rss_bytes
 from ..output.tiles import prepare_tile_dir
+from ..output.tiles3d import prepare_3dtiles_dir
 from ..parallel.collective import on_root
 from ..parallel.context import RunContext
 from ..parallel.node import node_memory_per_rank, ranks_on_this_node, threads_per_rank
@@ -55,7 +56,8 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
                 report_path: str | None = None, tiles: str | None = None, *,
                 workdir: str | None = None, resume: bool = False,
                 chunks: list[int] | None = None, log_dir: str | None = None,
-                solver_dir: str | None = None, origin=None, float32: bool = False) -> dict:
+                solver_dir: str | None = None, origin=None, float32: bool = False,
+                tiles3d: str | None = None) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY; HDF5 for .h5, binary glTF for .glb, OBJ for
     .obj: by its extension) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
@@ -67,7 +69,8 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     chunk job, merged later by ``merge``. ``solver_dir``: with ``--solver distributed``, where
     the solve's temporary files go (a directory every rank sees; default: the output's).
     ``origin`` ("auto", "none", (x, y, z)) and ``float32``: the frame of the output's vertices
-    (output/frame.py; .glb and .obj are always written less an origin)."""
+    (output/frame.py; .glb and .obj are always written less an origin). ``tiles3d``: also a
+    3D Tiles tileset with levels of detail into that directory (output/tiles3d.py)."""
     config.validate()
     if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
         raise refusal("--solver distributed solves all chunks at once: --workdir, "
@@ -76,7 +79,7 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
         if workdir is None:
             raise refusal("--chunks needs --workdir: the chunks are kept there for "
                               "'mpirecon merge'")
-        if output is not None or tiles is not None:
+        if output is not None or tiles is not None or tiles3d is not None:
             raise refusal("--chunks writes only into --workdir; write the mesh with "
                               "'mpirecon merge WORKDIR -o MESH'")
     elif output is None:
@@ -92,7 +95,7 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
             store, output, report_path, tiles, workdir, resume, chunks, log_dir,
             merge_only=False, solver=solver,
             solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or ".")),
-            frame=(origin, float32)))
+            frame=(origin, float32), tiles3d=tiles3d))
     finally:
         comm.Free()
 
@@ -108,7 +111,8 @@ def _chunk_by_chunk_only(workdir, chunks) -> str | None:
 
 def merge(workdir: str, output: str, comm, report_path: str | None = None,
           tiles: str | None = None, threads: int | None = None,
-          min_coverage: float | None = None, origin=None, float32: bool = False) -> dict:
+          min_coverage: float | None = None, origin=None, float32: bool = False,
+          tiles3d: str | None = None) -> dict:
     """Merge the chunks kept in ``workdir`` (by runs with --chunks or --workdir) into
     ``output``, seamlessly, with the configuration they were made with; chunks that are not
     done there are reported failed and the output marked incomplete. Collective. ``origin``
@@ -123,7 +127,8 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
             config = dataclasses.replace(config, min_coverage=min_coverage).validate()
         return _run(comm, config, RunRequest(store, output, report_path, tiles, workdir,
                                              resume=True, chunks=None, log_dir=None,
-                                             merge_only=True, frame=(origin, float32)))
+                                             merge_only=True, frame=(origin, float32),
+                                             tiles3d=tiles3d))
     finally:
         comm.Free()
 
@@ -144,6 +149,7 @@ class RunRequest:
     solver_dir: str = "."
     solver: dict | None = None  # choose_solver's account, for the report
     frame: tuple = (None, False)  # --origin, --float32 (output/frame.py)
+    tiles3d: str | None = None    # --3dtiles DIR (output/tiles3d.py)
 
 
 def _run(comm, config, request: RunRequest) -> dict:
@@ -164,7 +170,7 @@ def _run(comm, config, request: RunRequest) -> dict:
         summaries = [r.summary(ctx.rank) for r in results]
         coverage = run_coverage(comm, summaries, config.min_coverage)
         written = write_outputs(ctx, results, request.output, request.tiles, coverage,
-                                files.workdir, request.frame)
+                                files.workdir, request.frame, request.tiles3d)
     finally:
         files.remove_held()  # the finished meshes that waited on disk: written, or not to be
     ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)
@@ -186,6 +192,8 @@ def _checked_inputs(comm, config, request: RunRequest):
                 check_directory(path)
         if request.tiles:
             prepare_tile_dir(request.tiles)
+        if request.tiles3d:
+            prepare_3dtiles_dir(request.tiles3d, meta.crs)
         digest = ""
         if workdir is not None:
             digest = _check_workdir(workdir, request.store, config, meta, request.merge_only)

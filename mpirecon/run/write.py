@@ -27,6 +27,7 @@ from ..output.ply import write_merged_ply
 from ..output.sidecars import prj_path, write_prj
 from ..output.streamed import write_streamed
 from ..output.tiles import write_tiles
+from ..output.tiles3d import write_3dtiles, write_tileset
 from ..output.xdmf import write_xdmf, xdmf_path
 from ..parallel.collective import on_root
 from ..parallel.context import RunContext
@@ -46,10 +47,11 @@ class Written:
 
 
 def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, coverage: dict,
-                  workdir=None, frame_options=(None, False)) -> Written:
+                  workdir=None, frame_options=(None, False), tiles3d=None) -> Written:
     """Collective: the merged mesh into ``output`` (and the tiles into ``tiles``), marked
     incomplete where chunks failed or the mesh covers too little of its input. Every rank's
-    finished meshes are let go, written or not. ``frame_options``: --origin, --float32."""
+    finished meshes are let go, written or not. ``frame_options``: --origin, --float32;
+    ``tiles3d``: the 3D Tiles directory, written after the mesh."""
     comm, rank = ctx.comm, ctx.rank
     try:
         with ctx.timeline.stage("merge plan (seams, weld)"):
@@ -59,10 +61,21 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
         if tiles:
             tile_rows = write_tiles(comm, tiles, {r.chunk.id: r.mesh for r in results},
                                     {r.chunk.id: r.chunk for r in results}, comments["ply"])
+        tileset = None
+        if tiles3d:  # from the chunks' meshes, before the merged mesh's write lets them go
+            with ctx.timeline.stage("3D tiles"):
+                b = ctx.meta.bbox
+                tileset = write_3dtiles(
+                    comm, tiles3d, {r.chunk.id: r.mesh for r in results},
+                    {r.chunk.id: r.chunk for r in results}, ctx.config.grid, ctx.meta.crs,
+                    ((b[0] + b[3]) / 2, (b[1] + b[4]) / 2, (b[2] + b[5]) / 2),
+                    ctx.meta.has_colours)
         parts, pieces = _final_parts(results, my_plans, ctx)
         layout = merge.layout if rank == 0 else None
         with ctx.timeline.stage("write mesh"):
             _write_mesh(ctx, output, parts, layout, comments, frame_options)
+        if tiles3d:  # the tileset last: a directory without it is an unfinished run's
+            on_root(comm, lambda: write_tileset(tiles3d, tileset))
     finally:  # what a failed write did not take
         for r in results:
             let_go(r.mesh)

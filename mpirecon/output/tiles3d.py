@@ -1,0 +1,268 @@
+"""The mesh as a 3D Tiles 1.1 tileset (``--3dtiles DIR``), with levels of detail, for CesiumJS
+and the other 3D Tiles viewers.
+
+- **Leaves**: one glb per chunk, its full-resolution mesh (the chunk's own, as ``--tiles``
+  writes it), written by the rank that holds the chunk.
+- **Levels of detail**: a tile of level k covers 2^k x 2^k chunks of the grid. Its mesh is
+  its (up to four) children's, each simplified to a quarter of its triangles by quadric
+  decimation (pyfqmr) with every open edge kept, put together; the root covers the grid.
+  Open edges are the tiles' borders (and the data's): kept exactly at every level, no level
+  opens a crack between neighbouring tiles, whatever levels a viewer shows side by side. The
+  price is that every level carries its borders at full resolution. Each rank simplifies its
+  own chunks once; rank 0 gathers those quarter meshes and builds the coarser levels (it holds
+  about a quarter of the mesh at the first level, less above).
+- **Georeferencing**: vertices go from the store's CRS to Earth-centred coordinates
+  (EPSG:4978) with pyproj, less one origin (the run extent's middle) kept in the root tile's
+  transform; positions are float32 (a millimetre within a few kilometres of the origin). The
+  store's z is taken as height above the ellipsoid (no geoid grid here: a tileset of
+  orthometric heights sits the geoid undulation, some 50 m in France, off the ellipsoid).
+  Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each
+  glb's node turns it, and the viewer turns it back (3D Tiles' y-up convention).
+- **Errors**: a leaf's geometric error is 0; a tile's is the farthest any of its children's
+  vertices lies from its mesh, plus its children's largest.
+- ``tileset.json`` is written last, by rank 0: a directory without it is an unfinished run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from types import SimpleNamespace
+
+import numpy as np
+
+from .. import __version__
+from ..atomic import write_atomically
+from ..errors import MpireconError, OutputError
+from ..geometry.mesh import Mesh, loaded, vertex_normals
+from ..parallel.collective import first_error
+from .frame import Frame
+from .glb import GlbWriter
+
+TILESET = "tileset.json"
+QUARTER = 4  # a level holds about a quarter of its children's triangles
+
+
+def prepare_3dtiles_dir(directory: str, crs: str) -> None:
+    """Rank 0, before any work: a CRS is needed; create the directory and remove an older
+    run's tileset.json (rewritten last)."""
+    if not crs:
+        raise OutputError("--3dtiles needs the store's coordinate system, and this store has "
+                          "none: ingest again with --crs EPSG:N")
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot create the 3D Tiles directory: {exc}") from exc
+    tileset = os.path.join(directory, TILESET)
+    if os.path.exists(tileset):
+        os.remove(tileset)
+
+
+class Earth:
+    """The store's CRS to Earth-centred coordinates, less an origin."""
+
+    def __init__(self, crs: str, middle):
+        from pyproj import Transformer
+
+        self.to_ecef = Transformer.from_crs(crs, "EPSG:4978", always_xy=True)
+        self.middle = np.asarray(middle, dtype=np.float64)
+        self.origin = self.ecef(self.middle[None, :])[0]
+        step = 1.0  # the projection's Jacobian at the middle, for the normals
+        ahead = self.ecef(self.middle[None, :] + step * np.eye(3))
+        self.jacobian = (ahead - self.origin).T / step
+
+    def ecef(self, xyz: np.ndarray) -> np.ndarray:
+        x, y, z = self.to_ecef.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        return np.column_stack([x, y, z])
+
+    def placed(self, mesh: Mesh) -> Mesh:
+        """The mesh in Earth-centred coordinates (float64), its normals turned alike."""
+        normals = (mesh.normals if mesh.normals is not None
+                   else vertex_normals(mesh.vertices, mesh.triangles))
+        turned = np.asarray(normals, dtype=np.float64) @ self.jacobian.T
+        return Mesh(self.ecef(mesh.vertices), mesh.triangles, mesh.colors, turned)
+
+
+def simplified(mesh: Mesh, factor: int = QUARTER) -> Mesh:
+    """The mesh with about 1/factor of its triangles (quadric decimation, pyfqmr), every open
+    edge kept as it is."""
+    import pyfqmr
+
+    if mesh.n_triangles < 4 * factor:
+        return mesh
+    centre = mesh.vertices.mean(axis=0)  # pyfqmr works in float64, but nearer zero is safer
+    s = pyfqmr.Simplify()
+    s.setMesh(mesh.vertices - centre, mesh.triangles)
+    s.simplify_mesh(target_count=max(mesh.n_triangles // factor, 4), aggressiveness=7,
+                    preserve_border=True, verbose=False)
+    vertices, faces, _ = s.getMesh()
+    vertices = np.asarray(vertices, dtype=np.float64) + centre
+    faces = np.asarray(faces, dtype=np.int64)
+    colours = None
+    if mesh.colors is not None:  # each kept vertex takes the colour of the nearest input one
+        from scipy.spatial import cKDTree
+
+        _, nearest = cKDTree(mesh.vertices).query(vertices)
+        colours = np.asarray(mesh.colors)[nearest]
+    return Mesh(vertices, faces, colours, vertex_normals(vertices, faces))
+
+
+def joined(meshes: list[Mesh]) -> Mesh:
+    meshes = [m for m in meshes if m.n_triangles]
+    if not meshes:
+        return Mesh.empty(False)
+    starts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    colours = (np.vstack([m.colors for m in meshes])
+               if all(m.colors is not None for m in meshes) else None)
+    return Mesh(np.vstack([m.vertices for m in meshes]),
+                np.vstack([m.triangles + s for m, s in zip(meshes, starts)]), colours,
+                np.vstack([m.normals if m.normals is not None
+                           else vertex_normals(m.vertices, m.triangles) for m in meshes]))
+
+
+def farthest(points: np.ndarray, mesh: Mesh) -> float:
+    """The largest distance from ``points`` to ``mesh`` (0 without either)."""
+    if len(points) == 0 or mesh.n_triangles == 0:
+        return 0.0
+    from ..geometry.distance import point_to_mesh_distances
+
+    return float(point_to_mesh_distances(mesh, points).max())
+
+
+def union_box(boxes: list[dict]) -> dict:
+    """The axis-aligned box (3D Tiles "box", axes along x, y, z) holding ``boxes``."""
+    b = np.array([box["box"] for box in boxes])
+    lo = (b[:, 0:3] - b[:, [3, 7, 11]]).min(axis=0)
+    hi = (b[:, 0:3] + b[:, [3, 7, 11]]).max(axis=0)
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+    return {"box": [*map(float, centre), float(half[0]), 0.0, 0.0, 0.0, float(half[1]), 0.0,
+                    0.0, 0.0, float(half[2])]}
+
+
+def tile_file(level: int, ix: int, iy: int) -> str:
+    return f"tiles/L{level}-{ix}-{iy}.glb"
+
+
+def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> dict:
+    """One tile's glb (atomically), from a mesh in the store's CRS; its bounding box in the
+    root tile's frame (Earth-centred, less the origin) as 3D Tiles writes it."""
+    placed = earth.placed(mesh)
+    layout = SimpleNamespace(vertices=placed.n_vertices, faces=placed.n_triangles)
+    frame = Frame(tuple(float(v) for v in earth.origin), float32=True)
+
+    def write(tmp):
+        with open(tmp, "w+b") as fh:
+            writer = GlbWriter(fh, layout, frame, colours, {})
+            writer.part(SimpleNamespace(first_vertex=0, first_face=0), placed)
+            writer.finish()
+
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    write_atomically(path, write)
+    lo, hi = placed.vertices.min(axis=0) - earth.origin, placed.vertices.max(axis=0) - earth.origin
+    centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-3)
+    return {"box": [*map(float, centre), float(half[0]), 0.0, 0.0, 0.0, float(half[1]), 0.0,
+                    0.0, 0.0, float(half[2])]}
+
+
+def write_3dtiles(comm, directory: str, meshes: dict, chunks: dict, grid, crs: str,
+                  middle, colours: bool) -> None:
+    """Collective. ``meshes``: this rank's chunk meshes (or MeshOnDisk); ``chunks``: id ->
+    Chunk; ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank).
+    Every rank writes its leaves and sends their quarter meshes to rank 0, which builds the
+    coarser levels. Returns the tileset on rank 0 (None elsewhere), for write_tileset once
+    the merged mesh is written too. Raises OutputError on every rank."""
+    earth, nx = Earth(crs, middle), grid[0]
+    leaves, quarters, error = {}, {}, None
+    try:
+        for cid, mesh in sorted(meshes.items()):
+            mesh = loaded(mesh)
+            if mesh.n_triangles == 0:
+                continue
+            ix, iy = cid % nx, cid // nx
+            box = write_glb(os.path.join(directory, tile_file(0, ix, iy)), mesh, earth, colours)
+            leaves[(ix, iy)] = box
+            quarter = simplified(mesh)
+            quarters[(ix, iy)] = (quarter, farthest(mesh.vertices, quarter))
+    except (OSError, ValueError, MpireconError) as exc:
+        error = f"{directory}: cannot write the 3D tiles: {exc}"
+    error = first_error(comm, error)
+    if error:
+        raise OutputError(error)
+    gathered = comm.gather((leaves, quarters), root=0)
+    error, tileset = None, None
+    if comm.Get_rank() == 0:
+        try:
+            tileset = _write_levels(directory, gathered, earth, grid, colours)
+        except (OSError, ValueError, MpireconError) as exc:
+            error = f"{directory}: cannot write the 3D tiles: {exc}"
+    error = comm.bcast(error, root=0)
+    if error:
+        raise OutputError(error)
+    return tileset
+
+
+def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dict:
+    """Rank 0: the tiles above the leaves, each from its children's quarter meshes; the
+    tileset. A quarter travels with how far its child's vertices lie from it."""
+    tiles = {}  # (level, ix, iy) -> {"box", "error", "children", "file"}
+    below = {}  # the last level's tiles: (ix, iy) -> (quarter mesh, how far it strays)
+    for leaves, quarters in gathered:
+        for key, box in leaves.items():
+            tiles[(0, *key)] = {"box": box, "error": 0.0, "children": [],
+                                "file": tile_file(0, *key)}
+        below.update(quarters)
+    level, span = 0, max(grid)
+    while span > 1:
+        level, span = level + 1, (span + 1) // 2
+        groups: dict = {}
+        for (ix, iy), item in below.items():
+            groups.setdefault((ix // 2, iy // 2), []).append(((ix, iy), item))
+        below = {}
+        for (px, py), members in sorted(groups.items()):
+            mesh = joined([quarter for _, (quarter, _) in members])
+            if mesh.n_triangles == 0:
+                continue
+            own = write_glb(os.path.join(directory, tile_file(level, px, py)), mesh, earth,
+                            colours)
+            tiles[(level, px, py)] = {  # its volume holds its children's (3D Tiles asks it)
+                "box": union_box([own] + [tiles[(level - 1, *key)]["box"] for key, _ in members]),
+                "error": max(tiles[(level - 1, *key)]["error"] + stray
+                             for key, (_, stray) in members),
+                "children": [(level - 1, *key) for key, _ in members],
+                "file": tile_file(level, px, py)}
+            if span > 1:
+                quarter = simplified(mesh)
+                below[(px, py)] = (quarter, farthest(mesh.vertices, quarter))
+    root = max(tiles, key=lambda k: k[0])
+    return _tileset(tiles, root, earth)
+
+
+def _tile_json(tiles, key) -> dict:
+    tile = tiles[key]
+    out = {"boundingVolume": tile["box"], "geometricError": float(tile["error"]),
+           "refine": "REPLACE", "content": {"uri": tile["file"]}}
+    if tile["children"]:
+        out["children"] = [_tile_json(tiles, c) for c in sorted(tile["children"])]
+    return out
+
+
+def _tileset(tiles, root, earth: Earth) -> dict:
+    body = _tile_json(tiles, root)
+    x, y, z = (float(v) for v in earth.origin)
+    body["transform"] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, x, y, z,
+                         1.0]
+    return {"asset": {"version": "1.1", "generator": f"mpirecon {__version__}"},
+            "geometricError": max(2.0 * body["geometricError"], 1.0), "root": body}
+
+
+def write_tileset(directory: str, tileset: dict) -> None:
+    """Rank 0: tileset.json, after every other output (a directory without it is an
+    unfinished run's)."""
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(tileset, fh, indent=1)
+
+    try:
+        write_atomically(os.path.join(directory, TILESET), write)
+    except OSError as exc:
+        raise OutputError(f"{directory}: cannot write {TILESET}: {exc}") from None
