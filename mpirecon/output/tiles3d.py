@@ -34,7 +34,7 @@ import numpy as np
 from .. import __version__
 from ..atomic import write_atomically
 from ..errors import MpireconError, OutputError
-from ..geometry.mesh import Mesh, loaded, vertex_normals
+from ..geometry.mesh import Mesh, concatenate, loaded, vertex_normals
 from ..parallel.collective import first_error
 from .frame import Frame
 from .glb import GlbWriter
@@ -65,10 +65,10 @@ class Earth:
         from pyproj import Transformer
 
         self.to_ecef = Transformer.from_crs(crs, "EPSG:4978", always_xy=True)
-        self.middle = np.asarray(middle, dtype=np.float64)
-        self.origin = self.ecef(self.middle[None, :])[0]
+        middle = np.asarray(middle, dtype=np.float64)[None, :]
+        self.origin = self.ecef(middle)[0]
         step = 1.0  # the projection's Jacobian at the middle, for the normals
-        ahead = self.ecef(self.middle[None, :] + step * np.eye(3))
+        ahead = self.ecef(middle + step * np.eye(3))
         self.jacobian = (ahead - self.origin).T / step
 
     def ecef(self, xyz: np.ndarray) -> np.ndarray:
@@ -107,19 +107,6 @@ def simplified(mesh: Mesh, factor: int = QUARTER) -> Mesh:
     return Mesh(vertices, faces, colours, vertex_normals(vertices, faces))
 
 
-def joined(meshes: list[Mesh]) -> Mesh:
-    meshes = [m for m in meshes if m.n_triangles]
-    if not meshes:
-        return Mesh.empty(False)
-    starts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
-    colours = (np.vstack([m.colors for m in meshes])
-               if all(m.colors is not None for m in meshes) else None)
-    return Mesh(np.vstack([m.vertices for m in meshes]),
-                np.vstack([m.triangles + s for m, s in zip(meshes, starts)]), colours,
-                np.vstack([m.normals if m.normals is not None
-                           else vertex_normals(m.vertices, m.triangles) for m in meshes]))
-
-
 def farthest(points: np.ndarray, mesh: Mesh) -> float:
     """The largest distance from ``points`` to ``mesh`` (0 without either)."""
     if len(points) == 0 or mesh.n_triangles == 0:
@@ -129,14 +116,19 @@ def farthest(points: np.ndarray, mesh: Mesh) -> float:
     return float(point_to_mesh_distances(mesh, points).max())
 
 
-def union_box(boxes: list[dict]) -> dict:
-    """The axis-aligned box (3D Tiles "box", axes along x, y, z) holding ``boxes``."""
-    b = np.array([box["box"] for box in boxes])
-    lo = (b[:, 0:3] - b[:, [3, 7, 11]]).min(axis=0)
-    hi = (b[:, 0:3] + b[:, [3, 7, 11]]).max(axis=0)
-    centre, half = (lo + hi) / 2, (hi - lo) / 2
+def box_volume(lo, hi) -> dict:
+    """The axis-aligned box (a 3D Tiles "box", axes along x, y, z) from ``lo`` to ``hi``; a
+    millimetre thick at least."""
+    centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-3)
     return {"box": [*map(float, centre), float(half[0]), 0.0, 0.0, 0.0, float(half[1]), 0.0,
                     0.0, 0.0, float(half[2])]}
+
+
+def union_box(boxes: list[dict]) -> dict:
+    """The box holding ``boxes``."""
+    b = np.array([box["box"] for box in boxes])
+    return box_volume((b[:, 0:3] - b[:, [3, 7, 11]]).min(axis=0),
+                      (b[:, 0:3] + b[:, [3, 7, 11]]).max(axis=0))
 
 
 def tile_file(level: int, ix: int, iy: int) -> str:
@@ -158,16 +150,14 @@ def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> dict:
 
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_atomically(path, write)
-    lo, hi = placed.vertices.min(axis=0) - earth.origin, placed.vertices.max(axis=0) - earth.origin
-    centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-3)
-    return {"box": [*map(float, centre), float(half[0]), 0.0, 0.0, 0.0, float(half[1]), 0.0,
-                    0.0, 0.0, float(half[2])]}
+    return box_volume(placed.vertices.min(axis=0) - earth.origin,
+                      placed.vertices.max(axis=0) - earth.origin)
 
 
-def write_3dtiles(comm, directory: str, meshes: dict, chunks: dict, grid, crs: str,
-                  middle, colours: bool) -> None:
-    """Collective. ``meshes``: this rank's chunk meshes (or MeshOnDisk); ``chunks``: id ->
-    Chunk; ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank).
+def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
+                  colours: bool) -> dict | None:
+    """Collective. ``meshes``: this rank's chunk meshes by chunk id (or MeshOnDisk);
+    ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank).
     Every rank writes its leaves and sends their quarter meshes to rank 0, which builds the
     coarser levels. Returns the tileset on rank 0 (None elsewhere), for write_tileset once
     the merged mesh is written too. Raises OutputError on every rank."""
@@ -219,7 +209,7 @@ def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dic
             groups.setdefault((ix // 2, iy // 2), []).append(((ix, iy), item))
         below = {}
         for (px, py), members in sorted(groups.items()):
-            mesh = joined([quarter for _, (quarter, _) in members])
+            mesh = concatenate([quarter for _, (quarter, _) in members])
             if mesh.n_triangles == 0:
                 continue
             own = write_glb(os.path.join(directory, tile_file(level, px, py)), mesh, earth,

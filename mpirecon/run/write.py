@@ -66,8 +66,8 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
             with ctx.timeline.stage("3D tiles"):
                 b = ctx.meta.bbox
                 tileset = write_3dtiles(
-                    comm, tiles3d, {r.chunk.id: r.mesh for r in results},
-                    {r.chunk.id: r.chunk for r in results}, ctx.config.grid, ctx.meta.crs,
+                    comm, tiles3d, {r.chunk.id: r.mesh for r in results}, ctx.config.grid,
+                    ctx.meta.crs,
                     ((b[0] + b[3]) / 2, (b[1] + b[4]) / 2, (b[2] + b[5]) / 2),
                     ctx.meta.has_colours)
         parts, pieces = _final_parts(results, my_plans, ctx)

@@ -73,6 +73,7 @@ class _Boxes:
         self.xyz, self.offsets, self.shape = xyz, offsets, shape
         self.cell_size, self.spacing = cell_size, spacing
         self.tests = 0
+        self._read = (None, {})  # (cell, its boxes by bounds): a cell's batches read once
 
     def cell_points(self, c: int) -> np.ndarray:
         return np.asarray(self.xyz[self.offsets[c]:self.offsets[c + 1]])
@@ -93,7 +94,7 @@ class _Boxes:
             r = min(max(ncx, ncy), math.ceil(half / self.cell_size))
             x0, x1 = max(cx - r, 0), min(cx + r + 1, ncx)
             y0, y1 = max(cy - r, 0), min(cy + r + 1, ncy)
-            near = self._box(x0, x1, y0, y1)
+            near = self._box(c, x0, x1, y0, y1)
             for i in np.flatnonzero(alone):  # the point itself is in its own box
                 d = np.abs(near - points[i])
                 alone[i] = np.count_nonzero((d[:, 0] <= half) & (d[:, 1] <= half)
@@ -105,7 +106,16 @@ class _Boxes:
             s = sparsest
         return alone
 
-    def _box(self, x0, x1, y0, y1) -> np.ndarray:
+    def _box(self, c: int, x0, x1, y0, y1) -> np.ndarray:
+        """The points of cells [x0, x1) x [y0, y1), read once for all of cell ``c``'s tests."""
+        if self._read[0] != c:
+            self._read = (c, {})
+        boxes = self._read[1]
+        if (x0, x1, y0, y1) not in boxes:
+            boxes[(x0, x1, y0, y1)] = self._rows(x0, x1, y0, y1)
+        return boxes[(x0, x1, y0, y1)]
+
+    def _rows(self, x0, x1, y0, y1) -> np.ndarray:
         ncx = self.shape[0]
         rows = [np.asarray(self.xyz[self.offsets[y * ncx + x0]:self.offsets[y * ncx + x1]])
                 for y in range(y0, y1)]
