@@ -3,7 +3,8 @@
 #   1. system packages: Open MPI, parallel HDF5 (Debian/Ubuntu, when root; otherwise says what to install)
 #   2. a virtual environment in .venv
 #   3. mpi4py, parallel h5py (built from source against hdf5-openmpi), open3d, laspy, test tools
-#   4. the solver's programs, and the glTF validator the tests run (npm)
+#   4. the solver's programs, and what the output tests run: the glTF validator, CesiumJS in
+#      headless Chromium and loaders.gl (npm, Debian's chromium-headless-shell)
 # Environment: PYTHON (interpreter for the venv, default python3), VENV (default .venv),
 #              MPIRECON_SKIP_APT=1 to never touch system packages (cluster with modules).
 set -euo pipefail
@@ -61,6 +62,19 @@ if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
         exit 1
     fi
 fi
+# The 3D Tiles viewer test opens tilesets in CesiumJS in headless Chromium (tests/test_viewers.py).
+# Debian ships it as chromium-headless-shell; where there is no such package (Ubuntu's chromium is a
+# snap) that one test fails and everything else works: set MPIRECON_CHROMIUM to a Chromium binary.
+if [[ -z "${MPIRECON_CHROMIUM:-}" ]] && ! command -v chromium-headless-shell >/dev/null \
+        && [[ "${MPIRECON_SKIP_APT:-0}" != 1 && $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
+    say "installing chromium-headless-shell for the 3D Tiles viewer test"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        chromium-headless-shell >>/tmp/mpirecon-apt.log 2>&1 \
+        || { apt-get update -qq >>/tmp/mpirecon-apt.log 2>&1 && DEBIAN_FRONTEND=noninteractive \
+             apt-get install -y -qq --no-install-recommends chromium-headless-shell \
+             >>/tmp/mpirecon-apt.log 2>&1; } \
+        || say "warning: no chromium-headless-shell package: the CesiumJS test will fail"
+fi
 command -v mpicc >/dev/null || { say "mpicc not found: install Open MPI (openmpi-bin libopenmpi-dev) or load its module"; exit 1; }
 
 # ---- 2. virtual environment -----------------------------------------------------------------
@@ -115,6 +129,17 @@ if command -v npm >/dev/null && [[ ! -f "$VALIDATOR/node_modules/gltf-validator/
     npm install --silent --no-audit --no-fund --prefix "$VALIDATOR" gltf-validator@2.0.0-dev.3.10 \
         >/tmp/mpirecon-npm.log 2>&1 \
         || { tail -n 20 /tmp/mpirecon-npm.log; say "warning: no glTF validator: its test will fail"; }
+fi
+# the 3D Tiles readers the viewer test opens tilesets in (tests/test_viewers.py): CesiumJS driven
+# by puppeteer-core, and loaders.gl; versions locked in scripts/viewers/package-lock.json
+READERS=build/tiles-readers
+if command -v npm >/dev/null && ! cmp -s scripts/viewers/package-lock.json "$READERS/package-lock.json"; then
+    say "installing the 3D Tiles readers (CesiumJS, loaders.gl; npm) for the tests"
+    rm -rf "$READERS" && mkdir -p "$READERS"
+    cp scripts/viewers/package.json scripts/viewers/package-lock.json "$READERS/"
+    (cd "$READERS" && npm ci --silent --no-audit --no-fund) >/tmp/mpirecon-npm.log 2>&1 \
+        || { tail -n 20 /tmp/mpirecon-npm.log; rm -f "$READERS/package-lock.json"
+             say "warning: no 3D Tiles readers: the viewer test will fail"; }
 fi
 touch "$STAMP"
 say "done: $("$PY" -c 'import mpi4py, h5py, open3d, numpy; print("mpi4py", mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi, "| open3d", open3d.__version__, "| numpy", numpy.__version__)')"

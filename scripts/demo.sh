@@ -12,10 +12,13 @@ DEPTH=${DEPTH:-9}
 mkdir -p out
 echo "== ingest: examples/data/montpellier/*.laz -> out/montpellier.h5"
 "$PY" -m mpirecon ingest examples/data/montpellier/*.laz -o out/montpellier.h5
-echo "== reconstruct on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellier.ply"
+echo "== reconstruct on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellier.ply and 3D Tiles"
 "${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct out/montpellier.h5 \
-    -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json
+    -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json \
+    --3dtiles out/montpellier-3dtiles
 echo "== quality: distance from every input point to the mesh"
 "$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 --grid "$GRID" \
     | tee out/montpellier-quality.json
 echo "mesh: out/montpellier.ply   report: out/montpellier-report.json"
+echo "3D Tiles: out/montpellier-3dtiles/tileset.json (in CesiumJS and loaders.gl, with pictures:"
+echo "          $PY scripts/viewers/serve.py out/montpellier-3dtiles out/viewers)"

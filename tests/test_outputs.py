@@ -240,14 +240,22 @@ def open_edges(positions, triangles) -> set:
             for a, b in keys[counts == 1]}
 
 
+@pytest.fixture(scope="module")
+def tileset_dir(merged):
+    """The 3D Tiles tileset of the merged mesh (2x2 chunks: four leaves under one root)."""
+    folder = merged[0] / "tiles3d"
+    merged[2]("mesh-3dtiles.ply", "--3dtiles", str(folder))
+    return folder
+
+
 @pytest.mark.slow
-def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, reference):
+def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, reference,
+                                                                       tileset_dir):
     from pyproj import Transformer
     from scipy.spatial import cKDTree
 
     out, store, merge = merged
-    folder = out / "tiles3d"
-    merge("mesh-3dtiles.ply", "--3dtiles", str(folder))
+    folder = tileset_dir
     tileset = json.load(open(folder / "tileset.json"))
     assert tileset["asset"]["version"] == "1.1"
     assert list(tileset_schema().iter_errors(tileset)) == []  # 3D Tiles 1.1's own schema
@@ -291,6 +299,67 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
     assert edges[0] == edges[1] and len(edges[0]) > 100
     n_root = sum(len(t) for _, t in levels[0])
     assert n_root < 0.5 * sum(len(t) for _, t in levels[1])  # the root is coarser
+
+
+def tiles_readers():
+    """scripts/viewers/serve.py: the tileset served to CesiumJS and loaders.gl."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "tiles_readers", os.path.join(REPO, "scripts", "viewers", "serve.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_3d_tiles_load_in_loaders_gl(tileset_dir):
+    """loaders.gl's 3D Tiles loader (Node) reads the tileset and parses every tile's glb to
+    the same vertices and triangles as the file holds, in the tree tileset.json describes."""
+    read = tiles_readers().loaders_gl_read(str(tileset_dir))
+    tileset = json.load(open(tileset_dir / "tileset.json"))
+    assert read["version"] == "1.1" and read["failures"] == []
+    expected = {}
+
+    def walk(tile, depth):
+        expected[tile["content"]["uri"]] = (depth, tile["geometricError"])
+        for child in tile.get("children", []):
+            walk(child, depth + 1)
+
+    walk(tileset["root"], 0)
+    seen = {t["url"].split("/tileset/", 1)[1]: t for t in read["tiles"]}
+    assert sorted(seen) == sorted(expected)
+    for uri, tile in seen.items():
+        depth, error = expected[uri]
+        assert (tile["depth"], tile["geometricError"]) == (depth, pytest.approx(error))
+        assert tile["refine"] == 2  # loaders.gl's REPLACE
+        positions, triangles = glb_arrays(str(tileset_dir / uri))
+        assert (tile["vertices"], tile["triangles"]) == (len(positions), len(triangles))
+        assert tile["vertices"] > 1000
+    assert seen[tileset["root"]["content"]["uri"]]["transform"] == pytest.approx(
+        tileset["root"]["transform"])
+
+
+@pytest.mark.slow
+def test_3d_tiles_open_in_cesiumjs_at_montpellier_and_switch_levels(tileset_dir, tmp_path):
+    """CesiumJS (npm) in headless Chromium (Debian's chromium-headless-shell), on a page served
+    from here on the loopback address, opens the tileset with nothing failing, places it at
+    Montpellier, draws it (the pictures with and without it differ), and swaps the root for
+    the leaves as the camera moves in."""
+    readers = tiles_readers()
+    seen = readers.cesium_views(str(tileset_dir), str(tmp_path))  # at readers.lod_ranges
+    assert "error" not in seen and seen["failures"] == [] and seen["errors"] == []
+    assert 43.55 < seen["lat"] < 43.65 and 3.80 < seen["lon"] < 3.95  # Montpellier
+    root = json.load(open(tileset_dir / "tileset.json"))["root"]
+    root_file = os.path.basename(root["content"]["uri"])
+    leaves = sorted(os.path.basename(c["content"]["uri"]) for c in root["children"])
+    far, middle, near, nearest = seen["views"]
+    for view in seen["views"]:
+        assert view["loaded"] and view["errors"] == [], view
+        drawn = readers.drawn_fraction(view["screenshot"], view["without"])
+        assert drawn > (0.002 if view is far else 0.02), (view["range"], drawn)  # not blank
+    assert far["drawn"] == [root_file] and middle["drawn"] == [root_file]  # coarse from afar
+    assert near["drawn"] == leaves and nearest["drawn"] == leaves  # the leaves from near
 
 
 def test_3d_tiles_of_a_store_without_a_crs_are_refused_before_any_work(tmp_path):

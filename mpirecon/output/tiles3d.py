@@ -241,8 +241,13 @@ def _tileset(tiles, root, earth: Earth) -> dict:
     x, y, z = (float(v) for v in earth.origin)
     body["transform"] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, x, y, z,
                          1.0]
+    # The tileset's own error is that of drawing none of it, which a viewer weighs to decide
+    # whether it is worth drawing at all: the extent of its box. (Twice the root's error made
+    # CesiumJS leave a city block undrawn from 500 m away, a quarter of the screen wide.)
+    half = np.array(body["boundingVolume"]["box"])[[3, 7, 11]]
+    nothing = float(2.0 * np.linalg.norm(half))
     return {"asset": {"version": "1.1", "generator": f"mpirecon {__version__}"},
-            "geometricError": max(2.0 * body["geometricError"], 1.0), "root": body}
+            "geometricError": max(nothing, body["geometricError"], 1.0), "root": body}
 
 
 def write_tileset(directory: str, tileset: dict) -> None:

@@ -1,0 +1,150 @@
+"""A tileset opened by two independent 3D Tiles readers: CesiumJS in headless Chromium
+(``cesium_views.js``, screenshots of views nearer and nearer) and loaders.gl's 3D Tiles loader
+in Node (``loadersgl_read.js``, every tile's content parsed). Both read it over HTTP from a
+server on the loopback address that this module runs; the Node modules are in
+build/tiles-readers and Chromium is Debian's chromium-headless-shell (scripts/bootstrap.sh).
+
+Used by tests/test_outputs.py, and to make the README's picture (docs/cesium_views.jpg: the
+globe, the coarse level from 600 m, the leaves from 80 m):
+
+    .venv/bin/python scripts/viewers/serve.py TILESET_DIR OUT_DIR
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import http.server
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+MODULES = os.path.join(REPO, "build", "tiles-readers", "node_modules")
+CESIUM_BUILD = os.path.join(MODULES, "cesium", "Build", "Cesium")
+GLOBE_M = 2.5e6  # the README's picture of where on Earth
+# CesiumJS draws a tile's children once its screen-space error, geometric error x the
+# picture's height / (distance x 2 tan(vertical fov / 2)), passes 16 pixels: with the page's
+# 1024 x 640 picture and Cesium's 60 degree fov (the horizontal one, the wider), a metre of
+# error is refined nearer than this many metres
+METRES_PER_ERROR = 640 / (2 * (1024 / 640) ** -1 * 0.5773502691896257) / 16
+
+
+class _Quiet(http.server.SimpleHTTPRequestHandler):
+    extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map,
+                      ".glb": "model/gltf-binary", ".json": "application/json",
+                      ".wasm": "application/wasm", ".js": "text/javascript"}
+
+    def log_message(self, *args):  # the readers report what failed
+        pass
+
+
+@contextlib.contextmanager
+def served(tileset_dir: str):
+    """The base URL of a loopback server of: the Cesium page at /, Cesium's build at /cesium/
+    and the tileset at /tileset/."""
+    with tempfile.TemporaryDirectory(prefix="mpirecon-viewer-") as root:
+        shutil.copy(os.path.join(HERE, "cesium_page.html"), os.path.join(root, "index.html"))
+        os.symlink(CESIUM_BUILD, os.path.join(root, "cesium"))
+        os.symlink(os.path.abspath(tileset_dir), os.path.join(root, "tileset"))
+        handler = functools.partial(_Quiet, directory=root)
+        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            yield f"http://127.0.0.1:{server.server_address[1]}/"
+        finally:
+            server.shutdown()
+            server.server_close()
+
+
+def _node(script: str, *args: str, timeout: float) -> dict:
+    proc = subprocess.run(["node", os.path.join(HERE, script), *args], capture_output=True,
+                          text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{script} failed ({proc.returncode}): {proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def cesium_views(tileset_dir: str, out_dir: str, ranges=None, globe_m: float = 0,
+                 timeout: float = 900) -> dict:
+    """CesiumJS's views of the tileset (see cesium_views.js) from ``ranges`` metres (default
+    lod_ranges), screenshots in ``out_dir``; with ``globe_m``, a picture of the globe from
+    that far first."""
+    if ranges is None:
+        with open(os.path.join(tileset_dir, "tileset.json")) as fh:
+            ranges = lod_ranges(json.load(fh))
+    with served(tileset_dir) as url:
+        return _node("cesium_views.js", url, out_dir, json.dumps(list(ranges)), str(globe_m),
+                     timeout=timeout)
+
+
+def lod_ranges(tileset: dict) -> list[float]:
+    """Four camera distances from the root's middle, far to near: the first two see the root
+    tile coarse enough to draw (its error under half and 0.8 of Cesium's threshold, even at
+    the nearest point of its box), the last two see it too coarse (twice and four times the
+    threshold, even at its middle)."""
+    root = tileset["root"]
+    radius = float(sum(h * h for h in (root["boundingVolume"]["box"][i] for i in (3, 7, 11)))
+                   ** 0.5)
+    refined = root["geometricError"] * METRES_PER_ERROR
+    return [radius + 2.0 * refined, radius + 1.25 * refined, refined / 2, refined / 4]
+
+
+def loaders_gl_read(tileset_dir: str, timeout: float = 300) -> dict:
+    """loaders.gl's reading of the tileset (see loadersgl_read.js)."""
+    with served(tileset_dir) as url:
+        return _node("loadersgl_read.js", url + "tileset/tileset.json", timeout=timeout)
+
+
+def drawn_fraction(with_tileset: str, without: str) -> float:
+    """The share of a screenshot's pixels that the tileset changed."""
+    import numpy as np
+    from PIL import Image
+
+    a = np.asarray(Image.open(with_tileset).convert("RGB"), dtype=np.int16)
+    b = np.asarray(Image.open(without).convert("RGB"), dtype=np.int16)
+    return float((np.abs(a - b).max(axis=2) > 8).mean())
+
+
+def main(argv) -> int:
+    tileset_dir, out_dir = argv
+    read = loaders_gl_read(tileset_dir)
+    print(f"loaders.gl: {len(read['tiles'])} tiles, {read['vertices']:,} vertices, "
+          f"{read['triangles']:,} triangles, failures {read['failures']}")
+    seen = cesium_views(tileset_dir, out_dir, globe_m=GLOBE_M)
+    print(f"CesiumJS: tileset at {seen['lat']:.5f} N {seen['lon']:.5f} E, "
+          f"{seen['height']:.1f} m, radius {seen['radius']:.1f} m; failures {seen['failures']}")
+    print(f"{'range m':>9} {'pixels drawn':>12}  tiles drawn")
+    for view in seen["views"]:
+        share = drawn_fraction(view["screenshot"], view["without"])
+        print(f"{view['range']:9.1f} {share:12.1%}  {' '.join(view['drawn'])}")
+    picture = os.path.join(out_dir, "views.jpg")
+    side_by_side([seen["globe"], seen["views"][0]["screenshot"],
+                  seen["views"][2]["screenshot"]], picture)
+    print(f"the README's picture: {picture}")
+    return 0
+
+
+def side_by_side(pictures, path: str, width: int = 560) -> None:
+    """The pictures in a row, each ``width`` pixels wide, as a JPEG."""
+    from PIL import Image
+
+    shown = [Image.open(p).convert("RGB") for p in pictures]
+    shown = [im.resize((width, round(im.height * width / im.width))) for im in shown]
+    row = Image.new("RGB", (sum(im.width for im in shown) + 8 * (len(shown) - 1),
+                            max(im.height for im in shown)), "white")
+    x = 0
+    for im in shown:
+        row.paste(im, (x, 0))
+        x += im.width + 8
+    row.save(path, quality=85)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
