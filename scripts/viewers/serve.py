@@ -5,7 +5,7 @@ server on the loopback address that this module runs; the Node modules are in
 build/tiles-readers and Chromium is Debian's chromium-headless-shell (scripts/bootstrap.sh).
 
 Used by tests/test_outputs.py, and to make the README's picture (docs/cesium_views.jpg: the
-globe, the coarse level from 600 m, the leaves from 80 m):
+globe, the root tile from afar, the leaves from near):
 
     .venv/bin/python scripts/viewers/serve.py TILESET_DIR OUT_DIR
 """
@@ -16,6 +16,7 @@ import contextlib
 import functools
 import http.server
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -32,7 +33,8 @@ GLOBE_M = 2.5e6  # the README's picture of where on Earth
 # picture's height / (distance x 2 tan(vertical fov / 2)), passes 16 pixels: with the page's
 # 1024 x 640 picture and Cesium's 60 degree fov (the horizontal one, the wider), a metre of
 # error is refined nearer than this many metres
-METRES_PER_ERROR = 640 / (2 * (1024 / 640) ** -1 * 0.5773502691896257) / 16
+TAN_HALF_FOVY = math.tan(math.radians(30)) * 640 / 1024
+METRES_PER_ERROR = 640 / (2 * TAN_HALF_FOVY) / 16
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
