@@ -231,15 +231,6 @@ def glb_arrays(path):
     return read(primitive.attributes.POSITION, "<f4", 3), read(primitive.indices, "<u4", 3)
 
 
-def open_edges(positions, triangles) -> set:
-    """The open edges of a triangle mesh, as pairs of vertex positions (exact)."""
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
-                                    triangles[:, [2, 0]]]), axis=1)
-    keys, counts = np.unique(edges, axis=0, return_counts=True)
-    return {tuple(sorted((tuple(positions[a]), tuple(positions[b]))))
-            for a, b in keys[counts == 1]}
-
-
 @pytest.fixture(scope="module")
 def tileset_dir(merged):
     """The 3D Tiles tileset of the merged mesh (2x2 chunks: four leaves under one root)."""
@@ -267,38 +258,57 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
         result = json.loads(line)
         assert (result["errors"], result["warnings"]) == (0, 0), result
     root = tileset["root"]
-    origin = np.array(root["transform"][12:15])
     levels: dict = {}
 
-    def walk(tile, depth):
+    def walk(tile, depth, parent):
+        transform = np.array(tile["transform"]).reshape(4, 4).T  # column-major
+        assert np.allclose(transform[:3, :3], np.eye(3))  # a translation: the tile's centre
+        centre = parent + transform[:3, 3]
         positions, triangles = glb_arrays(str(folder / tile["content"]["uri"]))
-        # stored Earth-centred less the origin: the glb's node turns them y-up, as glTF
-        # wants, and a 3D Tiles viewer turns them back
-        ecef = positions.astype(np.float64)
+        # stored Earth-centred less the tile's centre (float32 near zero): the glb's node
+        # turns them y-up, as glTF wants, and a 3D Tiles viewer turns them back
         box = np.array(tile["boundingVolume"]["box"])
-        assert np.all(np.abs(ecef - box[:3]) <= box[[3, 7, 11]] + 1e-3)  # inside its box
-        levels.setdefault(depth, []).append((ecef, triangles))
+        assert np.all(np.abs(positions - box[:3]) <= box[[3, 7, 11]] + 1e-3)  # inside its box
+        assert np.abs(positions).max() <= box[[3, 7, 11]].max() + 1e-3  # and near its zero
+        levels.setdefault(depth, []).append((positions.astype(np.float64) + centre, triangles))
         for child in tile.get("children", []):
             assert child["geometricError"] < tile["geometricError"]
-            walk(child, depth + 1)
+            walk(child, depth + 1, centre)
         if not tile.get("children"):
             assert tile["geometricError"] == 0.0
 
-    walk(root, 0)
+    walk(root, 0, np.zeros(3))
     assert sorted(levels) == [0, 1] and len(levels[1]) == 4  # 2x2 chunks: leaves and a root
     # georeferenced: the leaves back in Lambert-93 lie on the merged mesh's vertices
     back = Transformer.from_crs("EPSG:4978", read_meta(store).crs, always_xy=True)
-    leaves = np.vstack([ecef for ecef, _ in levels[1]]).astype(np.float64) + origin
+    leaves = np.vstack([ecef for ecef, _ in levels[1]])
     x, y, z = back.transform(leaves[:, 0], leaves[:, 1], leaves[:, 2])
     gap, _ = cKDTree(reference.vertices).query(np.column_stack([x, y, z]))
     assert np.percentile(gap, 99) < 0.01
-    # crack-free: every level keeps the leaves' open edges (borders and holes) exactly, so
-    # no two neighbouring tiles of any levels open a gap between them
-    edges = {depth: set().union(*(open_edges(e, t) for e, t in tiles))
-             for depth, tiles in levels.items()}
-    assert edges[0] == edges[1] and len(edges[0]) > 100
+    # crack-free: every level keeps the leaves' open edges (borders and holes), so no two
+    # neighbouring tiles of any levels open a gap between them; each tile's float32 frame
+    # rounds its copy of an edge apart from another's by well under a millimetre
+    edges = {depth: open_edge_middles(tiles) for depth, tiles in levels.items()}
+    assert len(edges[0]) == len(edges[1]) > 100
+    for a, b in ((0, 1), (1, 0)):
+        gap, _ = cKDTree(edges[a]).query(edges[b])
+        assert gap.max() < 1e-3
     n_root = sum(len(t) for _, t in levels[0])
     assert n_root < 0.5 * sum(len(t) for _, t in levels[1])  # the root is coarser
+
+
+def open_edge_middles(tiles) -> np.ndarray:
+    """The middles of the open edges of a level's tiles ((Earth-centred positions,
+    triangles) each); a border between two tiles, or two parts of one, is there twice."""
+    return np.array([np.mean([positions[a], positions[b]], axis=0)
+                     for positions, triangles in tiles for a, b in _open_edges(triangles)])
+
+
+def _open_edges(triangles) -> np.ndarray:
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
+                                    triangles[:, [2, 0]]]), axis=1)
+    keys, counts = np.unique(edges, axis=0, return_counts=True)
+    return keys[counts == 1]
 
 
 def tiles_readers():
@@ -336,8 +346,13 @@ def test_3d_tiles_load_in_loaders_gl(tileset_dir):
         positions, triangles = glb_arrays(str(tileset_dir / uri))
         assert (tile["vertices"], tile["triangles"]) == (len(positions), len(triangles))
         assert tile["vertices"] > 1000
-    assert seen[tileset["root"]["content"]["uri"]]["transform"] == pytest.approx(
-        tileset["root"]["transform"])
+    def transforms(tile):
+        yield tile["content"]["uri"], tile["transform"]
+        for child in tile.get("children", []):
+            yield from transforms(child)
+
+    for uri, transform in transforms(tileset["root"]):
+        assert seen[uri]["transform"] == pytest.approx(transform)
 
 
 @pytest.mark.slow

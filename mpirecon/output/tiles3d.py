@@ -6,14 +6,16 @@ and the other 3D Tiles viewers.
 - **Levels of detail**: a tile of level k covers 2^k x 2^k chunks of the grid. Its mesh is
   its (up to four) children's, each simplified to a quarter of its triangles by quadric
   decimation (pyfqmr) with every open edge kept, put together; the root covers the grid.
-  Open edges are the tiles' borders (and the data's): kept exactly at every level, no level
+  Open edges are the tiles' borders (and the data's): kept exactly at every level (then
+  rounded to float32 in each tile's frame, well under a millimetre), no level
   opens a crack between neighbouring tiles, whatever levels a viewer shows side by side. The
   price is that every level carries its borders at full resolution. Each rank simplifies its
   own chunks once; rank 0 gathers those quarter meshes and builds the coarser levels (it holds
   about a quarter of the mesh at the first level, less above).
 - **Georeferencing**: vertices go from the store's CRS to Earth-centred coordinates
-  (EPSG:4978) with pyproj, less one origin (the run extent's middle) kept in the root tile's
-  transform; positions are float32 (a millimetre within a few kilometres of the origin). The
+  (EPSG:4978) with pyproj; each tile's positions are float32 less its own centre, which its
+  transform puts back (the root's holds its Earth-centred centre, a child's its offset from
+  its parent's): float32 rounds to 6e-8 of a tile's half-width (0.03 mm in a 1 km chunk). The
   store's z is taken as height above the ellipsoid (no geoid grid here: a tileset of
   orthometric heights sits the geoid undulation, some 50 m in France, off the ellipsoid).
   Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each
@@ -135,12 +137,15 @@ def tile_file(level: int, ix: int, iy: int) -> str:
     return f"tiles/L{level}-{ix}-{iy}.glb"
 
 
-def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> dict:
-    """One tile's glb (atomically), from a mesh in the store's CRS; its bounding box in the
-    root tile's frame (Earth-centred, less the origin) as 3D Tiles writes it."""
+def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> tuple[dict, np.ndarray]:
+    """One tile's glb (atomically), from a mesh in the store's CRS, its positions less the
+    middle of its Earth-centred box; (its bounding box, that middle), both less the run's
+    origin (the root's frame)."""
     placed = earth.placed(mesh)
     layout = SimpleNamespace(vertices=placed.n_vertices, faces=placed.n_triangles)
-    frame = Frame(tuple(float(v) for v in earth.origin), float32=True)
+    lo, hi = placed.vertices.min(axis=0), placed.vertices.max(axis=0)
+    centre = (lo + hi) / 2
+    frame = Frame(tuple(float(v) for v in centre), float32=True)
 
     def write(tmp):
         with open(tmp, "w+b") as fh:
@@ -150,8 +155,7 @@ def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> dict:
 
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_atomically(path, write)
-    return box_volume(placed.vertices.min(axis=0) - earth.origin,
-                      placed.vertices.max(axis=0) - earth.origin)
+    return box_volume(lo - earth.origin, hi - earth.origin), centre - earth.origin
 
 
 def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
@@ -169,8 +173,8 @@ def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
             if mesh.n_triangles == 0:
                 continue
             ix, iy = cid % nx, cid // nx
-            box = write_glb(os.path.join(directory, tile_file(0, ix, iy)), mesh, earth, colours)
-            leaves[(ix, iy)] = box
+            leaves[(ix, iy)] = write_glb(os.path.join(directory, tile_file(0, ix, iy)), mesh,
+                                         earth, colours)
             quarter = simplified(mesh)
             quarters[(ix, iy)] = (quarter, farthest(mesh.vertices, quarter))
     except (OSError, ValueError, MpireconError) as exc:
@@ -194,11 +198,12 @@ def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
 def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dict:
     """Rank 0: the tiles above the leaves, each from its children's quarter meshes; the
     tileset. A quarter travels with how far its child's vertices lie from it."""
-    tiles = {}  # (level, ix, iy) -> {"box", "error", "children", "file"}
+    tiles = {}  # (level, ix, iy) -> {"box", "centre", "error", "children", "file"}, in the
+    # root's frame (Earth-centred less the run's origin)
     below = {}  # the last level's tiles: (ix, iy) -> (quarter mesh, how far it strays)
     for leaves, quarters in gathered:
-        for key, box in leaves.items():
-            tiles[(0, *key)] = {"box": box, "error": 0.0, "children": [],
+        for key, (box, centre) in leaves.items():
+            tiles[(0, *key)] = {"box": box, "centre": centre, "error": 0.0, "children": [],
                                 "file": tile_file(0, *key)}
         below.update(quarters)
     level, span = 0, max(grid)
@@ -212,10 +217,11 @@ def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dic
             mesh = concatenate([quarter for _, (quarter, _) in members])
             if mesh.n_triangles == 0:
                 continue
-            own = write_glb(os.path.join(directory, tile_file(level, px, py)), mesh, earth,
-                            colours)
+            own, centre = write_glb(os.path.join(directory, tile_file(level, px, py)), mesh,
+                                    earth, colours)
             tiles[(level, px, py)] = {  # its volume holds its children's (3D Tiles asks it)
                 "box": union_box([own] + [tiles[(level - 1, *key)]["box"] for key, _ in members]),
+                "centre": centre,
                 "error": max(tiles[(level - 1, *key)]["error"] + stray
                              for key, (_, stray) in members),
                 "children": [(level - 1, *key) for key, _ in members],
@@ -227,20 +233,25 @@ def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dic
     return _tileset(tiles, root, earth)
 
 
-def _tile_json(tiles, key) -> dict:
+def _tile_json(tiles, key, parent_centre) -> dict:
+    """A tile and its children, each in its own frame: its content's centre, which its
+    transform moves to, from its parent's frame (the root's, from the run's origin)."""
     tile = tiles[key]
-    out = {"boundingVolume": tile["box"], "geometricError": float(tile["error"]),
-           "refine": "REPLACE", "content": {"uri": tile["file"]}}
+    centre = np.asarray(tile["centre"], dtype=np.float64)
+    box = list(tile["box"]["box"])
+    box[0:3] = (np.array(box[0:3]) - centre).tolist()
+    x, y, z = (float(v) for v in centre - parent_centre)
+    out = {"boundingVolume": {"box": box}, "geometricError": float(tile["error"]),
+           "refine": "REPLACE", "content": {"uri": tile["file"]},
+           "transform": [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, x, y, z, 1.0]}
     if tile["children"]:
-        out["children"] = [_tile_json(tiles, c) for c in sorted(tile["children"])]
+        out["children"] = [_tile_json(tiles, c, centre) for c in sorted(tile["children"])]
     return out
 
 
 def _tileset(tiles, root, earth: Earth) -> dict:
-    body = _tile_json(tiles, root)
-    x, y, z = (float(v) for v in earth.origin)
-    body["transform"] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, x, y, z,
-                         1.0]
+    # the root's transform from the Earth's centre: the run's origin added to its offset
+    body = _tile_json(tiles, root, -np.asarray(earth.origin, dtype=np.float64))
     # The tileset's own error is that of drawing none of it, which a viewer weighs to decide
     # whether it is worth drawing at all: the extent of its box. (Twice the root's error made
     # CesiumJS leave a city block undrawn from 500 m away, a quarter of the screen wide.)
