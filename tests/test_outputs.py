@@ -311,6 +311,44 @@ def _open_edges(triangles) -> np.ndarray:
     return keys[counts == 1]
 
 
+@pytest.mark.slow
+def test_3d_tiles_levels_are_built_across_the_ranks_to_the_same_bytes(tmp_path):
+    """A 4x4 grid has three levels, the middle one of four tiles, dealt round the ranks that
+    build them: merged on 1 and on 3 ranks, every file of the tileset is the same."""
+    store = str(tmp_path / "mont.h5")
+    ingest(TILES[:2], store)
+    work = str(tmp_path / "work")
+    proc = run_mpirecon(["reconstruct", store, "--grid", "4x4", "--depth", "7", "--threads",
+                         "1", "--solver", "open3d", "--workdir", work, "--chunks",
+                         ",".join(map(str, range(16)))], n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    files = {}
+    for n in (1, 3):
+        folder = tmp_path / f"tiles-{n}"
+        proc = run_mpirecon(["merge", work, "-o", str(tmp_path / f"m{n}.ply"), "--threads",
+                             "1", "--3dtiles", str(folder)], n=n)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        files[n] = {os.path.relpath(p, folder): open(p, "rb").read()
+                    for p in glob.glob(str(folder / "**" / "*.*"), recursive=True)}
+    assert sorted(files[1]) == sorted(files[3])
+    assert {name for name in files[1] if name.startswith("tiles/L1-")} == {
+        f"tiles/L1-{x}-{y}.glb" for x in (0, 1) for y in (0, 1)}
+    assert "tiles/L2-0-0.glb" in files[1]
+    for name in files[1]:
+        assert files[1][name] == files[3][name], name
+
+
+def test_the_tiles_of_a_level_are_dealt_round_the_ranks():
+    from types import SimpleNamespace
+
+    from mpirecon.output.tiles3d import parent_owner
+
+    comm = SimpleNamespace(Get_size=lambda: 3)
+    owners = [parent_owner((x, y), 4, comm) for y in range(4) for x in range(4)]
+    assert owners == [i % 3 for i in range(16)]
+    assert parent_owner((0, 0), 1, comm) == 0  # the root: rank 0's
+
+
 def tiles_readers():
     """scripts/viewers/serve.py: the tileset served to CesiumJS and loaders.gl."""
     import importlib.util

@@ -10,8 +10,9 @@ and the other 3D Tiles viewers.
   rounded to float32 in each tile's frame, well under a millimetre), no level
   opens a crack between neighbouring tiles, whatever levels a viewer shows side by side. The
   price is that every level carries its borders at full resolution. Each rank simplifies its
-  own chunks once; rank 0 gathers those quarter meshes and builds the coarser levels (it holds
-  about a quarter of the mesh at the first level, less above).
+  own chunks once and sends each quarter mesh to the rank that builds its parent (the tiles
+  of a level dealt round the ranks), so no rank gathers a level: a rank holds the up to four
+  quarters of each tile it builds, about one chunk's mesh each.
 - **Georeferencing**: vertices go from the store's CRS to Earth-centred coordinates
   (EPSG:4978) with pyproj; each tile's positions are float32 less its own centre, which its
   transform puts back (the root's holds its Earth-centred centre, a child's its offset from
@@ -43,6 +44,7 @@ from .glb import GlbWriter
 
 TILESET = "tileset.json"
 QUARTER = 4  # a level holds about a quarter of its children's triangles
+TILE_TAG = 2207  # the quarter meshes sent to the ranks that build their parents
 
 
 def prepare_3dtiles_dir(directory: str, crs: str) -> None:
@@ -162,75 +164,114 @@ def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
                   colours: bool) -> dict | None:
     """Collective. ``meshes``: this rank's chunk meshes by chunk id (or MeshOnDisk);
     ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank).
-    Every rank writes its leaves and sends their quarter meshes to rank 0, which builds the
-    coarser levels. Returns the tileset on rank 0 (None elsewhere), for write_tileset once
-    the merged mesh is written too. Raises OutputError on every rank."""
+    Every rank writes its leaves; each coarser tile is built by one rank (parent_owner) from
+    its children's quarter meshes, sent to it. Returns the tileset on rank 0 (None
+    elsewhere), for write_tileset once the merged mesh is written too. Raises OutputError on
+    every rank."""
     earth, nx = Earth(crs, middle), grid[0]
-    leaves, quarters, error = {}, {}, None
-    try:
+
+    def leaves():
+        made, up = {}, {}
         for cid, mesh in sorted(meshes.items()):
             mesh = loaded(mesh)
-            if mesh.n_triangles == 0:
-                continue
-            ix, iy = cid % nx, cid // nx
-            leaves[(ix, iy)] = write_glb(os.path.join(directory, tile_file(0, ix, iy)), mesh,
-                                         earth, colours)
-            quarter = simplified(mesh)
-            quarters[(ix, iy)] = (quarter, farthest(mesh.vertices, quarter))
+            if mesh.n_triangles:
+                key = (0, cid % nx, cid // nx)
+                made[key] = _tile(directory, key, mesh, [], earth, colours)
+                up[key[1:]] = _for_parent(mesh, made[key])
+        return made, up
+
+    tiles, below = _collectively(comm, directory, leaves)  # this rank's; for their parents
+    level, span, across = 0, max(grid), nx
+    while span > 1:  # the level above: 2 x 2 tiles of this one in each
+        level, span, across = level + 1, (span + 1) // 2, (across + 1) // 2
+        arrived = _to_parents(comm, below, lambda key, a=across: parent_owner(key, a, comm))
+        made, below = _collectively(comm, directory, _parents, directory, level, arrived,
+                                    earth, colours, span > 1)
+        tiles.update(made)
+    everyone = comm.gather(tiles, root=0)
+    if comm.Get_rank() != 0:
+        return None
+    tiles = {key: tile for part in everyone for key, tile in part.items()}
+    return _tileset(tiles, max(tiles, key=lambda k: k[0]), earth)
+
+
+def _parents(directory, level: int, arrived: dict, earth: Earth, colours: bool,
+             upward: bool):
+    """The tiles of ``level`` that this rank builds, from the children's items that arrived
+    (see _for_parent); with ``upward``, what each sends its own parent."""
+    groups: dict = {}
+    for (ix, iy), item in sorted(arrived.items()):
+        groups.setdefault((ix // 2, iy // 2), []).append(((level - 1, ix, iy), item))
+    made, up = {}, {}
+    for (px, py), members in sorted(groups.items()):
+        key = (level, px, py)
+        mesh = concatenate([item[0] for _, item in members])
+        made[key] = _tile(directory, key, mesh, [(child, *item[1:]) for child, item in members],
+                          earth, colours)
+        if upward:
+            up[(px, py)] = _for_parent(mesh, made[key])
+    return made, up
+
+
+def parent_owner(key, across: int, comm) -> int:
+    """The rank that builds the tile ``key`` = (ix, iy) of a level ``across`` tiles wide: the
+    tiles dealt round the ranks row by row, so that no rank gathers a level's meshes (the
+    root is rank 0's)."""
+    return (key[1] * across + key[0]) % comm.Get_size()
+
+
+def _collectively(comm, directory: str, work, *args):
+    """Collective: ``work(*args)`` on every rank, its result returned; any rank's failure
+    raised on every rank."""
+    result, error = None, None
+    try:
+        result = work(*args)
     except (OSError, ValueError, MpireconError) as exc:
         error = f"{directory}: cannot write the 3D tiles: {exc}"
     error = first_error(comm, error)
     if error:
         raise OutputError(error)
-    gathered = comm.gather((leaves, quarters), root=0)
-    error, tileset = None, None
-    if comm.Get_rank() == 0:
-        try:
-            tileset = _write_levels(directory, gathered, earth, grid, colours)
-        except (OSError, ValueError, MpireconError) as exc:
-            error = f"{directory}: cannot write the 3D tiles: {exc}"
-    error = comm.bcast(error, root=0)
-    if error:
-        raise OutputError(error)
-    return tileset
+    return result
 
 
-def _write_levels(directory, gathered, earth: Earth, grid, colours: bool) -> dict:
-    """Rank 0: the tiles above the leaves, each from its children's quarter meshes; the
-    tileset. A quarter travels with how far its child's vertices lie from it."""
-    tiles = {}  # (level, ix, iy) -> {"box", "centre", "error", "children", "file"}, in the
-    # root's frame (Earth-centred less the run's origin)
-    below = {}  # the last level's tiles: (ix, iy) -> (quarter mesh, how far it strays)
-    for leaves, quarters in gathered:
-        for key, (box, centre) in leaves.items():
-            tiles[(0, *key)] = {"box": box, "centre": centre, "error": 0.0, "children": [],
-                                "file": tile_file(0, *key)}
-        below.update(quarters)
-    level, span = 0, max(grid)
-    while span > 1:
-        level, span = level + 1, (span + 1) // 2
-        groups: dict = {}
-        for (ix, iy), item in below.items():
-            groups.setdefault((ix // 2, iy // 2), []).append(((ix, iy), item))
-        below = {}
-        for (px, py), members in sorted(groups.items()):
-            mesh = concatenate([quarter for _, (quarter, _) in members])
-            if mesh.n_triangles == 0:
-                continue
-            own, centre = write_glb(os.path.join(directory, tile_file(level, px, py)), mesh,
-                                    earth, colours)
-            tiles[(level, px, py)] = {  # its volume holds its children's (3D Tiles asks it)
-                "box": union_box([own] + [tiles[(level - 1, *key)]["box"] for key, _ in members]),
-                "centre": centre,
-                "error": max(tiles[(level - 1, *key)]["error"] + stray
-                             for key, (_, stray) in members),
-                "children": [(level - 1, *key) for key, _ in members],
-                "file": tile_file(level, px, py)}
-            if span > 1:
-                quarter = simplified(mesh)
-                below[(px, py)] = (quarter, farthest(mesh.vertices, quarter))
-    root = max(tiles, key=lambda k: k[0])
-    return _tileset(tiles, root, earth)
+def _tile(directory, key, mesh: Mesh, children, earth: Earth, colours: bool) -> dict:
+    """A tile's glb written; the tile. ``children``: (key, how far its vertices stray from
+    their quarter, its box, its error) each; the tile's volume holds theirs (3D Tiles asks
+    it) and its error is the largest of theirs plus their stray."""
+    file = tile_file(*key)
+    own, centre = write_glb(os.path.join(directory, file), mesh, earth, colours)
+    return {"box": union_box([own] + [c[2] for c in children]), "centre": centre,
+            "error": max((c[3] + c[1] for c in children), default=0.0),
+            "children": [c[0] for c in children], "file": file}
+
+
+def _for_parent(mesh: Mesh, tile: dict):
+    """What a tile sends its parent: its quarter mesh, how far its vertices lie from that,
+    its box and its error."""
+    quarter = simplified(mesh)
+    return quarter, farthest(mesh.vertices, quarter), tile["box"], tile["error"]
+
+
+def _to_parents(comm, below: dict, owner) -> dict:
+    """Collective: every rank's ``below`` items, each sent to the rank owner((ix // 2,
+    iy // 2)) that builds its parent; what this rank received (its own included). One
+    message per tile, in the order of the keys, so that each arrives in the order sent."""
+    rank = comm.Get_rank()
+    held = comm.allgather(sorted(below))
+    arrived, requests = {}, []
+    for key in sorted(below):
+        dest = owner((key[0] // 2, key[1] // 2))
+        if dest == rank:
+            arrived[key] = below[key]
+        else:
+            requests.append(comm.isend(below[key], dest=dest, tag=TILE_TAG))
+    for source, keys in enumerate(held):
+        for key in keys:
+            if source != rank and owner((key[0] // 2, key[1] // 2)) == rank:
+                arrived[key] = comm.recv(source=source, tag=TILE_TAG)
+    for request in requests:
+        request.wait()
+    return arrived
 
 
 def _tile_json(tiles, key, parent_centre) -> dict:
