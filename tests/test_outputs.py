@@ -167,6 +167,62 @@ def test_a_crs_in_geotiff_keys_is_read_and_two_spellings_are_one(tmp_path):
     assert "EPSG:2154" in info.stdout
 
 
+@pytest.mark.slow
+def test_a_geotiff_key_crs_and_colours_reach_every_output(tmp_path):
+    """A LAS 1.2 survey with its CRS in GeoTIFF keys and RGB colours: every output records
+    the CRS in full (a .prj beside PLY, OBJ and glb; the .h5's attribute; the glb's and the
+    tileset's extras) and the glb and every 3D tile carry the colours."""
+    import laspy
+    import pygltflib
+    import pyproj
+
+    rng = np.random.default_rng(5)
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.add_crs(pyproj.CRS.from_epsg(2154))
+    header.offsets, header.scales = [770000, 6277000, 0], [0.001, 0.001, 0.001]
+    las = laspy.LasData(header)
+    xy = rng.uniform(0, 60, (30000, 2))
+    las.x, las.y = 770000 + xy[:, 0], 6277000 + xy[:, 1]
+    las.z = 20 + 2 * np.sin(xy[:, 0] / 6) + rng.normal(0, 0.02, len(xy))
+    las.red, las.green, las.blue = (np.full(len(xy), 200 * 256), (xy[:, 0] * 1000).astype(int),
+                                    np.full(len(xy), 30 * 256))
+    las.write(str(tmp_path / "survey.las"))
+    store = str(tmp_path / "s.h5")
+    meta = ingest([str(tmp_path / "survey.las")], store)
+    assert epsg_of(meta.crs) == 2154 and meta.has_colours
+    work = str(tmp_path / "work")
+    proc = run_mpirecon(["reconstruct", store, "--grid", "2x2", "--depth", "6", "--threads",
+                         "1", "--solver", "open3d", "--workdir", work, "--chunks", "0,1,2,3"],
+                        n=2)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name, flags in (("m.ply", []), ("m.obj", []), ("m.h5", []),
+                        ("m.glb", ["--3dtiles", str(tmp_path / "t3d")])):
+        proc = run_mpirecon(["merge", work, "-o", str(tmp_path / name), "--threads", "1",
+                             *flags], n=2)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("m.ply", "m.obj", "m.glb"):
+        with open(tmp_path / (os.path.splitext(name)[0] + ".prj")) as fh:
+            assert same_crs(fh.read(), meta.crs), name
+    with h5py.File(tmp_path / "m.h5", "r") as f:
+        assert same_crs(f.attrs["crs"], meta.crs)
+    tileset = json.load(open(tmp_path / "t3d" / "tileset.json"))
+    assert tileset["extras"]["epsg"] == 2154 and same_crs(tileset["extras"]["crs"], meta.crs)
+    assert list(tileset_schema().iter_errors(tileset)) == []
+    glbs = [str(tmp_path / "m.glb"), *glob.glob(str(tmp_path / "t3d" / "tiles" / "*.glb"))]
+    assert len(glbs) == 1 + 5  # the mesh; four leaves and a root
+    for path in glbs:
+        gltf = pygltflib.GLTF2().load(path)
+        attributes = gltf.meshes[0].primitives[0].attributes
+        assert attributes.COLOR_0 is not None, path
+        accessor = gltf.accessors[attributes.COLOR_0]
+        view = gltf.bufferViews[accessor.bufferView]
+        rgba = np.frombuffer(gltf.binary_blob()[view.byteOffset:view.byteOffset
+                                                + view.byteLength], np.uint8).reshape(-1, 4)
+        assert abs(rgba[:, 0].astype(float).mean() - 200) < 3, path  # red is 200 everywhere
+        assert abs(rgba[:, 2].astype(float).mean() - 30) < 3, path
+    assert same_crs(pygltflib.GLTF2().load(glbs[0]).nodes[0].extras["crs"], meta.crs)
+
+
 @pytest.mark.parametrize("output,flags,words", [
     ("m.glb", ["--origin", "none"], "float32 vertices need an origin"),
     ("m.h5", ["--float32"], "the .h5 mesh keeps the store's float64"),

@@ -68,6 +68,7 @@ class Earth:
     def __init__(self, crs: str, middle):
         from pyproj import Transformer
 
+        self.crs = crs
         self.to_ecef = Transformer.from_crs(crs, "EPSG:4978", always_xy=True)
         middle = np.asarray(middle, dtype=np.float64)[None, :]
         self.origin = self.ecef(middle)[0]
@@ -298,8 +299,12 @@ def _tileset(tiles, root, earth: Earth) -> dict:
     # CesiumJS leave a city block undrawn from 500 m away, a quarter of the screen wide.)
     half = np.array(body["boundingVolume"]["box"])[[3, 7, 11]]
     nothing = float(2.0 * np.linalg.norm(half))
+    from ..store.crs import epsg_of
+
     return {"asset": {"version": "1.1", "generator": f"mpirecon {__version__}"},
-            "geometricError": max(nothing, body["geometricError"], 1.0), "root": body}
+            "geometricError": max(nothing, body["geometricError"], 1.0), "root": body,
+            # the store's CRS in full, which the transforms left behind (its EPSG code if any)
+            "extras": {"crs": earth.crs, "epsg": epsg_of(earth.crs)}}
 
 
 def write_tileset(directory: str, tileset: dict) -> None:
