@@ -39,6 +39,7 @@ from ..atomic import write_atomically
 from ..errors import MpireconError, OutputError
 from ..geometry.mesh import Mesh, concatenate, loaded, vertex_normals
 from ..parallel.collective import first_error
+from ..store.crs import epsg_of
 from .frame import Frame
 from .glb import GlbWriter
 
@@ -299,8 +300,6 @@ def _tileset(tiles, root, earth: Earth) -> dict:
     # CesiumJS leave a city block undrawn from 500 m away, a quarter of the screen wide.)
     half = np.array(body["boundingVolume"]["box"])[[3, 7, 11]]
     nothing = float(2.0 * np.linalg.norm(half))
-    from ..store.crs import epsg_of
-
     return {"asset": {"version": "1.1", "generator": f"mpirecon {__version__}"},
             "geometricError": max(nothing, body["geometricError"], 1.0), "root": body,
             # the store's CRS in full, which the transforms left behind (its EPSG code if any)
