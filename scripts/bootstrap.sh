@@ -62,7 +62,7 @@ if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
         exit 1
     fi
 fi
-# The 3D Tiles viewer test opens tilesets in CesiumJS in headless Chromium (tests/test_viewers.py).
+# The 3D Tiles viewer test opens tilesets in CesiumJS in headless Chromium (tests/test_outputs.py).
 # Debian ships it as chromium-headless-shell; where there is no such package (Ubuntu's chromium is a
 # snap) that one test fails and everything else works: set MPIRECON_CHROMIUM to a Chromium binary.
 if [[ -z "${MPIRECON_CHROMIUM:-}" ]] && ! command -v chromium-headless-shell >/dev/null \
@@ -130,7 +130,7 @@ if command -v npm >/dev/null && [[ ! -f "$VALIDATOR/node_modules/gltf-validator/
         >/tmp/mpirecon-npm.log 2>&1 \
         || { tail -n 20 /tmp/mpirecon-npm.log; say "warning: no glTF validator: its test will fail"; }
 fi
-# the 3D Tiles readers the viewer test opens tilesets in (tests/test_viewers.py): CesiumJS driven
+# the 3D Tiles readers the viewer test opens tilesets in (tests/test_outputs.py): CesiumJS driven
 # by puppeteer-core, and loaders.gl; versions locked in scripts/viewers/package-lock.json
 READERS=build/tiles-readers
 if command -v npm >/dev/null && ! cmp -s scripts/viewers/package-lock.json "$READERS/package-lock.json"; then

@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 from conftest import run_mpirecon
 
+from mpirecon.geometry.mesh import Mesh
+from mpirecon.geometry.topology import boundary_edges
 from mpirecon.output.read import read_mesh
 from mpirecon.store.crs import epsg_of, same_crs
 from mpirecon.store.format import read_meta
@@ -214,10 +216,7 @@ def test_a_geotiff_key_crs_and_colours_reach_every_output(tmp_path):
         gltf = pygltflib.GLTF2().load(path)
         attributes = gltf.meshes[0].primitives[0].attributes
         assert attributes.COLOR_0 is not None, path
-        accessor = gltf.accessors[attributes.COLOR_0]
-        view = gltf.bufferViews[accessor.bufferView]
-        rgba = np.frombuffer(gltf.binary_blob()[view.byteOffset:view.byteOffset
-                                                + view.byteLength], np.uint8).reshape(-1, 4)
+        rgba = glb_accessor(gltf, attributes.COLOR_0, np.uint8, 4)
         assert abs(rgba[:, 0].astype(float).mean() - 200) < 3, path  # red is 200 everywhere
         assert abs(rgba[:, 2].astype(float).mean() - 30) < 3, path
     assert same_crs(pygltflib.GLTF2().load(glbs[0]).nodes[0].extras["crs"], meta.crs)
@@ -270,21 +269,21 @@ def tileset_schema():
     return jsonschema.Draft202012Validator(schema, registry=Registry(retrieve=retrieve))
 
 
+def glb_accessor(gltf, index, dtype, width) -> np.ndarray:
+    """A pygltflib glb's accessor ``index``, as stored, in rows of ``width``."""
+    view = gltf.bufferViews[gltf.accessors[index].bufferView]
+    data = gltf.binary_blob()[view.byteOffset:view.byteOffset + view.byteLength]
+    return np.frombuffer(data, dtype=dtype).reshape(-1, width)
+
+
 def glb_arrays(path):
     """(positions, triangles) of a glb's one primitive, as stored (pygltflib)."""
     import pygltflib
 
     gltf = pygltflib.GLTF2().load(path)
     primitive = gltf.meshes[0].primitives[0]
-    blob = gltf.binary_blob()
-
-    def read(index, dtype, width):
-        accessor = gltf.accessors[index]
-        view = gltf.bufferViews[accessor.bufferView]
-        data = blob[view.byteOffset:view.byteOffset + view.byteLength]
-        return np.frombuffer(data, dtype=dtype).reshape(-1, width)
-
-    return read(primitive.attributes.POSITION, "<f4", 3), read(primitive.indices, "<u4", 3)
+    return (glb_accessor(gltf, primitive.attributes.POSITION, "<f4", 3),
+            glb_accessor(gltf, primitive.indices, "<u4", 3))
 
 
 @pytest.fixture(scope="module")
@@ -357,14 +356,8 @@ def open_edge_middles(tiles) -> np.ndarray:
     """The middles of the open edges of a level's tiles ((Earth-centred positions,
     triangles) each); a border between two tiles, or two parts of one, is there twice."""
     return np.array([np.mean([positions[a], positions[b]], axis=0)
-                     for positions, triangles in tiles for a, b in _open_edges(triangles)])
-
-
-def _open_edges(triangles) -> np.ndarray:
-    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]],
-                                    triangles[:, [2, 0]]]), axis=1)
-    keys, counts = np.unique(edges, axis=0, return_counts=True)
-    return keys[counts == 1]
+                     for positions, triangles in tiles
+                     for a, b in boundary_edges(Mesh(positions, triangles))])
 
 
 @pytest.mark.slow
@@ -422,7 +415,7 @@ def test_3d_tiles_load_in_loaders_gl(tileset_dir):
     the same vertices and triangles as the file holds, in the tree tileset.json describes."""
     read = tiles_readers().loaders_gl_read(str(tileset_dir))
     tileset = json.load(open(tileset_dir / "tileset.json"))
-    assert read["version"] == "1.1" and read["failures"] == []
+    assert read["version"] == "1.1"  # (a reading that fails raises in loaders_gl_read)
     expected = {}
 
     def walk(tile, depth):

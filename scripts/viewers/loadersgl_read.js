@@ -1,30 +1,24 @@
 // Reads a tileset with loaders.gl's 3D Tiles loader (@loaders.gl/3d-tiles, in Node): the
 // tileset JSON, then every tile's content (glb) as loaders.gl parses it for its viewers.
-// Prints one JSON object: per tile its URL, depth, refine, geometric error, bounding box, and
-// the vertex and triangle counts and position bounds of its parsed glTF; the totals; and any
-// failure. Node modules from build/tiles-readers (scripts/bootstrap.sh).
+// Prints one JSON object: per tile its URL, depth, refine, geometric error, transform, and the
+// vertex and triangle counts of its parsed glTF; the totals. A failure exits with status 2 and
+// says why on stderr. Node modules from build/tiles-readers (scripts/bootstrap.sh).
 //   node scripts/viewers/loadersgl_read.js http://127.0.0.1:PORT/tileset/tileset.json
 const path = require("path");
 const readers = path.resolve(__dirname, "..", "..", "build", "tiles-readers", "node_modules");
 const {load} = require(path.join(readers, "@loaders.gl", "core"));
 const {Tiles3DLoader} = require(path.join(readers, "@loaders.gl", "3d-tiles"));
 
-function counts(gltf) {  // vertices, triangles and position bounds of a parsed glTF
+function counts(gltf) {  // vertices and triangles of a parsed glTF
   let vertices = 0, triangles = 0;
-  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
   for (const mesh of gltf.meshes || []) {
     for (const primitive of mesh.primitives) {
-      const position = primitive.attributes.POSITION;
-      const values = position.value;
+      const values = primitive.attributes.POSITION.value;
       vertices += values.length / 3;
       triangles += (primitive.indices ? primitive.indices.value.length : values.length / 3) / 3;
-      for (let i = 0; i < values.length; i++) {
-        lo[i % 3] = Math.min(lo[i % 3], values[i]);
-        hi[i % 3] = Math.max(hi[i % 3], values[i]);
-      }
     }
   }
-  return {vertices, triangles, lo, hi};
+  return {vertices, triangles};
 }
 
 async function main(url) {
@@ -36,9 +30,9 @@ async function main(url) {
     if (content.type !== "glTF" || !content.gltf) {
       throw new Error(`${tile.contentUrl}: loaded as ${content.type}, not glTF`);
     }
-    tiles.push({url: tile.contentUrl, depth, refine: tile.refine, type: tile.type,
-                geometricError: tile.lodMetricValue, box: tile.boundingVolume.box,
-                transform: tile.transform || null, ...counts(content.gltf)});
+    tiles.push({url: tile.contentUrl, depth, refine: tile.refine,
+                geometricError: tile.lodMetricValue, transform: tile.transform || null,
+                ...counts(content.gltf)});
     for (const child of tile.children || []) {
       await walk(child, depth + 1);
     }
@@ -47,7 +41,7 @@ async function main(url) {
   console.log(JSON.stringify({
     version: tileset.asset && tileset.asset.version, geometricError: tileset.lodMetricValue,
     tiles, vertices: tiles.reduce((s, t) => s + t.vertices, 0),
-    triangles: tiles.reduce((s, t) => s + t.triangles, 0), failures: []}));
+    triangles: tiles.reduce((s, t) => s + t.triangles, 0)}));
 }
 
 main(process.argv[2]).catch((err) => { console.error(String(err && err.stack || err)); process.exit(2); });

@@ -118,7 +118,7 @@ def main(argv) -> int:
     tileset_dir, out_dir = argv
     read = loaders_gl_read(tileset_dir)
     print(f"loaders.gl: {len(read['tiles'])} tiles, {read['vertices']:,} vertices, "
-          f"{read['triangles']:,} triangles, failures {read['failures']}")
+          f"{read['triangles']:,} triangles")
     seen = cesium_views(tileset_dir, out_dir, globe_m=GLOBE_M)
     print(f"CesiumJS: tileset at {seen['lat']:.5f} N {seen['lon']:.5f} E, "
           f"{seen['height']:.1f} m, radius {seen['radius']:.1f} m; failures {seen['failures']}")
