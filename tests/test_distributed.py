@@ -114,6 +114,43 @@ def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh(tmp_path):
     assert open_edges(out) == open_edges(expect)
 
 
+def test_cuts_that_wait_on_disk_hold_only_their_counted_densities_and_finish_alike(tmp_path):
+    """The distributed path's cuts wait on disk for the agreed threshold (run/held.py): in
+    memory only the densities in the core box (what the threshold counts); loaded back, each
+    finishes to the same part as the cut that never left memory, and its file is gone."""
+    from mpirecon.run.held import SurfaceOnDisk, surface_to_disk
+
+    plane = grid_mesh(n=30, size=15.0)
+    densities = np.random.default_rng(3).uniform(0, 1, plane.n_vertices)
+    chunks = make_grid((0.0, 0.0, 15.0, 15.0), 3, 2, 0.1)
+    surfaces = chunk_surfaces(plane, densities, chunks, tmp_path)
+    rng = np.random.default_rng(4)
+    for s in surfaces:  # what cut_surfaces gives them too
+        s.mesh.colors = rng.integers(0, 255, (s.mesh.n_vertices, 3), dtype=np.uint8)
+        s.counted = s.chunk.core.contains(s.mesh.vertices[:, 0], s.mesh.vertices[:, 1])
+        s.probes, s.ground = s.mesh.vertices[:5].copy(), (s.mesh.vertices[:3, :2].copy(), 7.5)
+        s.started = 1.25
+    waiting = [surface_to_disk(s, str(tmp_path / "held")) for s in surfaces]
+    for s, w in zip(surfaces, waiting):
+        assert isinstance(w, SurfaceOnDisk) and not hasattr(w, "mesh")
+        assert np.array_equal(w.densities, s.densities[s.counted]) and w.counted is None
+        assert (w.n_vertices, w.n_triangles) == (s.mesh.n_vertices, s.mesh.n_triangles)
+        assert w.summary(0)["triangles"] == s.summary(0)["triangles"]
+        back = w.load()
+        assert not os.path.exists(w.path)
+        for name in ("vertices", "triangles", "colors"):
+            assert np.array_equal(getattr(back.mesh, name), getattr(s.mesh, name))
+        for name in ("densities", "keep", "counted", "ids", "probes"):
+            assert np.array_equal(getattr(back, name), getattr(s, name)), name
+        assert back.ground[1] == 7.5 and np.array_equal(back.ground[0], s.ground[0])
+        assert back.started == 1.25 and back.chunk is s.chunk
+        a, b = finish_shared(s, None, 0.3), finish_shared(back, None, 0.3)
+        assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+        assert np.array_equal(a.mesh.triangles, b.mesh.triangles)
+        assert all(np.array_equal(x, y) for x, y in zip(a.shared, b.shared))
+    assert os.listdir(tmp_path / "held") == []
+
+
 @pytest.mark.parametrize("overlap", [0.25, 0.05])
 def test_sphere_cut_in_two_is_watertight(overlap, tmp_path):
     # 0.05: triangles at the cut reach beyond the padded boxes; the welds still find them

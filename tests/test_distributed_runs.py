@@ -73,6 +73,7 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     # the finished meshes waited on disk (not in every rank's memory until the write), beside
     # the solver's files, and are gone too
     assert report["resolved"]["finished_meshes_wait"] == "on disk"
+    assert report["resolved"]["surfaces_wait"] == "on disk"  # the cuts too, until the threshold
     assert not glob.glob(str(tmp_path / ".mpirecon-held-*"))
 
 

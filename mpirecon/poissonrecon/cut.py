@@ -26,14 +26,16 @@ log = logging.getLogger(__name__)
 
 
 def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice, progress,
-                 merged, solve_notes: dict):
+                 merged, solve_notes: dict, wait=None):
     """Each chunk's surface: the solver's mesh (``slab_files``: its slabs' headers, slab i
     covering ``ranges_x[i]`` along x, relative to the solver's cube ``lattice``) cut to its
     padded box, read from the slab files that reach this rank's chunks only (vertex order
     kept, so two chunks cut an edge they share alike), with its densities, the vertices within
     the support radius of its points, and the colours of the nearest points. ``merged``: the
     duplicates each chunk left out of the solve; ``solve_notes`` receives which slabs this
-    rank read (slabs_read, for the report)."""
+    rank read (slabs_read, for the report); ``wait(surface)``, where given, is what each
+    surface becomes until the density threshold is agreed (run/held.surface_to_disk), so
+    that the rank does not hold all its surfaces at once."""
     config, meta, geometry = ctx.config, ctx.meta, ctx.geometry
     corner = np.asarray(lattice.corner)
     try:
@@ -70,7 +72,8 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
                                counted=counted, ids=ids, probes=probe_points(cloud.xyz[core]),
                                ground=ground)
         surface.started = began - ctx.started
-        out.append(surface)
+        out.append(wait(surface) if wait is not None else surface)
+        del surface, mesh, density, ids, keep, counted
         progress.chunk_done(len(cloud))
     return out
 

@@ -54,7 +54,6 @@ from ..store.filters import read_chunk
 from ..store.reader import StoreReader
 from ..surface.chunk import (
     ChunkResult,
-    ChunkSurface,
     chunk_normals,
     refuse_collinear,
     too_few_points,
@@ -121,11 +120,12 @@ def _programs_found() -> bool:
         return False
 
 
-def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
+def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, wait=None):
     """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
     ``scratch``: where the solve's temporary directory goes (every rank must see it);
-    ``notes`` receives the solve's figures (for the report). Raises the same error on every
-    rank when any part fails."""
+    ``notes`` receives the solve's figures (for the report); ``wait``: what each surface
+    becomes until the density threshold is agreed (cut.cut_surfaces). Raises the same error
+    on every rank when any part fails."""
     comm, meta, config = ctx.comm, ctx.meta, ctx.config
     error = None
     try:
@@ -189,7 +189,7 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
                 progress.chunk_done(0)
             try:
                 surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice,
-                                        progress, merged, notes["distributed_solve"])
+                                        progress, merged, notes["distributed_solve"], wait)
             except Exception as exc:  # noqa: BLE001 - agreed on below
                 error = exc
             finally:
@@ -198,7 +198,7 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict):
         solve_notes = notes["distributed_solve"]  # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
         chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
-        return (chunk_results, [s for s in surfaces if isinstance(s, ChunkSurface)],
+        return (chunk_results, [s for s in surfaces if not isinstance(s, ChunkResult)],
                 reader.bytes_read)
     finally:
         # collectives reached on every rank, failed or not; told to stop, none (the other

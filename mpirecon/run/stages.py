@@ -30,7 +30,7 @@ from ..store.reader import StoreReader
 from ..surface.chunk import ChunkResult, ChunkSurface, finish_chunk, surface_chunk
 from .chunklog import chunk_log
 from .faults import inject as inject_fault
-from .held import let_go
+from .held import SurfaceOnDisk, let_go, surface_to_disk
 from .timelimit import run_with_time_limit
 from .workdir import KeptSurface, WorkDir, keep_mesh
 
@@ -53,10 +53,11 @@ class ChunkFiles:
     scratch: str = "."
     falls_back: bool = False
     notes: dict = dataclasses.field(default_factory=dict)
-    held_dir: str | None = None  # this rank's finished meshes waiting for the write (no W)
+    held_dir: str | None = None  # this rank's waiting cuts and finished meshes (no W)
 
     def remove_held(self) -> None:
-        """The rank's held meshes' directory, gone (the write took them, or will not come)."""
+        """The rank's held surfaces' and meshes' directory, gone (the write took them, or
+        will not come)."""
         if self.held_dir is not None:
             shutil.rmtree(self.held_dir, ignore_errors=True)
             self.held_dir = None
@@ -80,32 +81,38 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     kept there, and kept there when computed. Returns (results, bytes read, threshold); with
     ``stage_one_only`` the stage-1 outcomes and no threshold."""
     comm, config, meta = ctx.comm, ctx.config, ctx.meta
+    rank = comm.Get_rank()
+    with_colours = meta.has_colours
+    spill_to = files.workdir.merge_dir if files.workdir is not None else None
     solved_together = False  # the distributed solve ran (did not fall back)
     if config.poisson.solver == "distributed":  # validate(): poisson only
+        if spill_to is None:
+            # without a work directory the cuts and then the finished meshes wait on disk,
+            # beside the solver's files: held in memory they would add up to the rank's whole
+            # share of the mesh (the cuts until the threshold, the meshes until the write)
+            try:
+                files.held_dir = temporary_dir("held", files.scratch)
+            except OSError as exc:  # this rank's surfaces and meshes wait in memory instead
+                log.warning("rank %d: surfaces and finished meshes wait in memory (%s: %s)",
+                            rank, files.scratch, exc)
+        held = files.held_dir
+        wait = (lambda surface: surface_to_disk(surface, held)) if held else None
+        files.notes["surfaces_wait"] = "on disk" if held else "in memory"
         try:
-            results, surfaces, bytes_read = distributed_surfaces(ctx, my_chunks,
-                                                                 files.scratch, files.notes)
+            results, surfaces, bytes_read = distributed_surfaces(
+                ctx, my_chunks, files.scratch, files.notes, wait)
             solved_together = True
         except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
             if not files.falls_back:
                 raise
+            files.remove_held()  # chunk by chunk without W: the finished meshes in memory
             _fall_back(comm, files.notes, exc)
             results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
+        if solved_together and spill_to is None:
+            spill_to = files.held_dir
+            files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
     else:
         results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
-    rank = comm.Get_rank()
-    with_colours = meta.has_colours
-    spill_to = files.workdir.merge_dir if files.workdir is not None else None
-    if spill_to is None and solved_together:
-        # the distributed solve: without a work directory the finished meshes wait on disk
-        # too, beside the solver's files, so that a rank holds its surfaces, not also every
-        # finished mesh (they would add up to its whole share of the mesh until the write)
-        try:
-            files.held_dir = spill_to = temporary_dir("held", files.scratch)
-        except OSError as exc:  # this rank's meshes wait in memory instead
-            log.warning("rank %d: finished meshes wait in memory (%s: %s)", rank,
-                        files.scratch, exc)
-        files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
     error = None
     if stage_one_only:
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
@@ -123,6 +130,9 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
                     kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
                                                                 with_colours)
                     surface.started, surface.reused = kept.started, kept.reused
+                elif isinstance(surface, SurfaceOnDisk):  # a cut that waited on disk
+                    with ctx.timeline.stage("surface from disk"):
+                        surface = surface.load()
                 finish = finish_shared if surface.ids is not None else finish_chunk
                 with ctx.timeline.stage("trim and clip"):
                     result = finish(surface, config, threshold)
