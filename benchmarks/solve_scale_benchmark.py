@@ -91,6 +91,7 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
         predicted = report["resolved"]["predicted_solve"]
         row.update(
             slabs=solve["slabs"], partition_depth=solve["partition_depth"],
+            lattice_depth=solve["depth"],
             partition_files=solve["partition_files"], seconds_solve=solve["seconds_solve"],
             seconds_points=solve["seconds_points"], slabs_per_rank=solve["slabs_per_rank"],
             client_peaks_mb=[round(p / MB) for p in solve["client_peak_rss_bytes"]],
@@ -248,8 +249,12 @@ def fit(args) -> dict:
     for r, xi, pi, yi in zip(runs, x, parts, y):
         model = costmodel.solve_client_peak(r["surface_cells"], r["slabs"], r["partition_depth"])
         fitted = base + per_cell * xi + per_part * pi
-        errors = {"client": model / yi - 1,
-                  "server": costmodel.SERVER_PEAK / (r["server_peak_mb"] * MB) - 1}
+        # the server's model needs the octree's depth (recorded since 2026-12-20; the depth
+        # of older runs is not known here)
+        server = (costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
+                                              r["partition_depth"])
+                  if "lattice_depth" in r else math.nan)
+        errors = {"client": model / yi - 1, "server": server / (r["server_peak_mb"] * MB) - 1}
         worst = max(worst, abs(errors["client"]))
         rows.append([r["label"], r["points"], r["slabs"], r["partition_depth"], round(xi),
                      round(yi / MB), round(model / MB), round(fitted / MB),
@@ -261,7 +266,7 @@ def fit(args) -> dict:
           f"{per_part / MB:.3f} MB x partitions (the model: {costmodel.CLIENT_BASE / MB:.0f} MB "
           f"+ {costmodel.CLIENT_PER_SURFACE_CELL * costmodel.SLAB_IMBALANCE:.0f} B + "
           f"{costmodel.CLIENT_PER_PARTITION / MB:.3f} MB); worst client error of the model: "
-          f"{worst:.0%}; the server is not modelled past {costmodel.SERVER_PEAK / MB:.0f} MB")
+          f"{worst:.0%}")
     own = fit_rank_model(runs)
     result = {"fit_client_base_bytes": round(base), "fit_client_per_cell_bytes": round(per_cell),
               "fit_client_per_partition_bytes": round(per_part),
@@ -322,15 +327,27 @@ def project(runs) -> list[dict]:
         PARTITIONS_PER_SLAB,
     )
 
+    # the octree's depth of a square city of that many surface cells, with a tenth to spare
+    lattice_depth = math.ceil(math.log2(1.1 * math.sqrt(cells)))
+
     # the plan's slabs: enough for the memory, slabs of PARALLEL_SLAB_CELLS for many ranks;
-    # the partition depth as slab_layout takes it (the data's x-extent taken as the cube's)
+    # the partition depth as slab_layout takes it (the data's x-extent taken as the cube's),
+    # no deeper than the server may take
     def depth_for(n):
-        return min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
+        depth = min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
+        while depth > 1 and costmodel.solve_server_peak(cells, lattice_depth, depth) \
+                > costmodel.SERVER_MEMORY:
+            depth -= 1
+        return depth
 
     by_files = max(n for n in range(1, 4097) if n * 2 ** depth_for(n) <= MAX_PARTITION_FILES)
     slabs = max(costmodel.slabs_for_memory(cells),
                 min(costmodel.slabs_for_parallelism(cells), by_files))
     depth = depth_for(slabs)
+    # whole partitions: at most one slab each of those the data spans (the cube is about a
+    # tenth wider than the city)
+    slabs = min(slabs, int(2 ** depth / 1.1))
+    server = costmodel.solve_server_peak(cells, lattice_depth, depth)
     for nodes in (30, 300):
         ranks = 16 * nodes
         busy = min(ranks, slabs)  # ranks past the slabs run no client
@@ -340,12 +357,15 @@ def project(runs) -> list[dict]:
         out.append({"nodes": nodes, "ranks": ranks, "points": points,
                     "surface_cells": round(cells), "slabs": slabs, "partition_depth": depth,
                     "slabs_per_client": math.ceil(slabs / ranks),
-                    "client_mb": round(client / MB),
+                    "client_mb": round(client / MB), "server_mb": round(server / MB),
+                    "lattice_depth": lattice_depth,
                     "rank_points": round(points / ranks),
                     "seconds": round(seconds)})
-    print_table(["nodes", "ranks", "cells", "slabs", "per_client", "client_MB", "seconds"],
+    print_table(["nodes", "ranks", "cells", "slabs", "pdepth", "per_client", "client_MB",
+                 "server_MB", "seconds"],
                 [[o["nodes"], o["ranks"], f"{o['surface_cells']:.3g}", o["slabs"],
-                  o["slabs_per_client"], o["client_mb"], o["seconds"]] for o in out])
+                  o["partition_depth"], o["slabs_per_client"], o["client_mb"], o["server_mb"],
+                  o["seconds"]] for o in out])
     return out
 
 

@@ -339,6 +339,47 @@ def test_the_partition_files_bound_the_slabs_for_parallelism():
     assert most_slabs_for_files(bbox, lattice, limit=1) == 1
 
 
+def test_the_servers_memory_stops_the_partitions_deepening():
+    """The server solves the shared coarse system down to the partition depth: its predicted
+    peak grows about fourfold a level, whatever the points; the layout deepens no further
+    than the server may take (SERVER_MEMORY), with fewer partitions per slab there."""
+    from mpirecon.planning.costmodel import (
+        SERVER_BASE,
+        SERVER_MEMORY,
+        partition_cells,
+        solve_server_peak,
+    )
+
+    bbox = (0.0, 0.0, 0.0, 4000.0, 4000.0, 50.0)                 # a city at 0.25 m: depth 14
+    lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
+    surface = (4000 / 0.25) ** 2
+    assert partition_cells(surface, 14, 14) == surface
+    assert partition_cells(surface, 14, 10) == surface / 4 ** 4
+    grows = [solve_server_peak(surface, lattice.depth, d) - SERVER_BASE for d in (8, 9, 10)]
+    assert grows[1] == pytest.approx(4 * grows[0]) and grows[2] == pytest.approx(4 * grows[1])
+
+    def fits(depth):
+        return solve_server_peak(surface, lattice.depth, depth) <= SERVER_MEMORY
+
+    free = slab_layout(1024, bbox, lattice)
+    slabs, depth = slab_layout(1024, bbox, lattice, server_fits=fits)
+    assert depth < free[1] and fits(depth) and not fits(depth + 1)
+    # as many slabs as the data spans at that depth: fewer partitions each than the balance's
+    assert slabs == spanned_partitions(bbox, lattice, depth) < PARTITIONS_PER_SLAB * 1024
+    # a small problem never meets the bound
+    small = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
+    small_lattice = solver_lattice(small, 0.25, (0.0, 0.0, 0.0))
+
+    def small_fits(depth):
+        return solve_server_peak(400.0 ** 2, small_lattice.depth, depth) <= SERVER_MEMORY
+
+    assert slab_layout(40, small, small_lattice, server_fits=small_fits) == \
+        slab_layout(40, small, small_lattice)
+    most = most_slabs_for_files(bbox, lattice, server_fits=fits)
+    assert partition_files(*slab_layout(most, bbox, lattice, server_fits=fits)) \
+        <= MAX_PARTITION_FILES
+
+
 def test_a_client_never_needs_more_files_than_its_partitions_and_threads_open():
     assert open_files_needed(5, 1) == 2 * 32 + 3 + 32
     assert open_files_needed(5, 128) == 2 * 128 + 8 + 32   # a big node's threads

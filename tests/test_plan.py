@@ -172,7 +172,6 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
         CLIENT_BASE,
         DIST_RSS_BASE,
         RSS_BASE,
-        SERVER_PEAK,
         distributed_chunk_peaks,
     )
     from mpirecon.planning.plan import make_plan
@@ -196,7 +195,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     # rank 0 solves slabs 0, 2, 4, 6, 8 one after the other, beside the server
     assert nine.solve["slabs_per_rank"] == [5, 4]
     assert nine.rank_peaks[0] == pytest.approx(
-        RSS_BASE + nine.solve["client_peak_bytes"] + SERVER_PEAK)
+        RSS_BASE + nine.solve["client_peak_bytes"] + nine.solve["server_peak_bytes"])
     assert nine.rank_peaks[1] == pytest.approx(RSS_BASE + nine.solve["client_peak_bytes"])
     # the slabs never follow the ranks; a smaller memory per slab makes more of them, each
     # client within it
@@ -210,7 +209,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     single = plan("distributed", grid=(1, 1), slabs=1)
     open3d_single = plan("open3d", grid=(1, 1))
     assert single.rank_peaks[0] == pytest.approx(
-        RSS_BASE + single.solve["client_peak_bytes"] + SERVER_PEAK)
+        RSS_BASE + single.solve["client_peak_bytes"] + single.solve["server_peak_bytes"])
     assert single.rank_peaks[0] < open3d_single.rank_peaks[0]
     assert single.solve["slabs_per_rank"] == [1, 0] and single.rank_peaks[1] == RSS_BASE
     # a rank's own share: its chunks only (the same chunks on more ranks: less each), and

@@ -42,7 +42,8 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
                      f"a slab may take {solve['slab_memory_bytes'] / 1e9:.2f} GB")
         lines.append(f"  each process holds: a client about "
                      f"{solve['client_peak_bytes'] / 1e6:.0f} MB (its largest slab) beside "
-                     f"its rank, the server about {solve['server_peak_bytes'] / 1e6:.0f} MB "
+                     f"its rank, the server at most about "
+                     f"{solve['server_peak_bytes'] / 1e6:.0f} MB "
                      f"beside rank 0; a rank and its processes together up to "
                      f"{solve['solving_peak_bytes'] / 1e6:.0f} MB while solving")
         lines.append("  the chunks' peaks and seconds are Open3D's (the cut, from the slab "

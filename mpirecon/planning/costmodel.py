@@ -52,13 +52,24 @@ SECONDS_PER_CELL = 1.363e-4
 # Refitted on 2026-12-15 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The
 # distributed solve at scale"): the example block at 0.2 and 0.4 m (1, 5 and 40 slabs) and the
 # synthetic city of 20 M (47 slabs, 2^9) and 50 M points (116 slabs, 2^10), every client within
-# 8%; PoissonRecon 18.75 patched, serial. The server is not modelled past its small-problem
-# peak: it grew from 88 MB (2^5) to 265 MB (2^9) and 2,052 MB (2^10) (docs/limitations.md).
+# 8%; PoissonRecon 18.75 patched, serial.
 CLIENT_BASE = 287e6           # bytes: a client with almost nothing to solve
 CLIENT_PER_SURFACE_CELL = 1171.0  # bytes per surface cell of the slab it holds
 CLIENT_PER_PARTITION = 0.256e6    # bytes per partition of the solver's space
 SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partitions, by points
-SERVER_PEAK = 90e6            # bytes (measured 84 to 90 MB)
+# The server (beside rank 0) solves the coarse system that every slab shares, over the whole
+# cube, down to the partition depth p: its tree is the surface's octree to depth p, whatever
+# the number of points, so its peak grows with the cells of depth p the surface crosses
+# (about fourfold a level). A terrain filling a 1 km cube (benchmarks/server_memory_benchmark.py,
+# docs/server_memory.json) fitted 120 MB + 857 B per x-y cell of depth p it covered (within
+# 37%), at p = 6 to 10, with 2 or 32 slabs alike. A city holds more nodes per x-y cell (walls, trees)
+# and the measured cities varied: 2.5 kB (20 M points, 2^9), 4.2 kB (50 M, 2^8) and 10.8 kB
+# (50 M, 2^10, 116 slabs) per covered x-y cell. SERVER_PER_CELL is that worst one: a bound,
+# not a fit (the cities' servers were 0.3x to 1x of it), which the partitions deepen within.
+SERVER_BASE = 84e6            # bytes: the server with almost nothing to share
+SERVER_PER_CELL = 10.8e3      # bytes per x-y cell of the partition depth the surface covers
+SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
+SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
 # ... and slabs of about this many surface cells, so that a problem has slabs for many ranks
 # (never counted from the ranks: the mesh must not depend on them). A slab costs time (its
@@ -180,11 +191,24 @@ def solve_client_peak(surface_cells: float, slabs: int,
             / max(slabs, 1) + CLIENT_PER_PARTITION * 2 ** partition_depth)
 
 
-def solving_rank_peaks(clients: list[int], client_peak: float) -> list[float]:
+def partition_cells(surface_cells: float, lattice_depth: int, partition_depth: int) -> float:
+    """The cells of the partition depth that the surface crosses: its finest cells (of the
+    octree's ``lattice_depth``) gathered 4^(difference) to one, as an aerial surface is."""
+    return surface_cells / 4.0 ** max(lattice_depth - partition_depth, 0)
+
+
+def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth: int) -> float:
+    """Predicted bound of the distributed solve's server's peak (SERVER_* above)."""
+    return SERVER_BASE + SERVER_PER_CELL * partition_cells(surface_cells, lattice_depth,
+                                                           partition_depth)
+
+
+def solving_rank_peaks(clients: list[int], client_peak: float,
+                       server_peak: float = SERVER_PEAK) -> list[float]:
     """Each rank's predicted memory while the distributed solve runs, its processes counted:
     an idle rank, its client when it has slabs (``clients``: slabs per rank), and on rank 0
     the server. No grid changes it, nor the number of slabs a client solves."""
-    return [RSS_BASE + (client_peak if n else 0.0) + (SERVER_PEAK if r == 0 else 0.0)
+    return [RSS_BASE + (client_peak if n else 0.0) + (server_peak if r == 0 else 0.0)
             for r, n in enumerate(clients)]
 
 

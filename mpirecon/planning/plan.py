@@ -40,6 +40,7 @@ from .costmodel import (
     HELD_BYTES_PER_TRIANGLE,
     HELD_BYTES_PER_TRIANGLE_KEPT,
     RSS_BASE,
+    SERVER_MEMORY,
     SERVER_PEAK,
     SLAB_MEMORY,
     ChunkCost,
@@ -52,6 +53,7 @@ from .costmodel import (
     slabs_for_memory,
     slabs_for_parallelism,
     solve_client_peak,
+    solve_server_peak,
     solving_rank_peaks,
 )
 
@@ -155,22 +157,27 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     surface = cells * meta.cell_size ** 2 / cell ** 2
     budget = slab_memory(config.poisson.slab_memory, memory_limit)
     base_depth = min(config.poisson.full_depth, lattice.depth)
+
+    def server_fits(depth: int) -> bool:  # the partitions deepen no further
+        return solve_server_peak(surface, lattice.depth, depth) <= SERVER_MEMORY
+
     # enough slabs for the memory; more for many ranks, as far as the solver's partition
     # files allow (never counted from the ranks: the mesh must not depend on them)
     wanted = config.poisson.slabs or max(
         slabs_for_memory(surface, budget),
         min(slabs_for_parallelism(surface),
-            most_slabs_for_files(meta.bbox, lattice, base_depth)))
-    slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth=base_depth)
+            most_slabs_for_files(meta.bbox, lattice, base_depth, server_fits=server_fits)))
+    slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits)
     client = solve_client_peak(surface, slabs, depth)
+    server = solve_server_peak(surface, lattice.depth, depth)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
-    solving = solving_rank_peaks(clients, client)
+    solving = solving_rank_peaks(clients, client, server)
     return (distributed_rank_peaks(peaks, solving),
             {"slabs": slabs, "partition_depth": depth,
              "partition_files": partition_files(slabs, depth),
              "surface_cells": round(surface), "slabs_per_rank": clients,
              "slab_memory_bytes": round(budget),
-             "client_peak_bytes": round(client), "server_peak_bytes": round(SERVER_PEAK),
+             "client_peak_bytes": round(client), "server_peak_bytes": round(server),
              "solving_peak_bytes": round(max(solving))})
 
 

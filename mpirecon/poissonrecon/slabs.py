@@ -58,31 +58,37 @@ def spanned_partitions(bbox, lattice: Lattice, depth: int) -> int:
     return max(1, int(last - first))
 
 
-def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0) -> tuple[int, int]:
+def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0,
+                server_fits=None) -> tuple[int, int]:
     """(slabs, partition depth) of a solve that wants ``wanted`` slabs: the smallest --pDepth
     from PARTITION_DEPTH (and at least the solver's ``base_depth``, which it must not exceed)
     at which the data's x-extent spans PARTITIONS_PER_SLAB partitions per slab (the solver
-    balances whole partitions), at most MAX_PARTITION_DEPTH and the octree's depth; and at
-    most as many slabs as the data then spans. Depends on the problem, not on the ranks."""
+    balances whole partitions), at most MAX_PARTITION_DEPTH and the octree's depth, and no
+    deeper than ``server_fits(depth)`` allows (the server's memory grows about fourfold
+    a level: planning/costmodel.solve_server_peak); and at most as many slabs as the data then
+    spans (fewer partitions per slab where the server stopped the depth). Depends on the
+    problem, not on the ranks."""
     wanted = max(1, min(int(wanted), MAX_SLABS))
     ceiling = min(MAX_PARTITION_DEPTH, lattice.depth)
     depth = min(max(PARTITION_DEPTH, base_depth), ceiling)
     while depth < ceiling and (spanned_partitions(bbox, lattice, depth)
                                < PARTITIONS_PER_SLAB * wanted):
+        if server_fits is not None and not server_fits(depth + 1):
+            break
         depth += 1
     # a slab is a whole number of partitions: never more slabs than the data spans
     return min(wanted, spanned_partitions(bbox, lattice, depth)), depth
 
 
 def most_slabs_for_files(bbox, lattice: Lattice, base_depth: int = 0,
-                         limit: int = MAX_PARTITION_FILES) -> int:
+                         limit: int = MAX_PARTITION_FILES, server_fits=None) -> int:
     """The most slabs whose layout (slab_layout) writes at most ``limit`` partition files
     (at least one slab): more slabs need deeper partitions, and each slab's client writes one
     file per partition."""
     low, high = 1, MAX_SLABS  # the file count grows with the slabs: bisect
     while low < high:
         mid = (low + high + 1) // 2
-        if partition_files(*slab_layout(mid, bbox, lattice, base_depth)) <= limit:
+        if partition_files(*slab_layout(mid, bbox, lattice, base_depth, server_fits)) <= limit:
             low = mid
         else:
             high = mid - 1

@@ -1,0 +1,174 @@
+"""What the distributed solve's server holds: its peak memory against the partition depth and
+the number of slabs, on a synthetic terrain that fills its cube's x-y extent (the worst case
+of an aerial survey: every partition cell of the cube's footprint crossed by the surface).
+
+    python benchmarks/server_memory_benchmark.py [--cases 6:2,8:2,9:2,9:16,...] [--depth 11]
+        [--side 1000] [--spacing 1.0] [--json docs/server_memory.json]
+
+Each case P:S runs PoissonReconServer over 2^P partitions with S slabs, and two clients that
+solve S/2 slabs each (--multi), one thread each, the way mpirecon runs them. The server's peak
+is its maximum resident set (GNU time's %M). The server solves the coarse system that every
+slab shares, over the whole cube, down to the partition depth: the table shows how that grows,
+and a least-squares fit of its peak to the partition cells the surface crosses
+(``covered_partition_cells``). planning/costmodel.py's SERVER_* notes use it (a city's
+surface holds more nodes per x-y cell than this terrain: the bound there is the cities').
+
+Not part of the test suite: about a minute per case on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+from benchlib import REPO, print_table, write_json
+
+sys.path.insert(0, REPO)
+
+from mpirecon.config import PoissonConfig  # noqa: E402
+from mpirecon.poissonrecon.programs import (  # noqa: E402
+    TOKEN_ENV,
+    client_command,
+    find_programs,
+    server_address,
+    server_command,
+    write_points_ply,
+)
+
+MB = 1e6
+
+
+def terrain(side: float, spacing: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Points on a jittered grid over side x side metres with rolling relief (tens of metres
+    of wavelength, a few metres high) and their exact normals."""
+    rng = np.random.default_rng(seed)
+    n = int(side / spacing)
+    gx, gy = np.meshgrid(np.arange(n) * spacing, np.arange(n) * spacing)
+    x = gx.ravel() + rng.uniform(0, spacing, gx.size)
+    y = gy.ravel() + rng.uniform(0, spacing, gy.size)
+    z = 3.0 * np.sin(x / 37.0) * np.cos(y / 23.0) + 1.5 * np.sin((x + y) / 11.0)
+    dzdx = 3.0 / 37.0 * np.cos(x / 37.0) * np.cos(y / 23.0) + 1.5 / 11.0 * np.cos((x + y) / 11.0)
+    dzdy = -3.0 / 23.0 * np.sin(x / 37.0) * np.sin(y / 23.0) + 1.5 / 11.0 * np.cos((x + y) / 11.0)
+    normals = np.column_stack([-dzdx, -dzdy, np.ones_like(x)])
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    return np.column_stack([x, y, z]).astype(np.float32), normals.astype(np.float32)
+
+
+def covered_partition_cells(xyz: np.ndarray, partition_depth: int, scale: float) -> int:
+    """The x-y cells of the solver's cube at the partition depth that hold points (the cube:
+    centred on the points' box, ``scale`` times its largest extent)."""
+    lo, hi = xyz.min(axis=0).astype(float), xyz.max(axis=0).astype(float)
+    side = scale * float(np.max(hi - lo))
+    corner = (lo + hi) / 2 - side / 2
+    step = side / 2 ** partition_depth
+    cells = np.floor((xyz[:, :2] - corner[:2]) / step).astype(np.int64)
+    return int(len(np.unique(cells[:, 0] * (1 << 32) + cells[:, 1])))
+
+
+def timed(cmd: list[str], out: str) -> list[str]:
+    """``cmd`` under GNU time, its maximum resident set (kB) written to ``out``."""
+    return ["/usr/bin/time", "-f", "%M", "-o", out, *cmd]
+
+
+def run_case(points: str, work: str, partition_depth: int, slabs: int, depth: int,
+             scale: float) -> dict:
+    server_exe, client_exe = find_programs()
+    tmp = tempfile.mkdtemp(prefix=f"server-{partition_depth}-{slabs}-", dir=work)
+    pc = PoissonConfig()
+    env = dict(os.environ, OMP_NUM_THREADS="1", **{TOKEN_ENV: "benchmark"})
+    peaks = [os.path.join(tmp, f"peak{i}") for i in range(3)]
+    cmd = server_command(server_exe, points, tmp, os.path.join(tmp, "mesh"), slabs, depth=depth,
+                         partition_depth=partition_depth, samples_per_node=pc.samples_per_node,
+                         point_weight=pc.point_weight, base_depth=pc.full_depth,
+                         linear_fit=False, scale=scale, serial=True)
+    t0 = time.perf_counter()
+    server = subprocess.Popen(timed(cmd, peaks[0]), stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=env)
+    head = []  # the clients connect once the server says where it listens
+    while not head or server_address(head[-1]) is None:
+        line = server.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the server stopped before listening: {''.join(head)[-3000:]}")
+        head.append(line)
+    shares = [len(range(i, slabs, 2)) for i in range(2)]
+    clients = [subprocess.Popen(timed(client_command(client_exe, *server_address(head[-1]),
+                                                     slabs=n, serial=True), peaks[1 + i]),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env=env)
+               for i, n in enumerate(shares) if n]
+    try:
+        rest, _ = server.communicate(timeout=3600)
+        for c in clients:
+            _, err = c.communicate(timeout=120)
+            if c.returncode != 0:
+                raise RuntimeError(f"a client failed ({c.returncode}): {err[-2000:]}")
+    finally:  # a client that died leaves the server waiting, and the other way round
+        for proc in (server, *clients):
+            if proc.poll() is None:
+                proc.kill()
+    if server.returncode != 0:
+        raise RuntimeError(f"the server failed ({server.returncode}): {rest[-3000:]}")
+    seconds = time.perf_counter() - t0
+    kb = [int(open(p).read().split()[-1]) for p in peaks[:1 + len(clients)]]
+    subprocess.run(["rm", "-rf", tmp])
+    return {"partition_depth": partition_depth, "slabs": slabs, "depth": depth,
+            "seconds": round(seconds, 1), "server_peak_mb": round(kb[0] * 1e3 / MB),
+            "client_peaks_mb": [round(k * 1e3 / MB) for k in kb[1:]]}
+
+
+def fit(rows: list[dict]) -> dict:
+    """server = base + a x covered partition cells, by least squares."""
+    cells = np.array([r["covered_partition_cells"] for r in rows], float)
+    y = np.array([r["server_peak_mb"] * MB for r in rows])
+    a = np.column_stack([np.ones_like(cells), cells])
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    for r, pred in zip(rows, a @ coef):
+        r["fit_mb"] = round(pred / MB)
+        r["fit_error"] = round(pred / (r["server_peak_mb"] * MB) - 1, 3)
+    return {"base_bytes": round(coef[0]), "per_partition_cell_bytes": round(coef[1], 1),
+            "worst_error": max(abs(r["fit_error"]) for r in rows)}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--cases", default="6:2,7:2,8:2,9:2,10:2,9:8,9:32,10:32",
+                   help="partition depth:slabs, comma separated")
+    p.add_argument("--depth", type=int, default=11, help="the reconstruction depth")
+    p.add_argument("--side", type=float, default=1000.0, help="the terrain's side, metres")
+    p.add_argument("--spacing", type=float, default=1.0, help="the points' spacing, metres")
+    p.add_argument("--scale", type=float, default=1.1, help="the solver's cube / the extent")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    work = tempfile.mkdtemp(prefix="mpirecon-server-")
+    xyz, normals = terrain(args.side, args.spacing)
+    points = os.path.join(work, "points.ply")
+    write_points_ply(points, xyz, normals)
+    print(f"{len(xyz):,} points over {args.side:g} m x {args.side:g} m", flush=True)
+    rows = []
+    for case in args.cases.split(","):
+        pdepth, slabs = map(int, case.split(":"))
+        row = run_case(points, work, pdepth, slabs, args.depth, args.scale)
+        row["covered_partition_cells"] = covered_partition_cells(xyz, pdepth, args.scale)
+        rows.append(row)
+        print(row, flush=True)
+    subprocess.run(["rm", "-rf", work])
+    model = fit(rows)
+    print_table(["pDepth", "slabs", "cells@pDepth", "server_MB", "fit_MB", "err", "clients_MB",
+                 "s"],
+                [[r["partition_depth"], r["slabs"], r["covered_partition_cells"],
+                  r["server_peak_mb"], r["fit_mb"], f"{r['fit_error']:+.0%}",
+                  "/".join(map(str, r["client_peaks_mb"])), r["seconds"]] for r in rows])
+    print(f"least squares: server = {model['base_bytes'] / MB:.0f} MB + "
+          f"{model['per_partition_cell_bytes']:.0f} B x covered partition cells "
+          f"(worst error {model['worst_error']:.0%})")
+    write_json(args.json, {"points": len(xyz), "side_m": args.side, "depth": args.depth,
+                           "rows": rows, "fit": model})
+
+
+if __name__ == "__main__":
+    main()
