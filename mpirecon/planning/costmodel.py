@@ -60,12 +60,13 @@ SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partition
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
 # cube, down to the partition depth p: its tree is the surface's octree to depth p, whatever
 # the number of points, so its peak grows with the cells of depth p the surface crosses
-# (about fourfold a level). A terrain filling a 1 km cube (benchmarks/server_memory_benchmark.py,
-# docs/server_memory.json) fitted 120 MB + 857 B per x-y cell of depth p it covered (within
-# 37%), at p = 6 to 10, with 2 or 32 slabs alike. A city holds more nodes per x-y cell (walls, trees)
-# and the measured cities varied: 2.5 kB (20 M points, 2^9), 4.2 kB (50 M, 2^8) and 10.8 kB
-# (50 M, 2^10, 116 slabs) per covered x-y cell. SERVER_PER_CELL is that worst one: a bound,
-# not a fit (the cities' servers were 0.3x to 1x of it), which the partitions deepen within.
+# (about fourfold a level). A terrain filling a 1 km cube
+# (benchmarks/server_memory_benchmark.py, docs/server_memory.json) fitted 120 MB + 857 B per
+# x-y cell of depth p it covered (within 37%), at p = 6 to 10, with 2 or 32 slabs alike. A city
+# holds more nodes per x-y cell (walls, trees) and the measured cities varied: 2.5 kB (20 M
+# points, 2^9), 4.2 kB (50 M, 2^8) and 10.8 kB (50 M, 2^10, 116 slabs) per covered x-y cell.
+# SERVER_PER_CELL is that worst one: a bound, not a fit (the cities' servers were 0.3x to 1x
+# of it), which the partitions deepen within.
 SERVER_BASE = 84e6            # bytes: the server with almost nothing to share
 SERVER_PER_CELL = 10.8e3      # bytes per x-y cell of the partition depth the surface covers
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
