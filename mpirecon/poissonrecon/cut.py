@@ -36,15 +36,31 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
     rank read (slabs_read, for the report); ``wait(surface)``, where given, is what each
     surface becomes until the density threshold is agreed (run/held.surface_to_disk), so
     that the rank does not hold all its surfaces at once."""
+    corner = np.asarray(lattice.corner)
+    out, read = [], set()
+    # a column of chunks at a time: the slab files that reach it are read once for all its
+    # chunks, and the rank holds one column's cuts, not all of its chunks' at once (a rank's
+    # columns lie side by side, so only the slabs across a column line are read twice)
+    for ix in sorted({c.ix for c in chunks}):
+        column = [c for c in chunks if c.ix == ix]
+        try:
+            cuts, column_read = cut_boxes(slab_files, ranges_x, [c.padded for c in column],
+                                          corner, lattice.cell)
+        except InputError as exc:
+            raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
+        read.update(column_read)
+        _surfaces_of_column(ctx, column, cuts, reader, lattice, progress, merged, wait, out)
+        del cuts
+    solve_notes["slabs_read"] = sorted(read)
+    return sorted(out, key=lambda s: s.chunk.id)
+
+
+def _surfaces_of_column(ctx: RunContext, chunks, cuts, reader, lattice, progress, merged,
+                        wait, out: list) -> None:
+    """cut_surfaces for one column's ``chunks`` and their ``cuts`` (emptied as it goes),
+    appended to ``out``."""
     config, meta, geometry = ctx.config, ctx.meta, ctx.geometry
     corner = np.asarray(lattice.corner)
-    try:
-        cuts, read = cut_boxes(slab_files, ranges_x, [c.padded for c in chunks], corner,
-                               lattice.cell)
-    except InputError as exc:
-        raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
-    solve_notes["slabs_read"] = read
-    out = []
     for chunk in chunks:
         cut = cuts.pop(0)  # each chunk's cut dropped once it is a surface
         began = time.perf_counter()
@@ -75,7 +91,6 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
         out.append(wait(surface) if wait is not None else surface)
         del surface, mesh, density, ids, keep, counted
         progress.chunk_done(len(cloud))
-    return out
 
 
 def cut_boxes(slab_files, ranges_x, boxes, corner, margin: float):
