@@ -276,8 +276,10 @@ def fit(args) -> dict:
 
 
 def fit_rank_model(runs) -> dict:
-    """A distributed rank's own process (planning/costmodel.distributed_chunk_peaks): its
-    chunks' points held, the largest chunk's normals, its cut surfaces' cells; the model's
+    """A distributed rank's own process (planning/costmodel.distributed_chunk_peaks, in the
+    summed form it was fitted in, before the cut went a column at a time: today's model takes
+    the larger of the read and one column's cut): its chunks' points held, the largest
+    chunk's normals, its cut surfaces' cells; the model's
     error on every rank with chunks, and a least-squares fit of the three terms."""
     from mpirecon.planning import costmodel
 

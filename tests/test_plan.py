@@ -216,8 +216,11 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     # measured on this block (2x2, 2 ranks, 0.2 m: 328 and 344 MB) within 20%
     own = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1)[0]
     spread = distributed_chunk_peaks(per_chunk.costs, list(range(9)), 9)
-    assert max(spread) - DIST_RSS_BASE < 0.5 * (own - DIST_RSS_BASE)
-    assert min(spread) > DIST_RSS_BASE
+    assert max(spread) < own and min(spread) > DIST_RSS_BASE
+    # the cut goes a column at a time: a rank with three columns holds one column's cuts
+    columns = [c.ix for c in per_chunk.chunks]
+    by_column = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1, columns)[0]
+    assert DIST_RSS_BASE < by_column < own
     two = plan("distributed", grid=(2, 2), slabs=5)
     measured = {0: 328e6, 1: 344e6}
     for rank, peak in measured.items():

@@ -80,11 +80,15 @@ PARALLEL_SLAB_CELLS = 200_000
 MIN_SLABS = 2  # ... and never fewer than this by default (a laptop has two cores)
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
 # a rank holds its chunks' points with their normals until they are written, one chunk's read,
-# duplicate merge and normal estimation on top (the largest chunk's), then the surfaces cut
-# from the mesh (per surface cell of its chunks; the finished meshes wait on disk). Fitted on
-# 2026-12-15 to the example block (2x2, 0.2 m, 2 ranks) and the 20 M-point synthetic city
-# (4x4 and 1x1, 0.4 m, 2 ranks): every rank within 4% (benchmarks/solve_scale_benchmark.py fit;
-# docs/performance.md, "The distributed solve at scale").
+# duplicate merge and normal estimation on top (the largest chunk's); later the surfaces cut
+# from the mesh, one column of its chunks at a time (per surface cell; the cuts, then the
+# finished meshes, wait on disk). Fitted on 2026-12-15 to the example block (2x2, 0.2 m, 2
+# ranks) and the 20 M-point synthetic city (4x4 and 1x1, 0.4 m, 2 ranks), when the two stages
+# were summed and every cut waited in memory: every rank within 4%
+# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The distributed solve at
+# scale"). Since the cuts go a column at a time the peak is the larger stage: at 50 M points
+# (6x6, 2 ranks) the model says 1.82 GB and the ranks took 1.51 / 1.38 GB (an over-estimate,
+# not refitted).
 DIST_RSS_BASE = 250e6                   # bytes: a rank with scipy, Open3D, h5py, MPI loaded
 DIST_BYTES_PER_POINT = 24.0             # float32 x y z and normal, per point held
 DIST_NORMALS_BYTES_PER_POINT = 458.0    # one chunk read, merged, its normals: per its point
@@ -213,18 +217,25 @@ def solving_rank_peaks(clients: list[int], client_peak: float,
             for r, n in enumerate(clients)]
 
 
-def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int],
-                            n_ranks: int) -> list[float]:
+def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,
+                            columns: list[int] | None = None) -> list[float]:
     """Each rank's predicted peak of its own process with the distributed solve (its solver
-    processes apart): its chunks' points held, the largest one's normals on top, and the
-    surfaces of its chunks cut from the mesh. Nothing in it grows with the whole job."""
-    points, largest, cells = [0.0] * n_ranks, [0.0] * n_ranks, [0.0] * n_ranks
-    for cost, r in zip(costs, owners):
+    processes apart), the larger of its two stages: its chunks' points held with the largest
+    one's normals on top (the read), and the surfaces of one column of its chunks cut from
+    the mesh (the cut goes a column at a time, ``columns``: each chunk's column; None: one
+    column; the cuts then wait on disk). Nothing in it grows with the whole job."""
+    columns = [0] * len(costs) if columns is None else columns
+    points, largest = [0.0] * n_ranks, [0.0] * n_ranks
+    column_cells: dict[tuple[int, int], float] = {}
+    for cost, r, ix in zip(costs, owners, columns):
         points[r] += cost.points
         largest[r] = max(largest[r], cost.points)
-        cells[r] += cost.surface_cells
-    return [DIST_RSS_BASE + DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big
-            + DIST_BYTES_PER_SURFACE_CELL * c if big else RSS_BASE  # no chunk: an idle rank
+        column_cells[r, ix] = column_cells.get((r, ix), 0.0) + cost.surface_cells
+    cells = [max([c for (rank, _), c in column_cells.items() if rank == r], default=0.0)
+             for r in range(n_ranks)]
+    return [DIST_RSS_BASE + max(DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big,
+                                DIST_BYTES_PER_SURFACE_CELL * c)
+            if big else RSS_BASE  # no chunk: an idle rank
             for p, big, c in zip(points, largest, cells)]
 
 

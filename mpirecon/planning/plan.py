@@ -138,7 +138,7 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
     solve = None
     if distributed:
-        own = distributed_chunk_peaks(costs, owners, n_ranks)
+        own = distributed_chunk_peaks(costs, owners, n_ranks, [c.ix for c in mine])
         peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, own,
                                           memory_limit)
     return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
