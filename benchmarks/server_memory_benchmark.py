@@ -23,10 +23,9 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
-from benchlib import REPO, print_table, write_json
+from benchlib import REPO, print_table, run_solver, write_json
 
 sys.path.insert(0, REPO)
 
@@ -35,7 +34,6 @@ from mpirecon.poissonrecon.programs import (  # noqa: E402
     TOKEN_ENV,
     client_command,
     find_programs,
-    server_address,
     server_command,
     write_points_ply,
 )
@@ -86,35 +84,11 @@ def run_case(points: str, work: str, partition_depth: int, slabs: int, depth: in
                          partition_depth=partition_depth, samples_per_node=pc.samples_per_node,
                          point_weight=pc.point_weight, base_depth=pc.full_depth,
                          linear_fit=False, scale=scale, serial=True)
-    t0 = time.perf_counter()
-    server = subprocess.Popen(timed(cmd, peaks[0]), stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True, env=env)
-    head = []  # the clients connect once the server says where it listens
-    while not head or server_address(head[-1]) is None:
-        line = server.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the server stopped before listening: {''.join(head)[-3000:]}")
-        head.append(line)
-    shares = [len(range(i, slabs, 2)) for i in range(2)]
-    clients = [subprocess.Popen(timed(client_command(client_exe, *server_address(head[-1]),
-                                                     slabs=n, serial=True), peaks[1 + i]),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                env=env)
-               for i, n in enumerate(shares) if n]
-    try:
-        rest, _ = server.communicate(timeout=3600)
-        for c in clients:
-            _, err = c.communicate(timeout=120)
-            if c.returncode != 0:
-                raise RuntimeError(f"a client failed ({c.returncode}): {err[-2000:]}")
-    finally:  # a client that died leaves the server waiting, and the other way round
-        for proc in (server, *clients):
-            if proc.poll() is None:
-                proc.kill()
-    if server.returncode != 0:
-        raise RuntimeError(f"the server failed ({server.returncode}): {rest[-3000:]}")
-    seconds = time.perf_counter() - t0
-    kb = [int(open(p).read().split()[-1]) for p in peaks[:1 + len(clients)]]
+    shares = [n for n in (len(range(i, slabs, 2)) for i in range(2)) if n]
+    seconds, _ = run_solver(timed(cmd, peaks[0]), lambda host, port: [
+        timed(client_command(client_exe, host, port, slabs=n, serial=True), peaks[1 + i])
+        for i, n in enumerate(shares)], env=env)
+    kb = [int(open(p).read().split()[-1]) for p in peaks[:1 + len(shares)]]
     subprocess.run(["rm", "-rf", tmp])
     return {"partition_depth": partition_depth, "slabs": slabs, "depth": depth,
             "seconds": round(seconds, 1), "server_peak_mb": round(kb[0] * 1e3 / MB),

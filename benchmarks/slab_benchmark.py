@@ -20,17 +20,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from benchlib import example_store, print_table, seam_comparison, write_json  # noqa: E402
+from benchlib import (  # noqa: E402
+    example_store,
+    print_table,
+    run_solver,
+    seam_comparison,
+    write_json,
+)
 
 from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
 from mpirecon.errors import ConfigError  # noqa: E402
@@ -40,7 +44,6 @@ from mpirecon.geometry.topology import edge_manifold  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
     client_command,
     find_programs,
-    server_address,
     server_command,
     slab_starts,
     write_points_ply,
@@ -69,39 +72,16 @@ def run_slabs(points: str, out: str, slabs: int, depth: int, port: int) -> tuple
     server_exe, client_exe = find_programs()
     tmp = tempfile.mkdtemp(prefix="slabs-", dir=os.path.dirname(out))
     pc = PoissonConfig()
-    server = subprocess.Popen(server_command(server_exe, points, tmp, out, slabs, depth=depth,
-                                             partition_depth=PARTITION_DEPTH,
-                                             keep_separate=False,
-                                             samples_per_node=pc.samples_per_node,
-                                             point_weight=pc.point_weight,
-                                             base_depth=pc.full_depth, linear_fit=False,
-                                             scale=SCALE, port=port, serial=True),
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    t0 = time.perf_counter()
-    head = []  # the clients connect once the server says where it listens
-    while not head or server_address(head[-1]) is None:
-        line = server.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the server stopped before listening: {''.join(head)[-3000:]}")
-        head.append(line)
-    clients = [subprocess.Popen(client_command(client_exe, *server_address(head[-1]),
-                                               serial=True),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-               for _ in range(slabs)]
-    try:
-        rest, _ = server.communicate(timeout=1800)
-        log = "".join(head) + rest
-        for c in clients:
-            _, err = c.communicate(timeout=60)
-            if c.returncode != 0:
-                raise RuntimeError(f"a client failed ({c.returncode}): {err[-2000:]}")
-    finally:  # a client that died leaves the server waiting, and the other way round
-        for proc in (server, *clients):
-            if proc.poll() is None:
-                proc.kill()
-    if server.returncode != 0 or not os.path.exists(out):
-        raise RuntimeError(f"the server failed ({server.returncode}): {log[-3000:]}")
-    return time.perf_counter() - t0, log
+    cmd = server_command(server_exe, points, tmp, out, slabs, depth=depth,
+                         partition_depth=PARTITION_DEPTH, keep_separate=False,
+                         samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
+                         base_depth=pc.full_depth, linear_fit=False, scale=SCALE, port=port,
+                         serial=True)
+    seconds, log = run_solver(cmd, lambda host, at: [
+        client_command(client_exe, host, at, serial=True) for _ in range(slabs)], timeout=1800)
+    if not os.path.exists(out):
+        raise RuntimeError(f"the server wrote no mesh: {log[-3000:]}")
+    return seconds, log
 
 
 def trimmed(path: str, origin: np.ndarray, quantile: float) -> Mesh:
