@@ -209,9 +209,11 @@ def test_the_default_falls_back_to_chunk_by_chunk_when_the_solve_fails(small_sto
     solver = json.load(open(report))["resolved"]["solver"]
     assert solver["asked"] == "auto" and solver["used"] == "open3d"
     assert "exited with 3" in solver["fell_back_because"]
-    assert "distributed_solve" not in json.load(open(report))["resolved"]
+    resolved = json.load(open(report))["resolved"]
+    assert "distributed_solve" not in resolved and "surfaces_wait" not in resolved
     assert not leftovers("sleep 305")
-    assert not [p for p in os.listdir(tmp_path) if p.startswith(".mpirecon-solve")]
+    assert not [p for p in os.listdir(tmp_path) if p.startswith((".mpirecon-solve",
+                                                                  ".mpirecon-held"))]
     per_chunk = str(tmp_path / "open3d.ply")
     plain = run_mpirecon(["reconstruct", small_store, "-o", per_chunk, "--grid", "2x1",
                           "--solver", "open3d", "--depth", "6", "--threads", "1"], n=2,

@@ -96,15 +96,11 @@ class SurfaceOnDisk:
             _remove(self.path)
         mesh = Mesh(*(arrays.get(f"mesh_{k}") for k in _MESH_ARRAYS))
         ground = (arrays["area_probes"], self.area) if "area_probes" in arrays else None
-        surface = ChunkSurface(self.chunk, mesh, arrays.get("densities"), arrays.get("keep"),
-                               self.points, self.points_read, self.seconds, self.details,
-                               started=self.started, reused=self.reused,
-                               counted=arrays.get("counted"), ids=arrays.get("ids"),
-                               probes=arrays.get("probes"), ground=ground)
-        return surface
-
-    def remove(self) -> None:
-        _remove(self.path)
+        return ChunkSurface(self.chunk, mesh, arrays.get("densities"), arrays.get("keep"),
+                            self.points, self.points_read, self.seconds, self.details,
+                            started=self.started, reused=self.reused,
+                            counted=arrays.get("counted"), ids=arrays.get("ids"),
+                            probes=arrays.get("probes"), ground=ground)
 
     def summary(self, rank: int) -> dict:
         return surface_summary(self, rank, self.n_vertices, self.n_triangles)

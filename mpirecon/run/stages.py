@@ -106,6 +106,7 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
             if not files.falls_back:
                 raise
             files.remove_held()  # chunk by chunk without W: the finished meshes in memory
+            files.notes.pop("surfaces_wait", None)
             _fall_back(comm, files.notes, exc)
             results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
         if solved_together and spill_to is None:
