@@ -1,6 +1,9 @@
 """The run's timeline: stages timed on each rank, the distributed solver's phases read from
 its client's log, and the per-stage sums that `mpirecon report` prints."""
 
+import subprocess
+import sys
+
 import pytest
 
 from mpirecon.poissonrecon.phases import WAIT, client_phases
@@ -47,11 +50,32 @@ def test_a_stage_is_kept_when_it_raises_and_summed_per_rank():
         raise ValueError("the solve failed")
     timeline.add("solver: linear solve", 3.2, 3.7)
     rows = timeline.rows(rank=1)
+    peaks = [row.pop("peak_rss_bytes", None) for row in rows]
     assert rows == [{"rank": 1, "stage": "read", "start": 1.0, "end": 2.5},
                     {"rank": 1, "stage": "solve", "start": 3.0, "end": 4.0},
                     {"rank": 1, "stage": "solver: linear solve", "start": 3.2, "end": 3.7}]
+    # the rank's own stages carry its high-water mark; the solver's phases (added) none
+    assert peaks[0] > 0 and peaks[1] >= peaks[0] and peaks[2] is None
     rows += [{"rank": 0, "stage": "read", "start": 0.5, "end": 3.5},
              {"rank": 0, "stage": "read", "start": 4.0, "end": 4.5}]
     sums = stage_seconds(rows)
     assert list(sums) == ["read", "solve", "solver: linear solve"]
     assert sums["read"] == pytest.approx((3.5, 5.0))  # rank 0's two spans; both ranks summed
+
+
+def test_the_stage_that_raises_the_ranks_memory_shows_it():
+    # a fresh process: this one's high-water mark may already stand above what is allocated
+    code = """
+import numpy as np
+from mpirecon.run.timeline import Timeline
+timeline = Timeline(started=0.0)
+with timeline.stage("small"):
+    pass
+with timeline.stage("large"):
+    held = np.ones(200_000_000 // 8)  # 200 MB, every page touched
+print(*(row["peak_rss_bytes"] for row in timeline.rows(rank=0)))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    small, large = map(int, out.split())
+    assert large - small >= 190e6
