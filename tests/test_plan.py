@@ -108,7 +108,7 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    assert "distributed solve: 5 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
+    assert "distributed solve: 4 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -202,7 +202,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert plan("distributed", ranks=7).solve["slabs"] == 2
     assert plan("distributed", ranks=1).solve["slabs"] == 2
     small = plan("distributed", slab_memory=400e6)
-    assert small.solve["slabs"] == 6 and small.solve["client_peak_bytes"] <= 400e6
+    assert small.solve["slabs"] == 7 and small.solve["client_peak_bytes"] <= 400e6
     assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
     # 1x1 with one slab: rank 0 has the chunk and the client, below Open3D's solve of
     # the chunk; rank 1 has neither
@@ -213,7 +213,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert single.rank_peaks[0] < open3d_single.rank_peaks[0]
     assert single.solve["slabs_per_rank"] == [1, 0] and single.rank_peaks[1] == RSS_BASE
     # a rank's own share: its chunks only (the same chunks on more ranks: less each), and
-    # measured on this block (2x2, 2 ranks, 0.2 m: 328 and 344 MB) within 20%
+    # measured on this block (2x2, 2 ranks, 0.2 m, 5 slabs: 296 and 294 MB on 2026-12-20,
+    # set by the finish: its largest chunk's surface trimmed) within 20%
     own = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1)[0]
     spread = distributed_chunk_peaks(per_chunk.costs, list(range(9)), 9)
     assert max(spread) < own and min(spread) > DIST_RSS_BASE
@@ -222,7 +223,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     by_column = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1, columns)[0]
     assert DIST_RSS_BASE < by_column < own
     two = plan("distributed", grid=(2, 2), slabs=5)
-    measured = {0: 328e6, 1: 344e6}
+    measured = {0: 296e6, 1: 294e6}
     for rank, peak in measured.items():
         chunks = [c for c, o in zip(two.costs, two.owners) if o == rank]
         predicted = distributed_chunk_peaks(chunks, [0] * len(chunks), 1)[0]
@@ -240,3 +241,52 @@ def test_the_slabs_for_parallelism_are_a_power_of_two_so_they_deal_out_evenly():
     assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2   # 3 wanted: 2
     assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # 5 wanted: 4, not 3 + 2
     assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 32
+
+
+def test_a_clients_slab_counts_its_points_apart_from_its_cells_and_the_slabs_fit_its_memory():
+    """A client holds its largest slab: dense points on the same cells take more (a city at
+    4 points a cell took twice the bytes a cell of the example at 1.2); one slab has no
+    imbalance; the slabs chosen for a memory keep the client within it, one fewer would not."""
+    from mpirecon.planning.costmodel import (
+        CLIENT_BASE,
+        CLIENT_PER_POINT,
+        CLIENT_PER_SURFACE_CELL,
+        slabs_for_memory,
+        solve_client_peak,
+    )
+
+    cells = 4e5
+    assert solve_client_peak(cells, 4e5, 1) == pytest.approx(
+        CLIENT_BASE + CLIENT_PER_POINT * 4e5 + CLIENT_PER_SURFACE_CELL * cells)
+    assert solve_client_peak(cells, 1.6e6, 1) > solve_client_peak(cells, 4e5, 1)
+    assert solve_client_peak(cells, 4e5, 8) < solve_client_peak(cells, 4e5, 2)
+    for cells, points, memory in [(4e5, 4e5, 1e9), (1.2e7, 5e7, 1e9), (2.7e8, 1.18e9, 1e9),
+                                  (1.2e7, 5e7, 4e8), (1e6, 1e5, 2e9)]:
+        slabs = slabs_for_memory(cells, points, memory)
+        assert solve_client_peak(cells, points, slabs) <= memory
+        if slabs > 1:
+            assert solve_client_peak(cells, points, slabs - 1) > memory
+
+
+def test_a_distributed_ranks_peak_is_its_largest_stage():
+    """Read (its points, the largest chunk's normals), cut (one column's surfaces), finish (its
+    largest chunk's surface trimmed): the rank's peak is whichever is largest, and each grows
+    only with its own term."""
+    from mpirecon.planning.costmodel import (
+        DIST_AFTER_READ_BASE,
+        DIST_BYTES_PER_POINT,
+        DIST_BYTES_PER_SURFACE_CELL,
+        DIST_FINISH_BYTES_PER_SURFACE_CELL,
+        DIST_NORMALS_BYTES_PER_POINT,
+        DIST_RSS_BASE,
+        distributed_own_peak,
+    )
+
+    read = DIST_RSS_BASE + DIST_BYTES_PER_POINT * 1e7 + DIST_NORMALS_BYTES_PER_POINT * 2e6
+    assert distributed_own_peak(1e7, 2e6, 1e5, 1e4) == pytest.approx(read)
+    # few points, one large chunk alone in its column: the finish
+    finish = DIST_AFTER_READ_BASE + DIST_FINISH_BYTES_PER_SURFACE_CELL * 3.2e5
+    assert distributed_own_peak(1e5, 1e4, 3.2e5, 3.2e5) == pytest.approx(finish)
+    cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * 5e6
+    assert distributed_own_peak(1e5, 1e4, 5e6, 1e5) == pytest.approx(cut)
+    assert distributed_own_peak(2e7, 2e6, 1e5, 1e4) > distributed_own_peak(1e7, 2e6, 1e5, 1e4)

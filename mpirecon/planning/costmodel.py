@@ -29,7 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.grid import Box
-from ..poissonrecon.slabs import PARTITION_DEPTH
 from ..store.format import cell_block
 
 # Fitted by benchmarks/plan_calibration.py on 2026-12-13: 54 chunks (grids 1x1, 2x2, 3x3, 4x1 at
@@ -45,18 +44,20 @@ TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
 # The distributed solve's own processes (--solver distributed): a PoissonReconClient solves
-# its slabs one after the other (--multi), so its peak is a fixed part, the surface cells of
-# its largest slab (the store cells' covered x-y area / cell^2, not saturated: the solver
-# refines to the finest depth wherever the surface is), and a part per partition of the
-# solver's space (2^pDepth: the tree the clients share with the server down to that depth).
-# Refitted on 2026-12-15 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The
-# distributed solve at scale"): the example block at 0.2 and 0.4 m (1, 5 and 40 slabs) and the
-# synthetic city of 20 M (47 slabs, 2^9) and 50 M points (116 slabs, 2^10), every client within
-# 8%; PoissonRecon 18.75 patched, serial.
-CLIENT_BASE = 287e6           # bytes: a client with almost nothing to solve
-CLIENT_PER_SURFACE_CELL = 1171.0  # bytes per surface cell of the slab it holds
-CLIENT_PER_PARTITION = 0.256e6    # bytes per partition of the solver's space
-SLAB_IMBALANCE = 1.25         # largest slab's cells / the mean: whole partitions, by points
+# its slabs one after the other (--multi), so its peak is a fixed part and its largest slab's
+# points and surface cells (the store cells' covered x-y area / cell^2, not saturated). The
+# points count apart from the cells because the solver's samples and its octree follow the
+# points where the cells outnumber them, and the surface where the points are dense (walls,
+# trees): per cell alone, a city's slab at 4 points a cell took twice the bytes of the
+# example's at 1.2. The partitions of the space (2^pDepth) cost the client little (2 to 32
+# slabs of a terrain, 2^6 to 2^10: within the noise). Refitted on 2026-12-20
+# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory model") to the
+# example block at 0.15 to 0.4 m with 1 to 40 slabs and the synthetic cities of 20 M and
+# 50 M points; PoissonRecon 18.75 patched, serial.
+CLIENT_BASE = 322e6               # bytes: a client with almost nothing to solve
+CLIENT_PER_POINT = 427.0          # bytes per point of the slab it holds
+CLIENT_PER_SURFACE_CELL = 760.0   # bytes per surface cell of that slab
+SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
 # cube, down to the partition depth p: its tree is the surface's octree to depth p, whatever
 # the number of points, so its peak grows with the cells of depth p the surface crosses
@@ -78,21 +79,23 @@ SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-s
 # ranks at depth 10, 2 slabs 32 s and 4 slabs 39 s): 200,000 cells keep the example block to 2
 PARALLEL_SLAB_CELLS = 200_000
 MIN_SLABS = 2  # ... and never fewer than this by default (a laptop has two cores)
-# The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve:
-# a rank holds its chunks' points with their normals until they are written, one chunk's read,
-# duplicate merge and normal estimation on top (the largest chunk's); later the surfaces cut
-# from the mesh, one column of its chunks at a time (per surface cell; the cuts, then the
-# finished meshes, wait on disk). Fitted on 2026-12-15 to the example block (2x2, 0.2 m, 2
-# ranks) and the 20 M-point synthetic city (4x4 and 1x1, 0.4 m, 2 ranks), when the two stages
-# were summed and every cut waited in memory: every rank within 4%
-# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The distributed solve at
-# scale"). Since the cuts go a column at a time the peak is the larger stage: at 50 M points
-# (6x6, 2 ranks) the model says 1.82 GB and the ranks took 1.51 / 1.38 GB (an over-estimate,
-# not refitted).
-DIST_RSS_BASE = 250e6                   # bytes: a rank with scipy, Open3D, h5py, MPI loaded
+# The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve.
+# A rank's own peak is the largest of three stages, each measured as the rank's high-water
+# mark when it ended (the report's timeline, peak_rss_bytes): its read (its chunks' points
+# with their normals, float32, until the points file is written, and one chunk's read,
+# duplicate merge and normal estimation on top: the largest chunk's), its cut (the surfaces
+# of one column of its chunks cut from the slab meshes; the cuts wait on disk) and its finish
+# (one chunk's surface back from disk, trimmed and clipped: per surface cell of its largest
+# chunk). After the read a rank's resident base is lower than during it (the points are
+# gone, the reader's buffers too). Fitted on 2026-12-20 (benchmarks/solve_scale_benchmark.py
+# fit; docs/performance.md, "The memory model") to the example block (2x2, 0.15 to 0.4 m)
+# and the synthetic cities of 20 M (4x4) and 50 M points (6x6), 0.4 m, 2 ranks x 1 thread.
+DIST_RSS_BASE = 220e6                   # bytes: a rank reading, scipy, Open3D, h5py, MPI loaded
 DIST_BYTES_PER_POINT = 24.0             # float32 x y z and normal, per point held
-DIST_NORMALS_BYTES_PER_POINT = 458.0    # one chunk read, merged, its normals: per its point
-DIST_BYTES_PER_SURFACE_CELL = 284.0     # its cut surfaces, per surface cell of its chunks
+DIST_NORMALS_BYTES_PER_POINT = 230.0    # one chunk read, merged, its normals: per its point
+DIST_AFTER_READ_BASE = 170e6            # bytes: a rank after its read
+DIST_BYTES_PER_SURFACE_CELL = 760.0     # one column of its chunks cut: per its surface cell
+DIST_FINISH_BYTES_PER_SURFACE_CELL = 2890.0  # its largest chunk's surface back and trimmed
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -165,15 +168,15 @@ def chunk_costs(meta, offsets: np.ndarray, chunks, cell: float) -> list[ChunkCos
     return out
 
 
-def slabs_for_memory(surface_cells: float, slab_memory: float = SLAB_MEMORY,
-                     partition_depth: int = PARTITION_DEPTH) -> int:
+def slabs_for_memory(surface_cells: float, points: float,
+                     slab_memory: float = SLAB_MEMORY) -> int:
     """The fewest slabs whose largest keeps a client within ``slab_memory`` bytes (at least
-    one; a budget below the client's fixed part gives one slab per 1% of it above), with the
-    part per partition of the fewest partitions (more slabs may need more: that part is in
-    the client's prediction, solve_client_peak)."""
-    fixed = CLIENT_BASE + CLIENT_PER_PARTITION * 2 ** partition_depth
-    room = max(slab_memory - fixed, 0.01 * CLIENT_BASE)
-    return max(1, math.ceil(CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells / room))
+    one; a budget below the client's fixed part gives one slab per 1% of it above)."""
+    room = max(slab_memory - CLIENT_BASE, 0.01 * CLIENT_BASE)
+    whole = CLIENT_PER_POINT * points + CLIENT_PER_SURFACE_CELL * surface_cells
+    if whole <= room:
+        return 1
+    return max(2, math.ceil(SLAB_IMBALANCE * whole / room))
 
 
 def slabs_for_parallelism(surface_cells: float) -> int:
@@ -186,14 +189,12 @@ def slabs_for_parallelism(surface_cells: float) -> int:
     return max(MIN_SLABS, 1 << (wanted.bit_length() - 1))
 
 
-def solve_client_peak(surface_cells: float, slabs: int,
-                      partition_depth: int = PARTITION_DEPTH) -> float:
+def solve_client_peak(surface_cells: float, points: float, slabs: int) -> float:
     """Predicted peak of a distributed-solve client: the largest of the ``slabs`` slabs that
-    share the cube's ``surface_cells`` (the solver balances them by points), whichever
-    number of slabs the client solves (one at a time), and its share of the space's
-    2^``partition_depth`` partitions."""
-    return (CLIENT_BASE + CLIENT_PER_SURFACE_CELL * SLAB_IMBALANCE * surface_cells
-            / max(slabs, 1) + CLIENT_PER_PARTITION * 2 ** partition_depth)
+    share the cube's ``surface_cells`` and ``points`` (the solver balances them by points, in
+    whole partitions), whichever number of slabs the client solves (one at a time)."""
+    share = (CLIENT_PER_POINT * points + CLIENT_PER_SURFACE_CELL * surface_cells) / max(slabs, 1)
+    return CLIENT_BASE + share * (SLAB_IMBALANCE if slabs > 1 else 1.0)
 
 
 def partition_cells(surface_cells: float, lattice_depth: int, partition_depth: int) -> float:
@@ -220,23 +221,35 @@ def solving_rank_peaks(clients: list[int], client_peak: float,
 def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,
                             columns: list[int] | None = None) -> list[float]:
     """Each rank's predicted peak of its own process with the distributed solve (its solver
-    processes apart), the larger of its two stages: its chunks' points held with the largest
-    one's normals on top (the read), and the surfaces of one column of its chunks cut from
-    the mesh (the cut goes a column at a time, ``columns``: each chunk's column; None: one
-    column; the cuts then wait on disk). Nothing in it grows with the whole job."""
+    processes apart), the largest of its three stages: its chunks' points held with the
+    largest one's normals on top (the read), the surfaces of one column of its chunks cut
+    from the slab meshes (the cut goes a column at a time, ``columns``: each chunk's column;
+    None: one column; the cuts then wait on disk), and its largest chunk's surface trimmed
+    (the finish). Nothing in it grows with the whole job."""
     columns = [0] * len(costs) if columns is None else columns
-    points, largest = [0.0] * n_ranks, [0.0] * n_ranks
+    points, largest, largest_cells = [0.0] * n_ranks, [0.0] * n_ranks, [0.0] * n_ranks
     column_cells: dict[tuple[int, int], float] = {}
     for cost, r, ix in zip(costs, owners, columns):
         points[r] += cost.points
         largest[r] = max(largest[r], cost.points)
+        largest_cells[r] = max(largest_cells[r], cost.surface_cells)
         column_cells[r, ix] = column_cells.get((r, ix), 0.0) + cost.surface_cells
     cells = [max([c for (rank, _), c in column_cells.items() if rank == r], default=0.0)
              for r in range(n_ranks)]
-    return [DIST_RSS_BASE + max(DIST_BYTES_PER_POINT * p + DIST_NORMALS_BYTES_PER_POINT * big,
-                                DIST_BYTES_PER_SURFACE_CELL * c)
-            if big else RSS_BASE  # no chunk: an idle rank
-            for p, big, c in zip(points, largest, cells)]
+    return [distributed_own_peak(p, big, c, one) if big else RSS_BASE  # no chunk: idle
+            for p, big, c, one in zip(points, largest, cells, largest_cells)]
+
+
+def distributed_own_peak(points: float, largest_points: float, column_cells: float,
+                         largest_cells: float) -> float:
+    """A distributed rank's own peak (DIST_* above) from its chunks' points, its largest
+    chunk's points, the surface cells of its largest column of chunks and of its largest
+    chunk."""
+    read = DIST_RSS_BASE + DIST_BYTES_PER_POINT * points \
+        + DIST_NORMALS_BYTES_PER_POINT * largest_points
+    cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * column_cells
+    finish = DIST_AFTER_READ_BASE + DIST_FINISH_BYTES_PER_SURFACE_CELL * largest_cells
+    return max(read, cut, finish)
 
 
 def distributed_rank_peaks(own: list[float], solving: list[float]) -> list[float]:

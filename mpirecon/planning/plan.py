@@ -164,11 +164,11 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     # enough slabs for the memory; more for many ranks, as far as the solver's partition
     # files allow (never counted from the ranks: the mesh must not depend on them)
     wanted = config.poisson.slabs or max(
-        slabs_for_memory(surface, budget),
+        slabs_for_memory(surface, meta.point_count, budget),
         min(slabs_for_parallelism(surface),
             most_slabs_for_files(meta.bbox, lattice, base_depth, server_fits=server_fits)))
     slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits)
-    client = solve_client_peak(surface, slabs, depth)
+    client = solve_client_peak(surface, meta.point_count, slabs)
     server = solve_server_peak(surface, lattice.depth, depth)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client, server)
