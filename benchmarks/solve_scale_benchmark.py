@@ -12,12 +12,16 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
     python benchmarks/solve_scale_benchmark.py weak [--ks 1,4,8] [--resolution 0.2]
         K copies on K ranks (make_input(dir, K, 2), grid Kx2, one thread each): the largest
         process against K=1's
+    python benchmarks/solve_scale_benchmark.py example [--cases 0.2:1,0.2:5,0.2:auto,...]
+        the example block at several cell sizes and slab counts: small clients for the fit
     python benchmarks/solve_scale_benchmark.py threads [--resolution 0.2]
         the example block with one thread per rank (1 and 2 ranks) against 2 threads per rank:
         the same bytes, or how far the surfaces are apart (the solver's thread noise)
     python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--json docs/...]
-        the solve's memory model (planning/costmodel.py) fitted to every run measured, each
-        process's prediction against its measure, and the projection to 1.18 billion points
+        the solve's memory model (planning/costmodel.py) fitted to every run measured: each
+        client's largest slab (from the server's slab boundaries), each rank's stage that set
+        its peak (the report's timeline), the server against its bound; each process's
+        prediction against its measure, and the projection to 1.18 billion points
 
 A rank's peak is its own VmHWM (the report); a client's and the server's, their VmHWM sampled
 every 0.25 s by the rank that runs them (poissonrecon/processes.py); the whole job's, the
@@ -86,6 +90,21 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
     row["rank_largest_chunk_points"] = [
         max([predicted[str(c["id"])]["points"] for c in report["chunks"] if c["rank"] == rank],
             default=0) for rank in range(ranks)]
+    # every chunk as the plan counts it: id, rank, column, points, surface cells
+    row["chunks"] = [[c["id"], c["rank"], c["ix"], predicted[str(c["id"])]["points"],
+                      round(predicted[str(c["id"])]["surface_cells"])] for c in report["chunks"]]
+    # the cut goes a column of a rank's chunks at a time: the largest column's cells
+    column_cells: dict[tuple[int, int], float] = {}
+    for c in report["chunks"]:
+        key = (c["rank"], c["ix"])
+        column_cells[key] = column_cells.get(key, 0.0) + predicted[str(c["id"])]["surface_cells"]
+    row["rank_column_surface_cells"] = [
+        round(max([v for (rank, _), v in column_cells.items() if rank == r], default=0))
+        for r in range(ranks)]
+    # each rank's high-water mark as each of its stages ended (run/timeline.py)
+    row["rank_stage_peaks_mb"] = [
+        {t["stage"]: round(t["peak_rss_bytes"] / MB) for t in report["timeline"]
+         if t["rank"] == r and "peak_rss_bytes" in t} for r in range(ranks)]
     solve = report["resolved"].get("distributed_solve")
     if solve:
         predicted = report["resolved"]["predicted_solve"]
@@ -100,10 +119,30 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
             predicted_client_mb=round(predicted["client_peak_bytes"] / MB),
             predicted_server_mb=round(predicted["server_peak_bytes"] / MB),
             slabs_read_per_rank=[len(r) for r in solve["slabs_read_per_rank"]])
+        row.update(slab_measures(store, solve, row["resolution"]))
         # a rank and its client together (their peaks need not coincide: an upper bound)
         row["rank_with_client_mb"] = [r + c for r, c in zip(row["rank_peaks_mb"],
                                                             row["client_peaks_mb"])]
     return row
+
+
+def slab_measures(store: str, solve: dict, cell: float) -> dict:
+    """Each slab's points and surface cells, as the plan counts them (the store's cells with
+    points, a column of store cells going to the slab that holds its centre), from the slab
+    boundaries the server chose: what the client of the largest slab held (for fitting the
+    client's model)."""
+    from mpirecon.store.format import read_cell_offsets, read_meta
+
+    meta = read_meta(store)
+    ncx, ncy = meta.cell_shape
+    counts = np.diff(read_cell_offsets(meta)).reshape(ncy, ncx)
+    centres = meta.cell_origin[0] + (np.arange(ncx) + 0.5) * meta.cell_size
+    slab_of_column = np.searchsorted(solve["slab_boundaries_x"], centres)
+    slabs = solve["slabs"]
+    points = np.bincount(slab_of_column, counts.sum(axis=0), minlength=slabs)
+    cells = np.bincount(slab_of_column, np.count_nonzero(counts, axis=0), minlength=slabs)
+    return {"slab_points": [int(p) for p in points],
+            "slab_surface_cells": [round(c * meta.cell_size ** 2 / cell ** 2) for c in cells]}
 
 
 def near_seams(mesh_path: str, store: str, nx: int, ny: int) -> dict:
@@ -168,6 +207,28 @@ def weak(args) -> list[dict]:
     return rows
 
 
+def example(args) -> list[dict]:
+    """The example block's default solve at several cell sizes and slab counts (2 ranks, 2x2,
+    one thread each): small clients for the client model's fit, beside the cities."""
+    from benchlib import example_store
+
+    work = tempfile.mkdtemp(prefix="mpirecon-example-")
+    try:
+        store = example_store(work)
+        rows = []
+        for case in args.cases.split(","):
+            resolution, slabs = case.split(":")
+            extra = () if slabs == "auto" else ("--solver-slabs", slabs)
+            row = run_case(store, work, f"example-{resolution}-{slabs}", 2, "2x2",
+                           float(resolution), extra=extra)
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+        summary(rows)
+        return rows
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def threads(args) -> list[dict]:
     """The example block's default solve with one thread per rank (1 and 2 ranks: the same
     bytes) against more threads (1 rank x 2, 2 ranks x 2, each twice): how far the surfaces
@@ -230,81 +291,130 @@ def summary(rows) -> None:
                   r["job_peak_mb"], r.get("open_edges_near_4x4_seams", "-")] for r in rows])
 
 
+def largest_slab(r: dict) -> tuple[float, float, str]:
+    """(points, surface cells) of a run's largest slab: measured from the server's slab
+    boundaries where the run has them (slab_measures), else the mean times the model's
+    imbalance; and which of the two it is."""
+    from mpirecon.planning import costmodel
+
+    if "slab_points" in r:
+        return max(r["slab_points"]), max(r["slab_surface_cells"]), "measured"
+    share = (costmodel.SLAB_IMBALANCE if r["slabs"] > 1 else 1.0) / r["slabs"]
+    return r["points"] * share, r["surface_cells"] * share, "mean x imbalance"
+
+
 def fit(args) -> dict:
-    """The client model (a fixed part plus bytes per surface cell of a slab: the plan's cells
-    over the slabs, the imbalance folded in) by least squares on every run, and each process's
-    prediction against its measure."""
+    """The client model (a fixed part, bytes per point and per surface cell of its largest
+    slab) by least squares on every run, and each process's prediction by the plan's model
+    (the slabs' mean times the imbalance) against its measure."""
     from mpirecon.planning import costmodel
 
     runs = []
     for path in args.results:
         data = json.load(open(path))
         runs += [r for r in (data["runs"] if isinstance(data, dict) else data) if "slabs" in r]
-    x = np.array([r["surface_cells"] / r["slabs"] for r in runs])
-    parts = np.array([2.0 ** r["partition_depth"] for r in runs])
+    slabs = [largest_slab(r) for r in runs]
     y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
-    a = np.column_stack([np.ones_like(x), x, parts])
-    (base, per_cell, per_part), *_ = np.linalg.lstsq(a, y, rcond=None)
+    a = np.array([[1.0, p, c] for p, c, _ in slabs])
+    (base, per_point, per_cell), *_ = np.linalg.lstsq(a, y, rcond=None)
     rows, worst = [], 0.0
-    for r, xi, pi, yi in zip(runs, x, parts, y):
-        model = costmodel.solve_client_peak(r["surface_cells"], r["slabs"], r["partition_depth"])
-        fitted = base + per_cell * xi + per_part * pi
-        # the server's model needs the octree's depth (recorded since 2026-12-20; the depth
-        # of older runs is not known here)
+    imbalance = [max(max(r["slab_points"]) * r["slabs"] / r["points"],
+                     max(r["slab_surface_cells"]) * r["slabs"] / r["surface_cells"])
+                 for r in runs if "slab_points" in r and r["slabs"] > 1]
+    for r, (p, c, how), yi in zip(runs, slabs, y):
+        model = costmodel.solve_client_peak(r["surface_cells"], r["points"], r["slabs"])
+        fitted = base + per_point * p + per_cell * c
+        # the server's bound needs the octree's depth (recorded since 2026-12-20)
         server = (costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
                                               r["partition_depth"])
                   if "lattice_depth" in r else math.nan)
-        errors = {"client": model / yi - 1, "server": server / (r["server_peak_mb"] * MB) - 1}
-        worst = max(worst, abs(errors["client"]))
-        rows.append([r["label"], r["points"], r["slabs"], r["partition_depth"], round(xi),
-                     round(yi / MB), round(model / MB), round(fitted / MB),
-                     f"{errors['client']:+.0%}", r["server_peak_mb"],
-                     f"{errors['server']:+.0%}"])
-    print_table(["run", "points", "slabs", "pdepth", "cells/slab", "client_MB", "model_MB",
-                 "fit_MB", "client_err", "server_MB", "server_err"], rows)
-    print(f"least squares: client = {base / MB:.0f} MB + {per_cell:.0f} B x cells per slab + "
-          f"{per_part / MB:.3f} MB x partitions (the model: {costmodel.CLIENT_BASE / MB:.0f} MB "
-          f"+ {costmodel.CLIENT_PER_SURFACE_CELL * costmodel.SLAB_IMBALANCE:.0f} B + "
-          f"{costmodel.CLIENT_PER_PARTITION / MB:.3f} MB); worst client error of the model: "
-          f"{worst:.0%}")
+        error = model / yi - 1
+        worst = max(worst, abs(error))
+        rows.append([r["label"], r["points"], r["slabs"], r["partition_depth"], round(p),
+                     round(c), how, round(yi / MB), round(model / MB), f"{error:+.0%}",
+                     round(fitted / MB), r["server_peak_mb"],
+                     f"{server / (r['server_peak_mb'] * MB):.2f}"])
+    print_table(["run", "points", "slabs", "pdepth", "slab_points", "slab_cells", "largest",
+                 "client_MB", "model_MB", "model_err", "fit_MB", "server_MB",
+                 "bound/server"], rows)
+    print(f"least squares: client = {base / MB:.0f} MB + {per_point:.0f} B x points + "
+          f"{per_cell:.0f} B x surface cells of its largest slab (the model: "
+          f"{costmodel.CLIENT_BASE / MB:.0f} MB + {costmodel.CLIENT_PER_POINT:.0f} B + "
+          f"{costmodel.CLIENT_PER_SURFACE_CELL:.0f} B, times the imbalance "
+          f"{costmodel.SLAB_IMBALANCE} on the mean); worst client error of the model: "
+          f"{worst:.0%}; measured imbalance (largest slab / mean, points or cells): "
+          f"{max(imbalance, default=math.nan):.2f} at most")
     own = fit_rank_model(runs)
-    result = {"fit_client_base_bytes": round(base), "fit_client_per_cell_bytes": round(per_cell),
-              "fit_client_per_partition_bytes": round(per_part),
-              "worst_client_error": round(worst, 3), "rows": rows, "rank_model": own,
-              "projection": project(runs)}
+    result = {"fit_client_base_bytes": round(base), "fit_client_per_point_bytes": round(per_point),
+              "fit_client_per_cell_bytes": round(per_cell),
+              "worst_client_error": round(worst, 3),
+              "largest_measured_imbalance": round(max(imbalance, default=math.nan), 3),
+              "rows": rows, "rank_model": own, "projection": project(runs)}
     return result
 
 
 def fit_rank_model(runs) -> dict:
-    """A distributed rank's own process (planning/costmodel.distributed_chunk_peaks, in the
-    summed form it was fitted in, before the cut went a column at a time: today's model takes
-    the larger of the read and one column's cut): its chunks' points held, the largest
-    chunk's normals, its cut surfaces' cells; the model's
-    error on every rank with chunks, and a least-squares fit of the three terms."""
+    """A distributed rank's own process (planning/costmodel.distributed_own_peak): the
+    largest of its read (its chunks' points, the largest chunk's read, merge and normals),
+    its cut (one column of its chunks) and its finish (one chunk's surface back from disk,
+    trimmed and clipped), each measured as the rank's high-water mark when the stage ended
+    (a stage that did not raise it shows the one before: '<'); the model's error on every
+    rank with chunks, and least-squares fits: the read on every rank; the finish where it
+    set a new mark (a resident base after the read, and bytes per surface cell of the
+    largest chunk); the cut's bytes per surface cell of a column on that base."""
     from mpirecon.planning import costmodel
 
-    x, y, rows = [], [], []
+    rows, read_fit, finish_fit, cut_seen = [], ([], []), ([], []), []
     for r in runs:
+        if "rank_stage_peaks_mb" not in r or "chunks" not in r:
+            continue  # measured before the stages' peaks were reported
         for rank, peak in enumerate(r["rank_peaks_mb"]):
-            points = r["rank_chunk_points"][rank]
-            if not points:
+            mine = [c for c in r["chunks"] if c[1] == rank]
+            if not mine:
                 continue
-            terms = [points, r["rank_largest_chunk_points"][rank],
-                     r["rank_chunk_surface_cells"][rank]]
-            model = costmodel.DIST_RSS_BASE + costmodel.DIST_BYTES_PER_POINT * terms[0] \
-                + costmodel.DIST_NORMALS_BYTES_PER_POINT * terms[1] \
-                + costmodel.DIST_BYTES_PER_SURFACE_CELL * terms[2]
-            x.append(terms)
-            y.append(peak * MB - costmodel.DIST_RSS_BASE)
-            rows.append([r["label"], rank, *terms, peak, round(model / MB),
-                         f"{model / (peak * MB) - 1:+.0%}"])
-    print_table(["run", "rank", "points", "largest", "cells", "rank_MB", "model_MB", "err"],
-                rows)
-    coef = np.linalg.lstsq(np.array(x, float), np.array(y), rcond=None)[0] if x else []
-    if len(coef):
-        print("least squares: rank = DIST_RSS_BASE + %.0f B x points + %.0f B x largest chunk's "
-              "points + %.0f B x cells" % tuple(coef))
-    return {"rows": rows, "fit_bytes": [round(c, 1) for c in coef]}
+            points = sum(c[3] for c in mine)
+            largest = max(c[3] for c in mine)
+            column = r["rank_column_surface_cells"][rank]
+            largest_cells = max(c[4] for c in mine)
+            stages = r["rank_stage_peaks_mb"][rank]
+            read = stages.get("read points, normals", 0)
+            cut = stages.get("cut surfaces", read)
+            finish = stages.get("trim and clip", cut)
+            read_fit[0].append([1.0, points, largest])
+            read_fit[1].append(read * MB)
+            if cut > read:
+                cut_seen.append((column, cut * MB))
+            if finish > cut:
+                finish_fit[0].append([1.0, largest_cells])
+                finish_fit[1].append(finish * MB)
+            model = costmodel.distributed_own_peak(points, largest, column, largest_cells)
+            rows.append([r["label"], rank, points, largest, column, largest_cells, read,
+                         cut if cut > read else "<", finish if finish > cut else "<", peak,
+                         round(model / MB), f"{model / (peak * MB) - 1:+.0%}"])
+    print_table(["run", "rank", "points", "largest", "column_cells", "largest_cells", "read_MB",
+                 "cut_MB", "finish_MB", "rank_MB", "model_MB", "err"], rows)
+    out = {"rows": rows,
+           "worst_rank_error": max((abs(float(row[-1].rstrip("%"))) / 100 for row in rows),
+                                   default=math.nan)}
+    if len(read_fit[0]) > 3:
+        base, per_point, per_largest = np.linalg.lstsq(np.array(read_fit[0]),
+                                                       np.array(read_fit[1]), rcond=None)[0]
+        out["read_fit"] = [round(base), round(per_point, 1), round(per_largest, 1)]
+        print(f"least squares, read ({len(read_fit[0])} ranks): {base / MB:.0f} MB + "
+              f"{per_point:.0f} B x its points + {per_largest:.0f} B x its largest chunk's")
+    if len(finish_fit[0]) > 2:
+        after, per_cell = np.linalg.lstsq(np.array(finish_fit[0]), np.array(finish_fit[1]),
+                                          rcond=None)[0]
+        out["finish_fit"] = [round(after), round(per_cell, 1)]
+        print(f"least squares, finish ({len(finish_fit[0])} ranks where it set the mark): "
+              f"{after / MB:.0f} MB + {per_cell:.0f} B x its largest chunk's surface cells")
+        if cut_seen:
+            per_column = max((y - after) / c for c, y in cut_seen)
+            out["cut_bytes_per_column_cell"] = round(per_column, 1)
+            print(f"the cut ({len(cut_seen)} ranks where it set the mark), on that base: at "
+                  f"most {per_column:.0f} B x the surface cells of its largest column")
+    print(f"worst rank error of the model: {out['worst_rank_error']:.0%}")
+    return out
 
 
 def project(runs) -> list[dict]:
@@ -313,7 +423,8 @@ def project(runs) -> list[dict]:
     nodes of 16 ranks (one thread each): slabs, what each process holds, time."""
     from mpirecon.planning import costmodel
 
-    biggest = max(runs, key=lambda r: r["points"])
+    # the largest city, measured with today's code where it was (its slabs measured)
+    biggest = max(runs, key=lambda r: (r["points"], "slab_points" in r))
     cells_per_point = biggest["surface_cells"] / biggest["points"]
     # solver CPU seconds per surface cell, from its slowest client's share
     solve_rate = biggest["seconds_solve"] * biggest["ranks"] / biggest["surface_cells"]
@@ -343,7 +454,7 @@ def project(runs) -> list[dict]:
         return depth
 
     by_files = max(n for n in range(1, 4097) if n * 2 ** depth_for(n) <= MAX_PARTITION_FILES)
-    slabs = max(costmodel.slabs_for_memory(cells),
+    slabs = max(costmodel.slabs_for_memory(cells, points),
                 min(costmodel.slabs_for_parallelism(cells), by_files))
     depth = depth_for(slabs)
     # whole partitions: at most one slab each of those the data spans (the cube is about a
@@ -353,7 +464,7 @@ def project(runs) -> list[dict]:
     for nodes in (30, 300):
         ranks = 16 * nodes
         busy = min(ranks, slabs)  # ranks past the slabs run no client
-        client = costmodel.solve_client_peak(cells, slabs, depth)
+        client = costmodel.solve_client_peak(cells, points, slabs)
         seconds = (solve_rate * cells / busy + points_rate * points / ranks
                    + other * points / ranks)
         out.append({"nodes": nodes, "ranks": ranks, "points": points,
@@ -387,6 +498,10 @@ def main(argv=None):
     w.add_argument("--ks", default="1,4,8")
     w.add_argument("--resolution", type=float, default=0.2)
     w.add_argument("--json", default=None)
+    e = sub.add_parser("example")
+    e.add_argument("--cases", default="0.2:1,0.2:5,0.2:auto,0.15:1,0.15:auto,0.3:1,0.4:40",
+                   help="RESOLUTION:SLABS,... (SLABS a number or auto)")
+    e.add_argument("--json", default=None)
     t = sub.add_parser("threads")
     t.add_argument("--resolution", type=float, default=0.2)
     t.add_argument("--json", default=None)
@@ -394,7 +509,7 @@ def main(argv=None):
     f.add_argument("results", nargs="+")
     f.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    result = {"city": city, "size": city, "weak": weak, "threads": threads,
+    result = {"city": city, "size": city, "weak": weak, "example": example, "threads": threads,
               "fit": fit}[args.mode](args)
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
