@@ -290,3 +290,31 @@ def test_a_distributed_ranks_peak_is_its_largest_stage():
     cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * 5e6
     assert distributed_own_peak(1e5, 1e4, 5e6, 1e5) == pytest.approx(cut)
     assert distributed_own_peak(2e7, 2e6, 1e5, 1e4) > distributed_own_peak(1e7, 2e6, 1e5, 1e4)
+
+
+def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
+        montpellier_store, monkeypatch, caplog):
+    """The server's memory caps the partitions' depth, so the slabs: where the memory per slab
+    asks for more than the layout allows, the plan warns, with the client's predicted peak."""
+    import mpirecon.planning.plan as plan_module
+    from mpirecon.planning.plan import make_plan
+
+    meta = read_meta(montpellier_store)
+
+    def plan(slab_memory):
+        config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(
+            resolution=0.2, solver="distributed", slab_memory=slab_memory)).validate()
+        return make_plan(meta, config, 2)
+
+    with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
+        fits = plan(400e6)
+    assert fits.solve["client_peak_bytes"] <= 400e6 and "more than" not in caplog.text
+    # a server that may take 100 MB stops the partitions at 2^6 (its bound at 2^7: 142 MB)
+    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 100e6)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
+        capped = plan(330e6)
+    assert capped.solve["partition_depth"] == 6
+    assert capped.solve["client_peak_bytes"] > 330e6
+    assert "more than the 0.33 GB a slab may take" in caplog.text
+    assert f"{capped.solve['slabs']} slabs over 2^6 partitions" in caplog.text

@@ -37,6 +37,7 @@ from ..store.reader import sample_spacing
 from ..surface.lattice import lattice_cell
 from ..surface.trim import auto_support_radius
 from .costmodel import (
+    CLIENT_BASE,
     HELD_BYTES_PER_TRIANGLE,
     HELD_BYTES_PER_TRIANGLE_KEPT,
     RSS_BASE,
@@ -105,9 +106,26 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
                     "a rank and the server; the slabs (%d) then follow the memory per rank "
                     "(--solver-slab-memory fixes them)", plan.solve["slab_memory_bytes"] / 1e9,
                     SLAB_MEMORY / 1e9, memory_limit / 1e9, plan.solve["slabs"])
+    if plan.solve and plan.solve["client_peak_bytes"] > plan.solve["slab_memory_bytes"]:
+        log.warning("each of the distributed solve's clients may take %.2f GB, more than the "
+                    "%.2f GB a slab may take: %s", plan.solve["client_peak_bytes"] / 1e9,
+                    plan.solve["slab_memory_bytes"] / 1e9, _why_slabs_too_few(plan, config))
     if memory_limit is not None:
         check_memory(plan, memory_limit, force, config.method)
     return _with_support(plan, meta, config)
+
+
+def _why_slabs_too_few(plan: RunPlan, config: ReconstructionConfig) -> str:
+    if config.poisson.slabs is not None:
+        return f"--solver-slabs {config.poisson.slabs} asks for that"
+    if plan.solve["slab_memory_bytes"] <= CLIENT_BASE * 1.01:
+        return f"a client takes about {CLIENT_BASE / 1e9:.2f} GB whatever its slab"
+    # the layout gave fewer slabs than the memory asked for: the server's memory stopped the
+    # partitions deepening, or the data spans no more of them
+    return (f"{plan.solve['slabs']} slabs over 2^{plan.solve['partition_depth']} partitions "
+            "are the most the layout allows (the server solves the whole space down to the "
+            "partitions' depth, within its own memory; docs/performance.md, \"Projection to "
+            "1.18 billion points\")")
 
 
 def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
