@@ -44,6 +44,7 @@ FIELDS = {
     "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
     "--support-radius": "poisson.support_radius", "--solver": "poisson.solver",
     "--solver-slabs": "poisson.slabs", "--solver-slab-memory": "poisson.slab_memory",
+    "--solver-server-memory": "poisson.server_memory",
     # reconstruct()'s own arguments
     "--workdir": "workdir", "--resume": "resume", "--chunks": "chunks",
 }
@@ -181,6 +182,9 @@ class PoissonConfig:
     slabs: int | None = None          # distributed: slabs along x; None: from slab_memory
     slab_memory: float | None = None  # distributed: bytes a client may take for one slab;
     #                                   None: planning/costmodel.SLAB_MEMORY
+    server_memory: float | None = None  # distributed: bytes the server may take (its bound
+    #                                   caps the partitions, so the slabs); None:
+    #                                   planning/costmodel.SERVER_MEMORY
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
@@ -213,6 +217,10 @@ class PoissonConfig:
                                                  and math.isfinite(self.slab_memory)):
             raise refusal(f"--solver-slab-memory must be a positive size, got "
                           f"{self.slab_memory}")
+        if self.server_memory is not None and not (self.server_memory > 0
+                                                   and math.isfinite(self.server_memory)):
+            raise refusal(f"--solver-server-memory must be a positive size, got "
+                          f"{self.server_memory}")
         if self.solver not in SOLVERS:
             raise refusal(f"--solver must be one of {', '.join(SOLVERS)}, got "
                               f"{self.solver!r}")

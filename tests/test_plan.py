@@ -88,12 +88,15 @@ def test_predicted_peak_is_within_30_percent_of_a_measured_chunk(montpellier_sto
 def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     js, png = str(tmp_path / "plan.json"), str(tmp_path / "plan.png")
     proc = run_mpirecon(["plan", montpellier_store, "--grid", "3x3", "--resolution", "0.2",
-                         "--ranks", "2", "--json", js, "--plot", png], timeout=120)
+                         "--ranks", "2", "--json", js, "--plot", png,
+                         "--solver-server-memory", "2GB"], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
     assert "distributed solve: 2 slabs over 2^6 partitions" in proc.stdout
     assert "each process holds: a client about" in proc.stdout
+    assert "(it may take 2.00 GB) beside rank 0" in proc.stdout
     plan = json.load(open(js))
+    assert plan["distributed_solve"]["server_memory_bytes"] == 2e9
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
     assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])
     from matplotlib.image import imread
@@ -301,9 +304,10 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
 
     meta = read_meta(montpellier_store)
 
-    def plan(slab_memory):
+    def plan(slab_memory, server_memory=None):
         config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(
-            resolution=0.2, solver="distributed", slab_memory=slab_memory)).validate()
+            resolution=0.2, solver="distributed", slab_memory=slab_memory,
+            server_memory=server_memory)).validate()
         return make_plan(meta, config, 2)
 
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
@@ -318,3 +322,17 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
     assert capped.solve["client_peak_bytes"] > 330e6
     assert "more than the 0.33 GB a slab may take" in caplog.text
     assert f"{capped.solve['slabs']} slabs over 2^6 partitions" in caplog.text
+    assert "--solver-server-memory" in caplog.text
+    # a server allowed more lets the partitions deepen, and the slabs follow the memory again
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
+        freed = plan(330e6, server_memory=1e9)
+    assert freed.solve["partition_depth"] > 6 and freed.solve["slabs"] > capped.solve["slabs"]
+    assert freed.solve["server_memory_bytes"] == 1e9
+    assert freed.solve["client_peak_bytes"] <= 330e6 and "more than" not in caplog.text
+
+
+def test_the_server_memory_must_be_a_positive_size():
+    with pytest.raises(ConfigError, match="poisson.server_memory must be a positive size") as e:
+        PoissonConfig(server_memory=0).validate()
+    assert e.value.for_command_line().startswith("--solver-server-memory must be")

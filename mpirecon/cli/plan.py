@@ -43,8 +43,9 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
         lines.append(f"  each process holds: a client about "
                      f"{solve['client_peak_bytes'] / 1e6:.0f} MB (its largest slab) beside "
                      f"its rank, the server at most about "
-                     f"{solve['server_peak_bytes'] / 1e6:.0f} MB "
-                     f"beside rank 0; a rank and its processes together up to "
+                     f"{solve['server_peak_bytes'] / 1e6:.0f} MB (it may take "
+                     f"{solve['server_memory_bytes'] / 1e9:.2f} GB) beside rank 0; a rank "
+                     f"and its processes together up to "
                      f"{solve['solving_peak_bytes'] / 1e6:.0f} MB while solving")
         lines.append("  the chunks' peaks and seconds are Open3D's (the cut, from the slab "
                      "files that reach a rank's chunks, stays below those peaks)")
@@ -76,7 +77,8 @@ def plan_cli(args) -> None:
         split=args.split,
         poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, solver=solver,
                               slabs=args.solver_slabs,
-                              slab_memory=args.solver_slab_memory)).validate()
+                              slab_memory=args.solver_slab_memory,
+                              server_memory=args.solver_server_memory)).validate()
     meta, _ = without_z_outliers(meta, config.filters)  # as reconstruct plans it, by default
     limit = args.max_memory_per_rank
     if limit is not None:
@@ -136,6 +138,8 @@ def add_parser(sub, common) -> None:
     pla.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
                      help="as reconstruct's: the memory a client may take for one slab "
                           "(default 1G)")
+    pla.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
+                     help="as reconstruct's: the memory the server may take (default 1G)")
     pla.add_argument("--json", default=None, help="also write the plan as JSON here")
     pla.add_argument("--plot", default=None, metavar="PNG",
                      help="draw the chunk grid over the point density, each chunk coloured by "

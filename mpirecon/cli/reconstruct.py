@@ -100,6 +100,10 @@ def add_parser(sub, common):
                      help="distributed solve: the memory a client may take for one slab "
                           "(default 1G), which sets the number of slabs; a client holds one "
                           "slab at a time, whatever its share")
+    poi.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
+                     help="distributed solve: the memory the server (beside rank 0) may take "
+                          "(default 1G); it solves the whole space down to the partitions, "
+                          "so it caps how many slabs a large survey can have")
     poi.add_argument("--solver-dir", default=None,
                      help="distributed solve: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
@@ -295,7 +299,8 @@ def config_from_args(args):
                               linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
                               support_radius=args.support_radius, solver=args.solver,
                               slabs=args.solver_slabs,
-                              slab_memory=args.solver_slab_memory),
+                              slab_memory=args.solver_slab_memory,
+                              server_memory=args.solver_server_memory),
     ).validate()
 
 

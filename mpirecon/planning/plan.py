@@ -124,8 +124,10 @@ def _why_slabs_too_few(plan: RunPlan, config: ReconstructionConfig) -> str:
     # partitions deepening, or the data spans no more of them
     return (f"{plan.solve['slabs']} slabs over 2^{plan.solve['partition_depth']} partitions "
             "are the most the layout allows (the server solves the whole space down to the "
-            "partitions' depth, within its own memory; docs/performance.md, \"Projection to "
-            "1.18 billion points\")")
+            "partitions' depth within the "
+            f"{plan.solve['server_memory_bytes'] / 1e9:.2f} GB it may take: a larger "
+            "--solver-server-memory gives more; docs/performance.md, \"Projection to 1.18 "
+            "billion points\")")
 
 
 def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
@@ -176,8 +178,10 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     budget = slab_memory(config.poisson.slab_memory, memory_limit)
     base_depth = min(config.poisson.full_depth, lattice.depth)
 
+    server_memory = config.poisson.server_memory or SERVER_MEMORY
+
     def server_fits(depth: int) -> bool:  # the partitions deepen no further
-        return solve_server_peak(surface, lattice.depth, depth) <= SERVER_MEMORY
+        return solve_server_peak(surface, lattice.depth, depth) <= server_memory
 
     # enough slabs for the memory; more for many ranks, as far as the solver's partition
     # files allow (never counted from the ranks: the mesh must not depend on them)
@@ -194,7 +198,7 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
             {"slabs": slabs, "partition_depth": depth,
              "partition_files": partition_files(slabs, depth),
              "surface_cells": round(surface), "slabs_per_rank": clients,
-             "slab_memory_bytes": round(budget),
+             "slab_memory_bytes": round(budget), "server_memory_bytes": round(server_memory),
              "client_peak_bytes": round(client), "server_peak_bytes": round(server),
              "solving_peak_bytes": round(max(solving))})
 
