@@ -349,7 +349,9 @@ def fit(args) -> dict:
               "fit_client_per_cell_bytes": round(per_cell),
               "worst_client_error": round(worst, 3),
               "largest_measured_imbalance": round(max(imbalance, default=math.nan), 3),
-              "rows": rows, "rank_model": own, "projection": project(runs)}
+              "rows": rows, "rank_model": own, "projection": project(runs),
+              # a server allowed what its bound needs for the partitions the clients ask
+              "projection_server_16gb": project(runs, server_memory=16e9)}
     return result
 
 
@@ -417,11 +419,15 @@ def fit_rank_model(runs) -> dict:
     return out
 
 
-def project(runs) -> list[dict]:
+def project(runs, server_memory=None) -> list[dict]:
     """1.18 billion points like the measured city (its surface cells per point, its solver
     seconds per surface cell and thread), at the default memory per slab, on 30 and on 300
-    nodes of 16 ranks (one thread each): slabs, what each process holds, time."""
+    nodes of 16 ranks (one thread each): slabs, what each process holds, time. The server
+    may take ``server_memory`` (--solver-server-memory; default costmodel.SERVER_MEMORY)."""
     from mpirecon.planning import costmodel
+
+    server_memory = server_memory or costmodel.SERVER_MEMORY
+    print(f"projection, the server allowed {server_memory / 1e9:.0f} GB:")
 
     # the largest city, measured with today's code where it was (its slabs measured)
     biggest = max(runs, key=lambda r: (r["points"], "slab_points" in r))
@@ -449,7 +455,7 @@ def project(runs) -> list[dict]:
     def depth_for(n):
         depth = min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
         while depth > 1 and costmodel.solve_server_peak(cells, lattice_depth, depth) \
-                > costmodel.SERVER_MEMORY:
+                > server_memory:
             depth -= 1
         return depth
 
@@ -470,6 +476,7 @@ def project(runs) -> list[dict]:
         out.append({"nodes": nodes, "ranks": ranks, "points": points,
                     "surface_cells": round(cells), "slabs": slabs, "partition_depth": depth,
                     "slabs_per_client": math.ceil(slabs / ranks),
+                    "partition_files": slabs * 2 ** depth,
                     "client_mb": round(client / MB), "server_mb": round(server / MB),
                     "lattice_depth": lattice_depth,
                     "rank_points": round(points / ranks),
