@@ -90,3 +90,16 @@ def test_every_flag_of_every_command_says_what_it_does():
             if action.help is None and action.dest not in ("help", "verbose", "quiet"):
                 missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}")
     assert missing == []
+
+
+def test_the_solvers_memory_flags_reach_the_config():
+    from mpirecon.cli.main import build_parser
+    from mpirecon.cli.reconstruct import config_from_args, parse_with_config_file
+
+    args = parse_with_config_file(build_parser(), [
+        "reconstruct", "s.h5", "-o", "m.ply", "--solver-slab-memory", "700MB",
+        "--solver-server-memory", "16GB"])
+    config = config_from_args(args)
+    assert config.poisson.slab_memory == 700e6 and config.poisson.server_memory == 16e9
+    args = parse_with_config_file(build_parser(), ["reconstruct", "s.h5", "-o", "m.ply"])
+    assert config_from_args(args).poisson.server_memory is None  # the plan's 1 GB
