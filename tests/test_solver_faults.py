@@ -165,12 +165,18 @@ def test_what_a_killed_job_left_is_removed_by_the_next_run(montpellier_store, tm
     while session(job.proc.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert job.solver_processes() == {}
-    left = os.listdir(job.solve_dir)
-    assert len(left) == 1 and left[0].startswith(".mpirecon-solve-"), left  # SIGKILL: no cleanup
+    # SIGKILL: no cleanup. The solve's directory, and each rank's directory of the cuts that
+    # wait on disk (run/stages.py: "held")
+    left = sorted(os.listdir(job.solve_dir))
+    assert [n for n in left if n.startswith(".mpirecon-solve-")], left
+    assert all(n.startswith((".mpirecon-solve-", ".mpirecon-held-")) for n in left), left
     again = subprocess.run(
         ["mpirun", "-n", "2", "--bind-to", "none", PYTHON, "-m", "mpirecon", "reconstruct",
          montpellier_store, "-o", job.mesh, "--solver-dir", str(job.solve_dir), *RUN],
         env=mpi_env(), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert f"removed what a killed run left in {job.solve_dir}: {left[0]}" in again.stderr
+    said = f"removed what a killed run left in {job.solve_dir}: "
+    removed = sorted(name for line in again.stderr.splitlines() if said in line
+                     for name in line.split(said, 1)[1].split(", "))
+    assert removed == left, again.stderr[-3000:]  # each by one rank of the node
     assert os.listdir(job.solve_dir) == []
