@@ -10,8 +10,9 @@ solve S/2 slabs each (--multi), one thread each, the way mpirecon runs them. The
 is its maximum resident set (GNU time's %M). The server solves the coarse system that every
 slab shares, over the whole cube, down to the partition depth: the table shows how that grows,
 and a least-squares fit of its peak to the partition cells the surface crosses
-(``covered_partition_cells``). planning/costmodel.py's SERVER_* notes use it (a city's
-surface holds more nodes per x-y cell than this terrain: the bound there is the cities').
+(``covered_partition_cells``) alone. planning/costmodel.py's server model (fitted by
+solve_scale_benchmark.py fit, on these rows and the cities' servers) adds a part per slab
+that grows with 4^P.
 
 Not part of the test suite: about a minute per case on a 2-core machine.
 """

@@ -17,11 +17,13 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
     python benchmarks/solve_scale_benchmark.py threads [--resolution 0.2]
         the example block with one thread per rank (1 and 2 ranks) against 2 threads per rank:
         the same bytes, or how far the surfaces are apart (the solver's thread noise)
-    python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--json docs/...]
+    python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--server SERVER.json]
+            [--json docs/...]
         the solve's memory model (planning/costmodel.py) fitted to every run measured: each
         client's largest slab (from the server's slab boundaries), each rank's stage that set
-        its peak (the report's timeline), the server against its bound; each process's
-        prediction against its measure, and the projection to 1.18 billion points
+        its peak (the report's timeline), the server (with server_memory_benchmark.py's
+        terrain, docs/server_memory.json by default); each process's prediction against its
+        measure, and the projection to 1.18 billion points
 
 A rank's peak is its own VmHWM (the report); a client's and the server's, their VmHWM sampled
 every 0.25 s by the rank that runs them (poissonrecon/processes.py); the whole job's, the
@@ -324,9 +326,9 @@ def fit(args) -> dict:
     for r, (p, c, how), yi in zip(runs, slabs, y):
         model = costmodel.solve_client_peak(r["surface_cells"], r["points"], r["slabs"])
         fitted = base + per_point * p + per_cell * c
-        # the server's bound needs the octree's depth (recorded since 2026-12-20)
+        # the server's model needs the octree's depth (recorded since 2026-12-20)
         server = (costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
-                                              r["partition_depth"])
+                                              r["partition_depth"], r["slabs"])
                   if "lattice_depth" in r else math.nan)
         error = model / yi - 1
         worst = max(worst, abs(error))
@@ -336,7 +338,7 @@ def fit(args) -> dict:
                      f"{server / (r['server_peak_mb'] * MB):.2f}"])
     print_table(["run", "points", "slabs", "pdepth", "slab_points", "slab_cells", "largest",
                  "client_MB", "model_MB", "model_err", "fit_MB", "server_MB",
-                 "bound/server"], rows)
+                 "model/server"], rows)
     print(f"least squares: client = {base / MB:.0f} MB + {per_point:.0f} B x points + "
           f"{per_cell:.0f} B x surface cells of its largest slab (the model: "
           f"{costmodel.CLIENT_BASE / MB:.0f} MB + {costmodel.CLIENT_PER_POINT:.0f} B + "
@@ -345,14 +347,75 @@ def fit(args) -> dict:
           f"{worst:.0%}; measured imbalance (largest slab / mean, points or cells): "
           f"{max(imbalance, default=math.nan):.2f} at most")
     own = fit_rank_model(runs)
+    server = fit_server_model(runs, args.server)
     result = {"fit_client_base_bytes": round(base), "fit_client_per_point_bytes": round(per_point),
               "fit_client_per_cell_bytes": round(per_cell),
               "worst_client_error": round(worst, 3),
               "largest_measured_imbalance": round(max(imbalance, default=math.nan), 3),
-              "rows": rows, "rank_model": own, "projection": project(runs),
-              # a server allowed what its bound needs for the partitions the clients ask
+              "rows": rows, "rank_model": own, "server_model": server,
+              "projection": project(runs),
+              # a server allowed more, for the partitions the clients' memory asks
               "projection_server_16gb": project(runs, server_memory=16e9)}
     return result
+
+
+def server_samples(runs, server_path: str | None) -> list[tuple]:
+    """(label, partition depth, slabs, covered x-y cells of that depth, server bytes) of every
+    server measured: the runs' (whose covered cells the plan's estimate gives, from the
+    octree's depth; a run without it takes it from a run of the same points and cell size,
+    and one without either is left out), and the terrain of server_memory_benchmark.py."""
+    from mpirecon.planning import costmodel
+
+    depths = {(r["points"], r.get("resolution")): r["lattice_depth"]
+              for r in runs if "lattice_depth" in r}
+    out = []
+    for r in runs:
+        depth = r.get("lattice_depth", depths.get((r["points"], r.get("resolution"))))
+        if depth is None or "server_peak_mb" not in r:
+            continue
+        out.append((f"{r['label']}-{r['slabs']}", r["partition_depth"], r["slabs"],
+                    costmodel.partition_cells(r["surface_cells"], depth, r["partition_depth"]),
+                    r["server_peak_mb"] * MB))
+    if server_path:
+        for row in json.load(open(server_path))["rows"]:
+            out.append((f"terrain-{row['slabs']}", row["partition_depth"], row["slabs"],
+                        row["covered_partition_cells"], row["server_peak_mb"] * MB))
+    return out
+
+
+def fit_server_model(runs, server_path: str | None) -> dict:
+    """The server: a fixed part, bytes per covered x-y cell of the partition depth over the
+    slabs, and bytes per slab per cell of the 2^p x 2^p cross-section, by least squares on
+    the relative error over every server measured; each against the plan's model, and each
+    predicted by a fit that leaves it out."""
+    from mpirecon.planning import costmodel
+
+    samples = server_samples(runs, server_path)
+    x = np.array([[1.0, cells / slabs, slabs * 4.0 ** depth]
+                  for _, depth, slabs, cells, _ in samples])
+    y = np.array([m for *_, m in samples])
+
+    def solve(mask):
+        return np.linalg.lstsq(x[mask] / y[mask, None], np.ones(mask.sum()), rcond=None)[0]
+
+    every = np.ones(len(y), bool)
+    coef = solve(every)
+    rows, worst, worst_left = [], 0.0, 0.0
+    for i, (label, depth, slabs, cells, measured) in enumerate(samples):
+        model = costmodel.SERVER_BASE + costmodel.SERVER_PER_SLAB_CELL * cells / slabs \
+            + costmodel.SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** depth
+        left = x[i] @ solve(every & (np.arange(len(y)) != i))
+        worst = max(worst, abs(model / measured - 1))
+        worst_left = max(worst_left, abs(left / measured - 1))
+        rows.append([label, depth, slabs, round(cells), round(measured / MB), round(model / MB),
+                     f"{model / measured - 1:+.0%}", f"{left / measured - 1:+.0%}"])
+    print_table(["server", "pdepth", "slabs", "covered", "server_MB", "model_MB", "error",
+                 "left_out"], rows)
+    print(f"least squares, server ({len(y)}): {coef[0] / MB:.1f} MB + {coef[1]:.0f} B x covered "
+          f"cells of depth p / slabs + {coef[2]:.1f} B x slabs x 4^p; worst error of the model "
+          f"{worst:.0%}, of a fit leaving each out {worst_left:.0%}")
+    return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 2)], "rows": rows,
+            "worst_error": round(worst, 3), "worst_left_out_error": round(worst_left, 3)}
 
 
 def fit_rank_model(runs) -> dict:
@@ -454,8 +517,8 @@ def project(runs, server_memory=None) -> list[dict]:
     # no deeper than the server may take
     def depth_for(n):
         depth = min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
-        while depth > 1 and costmodel.solve_server_peak(cells, lattice_depth, depth) \
-                > server_memory:
+        while depth > 1 and costmodel.solve_server_peak(
+                cells, lattice_depth, depth, min(n, int(2 ** depth / 1.1))) > server_memory:
             depth -= 1
         return depth
 
@@ -466,7 +529,7 @@ def project(runs, server_memory=None) -> list[dict]:
     # whole partitions: at most one slab each of those the data spans (the cube is about a
     # tenth wider than the city)
     slabs = min(slabs, int(2 ** depth / 1.1))
-    server = costmodel.solve_server_peak(cells, lattice_depth, depth)
+    server = costmodel.solve_server_peak(cells, lattice_depth, depth, slabs)
     for nodes in (30, 300):
         ranks = 16 * nodes
         busy = min(ranks, slabs)  # ranks past the slabs run no client
@@ -514,6 +577,8 @@ def main(argv=None):
     t.add_argument("--json", default=None)
     f = sub.add_parser("fit")
     f.add_argument("results", nargs="+")
+    f.add_argument("--server", default=os.path.join(REPO, "docs", "server_memory.json"),
+                   help="server_memory_benchmark.py's results, for the server's fit")
     f.add_argument("--json", default=None)
     args = p.parse_args(argv)
     result = {"city": city, "size": city, "weak": weak, "example": example, "threads": threads,

@@ -341,8 +341,9 @@ def test_the_partition_files_bound_the_slabs_for_parallelism():
 
 def test_the_servers_memory_stops_the_partitions_deepening():
     """The server solves the shared coarse system down to the partition depth: its predicted
-    peak grows about fourfold a level, whatever the points; the layout deepens no further
-    than the server may take (SERVER_MEMORY), with fewer partitions per slab there."""
+    peak grows about fourfold a level for the same slabs, and with the slabs at the same
+    depth; the layout deepens no further than the server may take (SERVER_MEMORY), with
+    fewer partitions per slab there."""
     from mpirecon.planning.costmodel import (
         SERVER_BASE,
         SERVER_MEMORY,
@@ -355,23 +356,27 @@ def test_the_servers_memory_stops_the_partitions_deepening():
     surface = (4000 / 0.25) ** 2
     assert partition_cells(surface, 14, 14) == surface
     assert partition_cells(surface, 14, 10) == surface / 4 ** 4
-    grows = [solve_server_peak(surface, lattice.depth, d) - SERVER_BASE for d in (8, 9, 10)]
+    grows = [solve_server_peak(surface, lattice.depth, d, 64) - SERVER_BASE for d in (8, 9, 10)]
     assert grows[1] == pytest.approx(4 * grows[0]) and grows[2] == pytest.approx(4 * grows[1])
+    # many slabs over many partitions: each slab costs the server a plane of 4^p
+    assert solve_server_peak(surface, lattice.depth, 10, 512) > \
+        4 * solve_server_peak(surface, lattice.depth, 10, 64)
 
-    def fits(depth):
-        return solve_server_peak(surface, lattice.depth, depth) <= SERVER_MEMORY
+    def fits(depth, slabs):
+        return solve_server_peak(surface, lattice.depth, depth, slabs) <= SERVER_MEMORY
 
     free = slab_layout(1024, bbox, lattice)
     slabs, depth = slab_layout(1024, bbox, lattice, server_fits=fits)
-    assert depth < free[1] and fits(depth) and not fits(depth + 1)
+    deeper = min(1024, spanned_partitions(bbox, lattice, depth + 1))
+    assert depth < free[1] and fits(depth, slabs) and not fits(depth + 1, deeper)
     # as many slabs as the data spans at that depth: fewer partitions each than the balance's
     assert slabs == spanned_partitions(bbox, lattice, depth) < PARTITIONS_PER_SLAB * 1024
     # a small problem never meets the bound
     small = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
     small_lattice = solver_lattice(small, 0.25, (0.0, 0.0, 0.0))
 
-    def small_fits(depth):
-        return solve_server_peak(400.0 ** 2, small_lattice.depth, depth) <= SERVER_MEMORY
+    def small_fits(depth, slabs):
+        return solve_server_peak(400.0 ** 2, small_lattice.depth, depth, slabs) <= SERVER_MEMORY
 
     assert slab_layout(40, small, small_lattice, server_fits=small_fits) == \
         slab_layout(40, small, small_lattice)

@@ -42,7 +42,7 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
                      f"a slab may take {solve['slab_memory_bytes'] / 1e9:.2f} GB")
         lines.append(f"  each process holds: a client about "
                      f"{solve['client_peak_bytes'] / 1e6:.0f} MB (its largest slab) beside "
-                     f"its rank, the server at most about "
+                     f"its rank, the server about "
                      f"{solve['server_peak_bytes'] / 1e6:.0f} MB (it may take "
                      f"{solve['server_memory_bytes'] / 1e9:.2f} GB) beside rank 0; a rank "
                      f"and its processes together up to "

@@ -59,17 +59,22 @@ CLIENT_PER_POINT = 427.0          # bytes per point of the slab it holds
 CLIENT_PER_SURFACE_CELL = 760.0   # bytes per surface cell of that slab
 SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
-# cube, down to the partition depth p: its tree is the surface's octree to depth p, whatever
-# the number of points, so its peak grows with the cells of depth p the surface crosses
-# (about fourfold a level). A terrain filling a 1 km cube
-# (benchmarks/server_memory_benchmark.py, docs/server_memory.json) fitted 120 MB + 857 B per
-# x-y cell of depth p it covered (within 37%), at p = 6 to 10, with 2 or 32 slabs alike. A city
-# holds more nodes per x-y cell (walls, trees) and the measured cities varied: 2.5 kB (20 M
-# points, 2^9), 4.2 kB (50 M, 2^8) and 10.8 kB (50 M, 2^10, 116 slabs) per covered x-y cell.
-# SERVER_PER_CELL is that worst one: a bound, not a fit (the cities' servers were 0.3x to 1x
-# of it), which the partitions deepen within.
-SERVER_BASE = 84e6            # bytes: the server with almost nothing to share
-SERVER_PER_CELL = 10.8e3      # bytes per x-y cell of the partition depth the surface covers
+# cube, down to the partition depth p. Its peak is a fixed part, a part per covered cell of
+# depth p of one slab (the x-y cells of depth p the surface crosses, over the slabs) and a part
+# per slab that grows with the whole cross-section of depth p (4^p cells: about 16 B each per
+# slab, whether the surface is there or not; what the server holds per slab there was fitted,
+# not traced in the solver's source). Fitted on 2026-12-21 (benchmarks/solve_scale_benchmark.py
+# fit; docs/performance.md, "The server") to 22 servers: a terrain of 1 M points filling its
+# cube at p = 6 to 10 with 2 and 32 slabs (benchmarks/server_memory_benchmark.py), the example
+# block at 2^6 and 2^8, the cities of 20 M and 50 M points at 2^8 to 2^10 with 23 to 116 slabs
+# and the weak-scaling runs: every one within 25%, and within 26% with each left out of the
+# fit in turn (the 50 M city's 2 GB server at 2^10 with 116 slabs: within 15% left out). Before
+# it, a bound per covered cell (84 MB + 10.8 kB) missed the slabs' part: the cities' servers
+# took 0.3x to 1x of it. The slabs' part grows as slabs x 4^p, and the slabs with 2^p: the
+# one server is what caps the partitions of a large survey.
+SERVER_BASE = 93.5e6              # bytes: the server with almost nothing to share
+SERVER_PER_SLAB_CELL = 2010.0     # bytes per covered x-y cell of depth p, over the slabs
+SERVER_PER_SLAB_PLANE_CELL = 15.8  # bytes per slab per cell of the 2^p x 2^p cross-section
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
 SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
@@ -203,10 +208,15 @@ def partition_cells(surface_cells: float, lattice_depth: int, partition_depth: i
     return surface_cells / 4.0 ** max(lattice_depth - partition_depth, 0)
 
 
-def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth: int) -> float:
-    """Predicted bound of the distributed solve's server's peak (SERVER_* above)."""
-    return SERVER_BASE + SERVER_PER_CELL * partition_cells(surface_cells, lattice_depth,
-                                                           partition_depth)
+def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth: int,
+                      slabs: int) -> float:
+    """Predicted peak of the distributed solve's server (SERVER_* above) for ``slabs`` slabs
+    over 2^``partition_depth`` partitions of the octree of ``lattice_depth``."""
+    slabs = max(slabs, 1)
+    return (SERVER_BASE
+            + SERVER_PER_SLAB_CELL * partition_cells(surface_cells, lattice_depth,
+                                                     partition_depth) / slabs
+            + SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** partition_depth)
 
 
 def solving_rank_peaks(clients: list[int], client_peak: float,

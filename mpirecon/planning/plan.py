@@ -110,6 +110,13 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
         log.warning("each of the distributed solve's clients may take %.2f GB, more than the "
                     "%.2f GB a slab may take: %s", plan.solve["client_peak_bytes"] / 1e9,
                     plan.solve["slab_memory_bytes"] / 1e9, _why_slabs_too_few(plan, config))
+    if plan.solve and plan.solve["server_peak_bytes"] > plan.solve["server_memory_bytes"]:
+        log.warning("the distributed solve's server may take %.2f GB, more than the %.2f GB "
+                    "it may take (--solver-server-memory): %d slabs over 2^%d partitions cost "
+                    "it that (fewer slabs, --solver-slabs, cost it less)",
+                    plan.solve["server_peak_bytes"] / 1e9,
+                    plan.solve["server_memory_bytes"] / 1e9, plan.solve["slabs"],
+                    plan.solve["partition_depth"])
     if memory_limit is not None:
         check_memory(plan, memory_limit, force, config.method)
     return _with_support(plan, meta, config)
@@ -180,8 +187,8 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
 
     server_memory = config.poisson.server_memory or SERVER_MEMORY
 
-    def server_fits(depth: int) -> bool:  # the partitions deepen no further
-        return solve_server_peak(surface, lattice.depth, depth) <= server_memory
+    def server_fits(depth: int, slabs: int) -> bool:  # the partitions deepen no further
+        return solve_server_peak(surface, lattice.depth, depth, slabs) <= server_memory
 
     # enough slabs for the memory; more for many ranks, as far as the solver's partition
     # files allow (never counted from the ranks: the mesh must not depend on them)
@@ -191,7 +198,7 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
             most_slabs_for_files(meta.bbox, lattice, base_depth, server_fits=server_fits)))
     slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits)
     client = solve_client_peak(surface, meta.point_count, slabs)
-    server = solve_server_peak(surface, lattice.depth, depth)
+    server = solve_server_peak(surface, lattice.depth, depth, slabs)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client, server)
     return (distributed_rank_peaks(peaks, solving),

@@ -64,16 +64,17 @@ def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0,
     from PARTITION_DEPTH (and at least the solver's ``base_depth``, which it must not exceed)
     at which the data's x-extent spans PARTITIONS_PER_SLAB partitions per slab (the solver
     balances whole partitions), at most MAX_PARTITION_DEPTH and the octree's depth, and no
-    deeper than ``server_fits(depth)`` allows (the server's memory grows about fourfold
-    a level: planning/costmodel.solve_server_peak); and at most as many slabs as the data then
-    spans (fewer partitions per slab where the server stopped the depth). Depends on the
-    problem, not on the ranks."""
+    deeper than ``server_fits(depth, slabs)`` allows (the server's memory grows with the
+    depth and the slabs: planning/costmodel.solve_server_peak); and at most as many slabs as
+    the data then spans (fewer partitions per slab where the server stopped the depth).
+    Depends on the problem, not on the ranks."""
     wanted = max(1, min(int(wanted), MAX_SLABS))
     ceiling = min(MAX_PARTITION_DEPTH, lattice.depth)
     depth = min(max(PARTITION_DEPTH, base_depth), ceiling)
     while depth < ceiling and (spanned_partitions(bbox, lattice, depth)
                                < PARTITIONS_PER_SLAB * wanted):
-        if server_fits is not None and not server_fits(depth + 1):
+        if server_fits is not None and not server_fits(
+                depth + 1, min(wanted, spanned_partitions(bbox, lattice, depth + 1))):
             break
         depth += 1
     # a slab is a whole number of partitions: never more slabs than the data spans
