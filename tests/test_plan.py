@@ -336,3 +336,17 @@ def test_the_server_memory_must_be_a_positive_size():
     with pytest.raises(ConfigError, match="poisson.server_memory must be a positive size") as e:
         PoissonConfig(server_memory=0).validate()
     assert e.value.for_command_line().startswith("--solver-server-memory must be")
+
+
+def test_a_plan_whose_server_passes_its_memory_says_so(montpellier_store, caplog):
+    from mpirecon.planning.plan import make_plan
+
+    meta = read_meta(montpellier_store)
+    config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(
+        resolution=0.2, solver="distributed", server_memory=50e6)).validate()
+    with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
+        plan = make_plan(meta, config, 2)
+    # no layout keeps a server under its fixed part: the shallowest is taken, and said
+    assert plan.solve["partition_depth"] == 6 and plan.solve["server_peak_bytes"] > 50e6
+    assert "the distributed solve's server may take" in caplog.text
+    assert "more than the 0.05 GB it may take (--solver-server-memory)" in caplog.text
