@@ -17,12 +17,12 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
     python benchmarks/solve_scale_benchmark.py threads [--resolution 0.2]
         the example block with one thread per rank (1 and 2 ranks) against 2 threads per rank:
         the same bytes, or how far the surfaces are apart (the solver's thread noise)
-    python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--server SERVER.json]
+    python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--server SERVER.json...]
             [--json docs/...]
         the solve's memory model (planning/costmodel.py) fitted to every run measured: each
         client's largest slab (from the server's slab boundaries), each rank's stage that set
         its peak (the report's timeline), the server (with server_memory_benchmark.py's
-        terrain, docs/server_memory.json by default); each process's prediction against its
+        terrain, docs/server_memory*.json by default); each process's prediction against its
         measure, and the projection to 1.18 billion points
 
 A rank's peak is its own VmHWM (the report); a client's and the server's, their VmHWM sampled
@@ -359,7 +359,7 @@ def fit(args) -> dict:
     return result
 
 
-def server_samples(runs, server_path: str | None) -> list[tuple]:
+def server_samples(runs, server_paths: list[str]) -> list[tuple]:
     """(label, partition depth, slabs, covered x-y cells of that depth, server bytes) of every
     server measured: the runs' (whose covered cells the plan's estimate gives, from the
     octree's depth; a run without it takes it from a run of the same points and cell size,
@@ -376,21 +376,21 @@ def server_samples(runs, server_path: str | None) -> list[tuple]:
         out.append((f"{r['label']}-{r['slabs']}", r["partition_depth"], r["slabs"],
                     costmodel.partition_cells(r["surface_cells"], depth, r["partition_depth"]),
                     r["server_peak_mb"] * MB))
-    if server_path:
-        for row in json.load(open(server_path))["rows"]:
+    for path in server_paths:
+        for row in json.load(open(path))["rows"]:
             out.append((f"terrain-{row['slabs']}", row["partition_depth"], row["slabs"],
                         row["covered_partition_cells"], row["server_peak_mb"] * MB))
     return out
 
 
-def fit_server_model(runs, server_path: str | None) -> dict:
+def fit_server_model(runs, server_paths: list[str]) -> dict:
     """The server: a fixed part, bytes per covered x-y cell of the partition depth over the
     slabs, and bytes per slab per cell of the 2^p x 2^p cross-section, by least squares on
     the relative error over every server measured; each against the plan's model, and each
     predicted by a fit that leaves it out."""
     from mpirecon.planning import costmodel
 
-    samples = server_samples(runs, server_path)
+    samples = server_samples(runs, server_paths)
     x = np.array([[1.0, cells / slabs, slabs * 4.0 ** depth]
                   for _, depth, slabs, cells, _ in samples])
     y = np.array([m for *_, m in samples])
@@ -577,7 +577,9 @@ def main(argv=None):
     t.add_argument("--json", default=None)
     f = sub.add_parser("fit")
     f.add_argument("results", nargs="+")
-    f.add_argument("--server", default=os.path.join(REPO, "docs", "server_memory.json"),
+    f.add_argument("--server", nargs="+",
+                   default=[os.path.join(REPO, "docs", "server_memory.json"),
+                            os.path.join(REPO, "docs", "server_memory_2026-12-21.json")],
                    help="server_memory_benchmark.py's results, for the server's fit")
     f.add_argument("--json", default=None)
     args = p.parse_args(argv)

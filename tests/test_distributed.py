@@ -371,7 +371,7 @@ def test_the_servers_memory_stops_the_partitions_deepening():
     assert depth < free[1] and fits(depth, slabs) and not fits(depth + 1, deeper)
     # as many slabs as the data spans at that depth: fewer partitions each than the balance's
     assert slabs == spanned_partitions(bbox, lattice, depth) < PARTITIONS_PER_SLAB * 1024
-    # a small problem never meets the bound
+    # a small problem never meets the server's memory
     small = (0.0, 0.0, 0.0, 100.0, 100.0, 5.0)
     small_lattice = solver_lattice(small, 0.25, (0.0, 0.0, 0.0))
 

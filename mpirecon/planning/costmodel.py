@@ -64,14 +64,16 @@ SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: 
 # per slab that grows with the whole cross-section of depth p (4^p cells: about 16 B each per
 # slab, whether the surface is there or not; what the server holds per slab there was fitted,
 # not traced in the solver's source). Fitted on 2026-12-21 (benchmarks/solve_scale_benchmark.py
-# fit; docs/performance.md, "The server") to 22 servers: a terrain of 1 M points filling its
+# fit; docs/performance.md, "The server") to 21 servers: a terrain of 1 M points filling its
 # cube at p = 6 to 10 with 2 and 32 slabs (benchmarks/server_memory_benchmark.py), the example
 # block at 2^6 and 2^8, the cities of 20 M and 50 M points at 2^8 to 2^10 with 23 to 116 slabs
-# and the weak-scaling runs: every one within 25%, and within 26% with each left out of the
-# fit in turn (the 50 M city's 2 GB server at 2^10 with 116 slabs: within 15% left out). Before
-# it, a bound per covered cell (84 MB + 10.8 kB) missed the slabs' part: the cities' servers
-# took 0.3x to 1x of it. The slabs' part grows as slabs x 4^p, and the slabs with 2^p: the
-# one server is what caps the partitions of a large survey.
+# and the weak-scaling runs: every one within 25% (the cities and the example within 18%).
+# Then four terrain servers with 64 to 256 slabs, predicted before they ran, came within 12%
+# (docs/server_memory_2026-12-21.json); a fit on all 25 gives the same constants within 3%.
+# Before it, a bound per covered cell (84 MB + 10.8 kB) missed the slabs' part: the cities'
+# servers took 0.3x to 1x of it, and it said 7.7 GB for a server that took 1.1 GB. The slabs'
+# part grows as slabs x 4^p, and the slabs with 2^p: the one server is what caps the
+# partitions, so the slabs, of a large survey.
 SERVER_BASE = 93.5e6              # bytes: the server with almost nothing to share
 SERVER_PER_SLAB_CELL = 2010.0     # bytes per covered x-y cell of depth p, over the slabs
 SERVER_PER_SLAB_PLANE_CELL = 15.8  # bytes per slab per cell of the 2^p x 2^p cross-section
