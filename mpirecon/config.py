@@ -182,8 +182,8 @@ class PoissonConfig:
     slabs: int | None = None          # distributed: slabs along x; None: from slab_memory
     slab_memory: float | None = None  # distributed: bytes a client may take for one slab;
     #                                   None: planning/costmodel.SLAB_MEMORY
-    server_memory: float | None = None  # distributed: bytes the server may take (its bound
-    #                                   caps the partitions, so the slabs); None:
+    server_memory: float | None = None  # distributed: bytes the server may take (its
+    #                                   predicted peak caps the partitions, so the slabs); None:
     #                                   planning/costmodel.SERVER_MEMORY
 
     def validate(self) -> None:

@@ -350,3 +350,17 @@ def test_a_plan_whose_server_passes_its_memory_says_so(montpellier_store, caplog
     assert plan.solve["partition_depth"] == 6 and plan.solve["server_peak_bytes"] > 50e6
     assert "the distributed solve's server may take" in caplog.text
     assert "more than the 0.05 GB it may take (--solver-server-memory)" in caplog.text
+
+
+def test_too_few_slabs_at_the_solvers_deepest_partitions_blame_the_data_not_the_server():
+    from types import SimpleNamespace
+
+    from mpirecon.planning.plan import _why_slabs_too_few
+
+    solve = {"slabs": 3000, "partition_depth": 12, "slab_memory_bytes": 5e8,
+             "server_memory_bytes": 1e9}
+    config = ReconstructionConfig(poisson=PoissonConfig())
+    deepest = _why_slabs_too_few(SimpleNamespace(solve=solve), config)
+    assert "2^12 partitions, the solver's most" in deepest and "server" not in deepest
+    stopped = _why_slabs_too_few(SimpleNamespace(solve=dict(solve, partition_depth=9)), config)
+    assert "a larger --solver-server-memory gives more" in stopped

@@ -25,6 +25,7 @@ from ..geometry.grid import (
     make_grid,
 )
 from ..poissonrecon.slabs import (
+    MAX_PARTITION_DEPTH,
     clients_of_rank,
     most_slabs_for_files,
     partition_files,
@@ -127,8 +128,11 @@ def _why_slabs_too_few(plan: RunPlan, config: ReconstructionConfig) -> str:
         return f"--solver-slabs {config.poisson.slabs} asks for that"
     if plan.solve["slab_memory_bytes"] <= CLIENT_BASE * 1.01:
         return f"a client takes about {CLIENT_BASE / 1e9:.2f} GB whatever its slab"
-    # the layout gave fewer slabs than the memory asked for: the server's memory stopped the
-    # partitions deepening, or the data spans no more of them
+    # the layout gave fewer slabs than the memory asked for: the partitions can go no deeper,
+    # or the server's memory stopped them deepening
+    if plan.solve["partition_depth"] >= MAX_PARTITION_DEPTH:
+        return (f"{plan.solve['slabs']} slabs over 2^{MAX_PARTITION_DEPTH} partitions, the "
+                "solver's most, are the most the data spans")
     return (f"{plan.solve['slabs']} slabs over 2^{plan.solve['partition_depth']} partitions "
             "are the most the layout allows (the server solves the whole space down to the "
             "partitions' depth within the "
