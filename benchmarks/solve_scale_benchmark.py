@@ -402,8 +402,7 @@ def fit_server_model(runs, server_paths: list[str]) -> dict:
     coef = solve(every)
     rows, worst, worst_left = [], 0.0, 0.0
     for i, (label, depth, slabs, cells, measured) in enumerate(samples):
-        model = costmodel.SERVER_BASE + costmodel.SERVER_PER_SLAB_CELL * cells / slabs \
-            + costmodel.SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** depth
+        model = costmodel.server_peak_of_cells(cells, depth, slabs)
         left = x[i] @ solve(every & (np.arange(len(y)) != i))
         worst = max(worst, abs(model / measured - 1))
         worst_left = max(worst_left, abs(left / measured - 1))
@@ -515,10 +514,13 @@ def project(runs, server_memory=None) -> list[dict]:
     # the plan's slabs: enough for the memory, slabs of PARALLEL_SLAB_CELLS for many ranks;
     # the partition depth as slab_layout takes it (the data's x-extent taken as the cube's),
     # no deeper than the server may take
+    def spanned(depth):  # the partitions the city spans (the cube is a tenth wider)
+        return int(2 ** depth / 1.1)
+
     def depth_for(n):
         depth = min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
         while depth > 1 and costmodel.solve_server_peak(
-                cells, lattice_depth, depth, min(n, int(2 ** depth / 1.1))) > server_memory:
+                cells, lattice_depth, depth, min(n, spanned(depth))) > server_memory:
             depth -= 1
         return depth
 
@@ -526,9 +528,8 @@ def project(runs, server_memory=None) -> list[dict]:
     slabs = max(costmodel.slabs_for_memory(cells, points),
                 min(costmodel.slabs_for_parallelism(cells), by_files))
     depth = depth_for(slabs)
-    # whole partitions: at most one slab each of those the data spans (the cube is about a
-    # tenth wider than the city)
-    slabs = min(slabs, int(2 ** depth / 1.1))
+    # whole partitions: at most one slab each of those the data spans
+    slabs = min(slabs, spanned(depth))
     server = costmodel.solve_server_peak(cells, lattice_depth, depth, slabs)
     for nodes in (30, 300):
         ranks = 16 * nodes

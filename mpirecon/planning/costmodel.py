@@ -214,10 +214,15 @@ def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth:
                       slabs: int) -> float:
     """Predicted peak of the distributed solve's server (SERVER_* above) for ``slabs`` slabs
     over 2^``partition_depth`` partitions of the octree of ``lattice_depth``."""
+    return server_peak_of_cells(partition_cells(surface_cells, lattice_depth, partition_depth),
+                                partition_depth, slabs)
+
+
+def server_peak_of_cells(covered_cells: float, partition_depth: int, slabs: int) -> float:
+    """The server's predicted peak from the x-y cells of the partition depth that the surface
+    covers (counted, or estimated by partition_cells)."""
     slabs = max(slabs, 1)
-    return (SERVER_BASE
-            + SERVER_PER_SLAB_CELL * partition_cells(surface_cells, lattice_depth,
-                                                     partition_depth) / slabs
+    return (SERVER_BASE + SERVER_PER_SLAB_CELL * covered_cells / slabs
             + SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** partition_depth)
 
 
