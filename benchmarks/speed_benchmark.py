@@ -17,7 +17,12 @@ and the distance from every input point to the mesh (mpirecon evaluate: mean and
 percentile). Prints the table and the ratios the issue asks for; writes JSON.
 
     python benchmarks/speed_benchmark.py [--repeats 3] [--blocks montpellier,autzen]
-        [--json docs/speed_benchmark.json]
+        [--json docs/speed_benchmark.json] [--other-programs DIR] [--runs single,default 2]
+
+``--other-programs DIR`` adds "default 2 other": the default run with the solver's programs
+in DIR (MPIRECON_POISSONRECON), e.g. an earlier build kept aside, in the same rounds.
+``--runs`` keeps only the named runs (the ratios need single, default 1, default 2 and
+open3d 2).
 
 Montpellier: examples/data/montpellier (six IGN LiDAR HD tiles, 405,937 points). Autzen
 (Eugene, Oregon): tests/data/autzen_trim.laz (PDAL's test block, 110,000 points, US survey
@@ -52,10 +57,13 @@ RUNS = {  # name: (ranks, extra arguments); ranks 0: the single process
 }
 
 
-def measured(cmd: list[str]) -> tuple[float, dict]:
+OTHER = "default 2 other"  # the default run with --other-programs' build of the solver
+
+
+def measured(cmd: list[str], env: dict) -> tuple[float, dict]:
     """Run ``cmd`` with its process tree's memory followed: (wall seconds, memory)."""
     began = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=mpi_env(), stdout=subprocess.PIPE,
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     memory = JobMemory(proc.pid, interval=0.1, pss=True)
     out, err = proc.communicate()
@@ -93,23 +101,29 @@ def accuracy(mesh: str, store: str) -> dict:
             "points": got["points_sampled"]}
 
 
-def bench_block(block: str, repeats: int, folder: str) -> list[dict]:
+def bench_block(block: str, repeats: int, folder: str, runs: list[str],
+                other_programs: str | None = None) -> list[dict]:
     tiles = BLOCKS[block]
     store = os.path.join(folder, f"{block}.h5")
     subprocess.run([sys.executable, "-m", "mpirecon", "ingest", *tiles, "-o", store, "-q"],
                    env=mpi_env(), check=True)
     best: dict[str, dict] = {}
     for repeat in range(repeats):
-        names = list(RUNS) if repeat % 2 == 0 else list(reversed(RUNS))  # alternating
+        names = runs if repeat % 2 == 0 else list(reversed(runs))  # alternating
         for name in names:
             tag = name.replace(" ", "_")
             mesh = os.path.join(folder, f"{block}-{tag}.ply")
             report = os.path.join(folder, f"{block}-{tag}.json")
-            wall, memory = measured(command(name, tiles, store, mesh, report))
+            env = mpi_env()
+            if name == OTHER:
+                env["MPIRECON_POISSONRECON"] = other_programs
+            wall, memory = measured(command(name, tiles, store, mesh, report), env)
             row = {"block": block, "run": name, "wall_s": round(wall, 2),
                    "job_pss_bytes": memory["job_peak_bytes"],
                    "largest_process_bytes": max(p["peak_bytes"] for p in memory["processes"]),
                    "processes": len(memory["processes"]), "repeat": repeat}
+            if name == OTHER:
+                row["programs"] = other_programs
             if RUNS[name][0]:
                 solve = solve_seconds(report)
                 row["solve_s"] = None if solve is None else round(solve, 2)
@@ -127,6 +141,10 @@ def bench_block(block: str, repeats: int, folder: str) -> list[dict]:
 def ratios(rows: list[dict]) -> dict:
     """The issue's figures for one block, from its best runs."""
     by = {r["run"]: r for r in rows}
+    if not {"single", "default 1", "default 2", "open3d 2"} <= set(by):
+        return ({"default_2_over_other_wall": round(by["default 2"]["wall_s"]
+                                                    / by[OTHER]["wall_s"], 3)}
+                if {"default 2", OTHER} <= set(by) else {})
     single, two = by["single"], by["default 2"]
     out = {"default_2_over_single_wall": two["wall_s"] / single["wall_s"],
            "default_2_over_single_job_memory": two["job_pss_bytes"] / single["job_pss_bytes"],
@@ -136,6 +154,8 @@ def ratios(rows: list[dict]) -> dict:
            "open3d_2_over_single_wall": by["open3d 2"]["wall_s"] / single["wall_s"]}
     if two.get("solve_s") is not None:
         out["default_2_outside_solve_share"] = (two["wall_s"] - two["solve_s"]) / two["wall_s"]
+    if OTHER in by:
+        out["default_2_over_other_wall"] = two["wall_s"] / by[OTHER]["wall_s"]
     return {k: round(v, 3) for k, v in out.items()}
 
 
@@ -144,11 +164,21 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--blocks", default="montpellier,autzen")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--other-programs", default=None, metavar="DIR",
+                    help="also the default on 2 ranks with the solver's programs in DIR")
+    ap.add_argument("--runs", default=",".join(RUNS), help="which runs (comma-separated)")
     args = ap.parse_args(argv)
+    runs = [r for r in args.runs.split(",") if r]
+    unknown = set(runs) - set(RUNS)
+    if unknown:
+        ap.error(f"unknown runs {sorted(unknown)}: choose from {', '.join(RUNS)}")
+    if args.other_programs:
+        RUNS[OTHER] = RUNS["default 2"]
+        runs.append(OTHER)
     results = {}
     with tempfile.TemporaryDirectory(prefix="mpirecon-speed-") as folder:
         for block in args.blocks.split(","):
-            rows = bench_block(block, args.repeats, folder)
+            rows = bench_block(block, args.repeats, folder, runs, args.other_programs)
             results[block] = {"runs": rows, "ratios": ratios(rows)}
     write_json(args.json, results)
     for block, got in results.items():

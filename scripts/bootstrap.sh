@@ -20,7 +20,8 @@ say() { echo "[bootstrap] $*"; }
 if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstrap.sh ]] \
         && command -v mpirun >/dev/null \
         && [[ ( -x build/poissonrecon/PoissonReconClient && -f build/poissonrecon/MPIRECON_PATCH \
-                && build/poissonrecon/MPIRECON_PATCH -nt scripts/patch_poissonrecon.py ) \
+                && build/poissonrecon/MPIRECON_PATCH -nt scripts/patch_poissonrecon.py \
+                && build/poissonrecon/MPIRECON_PATCH -nt scripts/build_poissonrecon.sh ) \
               || "${MPIRECON_SKIP_APT:-0}" == 1 ]]; then
     exit 0  # everything installed by an earlier run
 fi
@@ -114,7 +115,7 @@ say "installing mpirecon and its dependencies"
 "$PY" -m pip install -q --no-build-isolation -e ".[test]"
 "$PY" -c 'import open3d, laspy, lazrs, mpi4py, h5py' \
     || { say "an import failed after install"; exit 1; }
-# the distributed Poisson solver's programs (--solver distributed): about 2 minutes, once
+# the distributed Poisson solver's programs (--solver distributed): about 10 minutes, once
 if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
     if [[ "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
         say "building PoissonReconServer/PoissonReconClient failed"; exit 1

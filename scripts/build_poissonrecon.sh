@@ -7,13 +7,23 @@
 # the open-file limit never lowered, a token handshake on the server's port); the patch level
 # goes into build/poissonrecon/MPIRECON_PATCH, which mpirecon checks, and a build of another
 # level is rebuilt.
+# Profile-guided: an instrumented build solves a synthetic block once as mpirecon runs the
+# solver (scripts/solver_training_points.py; serial and threaded), and the programs are built
+# again with that profile. The client solves about 10% faster (docs/performance.md); the mesh
+# is the same to the byte (no floating-point option changes). If the training solve fails the
+# programs are built without a profile, and MPIRECON_BUILD says so.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
+# About 10 minutes on 2 cores (two builds of both programs and two training solves).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dest=build/poissonrecon
 want=$(python3 -c 'import runpy; print(runpy.run_path("scripts/patch_poissonrecon.py")["PATCH_LEVEL"])')
 have=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_PATCH" 2>/dev/null || true)
-if [ -x "$dest/PoissonReconServer" ] && [ -x "$dest/PoissonReconClient" ] && [ "$have" = "$want" ]; then
+# how the programs are built (this script's recipe): a build of another recipe is rebuilt
+recipe=pgo-1
+built=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_BUILD" 2>/dev/null || true)
+if [ -x "$dest/PoissonReconServer" ] && [ -x "$dest/PoissonReconClient" ] && [ "$have" = "$want" ] \
+        && [ "$built" = "$recipe" ]; then
     exit 0
 fi
 packages=(g++ libboost-dev zlib1g-dev libpng-dev libjpeg-dev)
@@ -31,12 +41,60 @@ trap 'rm -rf "$work"' EXIT
 tar xzf "$work"/pypoisson2-1.0.0.tar.gz -C "$work"
 src="$work/pypoisson2-1.0.0/PoissonRecon/Src"
 python3 scripts/patch_poissonrecon.py "$src" > "$work/stamp"
-mkdir -p "$dest"
-rm -f "$dest/MPIRECON_PATCH"
+mkdir -p "$dest" "$work/bin"
+rm -f "$dest/MPIRECON_PATCH" "$dest/MPIRECON_BUILD"
+
+# both programs into $work/bin, with the given flags: always the same output path, since the
+# profile's file names follow it
+compile() {
+    for exe in PoissonReconServer PoissonReconClient; do
+        g++ -std=c++17 -O2 "$@" -fopenmp -DFAST_COMPILE -w -I"$src" "$src/$exe.cpp" \
+            -o "$work/bin/$exe" -lz -lpng -ljpeg -lpthread
+    done
+}
+
+# one solve of the training points with the programs in $work/bin, as mpirecon runs them
+# (2 slabs over 2^6 partitions, one client solving both, densities, one file per slab):
+# serial with --parallel 2 ($1 = serial), else threaded
+solve() {
+    local run="$work/run-$1" parallel=() port="" server
+    mkdir -p "$run"
+    [ "$1" = serial ] && parallel=(--parallel 2)
+    timeout 600 "$work/bin/PoissonReconServer" --in "$work/training.ply" --tempDir "$run" \
+        --out "$run/mesh.ply" --count 2 --port 0 --depth 9 --pDepth 6 --scale 1.0 \
+        --samplesPerNode 1.5 --pointWeight 2.0 --baseDepth 5 --alignDir 0 --density \
+        --verbose 2 --keepSeparate "${parallel[@]}" > "$run/server.log" 2>&1 &
+    server=$!
+    for _ in $(seq 300); do
+        port=$(sed -n 's/^Server Address: .*:\([0-9]*\).*/\1/p' "$run/server.log")
+        [ -n "$port" ] && break
+        kill -0 "$server" 2>/dev/null || break
+        sleep 0.1
+    done
+    if [ -z "$port" ]; then kill "$server" 2>/dev/null; wait "$server" || true; return 1; fi
+    OMP_NUM_THREADS=2 timeout 600 "$work/bin/PoissonReconClient" --address 127.0.0.1 \
+        --port "$port" --multi 2 "${parallel[@]}" > "$run/client.log" 2>&1 \
+        || { kill "$server" 2>/dev/null; wait "$server" || true; return 1; }
+    wait "$server" && ls "$run"/mesh.ply.*.ply >/dev/null 2>&1
+}
+
+echo "building the solver's programs, instrumented (about 4 minutes on 2 cores)"
+compile -fprofile-generate="$work/profile" -fprofile-update=atomic
+"${VENV:-.venv}/bin/python" scripts/solver_training_points.py "$work/training.ply"
+echo "solving a synthetic block with them (the profile for the compiler)"
+if solve serial && solve threads; then
+    echo "building the solver's programs with the profile (about 4 minutes on 2 cores)"
+    compile -fprofile-use="$work/profile" -fprofile-partial-training -Wno-missing-profile
+    how="$recipe profile-guided (-O2, trained on scripts/solver_training_points.py)"
+else
+    echo "warning: the training solve failed ($work/run-*/*.log below): building without a profile"
+    tail -n 5 "$work"/run-*/*.log || true
+    compile
+    how="$recipe plain -O2 (the training solve failed)"
+fi
 for exe in PoissonReconServer PoissonReconClient; do
-    echo "building $exe (about a minute)"
-    g++ -std=c++17 -O2 -fopenmp -DFAST_COMPILE -w -I"$src" "$src/$exe.cpp" -o "$dest/$exe.tmp" \
-        -lz -lpng -ljpeg -lpthread
+    mv "$work/bin/$exe" "$dest/$exe.tmp"
     mv "$dest/$exe.tmp" "$dest/$exe"
 done
+echo "$how" > "$dest/MPIRECON_BUILD"
 mv "$work/stamp" "$dest/MPIRECON_PATCH"

@@ -2,7 +2,8 @@
 scripts/patch_poissonrecon.py) on a small synthetic survey, outside a run: the slab files make
 the one merged mesh, to the bit; a box is cut from the slab files that reach it alone; a
 stranger on the server's port is refused, never waited for, and changes nothing; many threads
-under the open-file limit the client used to set itself; the threads a client is given."""
+under the open-file limit the client used to set itself; the threads a client is given; a
+build trained on its profile, and the points it trained on."""
 
 import builtins
 import os
@@ -272,3 +273,32 @@ def test_a_client_computes_with_the_threads_it_is_given(problem, tmp_path, threa
     _, run = run_solve(problem, tmp_path, threads=threads)
     assert run.client_threads == [threads]
     assert run.slabs_per_rank == [SLABS] and run.server_peak > 0
+
+
+def test_the_solver_is_built_with_its_profile():
+    """scripts/build_poissonrecon.sh trains the compiler on one solve and records it; a build
+    that fell back to no profile (the training solve failed) is a slower solver, not a pass."""
+    with open(os.path.join(os.path.dirname(find_programs()[0]), "MPIRECON_BUILD")) as fh:
+        how = fh.read()
+    assert "profile-guided" in how, how
+
+
+def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
+    """What the profile-guided build solves (scripts/solver_training_points.py): the points
+    file the server reads, inside the unit cube, with unit normals."""
+    import runpy
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          "scripts", "solver_training_points.py")
+    out = tmp_path / "training.ply"
+    runpy.run_path(script)["main"]([str(out), "--points", "5000"])
+    data = out.read_bytes()
+    header = points_header(5000)
+    assert data.startswith(header)
+    rows = np.frombuffer(data[len(header):], dtype=[(n, "<f4") for n in
+                                                   ("x", "y", "z", "nx", "ny", "nz")])
+    assert len(rows) == 5000
+    xyz = np.column_stack([rows["x"], rows["y"], rows["z"]])
+    normals = np.column_stack([rows["nx"], rows["ny"], rows["nz"]])
+    assert ((xyz > 0) & (xyz < 1)).all()
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
