@@ -3,7 +3,7 @@ of the solver, so that the compiler's profile-guided optimisation (-fprofile-use
 solver's hot loops as mpirecon runs them: a synthetic city block in the solver's unit cube
 (rolling ground, flat-roofed buildings with walls, a few scattered points for the density
 estimator's sparse end), every point with its unit normal, as the binary PLY of float32 x, y,
-z, nx, ny, nz that the server reads (mpirecon/poissonrecon/programs.points_header).
+z, nx, ny, nz that the server reads (mpirecon/poissonrecon/programs.write_points_ply).
 
 Synthetic on purpose: the build needs no data beside the repository, and the profile only
 steers the compiler (which branches are hot, what to inline); the mesh a build gives does not
@@ -15,10 +15,15 @@ depend on it.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 import numpy as np
 
-FIELDS = ("x", "y", "z", "nx", "ny", "nz")
+# the checkout's package (importing it loads neither MPI nor Open3D): the points file as the
+# pipeline writes it
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from mpirecon.poissonrecon.programs import write_points_ply  # noqa: E402
 
 
 def ground(rng, n):
@@ -76,25 +81,13 @@ def block(points: int, seed: int):
     return xyz, normals
 
 
-def write_ply(path: str, xyz: np.ndarray, normals: np.ndarray) -> None:
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(xyz)}\n"
-              + "".join(f"property float {n}\n" for n in FIELDS) + "end_header\n")
-    rows = np.empty(len(xyz), dtype=[(n, "<f4") for n in FIELDS])
-    for i, name in enumerate(FIELDS):
-        rows[name] = (xyz if i < 3 else normals)[:, i % 3]
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(rows.tobytes())
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("out")
     p.add_argument("--points", type=int, default=150_000)
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
-    write_ply(args.out, *block(args.points, args.seed))
+    write_points_ply(args.out, *block(args.points, args.seed))
 
 
 if __name__ == "__main__":

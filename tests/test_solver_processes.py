@@ -24,6 +24,7 @@ from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
+    POINT_DTYPE,
     TOKEN_ENV,
     client_command,
     find_programs,
@@ -295,8 +296,7 @@ def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
     data = out.read_bytes()
     header = points_header(5000)
     assert data.startswith(header)
-    rows = np.frombuffer(data[len(header):], dtype=[(n, "<f4") for n in
-                                                   ("x", "y", "z", "nx", "ny", "nz")])
+    rows = np.frombuffer(data[len(header):], dtype=POINT_DTYPE)
     assert len(rows) == 5000
     xyz = np.column_stack([rows["x"], rows["y"], rows["z"]])
     normals = np.column_stack([rows["nx"], rows["ny"], rows["nz"]])
