@@ -55,7 +55,9 @@ compile() {
 
 # one solve of the training points with the programs in $work/bin, as mpirecon runs them
 # (2 slabs over 2^6 partitions, one client solving both, densities, one file per slab):
-# serial with --parallel 2 ($1 = serial), else threaded
+# serial with --parallel 2 ($1 = serial), else threaded. The flags follow
+# mpirecon/poissonrecon/programs.server_command and client_command with config.poisson's
+# defaults; a change there leaves this solve only a less apt profile, never a wrong mesh
 solve() {
     local run="$work/run-$1" parallel=() port="" server
     mkdir -p "$run"
