@@ -9,6 +9,7 @@ from test_mesh import grid_mesh
 from test_weld import SEAMS_2X2, stitch
 
 from mpirecon.geometry.clip import clip_to_box
+from mpirecon.geometry.distinct import count_distinct, distinct
 from mpirecon.geometry.grid import Box, assign_chunks, assign_columns, make_grid
 from mpirecon.geometry.mesh import Mesh, crop_to_box
 from mpirecon.planning.costmodel import predict, rank_peaks
@@ -128,3 +129,15 @@ def test_column_runs_are_contiguous_along_x_and_balanced(costs, ranks, nx):
     if sum(costs) > 0:
         load = np.bincount(owners, weights=costs, minlength=ranks)
         assert load.max() <= sum(costs) / ranks + 2 * max(costs) + 1e-6
+
+
+@SETTINGS
+@given(st.lists(st.one_of(st.integers(-5, 5), st.integers(-2**62, 2**62)), max_size=300),
+       st.integers(1, 4))
+def test_distinct_values_are_numpys_unique(values, columns):
+    keys = np.array(values[:len(values) // columns * columns], dtype=np.int64)
+    keys = keys.reshape(-1, columns)  # any shape: flattened, as np.unique does
+    want = np.unique(keys)
+    got = distinct(keys)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert count_distinct(keys) == len(want)

@@ -36,6 +36,8 @@ import math
 
 import numpy as np
 
+from .distinct import count_distinct, distinct
+
 SURFACE_SLOPE = -1.75   # N(h) falls at least this steeply: the ladder is in the surface regime
 KNEE_SLOPE = -1.5       # ... and rises through this one at the sampling scale
 STEPS_PER_OCTAVE = 4    # widths h, h / 2^(1/4), ...; slopes are taken over one octave
@@ -61,7 +63,7 @@ def _occupied(points: np.ndarray, top: np.ndarray, width: float) -> float:
         flat = keys[:, 0]
         for d in range(1, keys.shape[1]):
             flat = flat * span[d] + keys[:, d]
-        counts.append(len(np.unique(flat)))
+        counts.append(count_distinct(flat))
     return float(np.mean(counts))
 
 
@@ -167,7 +169,7 @@ def patch_blocks(counts: np.ndarray, patches: int = PATCHES,
     occupied = np.flatnonzero(regions.reshape(-1) > 0)
     if len(occupied) == 0:
         return []
-    picked = np.unique(occupied[np.linspace(0, len(occupied) - 1, patches).astype(np.int64)])
+    picked = distinct(occupied[np.linspace(0, len(occupied) - 1, patches).astype(np.int64)])
     table = np.zeros((ncy + 1, ncx + 1), dtype=np.int64)  # summed-area table
     table[1:, 1:] = counts.cumsum(axis=0).cumsum(axis=1)
 

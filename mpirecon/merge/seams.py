@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry.borders import SeamCurves
+from ..geometry.distinct import distinct
 
 
 @dataclass
@@ -157,7 +158,7 @@ def _zip_pass(a: SeamCurves, b: SeamCurves, tolerance: float) -> SeamResult:
         chain_id = a_chain_of[nearest]
         s = np.empty(len(b_idx))
         dist = np.empty(len(b_idx))
-        for k in np.unique(chain_id):
+        for k in distinct(chain_id).tolist():
             sel = chain_id == k
             s[sel], dist[sel] = _project(a_chains[k][1], b_xy[sel], a_pos_of[nearest[sel]])
         ok = dist <= tolerance

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, SolveFailed
+from ..geometry.distinct import distinct
 from ..geometry.grid import Box
 from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
 from ..geometry.topology import edge_use_counts, manifold_triangles
@@ -155,7 +156,7 @@ def finish_shared(surface: ChunkSurface, config, threshold: float) -> ChunkResul
     # fan around it changes hands at such an edge); the data's own borders come along, and
     # simply find no partner
     edges, uses = edge_use_counts(cut.triangles)
-    shared = np.unique(edges[uses == 1])
+    shared = distinct(edges[uses == 1])
     seconds = surface.seconds + time.perf_counter() - start
     log.info("chunk %d: %d points read, poisson (distributed), %d triangles, %.1f s", chunk.id,
              surface.points_read, cut.n_triangles, seconds)
