@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 from test_mesh import grid_mesh
 from test_weld import SEAMS_2X2, stitch
 
+from mpirecon.geometry.arrays import count_distinct, distinct, sums_by_index
 from mpirecon.geometry.clip import clip_to_box
-from mpirecon.geometry.distinct import count_distinct, distinct
 from mpirecon.geometry.grid import Box, assign_chunks, assign_columns, make_grid
 from mpirecon.geometry.mesh import Mesh, crop_to_box
 from mpirecon.planning.costmodel import predict, rank_peaks
@@ -141,3 +141,17 @@ def test_distinct_values_are_numpys_unique(values, columns):
     got = distinct(keys)
     assert got.dtype == want.dtype and np.array_equal(got, want)
     assert count_distinct(keys) == len(want)
+
+
+@SETTINGS
+@given(st.integers(0, 50), st.integers(0, 400), st.integers(1, 3), st.integers(0, 2**31))
+def test_sums_by_index_are_numpys_add_at_bit_for_bit(n, rows, columns, seed):
+    rng = np.random.default_rng(seed)
+    if n == 0:
+        rows = 0
+    index = rng.integers(0, max(n, 1), rows)
+    values = rng.normal(size=(rows, columns)) * 10.0 ** rng.integers(-8, 9, (rows, 1))
+    want = np.zeros((n, columns))
+    np.add.at(want, index, values)
+    got = sums_by_index(index, values, n)
+    assert got.shape == want.shape and np.array_equal(got, want)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import sums_by_index
 from .grid import Box
 
 
@@ -69,8 +70,9 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         p = vertices[triangles]
         # from edge vectors: products of raw Montpellier coordinates would cancel digits
         face = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # length = 2 x area
-        for k in range(3):
-            np.add.at(normals, triangles[:, k], face)
+        # each triangle's corners in turn (first corners, then second, then third)
+        normals = sums_by_index(np.asarray(triangles).T, np.concatenate([face] * 3),
+                                len(vertices))
     length = np.linalg.norm(normals, axis=1)
     flat = length == 0
     normals[flat] = (0.0, 0.0, 1.0)

@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from .distinct import count_distinct, distinct
+from .arrays import count_distinct, distinct
 
 SURFACE_SLOPE = -1.75   # N(h) falls at least this steeply: the ladder is in the surface regime
 KNEE_SLOPE = -1.5       # ... and rises through this one at the sampling scale

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry.arrays import distinct
 from ..geometry.borders import SeamCurves
-from ..geometry.distinct import distinct
 
 
 @dataclass

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError, SolveFailed
-from ..geometry.distinct import distinct
+from ..geometry.arrays import distinct
 from ..geometry.grid import Box
 from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
 from ..geometry.topology import edge_use_counts, manifold_triangles

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import ChunkError
+from ..geometry.arrays import sums_by_index
 from ..geometry.spacing import cloud_spacing
 from ..geometry.topology import triangle_edges
 from .lattice import Lattice
@@ -89,9 +90,7 @@ def cluster_points(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | No
     inverse = inverse.reshape(-1)
 
     def mean(values):
-        out = np.zeros((len(counts), values.shape[1]))
-        np.add.at(out, inverse, values)
-        return out / counts[:, None]
+        return sums_by_index(inverse, values, len(counts)) / counts[:, None]
 
     merged_normals = mean(normals)
     merged_normals /= np.maximum(np.linalg.norm(merged_normals, axis=1, keepdims=True), 1e-12)
@@ -112,10 +111,9 @@ def angle_outliers(vertices: np.ndarray, triangles: np.ndarray, degrees: float) 
     face = np.tile(np.arange(len(triangles)), 3)
     _, edge_id = np.unique(edges, axis=0, return_inverse=True)
     edge_id = edge_id.reshape(-1)
-    edge_sum = np.zeros((edge_id.max() + 1 if len(edge_id) else 0, 3))
-    np.add.at(edge_sum, edge_id, n[face])
-    neighbour_sum = np.zeros_like(n)
-    np.add.at(neighbour_sum, face, edge_sum[edge_id] - n[face])  # the others on each edge
+    edge_sum = sums_by_index(edge_id, n[face], edge_id.max() + 1 if len(edge_id) else 0)
+    # the others on each edge
+    neighbour_sum = sums_by_index(face, edge_sum[edge_id] - n[face], len(n))
     length = np.linalg.norm(neighbour_sum, axis=1)
     has = length > 0
     cos = np.ones(len(n))
