@@ -8,7 +8,7 @@
 # goes into build/poissonrecon/MPIRECON_PATCH, which mpirecon checks, and a build of another
 # level is rebuilt.
 # Profile-guided: an instrumented build solves a synthetic block once as mpirecon runs the
-# solver (scripts/solver_training_points.py; serial and threaded), and the programs are built
+# solver (scripts/solver_training.py; serial and threaded), and the programs are built
 # again with that profile. The client solves about 10% faster (docs/performance.md); the mesh
 # is the same to the byte (no floating-point option changes). If the training solve fails the
 # programs are built without a profile, and MPIRECON_BUILD says so.
@@ -53,44 +53,16 @@ compile() {
     done
 }
 
-# one solve of the training points with the programs in $work/bin, as mpirecon runs them
-# (2 slabs over 2^6 partitions, one client solving both, densities, one file per slab):
-# serial with --parallel 2 ($1 = serial), else threaded. The flags follow
-# mpirecon/poissonrecon/programs.server_command and client_command with config.poisson's
-# defaults; a change there leaves this solve only a less apt profile, never a wrong mesh
-solve() {
-    local run="$work/run-$1" parallel=() port="" server
-    mkdir -p "$run"
-    [ "$1" = serial ] && parallel=(--parallel 2)
-    timeout 600 "$work/bin/PoissonReconServer" --in "$work/training.ply" --tempDir "$run" \
-        --out "$run/mesh.ply" --count 2 --port 0 --depth 9 --pDepth 6 --scale 1.0 \
-        --samplesPerNode 1.5 --pointWeight 2.0 --baseDepth 5 --alignDir 0 --density \
-        --verbose 2 --keepSeparate "${parallel[@]}" > "$run/server.log" 2>&1 &
-    server=$!
-    for _ in $(seq 300); do
-        port=$(sed -n 's/^Server Address: .*:\([0-9]*\).*/\1/p' "$run/server.log")
-        [ -n "$port" ] && break
-        kill -0 "$server" 2>/dev/null || break
-        sleep 0.1
-    done
-    if [ -z "$port" ]; then kill "$server" 2>/dev/null; wait "$server" || true; return 1; fi
-    OMP_NUM_THREADS=2 timeout 600 "$work/bin/PoissonReconClient" --address 127.0.0.1 \
-        --port "$port" --multi 2 "${parallel[@]}" > "$run/client.log" 2>&1 \
-        || { kill "$server" 2>/dev/null; wait "$server" || true; return 1; }
-    wait "$server" && ls "$run"/mesh.ply.*.ply >/dev/null 2>&1
-}
-
 echo "building the solver's programs, instrumented (about 4 minutes on 2 cores)"
 compile -fprofile-generate="$work/profile" -fprofile-update=atomic
-"${VENV:-.venv}/bin/python" scripts/solver_training_points.py "$work/training.ply"
 echo "solving a synthetic block with them (the profile for the compiler)"
-if solve serial && solve threads; then
+# serial and with two threads, by mpirecon's own command lines for its solver processes
+if timeout 1500 "${VENV:-.venv}/bin/python" scripts/solver_training.py "$work/bin" "$work/train"; then
     echo "building the solver's programs with the profile (about 4 minutes on 2 cores)"
     compile -fprofile-use="$work/profile" -fprofile-partial-training -Wno-missing-profile
-    how="$recipe profile-guided (-O2, trained on scripts/solver_training_points.py)"
+    how="$recipe profile-guided (-O2, trained on scripts/solver_training.py)"
 else
-    echo "warning: the training solve failed ($work/run-*/*.log below): building without a profile"
-    tail -n 5 "$work"/run-*/*.log || true
+    echo "warning: the training solve failed (above): building without a profile"
     compile
     how="$recipe plain -O2 (the training solve failed)"
 fi

@@ -32,6 +32,7 @@ from mpirecon.poissonrecon.programs import (
     points_header,
     server_address,
     server_command,
+    write_points_ply,
 )
 from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header, slab_path
 from mpirecon.poissonrecon.slabs import anchor_records, slab_layout, slab_ranges_x, solver_lattice
@@ -284,15 +285,18 @@ def test_the_solver_is_built_with_its_profile():
     assert "profile-guided" in how, how
 
 
-def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
-    """What the profile-guided build solves (scripts/solver_training_points.py): the points
-    file the server reads, inside the unit cube, with unit normals."""
+def _training_script() -> dict:
     import runpy
 
-    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                          "scripts", "solver_training_points.py")
+    return runpy.run_path(os.path.join(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__))), "scripts", "solver_training.py"))
+
+
+def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
+    """What the profile-guided build solves (scripts/solver_training.py): the points file
+    the server reads, inside the unit cube, with unit normals."""
     out = tmp_path / "training.ply"
-    runpy.run_path(script)["main"]([str(out), "--points", "5000"])
+    write_points_ply(str(out), *_training_script()["block"](5000, 1))
     data = out.read_bytes()
     header = points_header(5000)
     assert data.startswith(header)
@@ -302,3 +306,16 @@ def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
     normals = np.column_stack([rows["nx"], rows["ny"], rows["nz"]])
     assert ((xyz > 0) & (xyz < 1)).all()
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_the_training_solves_run_as_mpirecon_runs_the_solver(tmp_path):
+    """The build's training solves (serial, then two threads), driven by mpirecon's own
+    command lines, here with the built programs on a small block: both write both slab
+    meshes, and programs that cannot solve make the script fail, so the build falls back."""
+    bin_dir = os.path.dirname(find_programs()[0])
+    main = _training_script()["main"]
+    assert main([bin_dir, str(tmp_path / "ok"), "--points", "20000"]) == 0
+    for run in ("run-serial", "run-threads"):
+        meshes = sorted(p.name for p in (tmp_path / "ok" / run).glob("mesh.ply.*.ply"))
+        assert meshes == ["mesh.ply.0.ply", "mesh.ply.1.ply"], (run, meshes)
+    assert main([str(tmp_path / "no-programs"), str(tmp_path / "bad"), "--points", "2000"]) == 1
