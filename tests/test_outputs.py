@@ -250,6 +250,26 @@ def test_ingest_crs_gives_inputs_without_one_their_system(tmp_path):
     assert not (tmp_path / "c.h5").exists() and not (tmp_path / "d.h5").exists()
 
 
+def test_ingest_records_the_epsg_code_that_runs_write_without_asking_proj(tmp_path):
+    """PROJ's identification of a system takes 0.2-0.3 s: ingest does it once and the store
+    keeps the code (0 where there is none); a store from before that is identified on use."""
+    from mpirecon.store.crs import store_epsg
+
+    xyz = np.random.default_rng(1).uniform([770000, 6277000, 20], [770050, 6277050, 30],
+                                           (3000, 3))
+    np.save(tmp_path / "bare.npy", xyz)
+    ingest([str(tmp_path / "bare.npy")], str(tmp_path / "a.h5"), crs="EPSG:2154")
+    meta = read_meta(str(tmp_path / "a.h5"))
+    assert meta.epsg == 2154 and store_epsg(meta) == 2154
+    ingest([str(tmp_path / "bare.npy")], str(tmp_path / "none.h5"))
+    meta = read_meta(str(tmp_path / "none.h5"))
+    assert meta.crs == "" and meta.epsg == 0 and store_epsg(meta) is None
+    with h5py.File(tmp_path / "a.h5", "r+") as f:  # as an older ingest left it
+        del f.attrs["crs_epsg"]
+    meta = read_meta(str(tmp_path / "a.h5"))
+    assert meta.epsg is None and store_epsg(meta) == 2154
+
+
 def tileset_schema():
     """A validator of 3D Tiles 1.1's tileset.schema.json (tests/data/3dtiles-schema), its
     references found by file name."""

@@ -31,7 +31,7 @@ from ..output.tiles3d import write_3dtiles, write_tileset
 from ..output.xdmf import write_xdmf, xdmf_path
 from ..parallel.collective import on_root
 from ..parallel.context import RunContext
-from ..store.crs import epsg_of
+from ..store.crs import store_epsg
 from .held import LazyParts, let_go
 
 
@@ -107,7 +107,7 @@ def _write_mesh(ctx: RunContext, output: str, parts, layout, comments: dict,
                        lambda fh, layout, frame: ObjWriter(fh, layout, frame, colours,
                                                            comments["ply"]), frame)
     else:
-        extras = {"crs": ctx.meta.crs, "epsg": epsg_of(ctx.meta.crs),
+        extras = {"crs": ctx.meta.crs, "epsg": store_epsg(ctx.meta),
                   "mpirecon": comments["ply"]} if comm.Get_rank() == 0 else {}
         write_streamed(comm, output, parts, layout, (colours, True),
                        lambda fh, layout, frame: GlbWriter(fh, layout, frame, colours, extras),
@@ -153,7 +153,7 @@ def _header_comments(ctx: RunContext, results, coverage: dict) -> dict:
     ply = [f"mpirecon {config.method} grid {config.grid[0]}x{config.grid[1]} "
            f"merge {config.merge}"]
     if meta.crs:  # in full in the .prj sidecar: readers built on RPly (Open3D) crash on
-        epsg = epsg_of(meta.crs)  # a header line past 1 kB
+        epsg = store_epsg(meta)  # a header line past 1 kB
         ply += ([f"crs EPSG:{epsg}"] if epsg else []) + [
             f"crs_wkt_head {' '.join(meta.crs.split())[:60]}"]
     if failed:  # the mesh is written, but must not look complete

@@ -56,6 +56,14 @@ def epsg_of(wkt: str) -> int | None:
         return None
 
 
+def store_epsg(meta) -> int | None:
+    """The EPSG code of a store's system (format.StoreMeta): the one ingest recorded, else
+    (a store written before ingest recorded it) PROJ's identification now."""
+    if meta.epsg is not None:
+        return meta.epsg or None
+    return epsg_of(meta.crs) if meta.crs else None
+
+
 def axis_units(wkt: str):
     """(name, the distinct units of its axes) of the system, or None where pyproj cannot
     read it."""

@@ -60,6 +60,8 @@ class StoreMeta:
     rgb_max: int = 0                  # largest RGB value: 0 means blank colour fields
     surface_z: tuple[float, float] | None = None  # z range of the surfaces (None: not found)
     z_outliers: tuple[int, int] = (0, 0)  # isolated points below and above surface_z
+    epsg: int | None = None           # crs's EPSG code, found at ingest (0: it has none);
+    #                                   None: a store from before ingest recorded it
 
     @property
     def bbox_xy(self) -> tuple[float, float, float, float]:
@@ -202,7 +204,8 @@ def read_meta(path: str) -> StoreMeta:
                          rgb_max=int(f.attrs.get("rgb_max", 0)),
                          surface_z=(tuple(float(v) for v in f.attrs["surface_z"])
                                     if "surface_z" in f.attrs else None),
-                         z_outliers=tuple(int(v) for v in f.attrs.get("z_outliers", (0, 0))))
+                         z_outliers=tuple(int(v) for v in f.attrs.get("z_outliers", (0, 0))),
+                         epsg=int(f.attrs["crs_epsg"]) if "crs_epsg" in f.attrs else None)
 
 
 def mpio_available() -> bool:

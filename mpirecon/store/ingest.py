@@ -41,7 +41,7 @@ from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
 from ..parallel.collective import first_error, on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
-from .crs import given_crs, same_crs
+from .crs import epsg_of, given_crs, same_crs
 from .format import (
     ATTRIBUTE_DTYPES,
     FORMAT_VERSION,
@@ -223,10 +223,13 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scatte
     attributes = tuple(sorted(names))
     sources = tuple({k: s[k] for k in ("path", "points", "dropped_non_finite", "crs")}
                     for s in every)
+    system = recorded or crs
     meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
                      cell_origin=origin, cell_size=cs, cell_shape=shape,
-                     crs=recorded or crs, attributes=attributes, sources=sources,
-                     rgb_max=max(s["rgb_max"] for s in every) if "rgb" in names else 0)
+                     crs=system, attributes=attributes, sources=sources,
+                     rgb_max=max(s["rgb_max"] for s in every) if "rgb" in names else 0,
+                     # identified once here: PROJ takes 0.2-0.3 s, which every run would pay
+                     epsg=(epsg_of(system) or 0) if system else 0)
     return meta, attributes
 
 
@@ -316,6 +319,8 @@ def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) 
     fh.attrs["cell_size"] = meta.cell_size
     fh.attrs["cell_shape"] = np.asarray(meta.cell_shape, dtype=np.int64)
     fh.attrs["crs"] = meta.crs
+    if meta.epsg is not None:
+        fh.attrs["crs_epsg"] = meta.epsg
     fh.attrs["sources"] = json.dumps(list(meta.sources))
     fh.attrs["rgb_max"] = meta.rgb_max
 
