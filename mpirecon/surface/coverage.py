@@ -70,12 +70,25 @@ def area_probes(xyz: np.ndarray, core: np.ndarray, probes: int = PROBES):
         float(total[-1])
 
 
+def _vertex_tree(vertices: np.ndarray) -> cKDTree:
+    # only distances are asked of it, which do not depend on how the tree is cut: the
+    # unbalanced, uncompacted build is 2x faster to make for the same answers
+    return cKDTree(vertices, balanced_tree=False, compact_nodes=False)
+
+
+def _within(tree: cKDTree | None, probes: np.ndarray, radius: float) -> np.ndarray:
+    """Which probes lie within ``radius`` of a vertex of ``tree`` (None: no vertices)."""
+    if tree is None or len(probes) == 0:
+        return np.zeros(len(probes), dtype=bool)
+    dist, _ = tree.query(probes, k=1, distance_upper_bound=radius)
+    return dist <= radius
+
+
 def covered_probes(vertices: np.ndarray, probes: np.ndarray, radius: float) -> int:
     """How many probes lie within ``radius`` of a vertex."""
     if len(probes) == 0 or len(vertices) == 0:
         return 0
-    dist, _ = cKDTree(vertices).query(probes, k=1, distance_upper_bound=radius)
-    return int(np.count_nonzero(dist <= radius))
+    return int(np.count_nonzero(_within(_vertex_tree(vertices), probes, radius)))
 
 
 def chunk_coverage(vertices: np.ndarray, probes: np.ndarray | None,
@@ -87,15 +100,13 @@ def chunk_coverage(vertices: np.ndarray, probes: np.ndarray | None,
     if probes is None or not cell:
         return None
     radius = COVERAGE_CELLS * cell
-    out = {"probes": int(len(probes)), "covered": covered_probes(vertices, probes, radius),
+    tree = _vertex_tree(vertices) if len(vertices) else None  # one tree for both probes
+    out = {"probes": int(len(probes)),
+           "covered": int(np.count_nonzero(_within(tree, probes, radius))),
            "radius": float(radius)}
     if ground is not None and ground[0] is not None and len(ground[0]):
         on, area = ground
-        if len(vertices):
-            dist, _ = cKDTree(vertices).query(on, k=1, distance_upper_bound=radius)
-            missed = on[~(dist <= radius)]
-        else:
-            missed = on
+        missed = on[~_within(tree, on, radius)]
         out.update(area_probes=int(len(on)), area_covered=int(len(on) - len(missed)),
                    area=float(area),
                    uncovered_xy=([round(float(v), 3) for v in (*missed[:, :2].min(axis=0),

@@ -25,7 +25,9 @@ def support_mask(vertices: np.ndarray, support_xy: np.ndarray, radius: float) ->
         return np.zeros(0, dtype=bool)
     if len(support_xy) == 0:
         return np.zeros(len(vertices), dtype=bool)
-    dist, _ = cKDTree(support_xy).query(vertices[:, :2], k=1, distance_upper_bound=radius * 1.0001)
+    # only distances are asked: the unbalanced build answers the same, and is quicker to make
+    tree = cKDTree(support_xy, balanced_tree=False)
+    dist, _ = tree.query(vertices[:, :2], k=1, distance_upper_bound=radius * 1.0001)
     return dist <= radius
 
 SUPPORT_MIN_CELLS = 1.5  # the support radius is never below this many finest cells
