@@ -111,7 +111,8 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    assert "distributed solve: 4 slabs" in proc.stdout and "may take 0.71 GB" in proc.stdout
+    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.71 GB)
+    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.71 GB" in proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -241,9 +242,15 @@ def test_the_slabs_for_parallelism_are_a_power_of_two_so_they_deal_out_evenly():
 
     assert slabs_for_parallelism(0) == 2         # even a small block: two ranks busy
     assert slabs_for_parallelism(PARALLEL_SLAB_CELLS) == 2
-    assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2   # 3 wanted: 2
-    assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # 5 wanted: 4, not 3 + 2
-    assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 32
+    assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2
+    assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # not 5, dealt 3 + 2
+    assert slabs_for_parallelism(14.6 * PARALLEL_SLAB_CELLS) == 16  # 8 copies of the example
+    assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 64
+    # whatever the size, a slab holds within sqrt(2) of PARALLEL_SLAB_CELLS: weak scaling
+    for i in range(200):
+        cells = 2 * PARALLEL_SLAB_CELLS * 2500 ** (i / 199)
+        per_slab = cells / slabs_for_parallelism(cells)
+        assert PARALLEL_SLAB_CELLS / 2 ** 0.5 - 1 <= per_slab <= 2 ** 0.5 * PARALLEL_SLAB_CELLS + 1
 
 
 def test_a_clients_slab_counts_its_points_apart_from_its_cells_and_the_slabs_fit_its_memory():

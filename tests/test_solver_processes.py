@@ -308,6 +308,7 @@ def test_the_training_points_are_a_surface_in_the_unit_cube(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_the_training_solves_run_as_mpirecon_runs_the_solver(tmp_path):
     """The build's training solves (serial, then two threads), driven by mpirecon's own
     command lines, here with the built programs on a small block: both write both slab

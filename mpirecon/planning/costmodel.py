@@ -187,13 +187,16 @@ def slabs_for_memory(surface_cells: float, points: float,
 
 
 def slabs_for_parallelism(surface_cells: float) -> int:
-    """Slabs of about PARALLEL_SLAB_CELLS surface cells: the largest power of two at most
-    the count that gives slabs of at most that many, so that the slabs deal out evenly over
-    1, 2, 4, 8 ... ranks (5 slabs dealt 3/2 over 2 ranks took 1.2x the time of 2 on the
-    example block); and at least MIN_SLABS, so that even a small block keeps two ranks busy
+    """Slabs of about PARALLEL_SLAB_CELLS surface cells: a power of two of them, so that the
+    slabs deal out evenly over 1, 2, 4, 8 ... ranks (5 slabs dealt 3/2 over 2 ranks took 1.2x
+    the time of 2 on the example block), the one nearest to the count (in ratio), so that a
+    slab holds within sqrt(2) of that many cells either way, whatever the problem's size (the
+    largest power of two at most the count let slabs grow to twice it: 8 slabs of 365,000
+    cells for 8 copies of the example, where 4 copies had 8 of 183,000, and their clients
+    1.9x the memory); and at least MIN_SLABS, so that even a small block keeps two ranks busy
     (PoissonRecon's client took 35.0 s for one slab of the example and 35.9 s for two)."""
-    wanted = max(1, math.ceil(surface_cells / PARALLEL_SLAB_CELLS))
-    return max(MIN_SLABS, 1 << (wanted.bit_length() - 1))
+    wanted = max(surface_cells / PARALLEL_SLAB_CELLS, 1.0)
+    return max(MIN_SLABS, 1 << round(math.log2(wanted)))
 
 
 def solve_client_peak(surface_cells: float, points: float, slabs: int) -> float:
