@@ -5,9 +5,10 @@
   on integer keys, from the 4,096 cell keys of a spacing patch (0.4 ms against 0.04 ms) to 2 M
   of them (1.1 s against 0.04 s). The variants that return indices or counts still sort and
   need nothing here. Meant for integer keys: NaNs are not merged into one.
-- Sums by index by ``np.bincount``, not ``np.add.at``: 14x faster on a mesh's vertex normals
-  (300,000 triangles: 0.23 s against 0.017 s), and the same bits, since both add in the
-  order of the array.
+- Sums by index by ``np.bincount``, not ``np.add.at``: 14x faster on the sums of a mesh's
+  vertex normals (300,000 triangles: 0.23 s against 0.017 s; the whole of vertex_normals
+  0.56x, benchmarks/primitives_benchmark.py), and the same bits, since both add in the order
+  of the array.
 """
 
 from __future__ import annotations
