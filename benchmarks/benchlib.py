@@ -28,45 +28,6 @@ def run_mpirecon(ranks: int, *args: str, **kwargs) -> subprocess.CompletedProces
     return subprocess.run(cmd, env=mpi_env(), **kwargs)
 
 
-def run_solver(server_cmd: list[str], client_cmds, env: dict | None = None,
-               timeout: float = 3600) -> tuple[float, str]:
-    """PoissonReconServer (``server_cmd``) and its clients on this machine, outside mpirecon's
-    pipeline (which runs them on the ranks: mpirecon/poissonrecon/processes.py). The clients
-    start once the server says where it listens: ``client_cmds(host, port)`` gives their
-    command lines. Returns the seconds from the server's start and its whole log; raises
-    RuntimeError when a process fails, and leaves none running."""
-    sys.path.insert(0, REPO)
-    from mpirecon.poissonrecon.programs import server_address
-
-    started = time.perf_counter()
-    server = subprocess.Popen(server_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True, env=env)
-    head, clients = [], []
-    try:
-        while not head or server_address(head[-1]) is None:
-            line = server.stdout.readline()
-            if not line:
-                raise RuntimeError("the server stopped before listening: "
-                                   f"{''.join(head)[-3000:]}")
-            head.append(line)
-        clients = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                    text=True, env=env)
-                   for cmd in client_cmds(*server_address(head[-1]))]
-        rest, _ = server.communicate(timeout=timeout)
-        for c in clients:
-            _, err = c.communicate(timeout=120)
-            if c.returncode != 0:
-                raise RuntimeError(f"a client failed ({c.returncode}): {err[-2000:]}")
-    finally:  # a client that died leaves the server waiting, and the other way round
-        for proc in (server, *clients):
-            if proc.poll() is None:
-                proc.kill()
-    log = "".join(head) + rest
-    if server.returncode != 0:
-        raise RuntimeError(f"the server failed ({server.returncode}): {log[-3000:]}")
-    return time.perf_counter() - started, log
-
-
 def example_store(folder: str) -> str:
     """The six Montpellier tiles ingested into FOLDER/montpellier.h5."""
     sys.path.insert(0, REPO)
@@ -194,7 +155,6 @@ def run_measured(ranks: int, *args: str, sampler=JobMemory
     """``mpirun -n RANKS python -m mpirecon ARGS`` with its process tree followed by
     ``sampler(pid)`` (JobMemory or a subclass): (the finished process, wall seconds, the
     sampler's figures)."""
-    import time
 
     cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
            *map(str, args)]

@@ -26,7 +26,7 @@ import sys
 import tempfile
 
 import numpy as np
-from benchlib import REPO, print_table, run_solver, write_json
+from benchlib import REPO, print_table, write_json
 
 sys.path.insert(0, REPO)
 
@@ -35,6 +35,7 @@ from mpirecon.poissonrecon.programs import (  # noqa: E402
     TOKEN_ENV,
     client_command,
     find_programs,
+    run_solver,
     server_command,
     write_points_ply,
 )

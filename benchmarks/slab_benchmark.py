@@ -31,7 +31,6 @@ sys.path.insert(0, REPO)
 from benchlib import (  # noqa: E402
     example_store,
     print_table,
-    run_solver,
     seam_comparison,
     write_json,
 )
@@ -44,6 +43,7 @@ from mpirecon.geometry.topology import edge_manifold  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
     client_command,
     find_programs,
+    run_solver,
     server_command,
     slab_starts,
     write_points_ply,

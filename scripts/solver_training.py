@@ -17,7 +17,7 @@ depend on it.
     python scripts/solver_training.py BIN_DIR WORK_DIR [--points 150000] [--seed 1]
 
 BIN_DIR holds the two programs; WORK_DIR gets the points and each solve's logs and meshes.
-Exit status 0 when both solves wrote both slab meshes, 1 otherwise (their logs' ends printed).
+Exit status 0 when both solves wrote both slab meshes, 1 otherwise (what failed printed).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import os
 import secrets
 import subprocess
 import sys
-import time
 
 import numpy as np
 
@@ -40,17 +39,16 @@ from mpirecon.poissonrecon.programs import (  # noqa: E402
     SERVER,
     TOKEN_ENV,
     client_command,
-    server_address,
+    run_solver,
     server_command,
     write_points_ply,
 )
 from mpirecon.poissonrecon.slabmesh import slab_path  # noqa: E402
+from mpirecon.poissonrecon.slabs import PARTITION_DEPTH  # noqa: E402 (the shallowest used)
 
 DEPTH = 9              # the solve's depth, as a --depth 9 run of the speed benchmark
-PARTITION_DEPTH = 6    # slabs.PARTITION_DEPTH, the shallowest mpirecon uses
 SLABS = 2
-LISTEN_SECONDS = 60    # the server says where it listens within this ...
-SOLVE_SECONDS = 600    # ... and each solve ends within this
+SOLVE_SECONDS = 600    # each solve ends within this
 
 
 def ground(rng, n):
@@ -108,64 +106,30 @@ def block(points: int, seed: int):
     return xyz, normals
 
 
-def training_solve(bin_dir: str, points: str, run: str, threads: int) -> bool:
-    """One solve of ``points`` by the programs in ``bin_dir``, its logs and meshes in ``run``:
-    serial with one thread, else OpenMP with ``threads``. True when both slab meshes exist."""
+def training_solve(bin_dir: str, points: str, run: str, threads: int) -> None:
+    """One solve of ``points`` by the programs in ``bin_dir``, its server's log and the
+    meshes in ``run``: serial with one thread, else OpenMP with ``threads`` (the server one
+    thread, as in a run). RuntimeError (or OSError: no such program) when it fails."""
     os.makedirs(run, exist_ok=True)
     serial = threads == 1
     pc = PoissonConfig()
     mesh = os.path.join(run, "mesh.ply")
-    server_log, client_log = os.path.join(run, "server.log"), os.path.join(run, "client.log")
     server_cmd = server_command(
         os.path.join(bin_dir, SERVER), points, run, mesh, SLABS, depth=DEPTH,
         partition_depth=PARTITION_DEPTH, samples_per_node=pc.samples_per_node,
         point_weight=pc.point_weight, base_depth=min(pc.full_depth, DEPTH),
         linear_fit=pc.linear_fit, serial=serial)
     token = {TOKEN_ENV: secrets.token_hex(16)}  # the run's secret, sent on each connection
-    with open(server_log, "wb") as out:  # the server takes one thread, as in a run
-        try:
-            server = subprocess.Popen(server_cmd, stdout=out, stderr=subprocess.STDOUT,
-                                      env=dict(os.environ, OMP_NUM_THREADS="1", **token))
-        except OSError as exc:  # no such program, not executable
-            out.write(f"cannot start the server: {exc}\n".encode())
-            return False
-    try:
-        deadline, address = time.monotonic() + LISTEN_SECONDS, None
-        while address is None and server.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-            with open(server_log, "rb") as fh:
-                address = server_address(fh.read().decode("utf-8", "replace"))
-        if address is None:
-            return False
-        client_cmd = client_command(os.path.join(bin_dir, CLIENT), "127.0.0.1", address[1],
-                                    slabs=SLABS, serial=serial)
-        with open(client_log, "wb") as out:
-            client = subprocess.run(client_cmd, stdout=out, stderr=subprocess.STDOUT,
-                                    env=dict(os.environ, OMP_NUM_THREADS=str(threads), **token),
-                                    timeout=SOLVE_SECONDS, check=False)
-        if client.returncode != 0 or server.wait(timeout=SOLVE_SECONDS) != 0:
-            return False
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        with open(client_log, "ab") as out:
-            out.write(f"the training solve stopped: {exc}\n".encode())
-        return False
-    finally:
-        if server.poll() is None:
-            server.kill()
-            server.wait()
-    return all(os.path.exists(slab_path(mesh, i)) for i in range(SLABS))
-
-
-def _log_ends(run: str) -> str:
-    ends = []
-    for name in ("server.log", "client.log"):
-        try:
-            with open(os.path.join(run, name), "rb") as fh:
-                lines = fh.read().decode("utf-8", "replace").splitlines()[-5:]
-        except OSError:
-            lines = ["(no log)"]
-        ends.append(f"{run}/{name}:\n" + "\n".join(lines))
-    return "\n".join(ends)
+    _, log = run_solver(
+        server_cmd, lambda host, port: [client_command(
+            os.path.join(bin_dir, CLIENT), "127.0.0.1", port, slabs=SLABS, serial=serial)],
+        env=dict(os.environ, OMP_NUM_THREADS="1", **token), timeout=SOLVE_SECONDS,
+        client_env=dict(os.environ, OMP_NUM_THREADS=str(threads), **token))
+    with open(os.path.join(run, "server.log"), "w") as fh:
+        fh.write(log)
+    missing = [i for i in range(SLABS) if not os.path.exists(slab_path(mesh, i))]
+    if missing:
+        raise RuntimeError(f"no mesh for slab {missing[0]}: {log[-2000:]}")
 
 
 def main(argv=None) -> int:
@@ -180,8 +144,10 @@ def main(argv=None) -> int:
     write_points_ply(points, *block(args.points, args.seed))
     for name, threads in (("serial", 1), ("threads", 2)):
         run = os.path.join(args.work_dir, f"run-{name}")
-        if not training_solve(args.bin_dir, points, run, threads):
-            print(f"the {name} training solve failed:\n{_log_ends(run)}", file=sys.stderr)
+        try:
+            training_solve(args.bin_dir, points, run, threads)
+        except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
+            print(f"the {name} training solve failed: {exc}", file=sys.stderr)
             return 1
     return 0
 

@@ -3,7 +3,8 @@ PoissonReconClient, PoissonRecon 18.74/18.75, built by scripts/build_poissonreco
 they are (built with mpirecon's patches), their command lines, what the server prints, and the
 points file they read (slabmesh.py reads the meshes they write).
 
-No MPI here (processes.py runs them on the ranks); the slab benchmark uses the same pieces.
+No MPI here (processes.py runs them on the ranks); the benchmarks and the build's training
+solves run them on one machine with run_solver.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import subprocess
+import time
 
 import numpy as np
 
@@ -164,3 +167,40 @@ def slab_ranges(log: str) -> list[tuple[int, int]]:
 def slab_starts(log: str) -> list[int]:
     """Where each slab after the first begins, in partitions (slab_ranges)."""
     return [b for _, b in slab_ranges(log)[:-1]]
+
+
+def run_solver(server_cmd: list[str], client_cmds, env: dict | None = None,
+               timeout: float = 3600, client_env: dict | None = None) -> tuple[float, str]:
+    """PoissonReconServer (``server_cmd``) and its clients on this machine, outside mpirecon's
+    pipeline (which runs them on the ranks: processes.py). The clients start once the server
+    says where it listens: ``client_cmds(host, port)`` gives their command lines; they run
+    with ``client_env`` (default: ``env``, the server's). Returns the seconds from the
+    server's start and its whole log; raises RuntimeError when a process fails, and leaves
+    none running."""
+    started = time.perf_counter()
+    server = subprocess.Popen(server_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True, env=env)
+    head, clients = [], []
+    try:
+        while not head or server_address(head[-1]) is None:
+            line = server.stdout.readline()
+            if not line:
+                raise RuntimeError("the server stopped before listening: "
+                                   f"{''.join(head)[-3000:]}")
+            head.append(line)
+        clients = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    text=True, env=env if client_env is None else client_env)
+                   for cmd in client_cmds(*server_address(head[-1]))]
+        rest, _ = server.communicate(timeout=timeout)
+        for c in clients:
+            _, err = c.communicate(timeout=120)
+            if c.returncode != 0:
+                raise RuntimeError(f"a client failed ({c.returncode}): {err[-2000:]}")
+    finally:  # a client that died leaves the server waiting, and the other way round
+        for proc in (server, *clients):
+            if proc.poll() is None:
+                proc.kill()
+    log = "".join(head) + rest
+    if server.returncode != 0:
+        raise RuntimeError(f"the server failed ({server.returncode}): {log[-3000:]}")
+    return time.perf_counter() - started, log
