@@ -9,6 +9,10 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
         the whole job's; open edges near the 4x4 grid's seam lines in both default meshes
     python benchmarks/solve_scale_benchmark.py size [--copies 125] [--grid 6x6] [...]
         one default run of a larger city: the same figures
+    python benchmarks/solve_scale_benchmark.py slabs [--counts 24,32] [--repeats 1] [...]
+        the city's default on its 4x4 grid with each given number of slabs (--solver-slabs),
+        alternating: what the slabs cost in time (their padding) against what they save in
+        each client's memory
     python benchmarks/solve_scale_benchmark.py weak [--ks 1,4,8] [--resolution 0.2]
         K copies on K ranks (make_input(dir, K, 2), grid Kx2, one thread each): the largest
         process against K=1's
@@ -184,6 +188,27 @@ def city(args) -> list[dict]:
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def slab_counts(args) -> list[dict]:
+    """The city's default solve with each of --counts slabs, alternating, --repeats rounds:
+    every run's figures (the solve's seconds beside each client's peak)."""
+    work = tempfile.mkdtemp(prefix="mpirecon-slabs-")
+    try:
+        store, total = ingest_city(work, args.copies, args.columns, args.ranks)
+        counts = args.counts.split(",")
+        rows = []
+        for repeat in range(args.repeats):
+            for count in counts if repeat % 2 == 0 else reversed(counts):
+                row = run_case(store, work, f"slabs-{count}-{repeat + 1}", args.ranks,
+                               args.grid, args.resolution, extra=("--solver-slabs", count))
+                row["points"], row["repeat"] = total, repeat
+                rows.append(row)
+                print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+        summary(rows)
+        return rows
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def weak(args) -> list[dict]:
@@ -565,6 +590,15 @@ def main(argv=None):
         s.add_argument("--grid", default="4x4" if name == "city" else "6x6")
         s.add_argument("--keep", default=None)
         s.add_argument("--json", default=None)
+    sl = sub.add_parser("slabs")
+    sl.add_argument("--counts", default="24,32")
+    sl.add_argument("--repeats", type=int, default=1)
+    sl.add_argument("--copies", type=int, default=50)
+    sl.add_argument("--columns", type=int, default=7)
+    sl.add_argument("--ranks", type=int, default=2)
+    sl.add_argument("--resolution", type=float, default=0.4)
+    sl.add_argument("--grid", default="4x4")
+    sl.add_argument("--json", default=None)
     w = sub.add_parser("weak")
     w.add_argument("--ks", default="1,4,8")
     w.add_argument("--resolution", type=float, default=0.2)
@@ -584,8 +618,8 @@ def main(argv=None):
                    help="server_memory_benchmark.py's results, for the server's fit")
     f.add_argument("--json", default=None)
     args = p.parse_args(argv)
-    result = {"city": city, "size": city, "weak": weak, "example": example, "threads": threads,
-              "fit": fit}[args.mode](args)
+    result = {"city": city, "size": city, "slabs": slab_counts, "weak": weak,
+              "example": example, "threads": threads, "fit": fit}[args.mode](args)
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as fh:

@@ -190,7 +190,7 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     per_chunk = plan("open3d")
     assert per_chunk.solve is None
     default, nine = plan("distributed"), plan("distributed", slabs=9)
-    # 3.4e5 surface cells: slabs of about PARALLEL_SLAB_CELLS (a power of two of them), well
+    # 3.4e5 surface cells: slabs of about PARALLEL_SLAB_CELLS (a count that deals out evenly), well
     # within memory
     assert default.solve["slabs"] == 2 and nine.solve["slabs"] == 9
     one = plan("distributed", slabs=1)
@@ -237,20 +237,25 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert abs(plan("distributed", slabs=5).solve["client_peak_bytes"] / 414e6 - 1) < 0.2
 
 
-def test_the_slabs_for_parallelism_are_a_power_of_two_so_they_deal_out_evenly():
-    from mpirecon.planning.costmodel import PARALLEL_SLAB_CELLS, slabs_for_parallelism
+def test_the_slabs_for_parallelism_deal_out_evenly_and_hold_about_the_cells_asked():
+    from mpirecon.planning.costmodel import EVEN_DEAL, PARALLEL_SLAB_CELLS, slabs_for_parallelism
 
     assert slabs_for_parallelism(0) == 2         # even a small block: two ranks busy
     assert slabs_for_parallelism(PARALLEL_SLAB_CELLS) == 2
     assert slabs_for_parallelism(2.2 * PARALLEL_SLAB_CELLS) == 2
     assert slabs_for_parallelism(4.5 * PARALLEL_SLAB_CELLS) == 4   # not 5, dealt 3 + 2
     assert slabs_for_parallelism(14.6 * PARALLEL_SLAB_CELLS) == 16  # 8 copies of the example
-    assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 64
-    # whatever the size, a slab holds within sqrt(2) of PARALLEL_SLAB_CELLS: weak scaling
+    assert slabs_for_parallelism(23 * PARALLEL_SLAB_CELLS) == 24   # the 20 M city: not 32
+    assert slabs_for_parallelism(47 * PARALLEL_SLAB_CELLS) == 48
+    # whatever the size, the slabs deal out evenly over 1, 2, 4 and 8 ranks and a slab holds
+    # within sqrt(2) of PARALLEL_SLAB_CELLS (weak scaling), from 16 slabs' worth within 1.25x
     for i in range(200):
         cells = 2 * PARALLEL_SLAB_CELLS * 2500 ** (i / 199)
-        per_slab = cells / slabs_for_parallelism(cells)
-        assert PARALLEL_SLAB_CELLS / 2 ** 0.5 - 1 <= per_slab <= 2 ** 0.5 * PARALLEL_SLAB_CELLS + 1
+        slabs = slabs_for_parallelism(cells)
+        assert slabs % EVEN_DEAL == 0 or slabs in (2, 4)
+        per_slab = cells / slabs
+        spread = 1.25 if cells >= 16 * PARALLEL_SLAB_CELLS else 2 ** 0.5
+        assert PARALLEL_SLAB_CELLS / spread - 1 <= per_slab <= spread * PARALLEL_SLAB_CELLS + 1
 
 
 def test_a_clients_slab_counts_its_points_apart_from_its_cells_and_the_slabs_fit_its_memory():

@@ -86,6 +86,7 @@ SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-s
 # ranks at depth 10, 2 slabs 32 s and 4 slabs 39 s): 200,000 cells keep the example block to 2
 PARALLEL_SLAB_CELLS = 200_000
 MIN_SLABS = 2  # ... and never fewer than this by default (a laptop has two cores)
+EVEN_DEAL = 8  # ... in a count that deals out evenly over 1, 2, 4 and 8 ranks
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve.
 # A rank's own peak is the largest of three stages, each measured as the rank's high-water
 # mark when it ended (the report's timeline, peak_rss_bytes): its read (its chunks' points
@@ -187,16 +188,27 @@ def slabs_for_memory(surface_cells: float, points: float,
 
 
 def slabs_for_parallelism(surface_cells: float) -> int:
-    """Slabs of about PARALLEL_SLAB_CELLS surface cells: a power of two of them, so that the
-    slabs deal out evenly over 1, 2, 4, 8 ... ranks (5 slabs dealt 3/2 over 2 ranks took 1.2x
-    the time of 2 on the example block), the one nearest to the count (in ratio), so that a
-    slab holds within sqrt(2) of that many cells either way, whatever the problem's size (the
-    largest power of two at most the count let slabs grow to twice it: 8 slabs of 365,000
-    cells for 8 copies of the example, where 4 copies had 8 of 183,000, and their clients
-    1.9x the memory); and at least MIN_SLABS, so that even a small block keeps two ranks busy
-    (PoissonRecon's client took 35.0 s for one slab of the example and 35.9 s for two)."""
+    """Slabs of about PARALLEL_SLAB_CELLS surface cells: the count nearest (in ratio) to that
+    among those that deal out evenly over 1, 2, 4 and 8 ranks, a power of two up to
+    EVEN_DEAL and a multiple of it beyond (5 slabs dealt 3/2 over 2 ranks took 1.2x the time
+    of 2 on the example block). Neighbouring counts differ by at most 2x, so a slab holds
+    within sqrt(2) of that many cells whatever the problem's size (weak scaling: the largest
+    power of two at most the count let slabs grow to twice it, 8 slabs of 365,000 cells for
+    8 copies of the example where 4 copies had 8 of 183,000, and their clients 1.9x the
+    memory); from 2 x EVEN_DEAL within 1.25x (a power of two took the 20 M city's 23 slabs'
+    worth to 32, and each slab costs its padding: 24 slabs solved in 0.90-0.95x the time of
+    32, their clients 1.13x the memory). At least MIN_SLABS, so that even a small block keeps
+    two ranks busy (PoissonRecon's client took 35.0 s for one slab of the example and 35.9 s
+    for two)."""
     wanted = max(surface_cells / PARALLEL_SLAB_CELLS, 1.0)
-    return max(MIN_SLABS, 1 << round(math.log2(wanted)))
+    if wanted <= EVEN_DEAL:
+        below = 1 << math.floor(math.log2(wanted))
+        above = 2 * below
+    else:
+        below = EVEN_DEAL * math.floor(wanted / EVEN_DEAL)
+        above = below + EVEN_DEAL
+    nearest = below if wanted / below <= above / wanted else above
+    return max(MIN_SLABS, nearest)
 
 
 def solve_client_peak(surface_cells: float, points: float, slabs: int) -> float:
