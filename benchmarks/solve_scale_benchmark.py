@@ -132,6 +132,11 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
     return row
 
 
+def print_row(row: dict) -> None:
+    """A run's figures as they come, one JSON line (the mesh's path left out)."""
+    print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+
+
 def slab_measures(store: str, solve: dict, cell: float) -> dict:
     """Each slab's points and surface cells, as the plan counts them (the store's cells with
     points, a column of store cells going to the slab that holds its centre), from the slab
@@ -178,7 +183,7 @@ def city(args) -> list[dict]:
                 fig = near_seams(row["mesh"], store, 4, 4)
                 row["open_edges_near_4x4_seams"] = fig["boundary_edges_near_seams"]
             rows.append(row)
-            print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+            print_row(row)
         if args.mode == "city":
             ratio = rows[0]["open_edges_near_4x4_seams"] / max(
                 rows[1]["open_edges_near_4x4_seams"], 1)
@@ -204,7 +209,7 @@ def slab_counts(args) -> list[dict]:
                                args.grid, args.resolution, extra=("--solver-slabs", count))
                 row["points"], row["repeat"] = total, repeat
                 rows.append(row)
-                print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+                print_row(row)
         summary(rows)
         return rows
     finally:
@@ -221,7 +226,7 @@ def weak(args) -> list[dict]:
             row["points"], row["K"] = total, k
             row["largest_process_mb"] = max(p for _, p in row["processes_mb"])
             rows.append(row)
-            print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+            print_row(row)
         finally:
             shutil.rmtree(work, ignore_errors=True)
     first = rows[0]["largest_process_mb"]
@@ -249,7 +254,7 @@ def example(args) -> list[dict]:
             row = run_case(store, work, f"example-{resolution}-{slabs}", 2, "2x2",
                            float(resolution), extra=extra)
             rows.append(row)
-            print(json.dumps({k: v for k, v in row.items() if k != "mesh"}), flush=True)
+            print_row(row)
         summary(rows)
         return rows
     finally:
