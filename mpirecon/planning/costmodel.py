@@ -196,7 +196,7 @@ def slabs_for_parallelism(surface_cells: float) -> int:
     power of two at most the count let slabs grow to twice it, 8 slabs of 365,000 cells for
     8 copies of the example where 4 copies had 8 of 183,000, and their clients 1.9x the
     memory); from 2 x EVEN_DEAL within 1.25x (a power of two took the 20 M city's 23 slabs'
-    worth to 32, and each slab costs its padding: 24 slabs solved in 0.90-0.95x the time of
+    worth to 32, and each slab costs its padding: 24 slabs solved in 0.89-0.95x the time of
     32, their clients 1.13x the memory). At least MIN_SLABS, so that even a small block keeps
     two ranks busy (PoissonRecon's client took 35.0 s for one slab of the example and 35.9 s
     for two)."""
