@@ -13,6 +13,8 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXAMPLE_TILES = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier",
                                               "*.laz")))
+# a second real block, of another city and system (Eugene, Oregon; US survey feet)
+AUTZEN_TILES = [os.path.join(REPO, "tests", "data", "autzen_trim.laz")]
 
 
 def mpi_env() -> dict:
@@ -155,7 +157,6 @@ def run_measured(ranks: int, *args: str, sampler=JobMemory
     """``mpirun -n RANKS python -m mpirecon ARGS`` with its process tree followed by
     ``sampler(pid)`` (JobMemory or a subclass): (the finished process, wall seconds, the
     sampler's figures)."""
-
     cmd = ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
            *map(str, args)]
     began = time.perf_counter()

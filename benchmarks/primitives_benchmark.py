@@ -27,7 +27,7 @@ import tempfile
 import time
 
 import numpy as np
-from benchlib import EXAMPLE_TILES, REPO, mpi_env, print_table, write_json
+from benchlib import AUTZEN_TILES, EXAMPLE_TILES, REPO, mpi_env, print_table, write_json
 
 sys.path.insert(0, REPO)
 
@@ -38,7 +38,7 @@ from mpirecon.store.format import read_meta  # noqa: E402
 from mpirecon.store.reader import sample_spacing  # noqa: E402
 from mpirecon.surface.coverage import COVERAGE_CELLS, chunk_coverage  # noqa: E402
 
-AUTZEN = os.path.join(REPO, "tests", "data", "autzen_trim.laz")
+BLOCKS = (("example block", EXAMPLE_TILES), ("Autzen", AUTZEN_TILES))
 
 
 def side_by_side(ways: dict, repeats: int) -> dict:
@@ -61,12 +61,19 @@ def row(what: str, got: dict, same: bool) -> dict:
             "ratio": round(after / before, 3), "same_result": bool(same)}
 
 
-def spacing_rows(folder: str, repeats: int) -> list[dict]:
+def ingested(folder: str) -> dict[str, str]:
+    """Each of BLOCKS ingested once into ``folder``: name -> store."""
+    stores = {}
+    for name, tiles in BLOCKS:
+        stores[name] = os.path.join(folder, f"{name.split()[0]}.h5")
+        subprocess.run([sys.executable, "-m", "mpirecon", "ingest", *tiles, "-o", stores[name],
+                        "-q"], env=mpi_env(), check=True)
+    return stores
+
+
+def spacing_rows(stores: dict[str, str], repeats: int) -> list[dict]:
     rows = []
-    for name, tiles in (("example block", EXAMPLE_TILES), ("Autzen", [AUTZEN])):
-        store = os.path.join(folder, f"{name.split()[0]}.h5")
-        subprocess.run([sys.executable, "-m", "mpirecon", "ingest", *tiles, "-o", store, "-q"],
-                       env=mpi_env(), check=True)
+    for name, store in stores.items():
         meta = read_meta(store)
 
         def measured(count, meta=meta):
@@ -142,26 +149,22 @@ def mesh_rows(repeats: int) -> list[dict]:
     return rows
 
 
-def epsg_row(repeats: int) -> dict:
+def epsg_row(store: str, repeats: int) -> dict:
     """The first identification in a fresh process (pyproj imported and the text parsed
-    first, as a run has them by then): what every rank paid before ingest kept the code."""
+    first, as a run has them by then): what every rank paid before ingest kept the code;
+    and whether the code kept is the one PROJ finds."""
     code = ("import sys, time; sys.path.insert(0, sys.argv[1]);"
             "from mpirecon.store.format import read_meta;"
             "from mpirecon.store.crs import _parsed, epsg_of, store_epsg;"
             "m = read_meta(sys.argv[2]); _parsed(m.crs); t = time.perf_counter();"
-            "epsg_of(m.crs); a = time.perf_counter() - t; t = time.perf_counter();"
-            "store_epsg(m); print(a, time.perf_counter() - t)")
-    with tempfile.TemporaryDirectory() as folder:
-        store = os.path.join(folder, "autzen.h5")
-        subprocess.run([sys.executable, "-m", "mpirecon", "ingest", AUTZEN, "-o", store, "-q"],
-                       env=mpi_env(), check=True)
-        runs = [tuple(map(float, subprocess.run(
-            [sys.executable, "-c", code, REPO, store], capture_output=True, text=True,
-            check=True).stdout.split())) for _ in range(repeats)]
-    return {"what": "EPSG code of Autzen's system, at the write", "before_s":
-            round(min(r[0] for r in runs), 4), "after_s": round(min(r[1] for r in runs), 4),
-            "ratio": round(min(r[1] for r in runs) / min(r[0] for r in runs), 4),
-            "same_result": True}
+            "found = epsg_of(m.crs); a = time.perf_counter() - t; t = time.perf_counter();"
+            "kept = store_epsg(m); print(a, time.perf_counter() - t, found == kept)")
+    runs = [subprocess.run([sys.executable, "-c", code, REPO, store], capture_output=True,
+                           text=True, check=True).stdout.split() for _ in range(repeats)]
+    before, after = min(float(r[0]) for r in runs), min(float(r[1]) for r in runs)
+    return {"what": "EPSG code of Autzen's system, at the write", "before_s": round(before, 4),
+            "after_s": round(after, 4), "ratio": round(after / before, 4),
+            "same_result": all(r[2] == "True" for r in runs)}
 
 
 def main(argv=None) -> None:
@@ -170,9 +173,10 @@ def main(argv=None) -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="mpirecon-primitives-") as folder:
-        rows = spacing_rows(folder, args.repeats)
-    rows += mesh_rows(args.repeats)
-    rows.append(epsg_row(args.repeats))
+        stores = ingested(folder)
+        rows = spacing_rows(stores, args.repeats)
+        rows += mesh_rows(args.repeats)
+        rows.append(epsg_row(stores["Autzen"], args.repeats))
     write_json(args.json, rows)
     print_table(["what", "before s", "after s", "after / before", "same result"],
                 [[r["what"], r["before_s"], r["after_s"], r["ratio"],

@@ -42,12 +42,18 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from benchlib import EXAMPLE_TILES, JobMemory, mpi_env, print_table, write_json  # noqa: E402
+from benchlib import (  # noqa: E402
+    AUTZEN_TILES,
+    EXAMPLE_TILES,
+    JobMemory,
+    mpi_env,
+    print_table,
+    write_json,
+)
 
 from mpirecon.run.timeline import stage_seconds  # noqa: E402
 
-BLOCKS = {"montpellier": EXAMPLE_TILES,
-          "autzen": [os.path.join(REPO, "tests", "data", "autzen_trim.laz")]}
+BLOCKS = {"montpellier": EXAMPLE_TILES, "autzen": AUTZEN_TILES}
 RECONSTRUCT = ("--grid", "2x2", "--depth", "9", "--threads", "1", "-q")
 RUNS = {  # name: (ranks, extra arguments); ranks 0: the single process
     "single": (0, ()),
