@@ -23,11 +23,13 @@ the seams, weak scaling, the memory model and a projection to the seed's 1.18 bi
         the same bytes, or how far the surfaces are apart (the solver's thread noise)
     python benchmarks/solve_scale_benchmark.py fit RESULT.json... [--server SERVER.json...]
             [--json docs/...]
-        the solve's memory model (planning/costmodel.py) fitted to every run measured: each
-        client's largest slab (from the server's slab boundaries), each rank's stage that set
-        its peak (the report's timeline), the server (with server_memory_benchmark.py's
+        the solve's memory model (planning/costmodel.py) fitted to every run measured, by the
+        least worst relative error (the models are held to every process within 20%): each
+        run's largest client (in the plan's form: the mean slab times the imbalance), each
+        rank's stages (the report's timeline), the server (with server_memory_benchmark.py's
         terrain, docs/server_memory*.json by default); each process's prediction against its
-        measure, and the projection to 1.18 billion points
+        measure and against a fit that leaves it out, and the projection to 1.18 billion
+        points
 
 A rank's peak is its own VmHWM (the report); a client's and the server's, their VmHWM sampled
 every 0.25 s by the rank that runs them (poissonrecon/processes.py); the whole job's, the
@@ -336,9 +338,10 @@ def largest_slab(r: dict) -> tuple[float, float, str]:
 
 
 def fit(args) -> dict:
-    """The client model (a fixed part, bytes per point and per surface cell of its largest
-    slab) by least squares on every run, and each process's prediction by the plan's model
-    (the slabs' mean times the imbalance) against its measure."""
+    """The client model: a least-squares fit on every run's largest slab as measured (a fixed
+    part, bytes per point and per surface cell), each run's client against the plan's model
+    (the slabs' mean times the imbalance), and the plan's form fitted (fit_client_model);
+    then the ranks' and the server's models, and the projection."""
     from mpirecon.planning import costmodel
 
     runs = []
@@ -376,17 +379,76 @@ def fit(args) -> dict:
           f"{costmodel.SLAB_IMBALANCE} on the mean); worst client error of the model: "
           f"{worst:.0%}; measured imbalance (largest slab / mean, points or cells): "
           f"{max(imbalance, default=math.nan):.2f} at most")
+    client = fit_client_model(runs)
     own = fit_rank_model(runs)
     server = fit_server_model(runs, args.server)
     result = {"fit_client_base_bytes": round(base), "fit_client_per_point_bytes": round(per_point),
               "fit_client_per_cell_bytes": round(per_cell),
-              "worst_client_error": round(worst, 3),
+              "worst_client_error": round(worst, 3), "client_model": client,
               "largest_measured_imbalance": round(max(imbalance, default=math.nan), 3),
               "rows": rows, "rank_model": own, "server_model": server,
               "projection": project(runs),
               # a server allowed more, for the partitions the clients' memory asks
               "projection_server_16gb": project(runs, server_memory=16e9)}
     return result
+
+
+def minimax(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    """The coefficients c >= 0 of the model x @ c whose worst relative error on ``y`` is the
+    least (the criterion the models are held to: every process within 20%), by linear
+    programming; and that error. Each column is scaled to at most 1 for the solver (HiGHS
+    treats coefficients below 1e-9 as zero)."""
+    from scipy.optimize import linprog
+
+    a = x / y[:, None]
+    scale = np.abs(a).max(axis=0)
+    scale[scale == 0] = 1.0
+    a = a / scale
+    n, m = a.shape[1], len(a)
+    # minimise t with -t <= a c - 1 <= t
+    bound = np.vstack([np.c_[a, -np.ones(m)], np.c_[-a, -np.ones(m)]])
+    res = linprog(np.r_[np.zeros(n), 1.0], A_ub=bound, b_ub=np.r_[np.ones(m), -np.ones(m)],
+                  bounds=[(0, None)] * (n + 1), method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"minimax fit: {res.message}")
+    return res.x[:n] / scale, float(res.x[n])
+
+
+def left_out_errors(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Each sample's relative error under the minimax fit to all the others."""
+    out = []
+    for i in range(len(y)):
+        others = np.arange(len(y)) != i
+        out.append(x[i] @ minimax(x[others], y[others])[0] / y[i] - 1)
+    return np.array(out)
+
+
+def fit_client_model(runs) -> dict:
+    """The client model in the plan's own form (costmodel.solve_client_peak: a fixed part and
+    bytes per point and per surface cell of the mean slab times the imbalance, for the job's
+    points and cells), fitted to the largest client of every run by the least worst error;
+    each run against it and against a fit that leaves it out."""
+    from mpirecon.planning import costmodel
+
+    y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
+    share = np.array([(costmodel.SLAB_IMBALANCE if r["slabs"] > 1 else 1.0) / r["slabs"]
+                      for r in runs])
+    x = np.column_stack([np.ones(len(runs)),
+                         share * np.array([r["points"] for r in runs], float),
+                         share * np.array([r["surface_cells"] for r in runs], float)])
+    coef, worst = minimax(x, y)
+    left = left_out_errors(x, y)
+    rows = [[r["label"], r["slabs"], round(yi / MB), round(x[i] @ coef / MB),
+             f"{x[i] @ coef / yi - 1:+.0%}", f"{left[i]:+.0%}"]
+            for i, (r, yi) in enumerate(zip(runs, y))]
+    print_table(["run", "slabs", "client_MB", "minimax_MB", "error", "left_out"], rows)
+    print(f"least worst error, client ({len(y)} runs, the plan's form): {coef[0] / MB:.1f} MB "
+          f"+ {coef[1]:.1f} B x points + {coef[2]:.1f} B x surface cells of the mean slab x "
+          f"{costmodel.SLAB_IMBALANCE}; worst error {worst:.1%}, of a fit leaving each out "
+          f"{np.abs(left).max():.1%}")
+    return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 1)], "rows": rows,
+            "worst_error": round(worst, 3),
+            "worst_left_out_error": round(float(np.abs(left).max()), 3)}
 
 
 def server_samples(runs, server_paths: list[str]) -> list[tuple]:
@@ -414,37 +476,33 @@ def server_samples(runs, server_paths: list[str]) -> list[tuple]:
 
 
 def fit_server_model(runs, server_paths: list[str]) -> dict:
-    """The server: a fixed part, bytes per covered x-y cell of the partition depth over the
-    slabs, and bytes per slab per cell of the 2^p x 2^p cross-section, by least squares on
-    the relative error over every server measured; each against the plan's model, and each
-    predicted by a fit that leaves it out."""
+    """The server (costmodel.server_peak_of_cells): a fixed part, bytes per covered x-y cell
+    of the partition depth, per such cell over the slabs, and per slab per cell of the 2^p x
+    2^p cross-section, fitted to every server measured by the least worst relative error;
+    each against the plan's model, and each predicted by a fit that leaves it out."""
     from mpirecon.planning import costmodel
 
     samples = server_samples(runs, server_paths)
-    x = np.array([[1.0, cells / slabs, slabs * 4.0 ** depth]
+    x = np.array([[1.0, cells, cells / slabs, slabs * 4.0 ** depth]
                   for _, depth, slabs, cells, _ in samples])
     y = np.array([m for *_, m in samples])
-
-    def solve(mask):
-        return np.linalg.lstsq(x[mask] / y[mask, None], np.ones(mask.sum()), rcond=None)[0]
-
-    every = np.ones(len(y), bool)
-    coef = solve(every)
-    rows, worst, worst_left = [], 0.0, 0.0
+    coef, worst_fit = minimax(x, y)
+    left = left_out_errors(x, y)
+    rows, worst = [], 0.0
     for i, (label, depth, slabs, cells, measured) in enumerate(samples):
         model = costmodel.server_peak_of_cells(cells, depth, slabs)
-        left = x[i] @ solve(every & (np.arange(len(y)) != i))
         worst = max(worst, abs(model / measured - 1))
-        worst_left = max(worst_left, abs(left / measured - 1))
         rows.append([label, depth, slabs, round(cells), round(measured / MB), round(model / MB),
-                     f"{model / measured - 1:+.0%}", f"{left / measured - 1:+.0%}"])
+                     f"{model / measured - 1:+.0%}", f"{left[i]:+.0%}"])
     print_table(["server", "pdepth", "slabs", "covered", "server_MB", "model_MB", "error",
                  "left_out"], rows)
-    print(f"least squares, server ({len(y)}): {coef[0] / MB:.1f} MB + {coef[1]:.0f} B x covered "
-          f"cells of depth p / slabs + {coef[2]:.1f} B x slabs x 4^p; worst error of the model "
-          f"{worst:.0%}, of a fit leaving each out {worst_left:.0%}")
-    return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 2)], "rows": rows,
-            "worst_error": round(worst, 3), "worst_left_out_error": round(worst_left, 3)}
+    print(f"least worst error, server ({len(y)}): {coef[0] / MB:.1f} MB + {coef[1]:.0f} B x "
+          f"covered cells of depth p + {coef[2]:.0f} B x those / slabs + {coef[3]:.2f} B x "
+          f"slabs x 4^p (worst {worst_fit:.1%}); worst error of the model {worst:.1%}, of a "
+          f"fit leaving each out {np.abs(left).max():.1%}")
+    return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 1), round(coef[3], 2)],
+            "rows": rows, "worst_error": round(worst, 3),
+            "worst_left_out_error": round(float(np.abs(left).max()), 3)}
 
 
 def fit_rank_model(runs) -> dict:
@@ -458,8 +516,8 @@ def fit_rank_model(runs) -> dict:
     largest chunk); the cut's bytes per surface cell of a column on that base."""
     from mpirecon.planning import costmodel
 
-    rows, read_fit, finish_fit, cut_seen = [], ([], []), ([], []), []
-    for r in runs:
+    rows, read_fit, finish_fit, cut_seen, inputs = [], ([], []), ([], []), [], []
+    for run_index, r in enumerate(runs):
         if "rank_stage_peaks_mb" not in r or "chunks" not in r:
             continue  # measured before the stages' peaks were reported
         for rank, peak in enumerate(r["rank_peaks_mb"]):
@@ -482,6 +540,8 @@ def fit_rank_model(runs) -> dict:
                 finish_fit[0].append([1.0, largest_cells])
                 finish_fit[1].append(finish * MB)
             model = costmodel.distributed_own_peak(points, largest, column, largest_cells)
+            inputs.append((run_index, (points, largest, column, largest_cells), peak * MB,
+                           (read * MB, cut * MB, finish * MB)))
             rows.append([r["label"], rank, points, largest, column, largest_cells, read,
                          cut if cut > read else "<", finish if finish > cut else "<", peak,
                          round(model / MB), f"{model / (peak * MB) - 1:+.0%}"])
@@ -508,7 +568,59 @@ def fit_rank_model(runs) -> dict:
             print(f"the cut ({len(cut_seen)} ranks where it set the mark), on that base: at "
                   f"most {per_column:.0f} B x the surface cells of its largest column")
     print(f"worst rank error of the model: {out['worst_rank_error']:.0%}")
+    out.update(fit_rank_constants(inputs, [r["label"] for r in runs]))
     return out
+
+
+def fit_rank_constants(inputs, labels) -> dict:
+    """The constants of costmodel.distributed_own_peak, each stage by the least worst relative
+    error (``inputs``: (run, the rank's figures, its peak and its stages' marks)): the read
+    (a fixed part, bytes per point and per point of the largest chunk) on every rank's read
+    mark; the cut (bytes per surface cell of the largest column and of the largest chunk)
+    and the finish (per surface cell of the largest chunk) on a fixed part after the read,
+    together, on the ranks where each set a new mark. Then the model's worst error over the
+    ranks' peaks, and that of a fit that leaves out each run in turn."""
+    from mpirecon.planning import costmodel
+
+    def stage_fit(keep):
+        mine = [i for i in inputs if keep(i[0])]
+        read_x = np.array([[1.0, f[0], f[1]] for _, f, _, _ in mine])
+        read_y = np.array([marks[0] for *_, marks in mine])
+        (read_base, per_point, per_largest), _ = minimax(read_x, read_y)
+        rows, marks_y = [], []
+        for _, (_, _, column, cells), _, (read, cut, finish) in mine:
+            if cut > read:
+                rows.append([1.0, column, cells, 0.0])
+                marks_y.append(cut)
+            if finish > cut:
+                rows.append([1.0, 0.0, 0.0, cells])
+                marks_y.append(finish)
+        (after, per_column, per_chunk, per_cell), _ = minimax(np.array(rows), np.array(marks_y))
+        return (read_base, per_point, per_largest, after, per_column, per_chunk, per_cell)
+
+    def errors(constants, keep):
+        return [costmodel.distributed_own_peak(*figures, constants=constants) / peak - 1
+                for run, figures, peak, _ in inputs if keep(run)]
+
+    constants = stage_fit(lambda run: True)
+    error = max(map(abs, errors(constants, lambda run: True)))
+    left = {}  # each run's worst rank under the fit to the other runs
+    for out_run in sorted({i[0] for i in inputs}):
+        others = stage_fit(lambda run, out_run=out_run: run != out_run)
+        left[out_run] = max(map(abs, errors(others, lambda run, out_run=out_run:
+                                            run == out_run)))
+    names = ["read base", "per point", "per largest chunk's point", "after-read base",
+             "cut: per column cell", "cut: per largest chunk's cell",
+             "finish: per largest chunk's cell"]
+    print(f"least worst error, rank ({len(inputs)} ranks, each stage on its marks): "
+          + ", ".join(f"{n} {c / MB:.1f} MB" if "base" in n else f"{n} {c:.1f} B"
+                      for n, c in zip(names, constants))
+          + f"; worst error {error:.1%}, of a fit leaving each run out "
+          f"{max(left.values()):.1%} (" + ", ".join(f"{labels[run]} {e:.0%}"
+                                                   for run, e in left.items()) + ")")
+    return {"least_worst_fit": [round(c, 1) for c in constants],
+            "least_worst_error": round(error, 3),
+            "worst_left_out_run_error": round(max(left.values()), 3)}
 
 
 def project(runs, server_memory=None) -> list[dict]:

@@ -111,8 +111,8 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.71 GB)
-    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.71 GB" in proc.stdout
+    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.70 GB)
+    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.70 GB" in proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -284,13 +284,14 @@ def test_a_clients_slab_counts_its_points_apart_from_its_cells_and_the_slabs_fit
 
 
 def test_a_distributed_ranks_peak_is_its_largest_stage():
-    """Read (its points, the largest chunk's normals), cut (one column's surfaces), finish (its
-    largest chunk's surface trimmed): the rank's peak is whichever is largest, and each grows
-    only with its own term."""
+    """Read (its points, the largest chunk's normals), cut (one column's surfaces and one
+    chunk's surface made), finish (its largest chunk's surface trimmed): the rank's peak is
+    whichever is largest, and each grows only with its own term."""
     from mpirecon.planning.costmodel import (
         DIST_AFTER_READ_BASE,
         DIST_BYTES_PER_POINT,
         DIST_BYTES_PER_SURFACE_CELL,
+        DIST_CUT_BYTES_PER_CHUNK_CELL,
         DIST_FINISH_BYTES_PER_SURFACE_CELL,
         DIST_NORMALS_BYTES_PER_POINT,
         DIST_RSS_BASE,
@@ -302,7 +303,8 @@ def test_a_distributed_ranks_peak_is_its_largest_stage():
     # few points, one large chunk alone in its column: the finish
     finish = DIST_AFTER_READ_BASE + DIST_FINISH_BYTES_PER_SURFACE_CELL * 3.2e5
     assert distributed_own_peak(1e5, 1e4, 3.2e5, 3.2e5) == pytest.approx(finish)
-    cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * 5e6
+    cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * 5e6 \
+        + DIST_CUT_BYTES_PER_CHUNK_CELL * 1e5
     assert distributed_own_peak(1e5, 1e4, 5e6, 1e5) == pytest.approx(cut)
     assert distributed_own_peak(2e7, 2e6, 1e5, 1e4) > distributed_own_peak(1e7, 2e6, 1e5, 1e4)
 
@@ -325,23 +327,23 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
         fits = plan(400e6)
     assert fits.solve["client_peak_bytes"] <= 400e6 and "more than" not in caplog.text
-    # a server that may take 100 MB stops the partitions at 2^6 (its model at 2^7: 106 MB)
-    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 100e6)
+    # a server that may take 105 MB stops the partitions at 2^6 (its model at 2^7: 109 MB)
+    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 105e6)
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
-        capped = plan(330e6)
+        capped = plan(320e6)
     assert capped.solve["partition_depth"] == 6
-    assert capped.solve["client_peak_bytes"] > 330e6
-    assert "more than the 0.33 GB a slab may take" in caplog.text
+    assert capped.solve["client_peak_bytes"] > 320e6
+    assert "more than the 0.32 GB a slab may take" in caplog.text
     assert f"{capped.solve['slabs']} slabs over 2^6 partitions" in caplog.text
     assert "--solver-server-memory" in caplog.text
     # a server allowed more lets the partitions deepen, and the slabs follow the memory again
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
-        freed = plan(330e6, server_memory=1e9)
+        freed = plan(320e6, server_memory=1e9)
     assert freed.solve["partition_depth"] > 6 and freed.solve["slabs"] > capped.solve["slabs"]
     assert freed.solve["server_memory_bytes"] == 1e9
-    assert freed.solve["client_peak_bytes"] <= 330e6 and "more than" not in caplog.text
+    assert freed.solve["client_peak_bytes"] <= 320e6 and "more than" not in caplog.text
 
 
 def test_the_server_memory_must_be_a_positive_size():

@@ -50,33 +50,38 @@ SECONDS_PER_CELL = 1.363e-4
 # points where the cells outnumber them, and the surface where the points are dense (walls,
 # trees): per cell alone, a city's slab at 4 points a cell took twice the bytes of the
 # example's at 1.2. The partitions of the space (2^pDepth) cost the client little (2 to 32
-# slabs of a terrain, 2^6 to 2^10: within the noise). Refitted on 2026-12-20
-# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory model") to the
-# example block at 0.15 to 0.4 m with 1 to 40 slabs and the synthetic cities of 20 M and
-# 50 M points; PoissonRecon 18.75 patched, serial.
-CLIENT_BASE = 322e6               # bytes: a client with almost nothing to solve
-CLIENT_PER_POINT = 427.0          # bytes per point of the slab it holds
-CLIENT_PER_SURFACE_CELL = 760.0   # bytes per surface cell of that slab
+# slabs of a terrain, 2^6 to 2^10: within the noise; nor does the octree's depth: the same
+# terrain at depths 10 to 13 with the same finest cells took 613-638 MB). Refitted on
+# 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory
+# model") to the largest client of 24 runs (the example block at 0.15 to 0.4 m with 1 to 40
+# slabs, the synthetic cities of 20 M and 50 M points with 23 to 116 slabs, the weak-scaling
+# runs of 0.4 M to 3.2 M points), in the plan's own form (the mean slab times the imbalance),
+# by the least worst relative error: every one within 15.2% (a fit that leaves each out
+# predicts it within 20%); PoissonRecon 18.75 patched, serial.
+CLIENT_BASE = 310.3e6             # bytes: a client with almost nothing to solve
+CLIENT_PER_POINT = 381.5          # bytes per point of the slab it holds
+CLIENT_PER_SURFACE_CELL = 1011.7  # bytes per surface cell of that slab
 SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
 # cube, down to the partition depth p. Its peak is a fixed part, a part per covered cell of
-# depth p of one slab (the x-y cells of depth p the surface crosses, over the slabs) and a part
-# per slab that grows with the whole cross-section of depth p (4^p cells: about 16 B each per
-# slab, whether the surface is there or not; what the server holds per slab there was fitted,
-# not traced in the solver's source). Fitted on 2026-12-21 (benchmarks/solve_scale_benchmark.py
-# fit; docs/performance.md, "The server") to 21 servers: a terrain of 1 M points filling its
-# cube at p = 6 to 10 with 2 and 32 slabs (benchmarks/server_memory_benchmark.py), the example
-# block at 2^6 and 2^8, the cities of 20 M and 50 M points at 2^8 to 2^10 with 23 to 116 slabs
-# and the weak-scaling runs: every one within 25% (the cities and the example within 18%).
-# Then four terrain servers with 64 to 256 slabs, predicted before they ran, came within 12%
-# (docs/server_memory_2026-12-21.json); a fit on all 25 gives the same constants within 3%.
-# Before it, a bound per covered cell (84 MB + 10.8 kB) missed the slabs' part: the cities'
-# servers took 0.3x to 1x of it, and it said 7.7 GB for a server that took 1.1 GB. The slabs'
-# part grows as slabs x 4^p, and the slabs with 2^p: the one server is what caps the
-# partitions, so the slabs, of a large survey.
-SERVER_BASE = 93.5e6              # bytes: the server with almost nothing to share
-SERVER_PER_SLAB_CELL = 2010.0     # bytes per covered x-y cell of depth p, over the slabs
-SERVER_PER_SLAB_PLANE_CELL = 15.8  # bytes per slab per cell of the 2^p x 2^p cross-section
+# depth p (the x-y cells of depth p the surface crosses: the coarse tree), a part per such
+# cell of one slab (the covered cells over the slabs) and a part per slab that grows with the
+# whole cross-section of depth p (4^p cells: about 13 B each per slab, whether the surface is
+# there or not; what the server holds per slab there was fitted, not traced in the solver's
+# source). Refitted on 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/
+# performance.md, "The server") to all 35 servers measured, by the least worst relative
+# error: a terrain of 1 M points filling its cube at p = 6 to 10 with 2 to 256 slabs
+# (benchmarks/server_memory_benchmark.py), the example block, the cities of 20 M and 50 M
+# points at 2^8 to 2^10 with 23 to 116 slabs and the weak-scaling runs: every one within 16%
+# (a fit that leaves each out predicts it within 32%). The fit before it, without the part
+# per covered cell, missed two terrain servers by 24% and 25%. Before both, a bound per
+# covered cell (84 MB + 10.8 kB) missed the slabs' part: it said 7.7 GB for a server that
+# took 1.1 GB. The slabs' part grows as slabs x 4^p, and the slabs with 2^p: the one server
+# is what caps the partitions, so the slabs, of a large survey.
+SERVER_BASE = 100.9e6              # bytes: the server with almost nothing to share
+SERVER_PER_COVERED_CELL = 268.0    # bytes per covered x-y cell of depth p
+SERVER_PER_SLAB_CELL = 1250.0      # bytes per covered x-y cell of depth p, over the slabs
+SERVER_PER_SLAB_PLANE_CELL = 12.97  # bytes per slab per cell of the 2^p x 2^p cross-section
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
 SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
@@ -92,18 +97,28 @@ EVEN_DEAL = 8  # ... in a count that deals out evenly over 1, 2, 4 and 8 ranks
 # mark when it ended (the report's timeline, peak_rss_bytes): its read (its chunks' points
 # with their normals, float32, until the points file is written, and one chunk's read,
 # duplicate merge and normal estimation on top: the largest chunk's), its cut (the surfaces
-# of one column of its chunks cut from the slab meshes; the cuts wait on disk) and its finish
-# (one chunk's surface back from disk, trimmed and clipped: per surface cell of its largest
-# chunk). After the read a rank's resident base is lower than during it (the points are
-# gone, the reader's buffers too). Fitted on 2026-12-20 (benchmarks/solve_scale_benchmark.py
-# fit; docs/performance.md, "The memory model") to the example block (2x2, 0.15 to 0.4 m)
-# and the synthetic cities of 20 M (4x4) and 50 M points (6x6), 0.4 m, 2 ranks x 1 thread.
-DIST_RSS_BASE = 220e6                   # bytes: a rank reading, scipy, Open3D, h5py, MPI loaded
-DIST_BYTES_PER_POINT = 24.0             # float32 x y z and normal, per point held
-DIST_NORMALS_BYTES_PER_POINT = 230.0    # one chunk read, merged, its normals: per its point
-DIST_AFTER_READ_BASE = 170e6            # bytes: a rank after its read
-DIST_BYTES_PER_SURFACE_CELL = 760.0     # one column of its chunks cut: per its surface cell
-DIST_FINISH_BYTES_PER_SURFACE_CELL = 2890.0  # its largest chunk's surface back and trimmed
+# of one column of its chunks cut from the slab meshes, and one chunk's surface made of its
+# cut; the cuts wait on disk) and its finish (one chunk's surface back from disk, trimmed and
+# clipped: per surface cell of its largest chunk). After the read a rank's resident base is
+# lower than during it (the points are gone, the reader's buffers too). Refitted on
+# 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory
+# model") to 46 ranks of 17 runs (the example block, 2x2, 0.15 to 0.4 m; the synthetic
+# cities of 20 M (4x4 and 1x1) and 50 M points (6x6), 0.4 m, 2 ranks; the weak-scaling runs
+# on 1 to 8 ranks), each stage by the least worst relative error on the ranks where it set
+# the mark: every rank's peak within 19.6% (the finish sets that: the example's ranks over,
+# the weak runs' under). A fit that leaves out one run predicts it within 36% (the 50 M
+# city, the only one whose cut set the peak with columns that large); within 26% the others.
+DIST_RSS_BASE = 287.9e6                 # bytes: a rank reading, scipy, Open3D, h5py, MPI loaded
+DIST_BYTES_PER_POINT = 30.6             # float32 x y z and normal, per point held, and more
+DIST_NORMALS_BYTES_PER_POINT = 118.5    # one chunk read, merged, its normals: per its point
+DIST_AFTER_READ_BASE = 190.4e6          # bytes: a rank after its read
+DIST_BYTES_PER_SURFACE_CELL = 779.9     # one column of its chunks cut: per its surface cell
+DIST_CUT_BYTES_PER_CHUNK_CELL = 325.7   # ... and the surface made of one chunk's cut
+DIST_FINISH_BYTES_PER_SURFACE_CELL = 3299.2  # its largest chunk's surface back and trimmed
+DIST_CONSTANTS = (DIST_RSS_BASE, DIST_BYTES_PER_POINT, DIST_NORMALS_BYTES_PER_POINT,
+                  DIST_AFTER_READ_BASE, DIST_BYTES_PER_SURFACE_CELL,
+                  DIST_CUT_BYTES_PER_CHUNK_CELL,
+                  DIST_FINISH_BYTES_PER_SURFACE_CELL)  # in distributed_own_peak's order
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -237,7 +252,8 @@ def server_peak_of_cells(covered_cells: float, partition_depth: int, slabs: int)
     """The server's predicted peak from the x-y cells of the partition depth that the surface
     covers (counted, or estimated by partition_cells)."""
     slabs = max(slabs, 1)
-    return (SERVER_BASE + SERVER_PER_SLAB_CELL * covered_cells / slabs
+    return (SERVER_BASE + SERVER_PER_COVERED_CELL * covered_cells
+            + SERVER_PER_SLAB_CELL * covered_cells / slabs
             + SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** partition_depth)
 
 
@@ -273,14 +289,15 @@ def distributed_chunk_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: 
 
 
 def distributed_own_peak(points: float, largest_points: float, column_cells: float,
-                         largest_cells: float) -> float:
-    """A distributed rank's own peak (DIST_* above) from its chunks' points, its largest
-    chunk's points, the surface cells of its largest column of chunks and of its largest
-    chunk."""
-    read = DIST_RSS_BASE + DIST_BYTES_PER_POINT * points \
-        + DIST_NORMALS_BYTES_PER_POINT * largest_points
-    cut = DIST_AFTER_READ_BASE + DIST_BYTES_PER_SURFACE_CELL * column_cells
-    finish = DIST_AFTER_READ_BASE + DIST_FINISH_BYTES_PER_SURFACE_CELL * largest_cells
+                         largest_cells: float, constants=DIST_CONSTANTS) -> float:
+    """A distributed rank's own peak (DIST_* above, or other ``constants`` in their order:
+    for the fit) from its chunks' points, its largest chunk's points, the surface cells of
+    its largest column of chunks and of its largest chunk."""
+    (read_base, per_point, per_largest_point, after_read, per_column_cell, per_chunk_cell,
+     per_cell) = constants
+    read = read_base + per_point * points + per_largest_point * largest_points
+    cut = after_read + per_column_cell * column_cells + per_chunk_cell * largest_cells
+    finish = after_read + per_cell * largest_cells
     return max(read, cut, finish)
 
 
