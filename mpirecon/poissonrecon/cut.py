@@ -65,6 +65,9 @@ def _surfaces_of_column(ctx: RunContext, chunks, cuts, reader, lattice, progress
     for chunk in chunks:
         cut = cuts.pop(0)  # each chunk's cut dropped once it is a surface
         began = time.perf_counter()
+        # read again, not kept from the read stage: the example's four chunks read in 0.08 s
+        # of a 37 s run, where kept they would sit beside the solver (about 30 B a point: 0.9
+        # GB a rank at 50 M points on 2 ranks)
         cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
         core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
         points = int(core.sum())
