@@ -9,8 +9,10 @@ from __future__ import annotations
 import collections
 import logging
 import os
+import re
 import resource
 import secrets
+import signal
 import time
 from dataclasses import dataclass
 
@@ -227,8 +229,10 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
                 if not failed and "running" in states:
                     failed = [f for f in [stalled.state(reports)] if f]
                 if failed:
+                    failed = _every_failure(comm, failed, lambda: cannot or _state(
+                        rank, server, server_log, client, deadline))
                     raise SolveFailed(f"the distributed Poisson solve failed"
-                                      f"{disk_note(work)}: {failed[0]}")
+                                      f"{disk_note(work)}: {'; '.join(failed)}")
                 if all(s == "done" for s in states):
                     break
                 time.sleep(POLL_SECONDS)
@@ -418,6 +422,23 @@ def _state(rank, server, server_log, client, deadline) -> str:
         if scode is None:
             return "running"
     return "running" if code is None else "done"
+
+
+def _every_failure(comm, seen: list[str], state) -> list[str]:
+    """Collective: every failure of the solver's processes, looked at once more a poll after
+    the first was seen (``state()``: this rank's, as _state says), a process killed by a
+    signal other than an abort first. One process's death ends the others (the server aborts
+    when a client's connection breaks), and the ranks look at their processes at different
+    moments: the first failure seen need not be the cause."""
+    time.sleep(POLL_SECONDS)
+    again = [s for s in comm.allgather(state()) if s not in ("running", "done")]
+    every = list(dict.fromkeys(seen + again))
+
+    def killed(message: str) -> bool:
+        code = re.search(r"exited with (-\d+)", message)
+        return code is not None and int(code.group(1)) != -signal.SIGABRT
+
+    return sorted(every, key=lambda message: not killed(message))
 
 
 def _stop(processes) -> None:
