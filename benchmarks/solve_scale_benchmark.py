@@ -511,12 +511,10 @@ def fit_rank_model(runs) -> dict:
     its cut (one column of its chunks) and its finish (one chunk's surface back from disk,
     trimmed and clipped), each measured as the rank's high-water mark when the stage ended
     (a stage that did not raise it shows the one before: '<'); the model's error on every
-    rank with chunks, and least-squares fits: the read on every rank; the finish where it
-    set a new mark (a resident base after the read, and bytes per surface cell of the
-    largest chunk); the cut's bytes per surface cell of a column on that base."""
+    rank with chunks, and the stages' constants fitted (fit_rank_constants)."""
     from mpirecon.planning import costmodel
 
-    rows, read_fit, finish_fit, cut_seen, inputs = [], ([], []), ([], []), [], []
+    rows, inputs = [], []
     for run_index, r in enumerate(runs):
         if "rank_stage_peaks_mb" not in r or "chunks" not in r:
             continue  # measured before the stages' peaks were reported
@@ -532,13 +530,6 @@ def fit_rank_model(runs) -> dict:
             read = stages.get("read points, normals", 0)
             cut = stages.get("cut surfaces", read)
             finish = stages.get("trim and clip", cut)
-            read_fit[0].append([1.0, points, largest])
-            read_fit[1].append(read * MB)
-            if cut > read:
-                cut_seen.append((column, cut * MB))
-            if finish > cut:
-                finish_fit[0].append([1.0, largest_cells])
-                finish_fit[1].append(finish * MB)
             model = costmodel.distributed_own_peak(points, largest, column, largest_cells)
             inputs.append((run_index, (points, largest, column, largest_cells), peak * MB,
                            (read * MB, cut * MB, finish * MB)))
@@ -550,23 +541,6 @@ def fit_rank_model(runs) -> dict:
     out = {"rows": rows,
            "worst_rank_error": max((abs(float(row[-1].rstrip("%"))) / 100 for row in rows),
                                    default=math.nan)}
-    if len(read_fit[0]) > 3:
-        base, per_point, per_largest = np.linalg.lstsq(np.array(read_fit[0]),
-                                                       np.array(read_fit[1]), rcond=None)[0]
-        out["read_fit"] = [round(base), round(per_point, 1), round(per_largest, 1)]
-        print(f"least squares, read ({len(read_fit[0])} ranks): {base / MB:.0f} MB + "
-              f"{per_point:.0f} B x its points + {per_largest:.0f} B x its largest chunk's")
-    if len(finish_fit[0]) > 2:
-        after, per_cell = np.linalg.lstsq(np.array(finish_fit[0]), np.array(finish_fit[1]),
-                                          rcond=None)[0]
-        out["finish_fit"] = [round(after), round(per_cell, 1)]
-        print(f"least squares, finish ({len(finish_fit[0])} ranks where it set the mark): "
-              f"{after / MB:.0f} MB + {per_cell:.0f} B x its largest chunk's surface cells")
-        if cut_seen:
-            per_column = max((y - after) / c for c, y in cut_seen)
-            out["cut_bytes_per_column_cell"] = round(per_column, 1)
-            print(f"the cut ({len(cut_seen)} ranks where it set the mark), on that base: at "
-                  f"most {per_column:.0f} B x the surface cells of its largest column")
     print(f"worst rank error of the model: {out['worst_rank_error']:.0%}")
     out.update(fit_rank_constants(inputs, [r["label"] for r in runs]))
     return out
