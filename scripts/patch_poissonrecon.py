@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Four changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Five changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -23,6 +23,21 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    PoissonRecon does by default (minimal area, no new vertices), so a slab file is a plain
    triangle list that mpirecon reads in large blocks, and the quads are split by the solver,
    which knows the surface, not by a fan from the first corner.
+5. A server whose memory does not grow with the slabs. Upstream's server grew as slabs x
+   4^p (about 13 B per slab per cell of the 2^p x 2^p cross-section, whether the surface is
+   there or not: docs/performance.md, "The server"), which capped the slabs a problem could
+   have. Two things held it. (a) The load balance, which cuts the 2^p partitions into slabs
+   of even points (PointPartition.inl), memoizes the best cut of every range [start, end)
+   into every number of slabs: 4^p / 2 x slabs entries of 32 B, although every range it
+   solves ends at the last partition; here its table is one row per start, the same
+   solutions in 1/2^p of the memory, found in the same order. (b) Before its coarse solve
+   the server reads each slab's coarse sub-tree and kept, for every slab, the map from that
+   client's node indices to its own until the solve ended; it is needed once more only to
+   add that slab's constraints and points, so here each map goes to an unlinked file in the
+   --tempDir as it is made (4 B a node: an eighth of the sub-tree the server has just read)
+   and comes back, renumbered, for that slab alone. The partition and the system solved are
+   the same, and so is the mesh, to the byte (benchmarks/server_memory_benchmark.py
+   --against an earlier build).
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -34,9 +49,9 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "2"
+PATCH_LEVEL = "3"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
-               "triangles")
+               "triangles, the server's memory independent of the slabs (load balance, coarse maps)")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -114,6 +129,87 @@ inline Socket GetConnectSocket( const char* address , int port , int ms , bool p
 TRIANGLES_OLD = "\t\t\t\tHasGradients , false , true , false ,\n"
 TRIANGLES_NEW = ("\t\t\t\t// mpirecon (scripts/patch_poissonrecon.py): triangles (polygonMesh false)\n"
                  "\t\t\t\tHasGradients , false , false , false ,\n")
+# the server's _phase4 (PoissonRecon.server.inl): its map per slab, declared, made (the first
+# pass over the slabs), renumbered after the tree is finalized, and used (the second pass)
+MAPS_DECLARED_OLD = "\tstd::vector< std::vector< node_index_type > > clientsToServer( _clientSockets.size() );\n"
+MAPS_DECLARED_NEW = MAPS_DECLARED_OLD + """\t// mpirecon (scripts/patch_poissonrecon.py): each slab's map waits in a file between the two
+\t// passes over the slabs (unlinked at once: nothing is left behind, whatever ends the server)
+\tstd::string _mpireconMapsName = std::string( "mpirecon_coarse_maps." ) + std::to_string( (long long)getpid() ) + std::string( ".bin" );
+\tif( clientReconInfo.tempDir.length() ) _mpireconMapsName = PointPartition::FileDir( clientReconInfo.tempDir , _mpireconMapsName );
+\tFILE *_mpireconMaps = fopen( _mpireconMapsName.c_str() , "w+b" );
+\tif( !_mpireconMaps ) MK_THROW( "Failed to open the slabs' coarse maps for writing: " , _mpireconMapsName );
+\tremove( _mpireconMapsName.c_str() );
+\tstd::vector< size_t > _mpireconMapSizes( _clientSockets.size() , 0 );
+\tstd::vector< node_index_type > _mpireconOldToNew;
+"""
+MAP_MADE_OLD = "\t\tProcessIndices( const_cast< FEMTreeNode * >( &state4.tree.tree() ) , &subNodes[0] );\n\t\tprofiler.update();\n\t\tDeletePointer( subNodes );\n"
+MAP_MADE_NEW = MAP_MADE_OLD + """\t\t// mpirecon: this slab's map to the file, out of memory
+\t\t_mpireconMapSizes[i] = clientToServer.size();
+\t\tif( fwrite( clientToServer.data() , sizeof( node_index_type ) , clientToServer.size() , _mpireconMaps )!=clientToServer.size() ) MK_THROW( "Failed to write the coarse map of slab " , i , " to " , _mpireconMapsName );
+\t\tstd::vector< node_index_type >().swap( clientToServer );
+"""
+MAPS_RENUMBERED_OLD = "\t\tfor( unsigned int i=0 ; i<clientsToServer.size() ; i++ ) for( unsigned int j=0 ; j<clientsToServer[i].size() ; j++ ) clientsToServer[i][j] = oldToNew[ clientsToServer[i][j] ];\n"
+MAPS_RENUMBERED_NEW = MAPS_RENUMBERED_OLD + """\t\t// mpirecon: the maps are renumbered as each comes back from the file
+\t\t_mpireconOldToNew.swap( oldToNew );
+\t\tif( fflush( _mpireconMaps ) || fseek( _mpireconMaps , 0 , SEEK_SET ) ) MK_THROW( "Failed to rewind the slabs' coarse maps: " , _mpireconMapsName );
+"""
+MAP_USED_OLD = "\t\tstd::vector< node_index_type > &clientToServer = clientsToServer[i];\n\t\tClientServerStream< true > clientStream( _clientSockets[i] , i , clientReconInfo , ClientReconstructionInfo< Real , Dim >::FRONT );\n"
+MAP_USED_NEW = """\t\tstd::vector< node_index_type > &clientToServer = clientsToServer[i];
+\t\t// mpirecon: this slab's map back from the file (the slabs in the order written), renumbered
+\t\t// as upstream renumbers every map after the tree is finalized (an unset entry stays unset)
+\t\tclientToServer.resize( _mpireconMapSizes[i] );
+\t\tif( fread( clientToServer.data() , sizeof( node_index_type ) , clientToServer.size() , _mpireconMaps )!=clientToServer.size() ) MK_THROW( "Failed to read the coarse map of slab " , i , " from " , _mpireconMapsName );
+\t\tfor( size_t j=0 ; j<clientToServer.size() ; j++ ) if( clientToServer[j]!=-1 ) clientToServer[j] = _mpireconOldToNew[ clientToServer[j] ];
+\t\tClientServerStream< true > clientStream( _clientSockets[i] , i , clientReconInfo , ClientReconstructionInfo< Real , Dim >::FRONT );
+"""
+MAP_DONE_OLD = "\t\telse profiler.update();\n\t\tphaseInfo.readBytes += clientStream.ioBytes;\n\t}\n"
+MAP_DONE_NEW = """\t\telse profiler.update();
+\t\tphaseInfo.readBytes += clientStream.ioBytes;
+\t\tstd::vector< node_index_type >().swap( clientToServer );  // mpirecon: this slab's map is done
+\t}
+\tfclose( _mpireconMaps );
+\tstd::vector< node_index_type >().swap( _mpireconOldToNew );
+\t{
+\t\t// (mpirecon's tests read this line in the server's log)
+\t\tsize_t bytes = 0;
+\t\tfor( size_t size : _mpireconMapSizes ) bytes += size * sizeof( node_index_type );
+\t\tstd::cout << "mpirecon: " << _mpireconMapSizes.size() << " coarse maps held one at a time (" << bytes << " B on disk)" << std::endl;
+\t}
+"""
+# the server's load balance (PointPartition.inl, _DynamicProgrammingPartition): the best cut of
+# the partitions [start, end) into slabs is memoized per (start, end, boundaries left), but
+# every range it solves ends at the last partition (the recursion only moves start), so a
+# table per (start, boundaries left) holds the same solutions in 1/2^p of the memory
+BALANCE_TABLE_OLD = """\t\t_solutions.resize( slabs+1 );
+\t\tfor( unsigned int start=0 ; start<_solutions.size() ; start++ )
+\t\t{
+\t\t\t_solutions[start].resize( slabs+1 );
+\t\t\tfor( unsigned int end=start+1 ; end<_solutions[start].size() ; end++ ) _solutions[start][end].resize( interiorBoundaries+1 );
+\t\t}
+"""
+BALANCE_TABLE_NEW = """\t\t// mpirecon (scripts/patch_poissonrecon.py): every range solved ends at the last partition,
+\t\t// so one solution per start and number of boundaries (upstream: per start and end too,
+\t\t// partitions x partitions x slabs of them, which grew the server as slabs x 4^pDepth)
+\t\t_solutions.resize( slabs+1 );
+\t\tfor( unsigned int start=0 ; start<_solutions.size() ; start++ ) _solutions[start].resize( interiorBoundaries+1 );
+\t\t_end = slabs;
+"""
+BALANCE_SOLUTION_OLD = """\t\tunsigned int start = 0 , end = (unsigned int)_solutions[0].size()-1;
+\t\tunsigned int interiorBoundaries = (unsigned int)_solutions[start][end].size()-1;
+\t\tsol.first = _solutions[0].back().back().e;
+"""
+BALANCE_SOLUTION_NEW = """\t\tunsigned int start = 0;
+\t\tunsigned int interiorBoundaries = (unsigned int)_solutions[start].size()-1;
+\t\tsol.first = _solutions[0].back().e;
+"""
+BALANCE_DECLARED_OLD = "\tstd::vector< std::vector< std::vector< _Solution > > > _solutions;\n"
+BALANCE_DECLARED_NEW = ("\tstd::vector< std::vector< _Solution > > _solutions;  // mpirecon: [start][boundaries]\n"
+                        "\tunsigned int _end;  // mpirecon: where every range solved ends\n")
+BALANCE_CHECKED_OLD = "\tEnergy _getSolution( const MergeFunctor &merge , unsigned int start , unsigned int end , unsigned int interiorBoundaries , Energy minEnergy )\n\t{\n"
+BALANCE_CHECKED_NEW = BALANCE_CHECKED_OLD + "\t\tif( end!=_end ) MK_THROW( \"mpirecon: a range of the load balance that does not end at the last partition: \" , end , \" != \" , _end );\n"
+BALANCE_ENTRY_OLD = "_solutions[start][end][interiorBoundaries]"  # its eight uses: each a range that ends at _end
+BALANCE_ENTRY_NEW = "_solutions[start][interiorBoundaries]"
+BALANCE_ENTRY_USES = 8
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
 INCLUDES_NEW = ("#include <boost/asio.hpp>\n#include <poll.h>\n#include <sys/socket.h>\n"
                 "#include <cerrno>\n#include <chrono>\n#include <cstdlib>\n")
@@ -126,6 +222,18 @@ def replace_once(path: str, old: str, new: str) -> None:
     if found != 1:
         sys.exit(f"patch_poissonrecon: {os.path.basename(path)}: expected {old.strip()!r} "
                  f"once, found it {found} times (a new upstream version? see this script)")
+    with open(path, "w") as fh:
+        fh.write(text.replace(old, new))
+
+
+def replace_all(path: str, old: str, new: str, uses: int) -> None:
+    """Every use of ``old``, which must be found exactly ``uses`` times."""
+    with open(path) as fh:
+        text = fh.read()
+    found = text.count(old)
+    if found != uses:
+        sys.exit(f"patch_poissonrecon: {os.path.basename(path)}: expected {old!r} {uses} times, "
+                 f"found it {found} times (a new upstream version? see this script)")
     with open(path, "w") as fh:
         fh.write(text.replace(old, new))
 
@@ -143,6 +251,18 @@ def main(src: str) -> None:
     replace_once(os.path.join(src, "Socket.inl"), CONNECT_OLD, CONNECT_NEW)
     append(os.path.join(src, "Socket.inl"), HANDSHAKE)
     replace_once(os.path.join(src, "PoissonRecon.client.inl"), TRIANGLES_OLD, TRIANGLES_NEW)
+    server = os.path.join(src, "PoissonRecon.server.inl")
+    for old, new in ((MAPS_DECLARED_OLD, MAPS_DECLARED_NEW), (MAP_MADE_OLD, MAP_MADE_NEW),
+                     (MAPS_RENUMBERED_OLD, MAPS_RENUMBERED_NEW), (MAP_USED_OLD, MAP_USED_NEW),
+                     (MAP_DONE_OLD, MAP_DONE_NEW)):
+        replace_once(server, old, new)
+    partition = os.path.join(src, "PointPartition.inl")
+    for old, new in ((BALANCE_TABLE_OLD, BALANCE_TABLE_NEW),
+                     (BALANCE_SOLUTION_OLD, BALANCE_SOLUTION_NEW),
+                     (BALANCE_DECLARED_OLD, BALANCE_DECLARED_NEW),
+                     (BALANCE_CHECKED_OLD, BALANCE_CHECKED_NEW)):
+        replace_once(partition, old, new)
+    replace_all(partition, BALANCE_ENTRY_OLD, BALANCE_ENTRY_NEW, BALANCE_ENTRY_USES)
 
 
 if __name__ == "__main__":

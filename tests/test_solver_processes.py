@@ -2,11 +2,13 @@
 scripts/patch_poissonrecon.py) on a small synthetic survey, outside a run: the slab files make
 the one merged mesh, to the bit; a box is cut from the slab files that reach it alone; a
 stranger on the server's port is refused, never waited for, and changes nothing; many threads
-under the open-file limit the client used to set itself; the threads a client is given; a
-build trained on its profile, and the points it trained on."""
+under the open-file limit the client used to set itself; the threads a client is given; the
+server's memory free of the slabs and its coarse maps one at a time; a build trained on its
+profile, and the points it trained on."""
 
 import builtins
 import os
+import re
 import resource
 import socket
 import subprocess
@@ -41,24 +43,29 @@ SLABS = 4
 CELL = 0.25
 
 
-@pytest.fixture(scope="module")
-def problem(tmp_path_factory):
-    """A points file as the pipeline writes it (anchors, then points relative to the cube's
-    corner), its cube and partition depth."""
-    d = tmp_path_factory.mktemp("solver")
+def points_file(folder, cell: float):
+    """The small synthetic survey's points file as the pipeline writes it (anchors, then
+    points relative to the cube's corner), its cube of ``cell`` cells and its extent."""
     xyz = survey(size=(60.0, 40.0), density=4.0)
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     bbox = (*lo, *hi)
-    lattice = solver_lattice(bbox, CELL, tuple(lo))
-    slabs, depth = slab_layout(SLABS, bbox, lattice)
-    assert slabs == SLABS
+    lattice = solver_lattice(bbox, cell, tuple(lo))
     records = np.concatenate([anchor_records(lattice),
                               point_records(xyz - np.asarray(lattice.corner),
                                             np.tile([0.0, 0.0, 1.0], (len(xyz), 1)))])
-    points = str(d / "points.ply")
+    points = str(folder / "points.ply")
     with open(points, "wb") as fh:
         fh.write(points_header(len(records)))
         fh.write(records.tobytes())
+    return points, lattice, bbox
+
+
+@pytest.fixture(scope="module")
+def problem(tmp_path_factory):
+    """A points file, its cube and partition depth."""
+    points, lattice, bbox = points_file(tmp_path_factory.mktemp("solver"), CELL)
+    slabs, depth = slab_layout(SLABS, bbox, lattice)
+    assert slabs == SLABS
     return points, lattice, depth, bbox
 
 
@@ -147,6 +154,38 @@ def test_the_slab_files_make_the_one_merged_mesh(problem, clean, tmp_path):
         (cut,) = cut_slabs([f], [0], [Box(-1e12, -1e12, 1e12, 1e12)], corner)
         x = cut.vertices[:, 0].astype(float) + corner[0]
         assert len(x) == f.vertices and x.min() >= a - 1e-3 and x.max() <= b + 1e-3
+
+
+def test_the_server_holds_one_slabs_coarse_map_at_a_time(clean):
+    """Upstream's server keeps every slab's coarse map (the client's node to its own) until
+    its coarse solve ends, which grew it with the slabs (docs/performance.md, "The server").
+    The patched one writes each map to a file in the temporary directory, unlinked at once,
+    as it is made, and reads it back for that slab alone: it says so when the last is done,
+    with the bytes that waited on disk, and leaves no file behind."""
+    out, _, _ = clean
+    work = os.path.dirname(out)
+    with open(os.path.join(work, "server.log")) as fh:
+        said = re.search(r"mpirecon: (\d+) coarse maps held one at a time \((\d+) B on disk\)",
+                         fh.read())
+    assert said, "the server did not hold its coarse maps one at a time"
+    assert int(said[1]) == SLABS and int(said[2]) > 0
+    assert not [n for n in os.listdir(work) if n.startswith("mpirecon_coarse_maps")]
+
+
+def test_the_servers_memory_does_not_grow_with_the_slabs(tmp_path):
+    """Upstream's server grew as slabs x 4^pDepth (its load balance's table of every range of
+    partitions, and every slab's coarse map): on this survey over 2^9 partitions it took 129
+    MB with 2 slabs and 181 MB with 32. Patched, 32 slabs cost it no more than 2 (134 and
+    133 MB when measured)."""
+    points, lattice, _ = points_file(tmp_path, 0.05)   # an octree of depth 12
+    peaks = {}
+    for slabs in (2, 32):
+        work = tmp_path / f"slabs-{slabs}"
+        work.mkdir()
+        run = solve(MPI.COMM_SELF, find_programs(), points, str(work / "mesh.ply"), str(work),
+                    lattice, ReconstructionConfig(), 1, slabs, 9)
+        peaks[slabs] = run.server_peak
+    assert 0 < peaks[32] < 1.1 * peaks[2], peaks
 
 
 def test_a_box_is_cut_without_the_other_slabs_files(problem, clean, tmp_path, monkeypatch):
