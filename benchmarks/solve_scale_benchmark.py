@@ -115,7 +115,11 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
          if t["rank"] == r and "peak_rss_bytes" in t} for r in range(ranks)]
     solve = report["resolved"].get("distributed_solve")
     if solve:
+        from mpirecon.poissonrecon.programs import find_programs, patch_level
+
         predicted = report["resolved"]["predicted_solve"]
+        # the server's memory depends on it (fit_server_model)
+        row["solver_patch_level"] = patch_level(os.path.dirname(find_programs()[0]))
         row.update(
             slabs=solve["slabs"], partition_depth=solve["partition_depth"],
             lattice_depth=solve["depth"],
@@ -451,12 +455,20 @@ def fit_client_model(runs) -> dict:
             "worst_left_out_error": round(float(np.abs(left).max()), 3)}
 
 
+SLABS_FREE_SERVER = 3  # the patch level from which the server's memory is free of the slabs
+
+
 def server_samples(runs, server_paths: list[str]) -> list[tuple]:
-    """(label, partition depth, slabs, covered x-y cells of that depth, server bytes) of every
-    server measured: the runs' (whose covered cells the plan's estimate gives, from the
-    octree's depth; a run without it takes it from a run of the same points and cell size,
-    and one without either is left out), and the terrain of server_memory_benchmark.py."""
+    """(label, partition depth, slabs, covered x-y cells of that depth, server bytes, whether
+    its memory was free of the slabs) of every server measured: the runs' (whose
+    covered cells the plan's estimate gives, from the octree's depth; a run without it takes
+    it from a run of the same points and cell size, and one without either is left out), and
+    the terrain of server_memory_benchmark.py. A server of an unrecorded patch level was
+    measured before level 3."""
     from mpirecon.planning import costmodel
+
+    def slabs_free(level):
+        return level is not None and int(level) >= SLABS_FREE_SERVER
 
     depths = {(r["points"], r.get("resolution")): r["lattice_depth"]
               for r in runs if "lattice_depth" in r}
@@ -467,29 +479,39 @@ def server_samples(runs, server_paths: list[str]) -> list[tuple]:
             continue
         out.append((f"{r['label']}-{r['slabs']}", r["partition_depth"], r["slabs"],
                     costmodel.partition_cells(r["surface_cells"], depth, r["partition_depth"]),
-                    r["server_peak_mb"] * MB))
+                    r["server_peak_mb"] * MB, slabs_free(r.get("solver_patch_level"))))
     for path in server_paths:
-        for row in json.load(open(path))["rows"]:
-            out.append((f"terrain-{row['slabs']}", row["partition_depth"], row["slabs"],
-                        row["covered_partition_cells"], row["server_peak_mb"] * MB))
+        data = json.load(open(path))
+        shape = "strip" if data.get("breadth_m", data["side_m"]) < data["side_m"] else "terrain"
+        for row in data["rows"]:
+            out.append((f"{shape}-{row['slabs']}", row["partition_depth"], row["slabs"],
+                        row["covered_partition_cells"], row["server_peak_mb"] * MB,
+                        slabs_free(data.get("patch_level"))))
     return out
 
 
 def fit_server_model(runs, server_paths: list[str]) -> dict:
     """The server (costmodel.server_peak_of_cells): a fixed part, bytes per covered x-y cell
-    of the partition depth, per such cell over the slabs, and per slab per cell of the 2^p x
-    2^p cross-section, fitted to every server measured by the least worst relative error;
-    each against the plan's model, and each predicted by a fit that leaves it out."""
+    of the partition depth and per such cell over the slabs (and, to show that it adds
+    nothing, per cell of the 2^p x 2^p cross-section), fitted by the least worst relative
+    error to every server measured whose memory does not grow with the slabs (patch level 3);
+    each against the plan's model, and each predicted by a fit that leaves it out. The
+    servers measured before (their load balance's table and coarse maps grew as slabs x 4^p)
+    against the model, with what they held more per slab per cell of 4^p."""
     from mpirecon.planning import costmodel
 
     samples = server_samples(runs, server_paths)
-    x = np.array([[1.0, cells, cells / slabs, slabs * 4.0 ** depth]
-                  for _, depth, slabs, cells, _ in samples])
-    y = np.array([m for *_, m in samples])
+    now = [s for s in samples if s[5]]
+    if len(now) < 5:
+        sys.exit(f"{len(now)} servers measured whose memory is free of the slabs (patch level "
+                 "3), too few for the fit: run server_memory_benchmark.py first")
+    x = np.array([[1.0, cells, cells / slabs, 4.0 ** depth]
+                  for _, depth, slabs, cells, *_ in now])
+    y = np.array([s[4] for s in now])
     coef, worst_fit = minimax(x, y)
     left = left_out_errors(x, y)
     rows, worst = [], 0.0
-    for i, (label, depth, slabs, cells, measured) in enumerate(samples):
+    for i, (label, depth, slabs, cells, measured, _) in enumerate(now):
         model = costmodel.server_peak_of_cells(cells, depth, slabs)
         worst = max(worst, abs(model / measured - 1))
         rows.append([label, depth, slabs, round(cells), round(measured / MB), round(model / MB),
@@ -498,11 +520,23 @@ def fit_server_model(runs, server_paths: list[str]) -> dict:
                  "left_out"], rows)
     print(f"least worst error, server ({len(y)}): {coef[0] / MB:.1f} MB + {coef[1]:.0f} B x "
           f"covered cells of depth p + {coef[2]:.0f} B x those / slabs + {coef[3]:.2f} B x "
-          f"slabs x 4^p (worst {worst_fit:.1%}); worst error of the model {worst:.1%}, of a "
-          f"fit leaving each out {np.abs(left).max():.1%}")
+          f"4^p (worst {worst_fit:.1%}); worst error of the model {worst:.1%}, of a fit "
+          f"leaving each out {np.abs(left).max():.1%}")
+    earlier = []
+    for label, depth, slabs, cells, measured, _ in (s for s in samples if not s[5]):
+        model = costmodel.server_peak_of_cells(cells, depth, slabs)
+        earlier.append([label, depth, slabs, round(cells), round(measured / MB),
+                        round(model / MB), f"{measured / model - 1:+.0%}",
+                        f"{(measured - model) / (slabs * 4.0 ** depth):+.1f}"])
+    if earlier:
+        print("servers measured before patch level 3 (the load balance's table and the "
+              "coarse maps grew as slabs x 4^p), against the model:")
+        print_table(["server", "pdepth", "slabs", "covered", "server_MB", "model_MB",
+                     "held_more", "B/slab/4^p"], earlier)
     return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 1), round(coef[3], 2)],
             "rows": rows, "worst_error": round(worst, 3),
-            "worst_left_out_error": round(float(np.abs(left).max()), 3)}
+            "worst_left_out_error": round(float(np.abs(left).max()), 3),
+            "earlier_rows": earlier}
 
 
 def fit_rank_model(runs) -> dict:
@@ -704,8 +738,9 @@ def main(argv=None):
     f = sub.add_parser("fit")
     f.add_argument("results", nargs="+")
     f.add_argument("--server", nargs="+",
-                   default=[os.path.join(REPO, "docs", "server_memory.json"),
-                            os.path.join(REPO, "docs", "server_memory_2026-12-21.json")],
+                   default=[os.path.join(REPO, "docs", name) for name in (
+                       "server_memory_2026-12-23.json", "server_memory_2026-12-23_strip.json",
+                       "server_memory.json", "server_memory_2026-12-21.json")],
                    help="server_memory_benchmark.py's results, for the server's fit")
     f.add_argument("--json", default=None)
     args = p.parse_args(argv)

@@ -341,8 +341,8 @@ def test_the_partition_files_bound_the_slabs_for_parallelism():
 
 def test_the_servers_memory_stops_the_partitions_deepening():
     """The server solves the shared coarse system down to the partition depth: its predicted
-    peak grows about fourfold a level for the same slabs, and with the slabs at the same
-    depth; the layout deepens no further than the server may take (SERVER_MEMORY), with
+    peak grows about fourfold a level for the same slabs, and never with the slabs at the
+    same depth; the layout deepens no further than the server may take (SERVER_MEMORY), with
     fewer partitions per slab there."""
     from mpirecon.planning.costmodel import (
         SERVER_BASE,
@@ -358,9 +358,9 @@ def test_the_servers_memory_stops_the_partitions_deepening():
     assert partition_cells(surface, 14, 10) == surface / 4 ** 4
     grows = [solve_server_peak(surface, lattice.depth, d, 64) - SERVER_BASE for d in (8, 9, 10)]
     assert grows[1] == pytest.approx(4 * grows[0]) and grows[2] == pytest.approx(4 * grows[1])
-    # many slabs over many partitions: each slab costs the server a plane of 4^p
-    assert solve_server_peak(surface, lattice.depth, 10, 512) > \
-        4 * solve_server_peak(surface, lattice.depth, 10, 64)
+    # more slabs never cost the server more (its memory is free of them: patch level 3)
+    assert solve_server_peak(surface, lattice.depth, 10, 512) <= \
+        solve_server_peak(surface, lattice.depth, 10, 64)
 
     def fits(depth, slabs):
         return solve_server_peak(surface, lattice.depth, depth, slabs) <= SERVER_MEMORY

@@ -64,24 +64,23 @@ CLIENT_PER_SURFACE_CELL = 1011.7  # bytes per surface cell of that slab
 SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
 # cube, down to the partition depth p. Its peak is a fixed part, a part per covered cell of
-# depth p (the x-y cells of depth p the surface crosses: the coarse tree), a part per such
-# cell of one slab (the covered cells over the slabs) and a part per slab that grows with the
-# whole cross-section of depth p (4^p cells: about 13 B each per slab, whether the surface is
-# there or not; what the server holds per slab there was fitted, not traced in the solver's
-# source). Refitted on 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/
-# performance.md, "The server") to all 35 servers measured, by the least worst relative
-# error: a terrain of 1 M points filling its cube at p = 6 to 10 with 2 to 256 slabs
-# (benchmarks/server_memory_benchmark.py), the example block, the cities of 20 M and 50 M
-# points at 2^8 to 2^10 with 23 to 116 slabs and the weak-scaling runs: every one within 16%
-# (a fit that leaves each out predicts it within 32%). The fit before it, without the part
-# per covered cell, missed two terrain servers by 24% and 25%. Before both, a bound per
-# covered cell (84 MB + 10.8 kB) missed the slabs' part: it said 7.7 GB for a server that
-# took 1.1 GB. The slabs' part grows as slabs x 4^p, and the slabs with 2^p: the one server
-# is what caps the partitions, so the slabs, of a large survey.
-SERVER_BASE = 100.9e6              # bytes: the server with almost nothing to share
-SERVER_PER_COVERED_CELL = 268.0    # bytes per covered x-y cell of depth p
-SERVER_PER_SLAB_CELL = 1250.0      # bytes per covered x-y cell of depth p, over the slabs
-SERVER_PER_SLAB_PLANE_CELL = 12.97  # bytes per slab per cell of the 2^p x 2^p cross-section
+# depth p (the x-y cells of depth p the surface crosses: the coarse tree) and a part per such
+# cell of one slab (the covered cells over the slabs: the coarse sub-tree of a slab it reads).
+# Nothing in it grows with the slabs: upstream's server did, as slabs x 4^p (about 13 B per
+# slab per cell of the 2^p x 2^p cross-section, whether the surface is there or not), through
+# its load balance's table and every slab's coarse map, which scripts/patch_poissonrecon.py
+# (level 3) keeps to one row per start and one map at a time. Refitted on 2026-12-23
+# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The server") to the 11
+# servers of level 3 measured, by the least worst relative error: a terrain of 1 M points
+# filling its cube and a strip of it filling a quarter, at p = 6 to 10 with 2 to 256 slabs
+# (benchmarks/server_memory_benchmark.py): every one within 14.5% (a fit that leaves each
+# out predicts it within 33%). A part per cell of the cross-section (the strip's servers
+# against the terrain's) fitted to zero: the load balance's energies of every range of
+# partitions (about 40 B per cell of it, read in the source) are freed before the coarse
+# solve, and below its peak at every depth measured.
+SERVER_BASE = 83.0e6               # bytes: the server with almost nothing to share
+SERVER_PER_COVERED_CELL = 841.0    # bytes per covered x-y cell of depth p
+SERVER_PER_SLAB_CELL = 399.0       # bytes per covered x-y cell of depth p, over the slabs
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
 SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
@@ -250,11 +249,10 @@ def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth:
 
 def server_peak_of_cells(covered_cells: float, partition_depth: int, slabs: int) -> float:
     """The server's predicted peak from the x-y cells of the partition depth that the surface
-    covers (counted, or estimated by partition_cells)."""
+    covers (counted, or estimated by partition_cells); the depth itself adds nothing more."""
     slabs = max(slabs, 1)
     return (SERVER_BASE + SERVER_PER_COVERED_CELL * covered_cells
-            + SERVER_PER_SLAB_CELL * covered_cells / slabs
-            + SERVER_PER_SLAB_PLANE_CELL * slabs * 4.0 ** partition_depth)
+            + SERVER_PER_SLAB_CELL * covered_cells / slabs)
 
 
 def solving_rank_peaks(clients: list[int], client_peak: float,
