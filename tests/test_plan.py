@@ -111,8 +111,8 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.72 GB)
-    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.72 GB" in proc.stdout
+    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.71 GB)
+    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.71 GB" in proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -327,9 +327,9 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
         fits = plan(400e6)
     assert fits.solve["client_peak_bytes"] <= 400e6 and "more than" not in caplog.text
-    # a server that may take 86 MB stops the partitions at 2^6 (its model there: 84 MB; at
-    # 2^7: 88 MB)
-    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 86e6)
+    # a server that may take 99 MB stops the partitions at 2^6 (its model there: 97 MB; at
+    # 2^7: 101 MB)
+    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 99e6)
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
         capped = plan(320e6)

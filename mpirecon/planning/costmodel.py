@@ -70,17 +70,18 @@ SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: 
 # slab per cell of the 2^p x 2^p cross-section, whether the surface is there or not), through
 # its load balance's table and every slab's coarse map, which scripts/patch_poissonrecon.py
 # (level 3) keeps to one row per start and one map at a time. Refitted on 2026-12-23
-# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The server") to the 11
+# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The server") to the 18
 # servers of level 3 measured, by the least worst relative error: a terrain of 1 M points
 # filling its cube and a strip of it filling a quarter, at p = 6 to 10 with 2 to 256 slabs
-# (benchmarks/server_memory_benchmark.py): every one within 14.5% (a fit that leaves each
-# out predicts it within 33%). A part per cell of the cross-section (the strip's servers
-# against the terrain's) fitted to zero: the load balance's energies of every range of
-# partitions (about 40 B per cell of it, read in the source) are freed before the coarse
-# solve, and below its peak at every depth measured.
-SERVER_BASE = 83.0e6               # bytes: the server with almost nothing to share
-SERVER_PER_COVERED_CELL = 841.0    # bytes per covered x-y cell of depth p
-SERVER_PER_SLAB_CELL = 399.0       # bytes per covered x-y cell of depth p, over the slabs
+# (benchmarks/server_memory_benchmark.py), and the example block at 0.15 to 0.4 m with 1 to
+# 40 slabs: every one within 14.9% (a fit that leaves each out predicts it within 27%). A
+# part per cell of the cross-section (the strip's servers against the terrain's) fitted to
+# zero: the load balance's energies of every range of partitions (about 40 B per cell of
+# it, read in the source) are freed before the coarse solve, and below its peak at every
+# depth measured.
+SERVER_BASE = 96.15e6              # bytes: the server with almost nothing to share
+SERVER_PER_COVERED_CELL = 827.7    # bytes per covered x-y cell of depth p
+SERVER_PER_SLAB_CELL = 287.0       # bytes per covered x-y cell of depth p, over the slabs
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
 SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
