@@ -216,14 +216,7 @@ INCLUDES_NEW = ("#include <boost/asio.hpp>\n#include <poll.h>\n#include <sys/soc
 
 
 def replace_once(path: str, old: str, new: str) -> None:
-    with open(path) as fh:
-        text = fh.read()
-    found = text.count(old)
-    if found != 1:
-        sys.exit(f"patch_poissonrecon: {os.path.basename(path)}: expected {old.strip()!r} "
-                 f"once, found it {found} times (a new upstream version? see this script)")
-    with open(path, "w") as fh:
-        fh.write(text.replace(old, new))
+    replace_all(path, old, new, uses=1)
 
 
 def replace_all(path: str, old: str, new: str, uses: int) -> None:
@@ -232,8 +225,9 @@ def replace_all(path: str, old: str, new: str, uses: int) -> None:
         text = fh.read()
     found = text.count(old)
     if found != uses:
-        sys.exit(f"patch_poissonrecon: {os.path.basename(path)}: expected {old!r} {uses} times, "
-                 f"found it {found} times (a new upstream version? see this script)")
+        sys.exit(f"patch_poissonrecon: {os.path.basename(path)}: expected {old.strip()!r} "
+                 f"{'once' if uses == 1 else f'{uses} times'}, found it {found} times (a new "
+                 "upstream version? see this script)")
     with open(path, "w") as fh:
         fh.write(text.replace(old, new))
 
