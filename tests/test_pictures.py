@@ -5,6 +5,9 @@ import json
 import numpy as np
 import pytest
 from conftest import run_mpirecon
+from test_distance import terrain
+
+from mpirecon.output.pictures import cluster_vertices
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +104,20 @@ def test_pictures_of_bad_inputs(tmp_path):
     proc = run_mpirecon(["preview", str(tmp_path / "none.ply"), "-o", str(tmp_path / "p.png")],
                         timeout=60)
     assert proc.returncode == 2 and "none.ply" in proc.stderr
+
+
+def test_clustering_makes_each_voxel_one_vertex_and_keeps_no_collapsed_triangle():
+    mesh = terrain(n=40)
+    local = mesh.vertices - mesh.vertices.min(axis=0)
+    colors = np.tile(np.array([[10, 20, 30]], dtype=np.uint8), (mesh.n_vertices, 1))
+    vertices, triangles, new_colors = cluster_vertices(local, mesh.triangles, colors, 1.0)
+    # a 20 m square at 0.5 m: 2 x 2 cells per voxel of 1 m, up to height's extra layers
+    assert 400 <= len(vertices) < 3 * 441
+    assert (triangles[:, 0] != triangles[:, 1]).all() and (triangles[:, 1] != triangles[:, 2]) \
+        .all() and (triangles[:, 0] != triangles[:, 2]).all()
+    assert len(np.unique(np.sort(triangles, axis=1), axis=0)) == len(triangles)
+    assert 0.2 * mesh.n_triangles / 4 < len(triangles) < mesh.n_triangles / 2
+    assert np.allclose(new_colors, [10, 20, 30])
+    # every vertex is the mean of its voxel's: inside the voxel
+    cell = np.floor(local / 1.0)
+    assert np.all(vertices >= cell.min(axis=0)) and np.all(vertices <= local.max(axis=0))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConfigError, InputError, OutputError
+from ..geometry.arrays import sums_by_index
 
 PREVIEW_TRIANGLES = 150_000   # what matplotlib shades in a few seconds
 
@@ -74,27 +75,39 @@ def plot_plan(meta, plan, path: str) -> None:
 
 
 def decimate(vertices: np.ndarray, triangles: np.ndarray, colors, target: int):
-    """At most about ``target`` triangles, by clustering vertices on a voxel grid (Open3D):
-    fast on millions of triangles, and it keeps the shape at the picture's scale."""
+    """At most about ``target`` triangles, by clustering vertices on a voxel grid (each
+    cluster's mean position and colour): fast on millions of triangles, and it keeps the
+    shape at the picture's scale."""
     if len(triangles) <= target:
         return vertices, triangles, colors
-    import open3d as o3d
-
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices - vertices.min(0)),
-                                     o3d.utility.Vector3iVector(triangles.astype(np.int32)))
-    if colors is not None:
-        mesh.vertex_colors = o3d.utility.Vector3dVector(colors / 255.0)
-    extent = float(np.max(np.ptp(vertices, axis=0)))
-    voxel = extent / 2000
+    corner = vertices.min(axis=0)
+    local = vertices - corner
+    voxel = float(np.max(np.ptp(vertices, axis=0))) / 2000
     for _ in range(12):  # coarser voxels until the count fits
-        small = mesh.simplify_vertex_clustering(voxel)
-        if len(small.triangles) <= target:
+        small_v, small_t, small_c = cluster_vertices(local, triangles, colors, voxel)
+        if len(small_t) <= target:
             break
         voxel *= 1.5
-    out_colors = (np.asarray(small.vertex_colors) * 255 if colors is not None
-                  and small.has_vertex_colors() else None)
-    return (np.asarray(small.vertices) + vertices.min(0), np.asarray(small.triangles),
-            out_colors)
+    return small_v + corner, small_t, small_c
+
+
+def cluster_vertices(vertices: np.ndarray, triangles: np.ndarray, colors, voxel: float):
+    """The mesh with each voxel's vertices made one (their mean position and colour), and
+    only the triangles left with three distinct corners, each once (the first kept)."""
+    cell = np.floor(vertices / voxel).astype(np.int64)
+    cell -= cell.min(axis=0)
+    span = cell.max(axis=0) + 1
+    key = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]
+    _, label = np.unique(key, return_inverse=True)
+    label = label.reshape(-1)
+    count = np.bincount(label).astype(np.float64)
+    means = sums_by_index(label, vertices, len(count)) / count[:, None]
+    new_colors = (None if colors is None
+                  else sums_by_index(label, colors, len(count)) / count[:, None])
+    tri = label[triangles]
+    tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])]
+    _, first = np.unique(np.sort(tri, axis=1), axis=0, return_index=True)
+    return means, tri[np.sort(first)], new_colors
 
 
 def preview(mesh_path: str, out: str, azimuth: float = -60.0, elevation: float = 45.0,
