@@ -432,6 +432,48 @@ def test_solver_auto_is_distributed_where_the_run_can_use_it(tmp_path, monkeypat
     assert choose_solver(MPI.COMM_SELF, bpa, None) == (bpa, None)
 
 
+def test_without_open3d_auto_never_falls_back_and_what_needs_it_is_refused(tmp_path,
+                                                                           monkeypatch):
+    """Open3D is optional: a run that needs it (the chunk-by-chunk solver, asked for or
+    chosen by auto, ball pivoting, alpha shapes) is refused before any work, naming the flag
+    and the extra; the distributed default runs, with no fallback to fall back to."""
+    from mpi4py import MPI
+
+    from mpirecon.poissonrecon import solve
+
+    monkeypatch.setattr(solve, "open3d_installed", lambda: False)
+    monkeypatch.setattr(solve, "open3d_problem", lambda: "No module named 'open3d'")
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
+    monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
+    auto = ReconstructionConfig()
+    _refused(lambda: choose_solver(MPI.COMM_SELF, auto, None),
+             r"^--solver auto \(PoissonRecon's programs are not built.*\) needs Open3D, which "
+             r"does not import here \(No module named 'open3d'\): pip install "
+             r"'mpirecon\[open3d\]' installs it")
+    for exe in ("PoissonReconServer", "PoissonReconClient"):
+        (tmp_path / exe).write_text("#!/bin/sh\n")
+        os.chmod(tmp_path / exe, 0o755)
+    (tmp_path / "MPIRECON_PATCH").write_text(f"{PATCH_LEVEL}\n")
+    config, choice = choose_solver(MPI.COMM_SELF, auto, None)
+    assert config.poisson.solver == "distributed" and not choice["falls_back"]
+    _refused(lambda: choose_solver(MPI.COMM_SELF, auto, "--workdir keeps chunks"),
+             r"^--solver auto \(--workdir keeps chunks\) needs Open3D")
+    asked = ReconstructionConfig(poisson=PoissonConfig(solver="open3d"))
+    _refused(lambda: choose_solver(MPI.COMM_SELF, asked, None), r"^--solver open3d needs")
+    for method in ("bpa", "alpha"):
+        _refused(lambda m=method: choose_solver(MPI.COMM_SELF, ReconstructionConfig(method=m),
+                                                None), rf"^--method {method} needs")
+
+
+def _refused(call, pattern: str) -> None:
+    """``call`` raises the ConfigError whose command-line wording matches ``pattern``."""
+    import re
+
+    with pytest.raises(ConfigError) as caught:
+        call()
+    assert re.search(pattern, caught.value.flag_message), caught.value.flag_message
+
+
 def test_seam_rows_name_each_pair_of_chunks_and_its_welds(tmp_path):
     from mpirecon.merge.weld import shared_seam_rows
 

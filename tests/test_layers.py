@@ -98,3 +98,32 @@ def test_only_the_command_line_names_the_world_or_ends_the_process():
             if re.search(word, text):
                 named.append(f"{os.path.relpath(path, REPO)}: {word}")
     assert named == []
+
+
+def open3d_imports(path: str) -> list[int]:
+    """The lines of ``path`` that import open3d (a module of it, or a name from it)."""
+    lines = []
+    for node in ast.walk(ast.parse(open(path).read())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names = [node.module or ""]
+        else:
+            continue
+        if any(name.split(".")[0] == "open3d" for name in names):
+            lines.append(node.lineno)
+    return lines
+
+
+def test_open3d_is_imported_in_one_module_only():
+    """Open3D is an optional engine (surface/engine.py): no other module imports it, so the
+    default path cannot come to need it by an import added elsewhere."""
+    found = {os.path.relpath(path, REPO): lines for path, parts in modules()
+             if (lines := open3d_imports(path))}
+    assert list(found) == [os.path.join("mpirecon", "surface", "engine.py")], found
+
+
+def test_the_open3d_check_sees_an_import(tmp_path):
+    path = tmp_path / "engine.py"
+    path.write_text("import open3d as o3d\nfrom open3d.geometry import PointCloud\nimport numpy\n")
+    assert open3d_imports(str(path)) == [1, 2]

@@ -59,6 +59,7 @@ from ..surface.chunk import (
     too_few_points,
     without_duplicates,
 )
+from ..surface.engine import EXTRA, open3d_installed, open3d_problem, refuse_without_open3d
 from ..surface.lattice import Lattice
 from .cut import cut_surfaces
 from .processes import disk_note, solve
@@ -84,13 +85,16 @@ def choose_solver(comm, config, per_chunk_only: str | None):
     when the run keeps chunks one by one (``per_chunk_only`` says why: a work directory, chunk
     jobs) or the solver's programs are not found on every rank. Returns (the configuration
     with the solver named, what the report says: asked, used, why, and whether a failed
-    distributed solve falls back to the chunk-by-chunk one). Other methods: unchanged, None."""
+    distributed solve falls back to the chunk-by-chunk one: only where Open3D is installed on
+    every rank). Other methods: unchanged, None. A run that needs Open3D where it does not
+    import on every rank is refused here, on every rank, before any work (engine.py)."""
     import dataclasses
 
     from mpi4py import MPI
 
     asked = config.poisson.solver
     if config.method != "poisson":
+        _require_open3d(comm, f"--method {config.method}")
         return config, None
     used, why = asked, "asked for"
     if asked == "auto":
@@ -104,12 +108,29 @@ def choose_solver(comm, config, per_chunk_only: str | None):
                                    "patches on every rank (scripts/build_poissonrecon.sh): "
                                    "the seams are not seamless")
             say = log.warning
+        if used == "open3d":
+            _require_open3d(comm, f"--solver auto ({why})")
         if comm.Get_rank() == 0:
             say("--solver auto: %s (%s)", used, why)
-    choice = {"asked": asked, "used": used, "why": why,
-              "falls_back": asked == "auto" and used == "distributed"}
+    elif used == "open3d":
+        _require_open3d(comm, "--solver open3d")
+    falls_back = (asked == "auto" and used == "distributed"
+                  and comm.allreduce(open3d_installed(), op=MPI.LAND))
+    if asked == "auto" and used == "distributed" and not falls_back and comm.Get_rank() == 0:
+        log.info("Open3D is not installed on every rank: a failed distributed solve fails the "
+                 "run (with Open3D, %s, it would solve the chunks one by one instead)", EXTRA)
+    choice = {"asked": asked, "used": used, "why": why, "falls_back": falls_back}
     return dataclasses.replace(config, poisson=dataclasses.replace(config.poisson,
                                                                    solver=used)), choice
+
+
+def _require_open3d(comm, needed_by: str) -> None:
+    """Collective: Open3D imported on every rank, or the same refusal raised on every rank,
+    naming ``needed_by`` and the first rank's reason."""
+    problems = comm.allgather(open3d_problem())
+    problem = next((p for p in problems if p is not None), None)
+    if problem is not None:
+        raise refuse_without_open3d(needed_by, problem)
 
 
 def _programs_found() -> bool:

@@ -1,9 +1,10 @@
 """Surface reconstruction from oriented points: one function per method (screened Poisson,
 ball pivoting with its clustering, angle filter and hole filling, alpha shapes).
 
-Functions take and return numpy arrays. Open3D is imported lazily, inside the functions that
-call it (here, and for radius normals, distances and previews), so that the package and its
-pure parts import without it.
+Functions take and return numpy arrays. Open3D, the engine of all three, is an optional
+dependency imported inside the functions that call it (engine.import_open3d: a missing one is
+a refusal naming the flag and the extra), so that the package and the default path, which
+solves with PoissonRecon's programs instead, import and run without it.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from ..errors import ChunkError
 from ..geometry.arrays import sums_by_index
 from ..geometry.spacing import cloud_spacing
 from ..geometry.topology import triangle_edges
+from .engine import import_open3d
 from .lattice import Lattice
 
 
@@ -44,7 +46,7 @@ def poisson(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, *, 
     bounding cube exactly that cube (scale 1), and ``depth``/``scale`` are ignored. The two
     samples lie outside the data by the lattice margin; the support trim removes the little
     surface they make."""
-    import open3d as o3d
+    o3d = import_open3d("--solver open3d (Open3D's Poisson, chunk by chunk)")
 
     if len(xyz) < 3:
         raise ChunkError(f"Poisson needs at least 3 points, got {len(xyz)}")
@@ -129,7 +131,7 @@ def ball_pivoting(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | Non
     closer points first (cluster_points), and ``angle_threshold`` (degrees) rejects triangles
     that bend away from their neighbours (angle_outliers). ``fill_holes``: holes whose border
     is shorter than this are closed (Open3D's hole filling)."""
-    import open3d as o3d
+    o3d = import_open3d("--method bpa")
 
     if len(xyz) < 3:
         raise ChunkError(f"ball pivoting needs at least 3 points, got {len(xyz)}")
@@ -156,7 +158,7 @@ def ball_pivoting(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | Non
 
 def _fill_holes(vertices, triangles, colors, size: float):
     """Open3D's (tensor) hole filling; new vertices, if any, get the nearest vertex's colour."""
-    import open3d as o3d
+    o3d = import_open3d("--fill-holes")
 
     t = o3d.t.geometry.TriangleMesh()
     t.vertex.positions = o3d.core.Tensor(vertices)
@@ -205,7 +207,7 @@ def alpha_shape(xyz: np.ndarray, colors: np.ndarray | None, alpha: float) -> Sur
 
 
 def _open3d_alpha(local: np.ndarray, alpha: float):
-    import open3d as o3d
+    o3d = import_open3d("--method alpha")
 
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(local)
