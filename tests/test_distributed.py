@@ -441,8 +441,9 @@ def test_without_open3d_auto_never_falls_back_and_what_needs_it_is_refused(tmp_p
 
     from mpirecon.poissonrecon import solve
 
-    monkeypatch.setattr(solve, "open3d_installed", lambda: False)
-    monkeypatch.setattr(solve, "open3d_problem", lambda: "No module named 'open3d'")
+    monkeypatch.setattr(solve, "open3d_installed", lambda poisson=False: False)
+    monkeypatch.setattr(solve, "open3d_problem", lambda poisson=False: (
+        "needs Open3D, which does not import here (No module named 'open3d')"))
     monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
     monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
     auto = ReconstructionConfig()
@@ -463,6 +464,42 @@ def test_without_open3d_auto_never_falls_back_and_what_needs_it_is_refused(tmp_p
     for method in ("bpa", "alpha"):
         _refused(lambda m=method: choose_solver(MPI.COMM_SELF, ReconstructionConfig(method=m),
                                                 None), rf"^--method {method} needs")
+
+
+def test_an_open3d_too_old_for_poisson_runs_ball_pivoting_and_alpha_only(tmp_path, monkeypatch):
+    """Open3D 0.18 (the newest for glibc 2.27: RHEL 8 and 9) has ball pivoting and alpha
+    shapes but a Poisson without the parameters mpirecon passes: the methods run, the
+    chunk-by-chunk solver is refused naming the release it needs, auto does not fall back."""
+    import importlib.machinery
+    import sys
+    import types
+
+    from mpi4py import MPI
+
+    from mpirecon.surface import engine
+
+    fake = types.ModuleType("open3d")
+    fake.__version__ = "0.18.0"
+    fake.__spec__ = importlib.machinery.ModuleSpec("open3d", None)
+    monkeypatch.setitem(sys.modules, "open3d", fake)
+    monkeypatch.setattr(engine, "_installed_version", lambda: "0.18.0")
+    assert engine.open3d_problem() is None and engine.open3d_installed()
+    assert not engine.open3d_installed(poisson=True)
+    assert "0.20 or newer" in engine.open3d_problem(poisson=True)
+    for method in ("bpa", "alpha"):
+        config = ReconstructionConfig(method=method)
+        assert choose_solver(MPI.COMM_SELF, config, None) == (config, None)
+    asked = ReconstructionConfig(poisson=PoissonConfig(solver="open3d"))
+    _refused(lambda: choose_solver(MPI.COMM_SELF, asked, None),
+             r"^--solver open3d needs Open3D 0\.20 or newer, whose Poisson takes .*; this is "
+             r"0\.18\.0: pip install 'mpirecon\[open3d\]'")
+    monkeypatch.setenv("MPIRECON_POISSONRECON", str(tmp_path))
+    for exe in ("PoissonReconServer", "PoissonReconClient"):
+        (tmp_path / exe).write_text("#!/bin/sh\n")
+        os.chmod(tmp_path / exe, 0o755)
+    (tmp_path / "MPIRECON_PATCH").write_text(f"{PATCH_LEVEL}\n")
+    config, choice = choose_solver(MPI.COMM_SELF, ReconstructionConfig(), None)
+    assert config.poisson.solver == "distributed" and not choice["falls_back"]
 
 
 def _refused(call, pattern: str) -> None:

@@ -109,25 +109,27 @@ def choose_solver(comm, config, per_chunk_only: str | None):
                                    "the seams are not seamless")
             say = log.warning
         if used == "open3d":
-            _require_open3d(comm, f"--solver auto ({why})")
+            _require_open3d(comm, f"--solver auto ({why})", poisson=True)
         if comm.Get_rank() == 0:
             say("--solver auto: %s (%s)", used, why)
     elif used == "open3d":
-        _require_open3d(comm, "--solver open3d")
+        _require_open3d(comm, "--solver open3d", poisson=True)
     falls_back = (asked == "auto" and used == "distributed"
-                  and comm.allreduce(open3d_installed(), op=MPI.LAND))
+                  and comm.allreduce(open3d_installed(poisson=True), op=MPI.LAND))
     if asked == "auto" and used == "distributed" and not falls_back and comm.Get_rank() == 0:
-        log.info("Open3D is not installed on every rank: a failed distributed solve fails the "
-                 "run (with Open3D, %s, it would solve the chunks one by one instead)", EXTRA)
+        log.info("Open3D 0.20 or newer is not installed on every rank: a failed distributed "
+                 "solve fails the run (with it, %s, the chunks would be solved one by one "
+                 "instead)", EXTRA)
     choice = {"asked": asked, "used": used, "why": why, "falls_back": falls_back}
     return dataclasses.replace(config, poisson=dataclasses.replace(config.poisson,
                                                                    solver=used)), choice
 
 
-def _require_open3d(comm, needed_by: str) -> None:
-    """Collective: Open3D imported on every rank, or the same refusal raised on every rank,
-    naming ``needed_by`` and the first rank's reason."""
-    problems = comm.allgather(open3d_problem())
+def _require_open3d(comm, needed_by: str, poisson: bool = False) -> None:
+    """Collective: Open3D imported on every rank (with ``poisson``: a release whose Poisson
+    takes mpirecon's parameters), or the same refusal raised on every rank, naming
+    ``needed_by`` and the first rank's reason."""
+    problems = comm.allgather(open3d_problem(poisson))
     problem = next((p for p in problems if p is not None), None)
     if problem is not None:
         raise refuse_without_open3d(needed_by, problem)

@@ -46,7 +46,7 @@ def poisson(xyz: np.ndarray, normals: np.ndarray, colors: np.ndarray | None, *, 
     bounding cube exactly that cube (scale 1), and ``depth``/``scale`` are ignored. The two
     samples lie outside the data by the lattice margin; the support trim removes the little
     surface they make."""
-    o3d = import_open3d("--solver open3d (Open3D's Poisson, chunk by chunk)")
+    o3d = import_open3d("--solver open3d (Open3D's Poisson, chunk by chunk)", poisson=True)
 
     if len(xyz) < 3:
         raise ChunkError(f"Poisson needs at least 3 points, got {len(xyz)}")

@@ -14,8 +14,9 @@ from mpirecon.poissonrecon import solve
                          ids=["bpa", "open3d"])
 def test_open3d_missing_on_one_rank_refuses_the_run_on_every_rank(comm, monkeypatch, config):
     if comm.rank == comm.size - 1:
-        monkeypatch.setattr(solve, "open3d_problem", lambda: "No module named 'open3d'")
-        monkeypatch.setattr(solve, "open3d_installed", lambda: False)
+        monkeypatch.setattr(solve, "open3d_problem", lambda poisson=False: (
+            "needs Open3D, which does not import here (No module named 'open3d')"))
+        monkeypatch.setattr(solve, "open3d_installed", lambda poisson=False: False)
     with pytest.raises(ConfigError) as caught:
         solve.choose_solver(comm, config, None)
     messages = comm.allgather(caught.value.flag_message)
