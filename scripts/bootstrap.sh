@@ -2,19 +2,26 @@
 # Installs everything mpirecon needs, once; later runs find it in place and return in seconds.
 #   1. system packages: Open MPI, parallel HDF5 (Debian/Ubuntu, when root; otherwise says what to install)
 #   2. a virtual environment in .venv
-#   3. mpi4py, parallel h5py (built from source against hdf5-openmpi), open3d, laspy, test tools
+#   3. mpi4py, parallel h5py (built from source against parallel HDF5), laspy, the test tools, and
+#      Open3D (the "open3d" extra: the chunk-by-chunk solver, ball pivoting, alpha shapes; the
+#      default path runs without it, and an Open3D with no wheel here is a warning, not a failure)
 #   4. the solver's programs, and what the output tests run: the glTF validator, CesiumJS in
 #      headless Chromium and loaders.gl (npm, Debian's chromium-headless-shell)
 # Environment: PYTHON (interpreter for the venv, default python3), VENV (default .venv),
-#              MPIRECON_SKIP_APT=1 to never touch system packages (cluster with modules).
+#              MPIRECON_SKIP_APT=1 to never touch system packages (a cluster with modules: MPI's
+#              mpicc on PATH, HDF5_DIR or HDF5_ROOT at a parallel HDF5; docs/usage.md),
+#              MPIRECON_EXTRAS (default "test,open3d": the extras installed with mpirecon),
+#              MPIRECON_NPM=0 to leave out the Node tools the output tests use.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
 VENV="${VENV:-.venv}"
 PYTHON="${PYTHON:-python3}"
-STAMP="$VENV/.mpirecon-bootstrap-v1"
+STAMP="$VENV/.mpirecon-bootstrap-v2"
+EXTRAS="${MPIRECON_EXTRAS-test,open3d}"
 
 say() { echo "[bootstrap] $*"; }
+LOGS="${TMPDIR:-/tmp}/mpirecon-bootstrap-$(id -u)"  # per user: a shared /tmp has others' logs
 
 # (the solver's programs: built, and with the patch level of scripts/patch_poissonrecon.py)
 if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstrap.sh ]] \
@@ -25,7 +32,8 @@ if [[ -f "$STAMP" && "$STAMP" -nt pyproject.toml && "$STAMP" -nt scripts/bootstr
               || "${MPIRECON_SKIP_APT:-0}" == 1 ]]; then
     exit 0  # everything installed by an earlier run
 fi
-command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.9 or newer"; exit 1; }
+command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.10 to 3.13"; exit 1; }
+mkdir -p "$LOGS"
 
 # ---- 1. system packages ----------------------------------------------------------------------
 # libusb and libgomp: open3d's shared library needs them to import.
@@ -49,9 +57,9 @@ if [[ ${#need_apt[@]} -gt 0 && "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
     if [[ $(id -u) -eq 0 ]]; then
         say "installing system packages: ${need_apt[*]}"
         export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq >/tmp/mpirecon-apt.log 2>&1 || { cat /tmp/mpirecon-apt.log; exit 1; }
-        apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >>/tmp/mpirecon-apt.log 2>&1 \
-            || { tail -n 40 /tmp/mpirecon-apt.log; exit 1; }
+        apt-get update -qq >"$LOGS/apt.log" 2>&1 || { cat "$LOGS/apt.log"; exit 1; }
+        apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >>"$LOGS/apt.log" 2>&1 \
+            || { tail -n 40 "$LOGS/apt.log"; exit 1; }
     elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
         say "installing system packages with sudo: ${need_apt[*]}"
         sudo apt-get update -qq
@@ -70,10 +78,10 @@ if [[ -z "${MPIRECON_CHROMIUM:-}" ]] && ! command -v chromium-headless-shell >/d
         && [[ "${MPIRECON_SKIP_APT:-0}" != 1 && $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
     say "installing chromium-headless-shell for the 3D Tiles viewer test"
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-        chromium-headless-shell >>/tmp/mpirecon-apt.log 2>&1 \
-        || { apt-get update -qq >>/tmp/mpirecon-apt.log 2>&1 && DEBIAN_FRONTEND=noninteractive \
+        chromium-headless-shell >>"$LOGS/apt.log" 2>&1 \
+        || { apt-get update -qq >>"$LOGS/apt.log" 2>&1 && DEBIAN_FRONTEND=noninteractive \
              apt-get install -y -qq --no-install-recommends chromium-headless-shell \
-             >>/tmp/mpirecon-apt.log 2>&1; } \
+             >>"$LOGS/apt.log" 2>&1; } \
         || say "warning: no chromium-headless-shell package: the CesiumJS test will fail"
 fi
 command -v mpicc >/dev/null || { say "mpicc not found: install Open MPI (openmpi-bin libopenmpi-dev) or load its module"; exit 1; }
@@ -93,28 +101,47 @@ PY="$VENV/bin/python"
 "$PY" -m pip install -q "numpy>=1.26,<3" "Cython>=3" "pkgconfig>=1.5" "setuptools>=77" wheel "mpi4py>=4.0,<5"
 
 if ! "$PY" -c 'import h5py, sys; sys.exit(0 if h5py.get_config().mpi else 1)' 2>/dev/null; then
+    # a parallel HDF5 named by HDF5_DIR or HDF5_ROOT (what modules set) comes first, then
+    # Debian's pkg-config file (HDF5_PKGCONFIG_NAME to name another)
+    HDF5_AT="${HDF5_DIR:-${HDF5_ROOT:-}}"
     HDF5_PC="${HDF5_PKGCONFIG_NAME:-}"
-    if [[ -z "$HDF5_PC" ]]; then
-        if pkg-config --exists hdf5-openmpi 2>/dev/null; then HDF5_PC=hdf5-openmpi; fi
+    if [[ -z "$HDF5_AT" && -z "$HDF5_PC" ]] && pkg-config --exists hdf5-openmpi 2>/dev/null; then
+        HDF5_PC=hdf5-openmpi
     fi
-    say "building parallel h5py from source (about 4 minutes, once; pip caches the wheel)"
+    if [[ -z "$HDF5_AT" && -z "$HDF5_PC" ]]; then
+        say "no parallel HDF5 found: install libhdf5-openmpi-dev, or load its module and set HDF5_DIR"
+        exit 1
+    fi
+    say "building parallel h5py from source against ${HDF5_AT:-pkg-config $HDF5_PC} (about 4 minutes, once; pip caches the wheel)"
     "$PY" -m pip uninstall -q -y h5py >/dev/null 2>&1 || true
-    if [[ -n "$HDF5_PC" ]]; then
-        CC=mpicc HDF5_MPI=ON HDF5_PKGCONFIG_NAME="$HDF5_PC" \
+    if [[ -n "$HDF5_AT" ]]; then
+        CC=mpicc HDF5_MPI=ON HDF5_DIR="$HDF5_AT" \
             "$PY" -m pip install -q --no-build-isolation --no-binary=h5py "h5py>=3.10,<4"
     else
-        # modules set HDF5_DIR (or HDF5_ROOT) instead of a pkg-config file
-        CC=mpicc HDF5_MPI=ON HDF5_DIR="${HDF5_DIR:-${HDF5_ROOT:-}}" \
+        CC=mpicc HDF5_MPI=ON HDF5_PKGCONFIG_NAME="$HDF5_PC" \
             "$PY" -m pip install -q --no-build-isolation --no-binary=h5py "h5py>=3.10,<4"
     fi
     "$PY" -c 'import h5py, sys; sys.exit(0 if h5py.get_config().mpi else 1)' \
         || { say "h5py was built without MPI; check that parallel HDF5 is installed"; exit 1; }
 fi
 
-say "installing mpirecon and its dependencies"
-"$PY" -m pip install -q --no-build-isolation -e ".[test]"
-"$PY" -c 'import open3d, laspy, lazrs, mpi4py, h5py' \
+say "installing mpirecon and its dependencies${EXTRAS:+ (extras: $EXTRAS)}"
+with_extras=".${EXTRAS:+[$EXTRAS]}"
+if ! "$PY" -m pip install -q --no-build-isolation -e "$with_extras"; then
+    [[ ",$EXTRAS," == *,open3d,* ]] || exit 1
+    # Open3D has no wheel for every system (none for ppc64le; on glibc 2.28 none after Python 3.11)
+    say "warning: the open3d extra does not install here: installing without it; the default"
+    say "path works, --solver open3d, --method bpa/alpha and the tests of them need Open3D"
+    EXTRAS=$(echo ",$EXTRAS," | sed 's/,open3d,/,/; s/^,//; s/,$//')
+    "$PY" -m pip install -q --no-build-isolation -e ".${EXTRAS:+[$EXTRAS]}"
+fi
+"$PY" -c 'import laspy, lazrs, mpi4py, h5py, scipy, pyproj' \
     || { say "an import failed after install"; exit 1; }
+if [[ ",$EXTRAS," == *,open3d,* ]] && ! "$PY" -c 'import open3d' 2>"$LOGS/open3d.log"; then
+    tail -n 3 "$LOGS/open3d.log"
+    say "warning: Open3D is installed but does not import (above): on Debian/Ubuntu it needs"
+    say "libgomp1 and libusb-1.0-0"
+fi
 # the distributed Poisson solver's programs (--solver distributed): about 10 minutes, once
 if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
     if [[ "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
@@ -125,22 +152,31 @@ if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
 fi
 # the Khronos glTF validator the tests run on every .glb (tests/test_outputs.py)
 VALIDATOR=build/gltf-validator
-if command -v npm >/dev/null && [[ ! -f "$VALIDATOR/node_modules/gltf-validator/package.json" ]]; then
+NPM=0; [[ "${MPIRECON_NPM:-1}" != 0 ]] && command -v npm >/dev/null && NPM=1
+if [[ $NPM == 1 && ! -f "$VALIDATOR/node_modules/gltf-validator/package.json" ]]; then
     say "installing the Khronos glTF validator (npm) for the tests"
     npm install --silent --no-audit --no-fund --prefix "$VALIDATOR" gltf-validator@2.0.0-dev.3.10 \
-        >/tmp/mpirecon-npm.log 2>&1 \
-        || { tail -n 20 /tmp/mpirecon-npm.log; say "warning: no glTF validator: its test will fail"; }
+        >"$LOGS/npm.log" 2>&1 \
+        || { tail -n 20 "$LOGS/npm.log"; say "warning: no glTF validator: its test will fail"; }
 fi
 # the 3D Tiles readers the viewer test opens tilesets in (tests/test_outputs.py): CesiumJS driven
 # by puppeteer-core, and loaders.gl; versions locked in scripts/viewers/package-lock.json
 READERS=build/tiles-readers
-if command -v npm >/dev/null && ! cmp -s scripts/viewers/package-lock.json "$READERS/package-lock.json"; then
+if [[ $NPM == 1 ]] && ! cmp -s scripts/viewers/package-lock.json "$READERS/package-lock.json"; then
     say "installing the 3D Tiles readers (CesiumJS, loaders.gl; npm) for the tests"
     rm -rf "$READERS" && mkdir -p "$READERS"
     cp scripts/viewers/package.json scripts/viewers/package-lock.json "$READERS/"
-    (cd "$READERS" && npm ci --silent --no-audit --no-fund) >/tmp/mpirecon-npm.log 2>&1 \
-        || { tail -n 20 /tmp/mpirecon-npm.log; rm -f "$READERS/package-lock.json"
+    (cd "$READERS" && npm ci --silent --no-audit --no-fund) >"$LOGS/npm.log" 2>&1 \
+        || { tail -n 20 "$LOGS/npm.log"; rm -f "$READERS/package-lock.json"
              say "warning: no 3D Tiles readers: the viewer test will fail"; }
 fi
 touch "$STAMP"
-say "done: $("$PY" -c 'import mpi4py, h5py, open3d, numpy; print("mpi4py", mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi, "| open3d", open3d.__version__, "| numpy", numpy.__version__)')"
+say "done: $("$PY" -c '
+import importlib.util, h5py, mpi4py, numpy
+o3d = "not installed"
+if importlib.util.find_spec("open3d"):
+    import open3d
+    o3d = open3d.__version__
+print("python", ".".join(map(str, __import__("sys").version_info[:3])), "| mpi4py",
+      mpi4py.__version__, "| h5py", h5py.__version__, "mpi", h5py.get_config().mpi,
+      "| numpy", numpy.__version__, "| open3d", o3d)')"

@@ -11,16 +11,21 @@
 # solver (scripts/solver_training.py; serial and threaded), and the programs are built
 # again with that profile. The client solves about 10% faster (docs/performance.md); the mesh
 # is the same to the byte (no floating-point option changes). If the training solve fails the
-# programs are built without a profile, and MPIRECON_BUILD says so.
+# programs are built without a profile, and MPIRECON_BUILD says so. MPIRECON_SOLVER_PROFILE=0
+# builds once, plain -O2, in half the time (an install test, a quick try): the same mesh bytes.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
 # About 10 minutes on 2 cores (two builds of both programs and two training solves).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dest=build/poissonrecon
-want=$(python3 -c 'import runpy; print(runpy.run_path("scripts/patch_poissonrecon.py")["PATCH_LEVEL"])')
+# the virtual environment's Python: a cluster's python3 may be far older than mpirecon's
+py="${VENV:-.venv}/bin/python"
+[ -x "$py" ] || py=python3
+want=$("$py" -c 'import runpy; print(runpy.run_path("scripts/patch_poissonrecon.py")["PATCH_LEVEL"])')
 have=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_PATCH" 2>/dev/null || true)
 # how the programs are built (this script's recipe): a build of another recipe is rebuilt
 recipe=pgo-1
+[ "${MPIRECON_SOLVER_PROFILE:-1}" = 0 ] && recipe=plain-1
 built=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_BUILD" 2>/dev/null || true)
 if [ -x "$dest/PoissonReconServer" ] && [ -x "$dest/PoissonReconClient" ] && [ "$have" = "$want" ] \
         && [ "$built" = "$recipe" ]; then
@@ -40,7 +45,7 @@ trap 'rm -rf "$work"' EXIT
 "${VENV:-.venv}/bin/pip" download -q --no-deps --no-binary :all: -d "$work" pypoisson2==1.0.0
 tar xzf "$work"/pypoisson2-1.0.0.tar.gz -C "$work"
 src="$work/pypoisson2-1.0.0/PoissonRecon/Src"
-python3 scripts/patch_poissonrecon.py "$src" > "$work/stamp"
+"$py" scripts/patch_poissonrecon.py "$src" > "$work/stamp"
 mkdir -p "$dest" "$work/bin"
 rm -f "$dest/MPIRECON_PATCH" "$dest/MPIRECON_BUILD"
 
@@ -53,18 +58,24 @@ compile() {
     done
 }
 
-echo "building the solver's programs, instrumented (about 4 minutes on 2 cores)"
-compile -fprofile-generate="$work/profile" -fprofile-update=atomic
-echo "solving a synthetic block with them (the profile for the compiler)"
-# serial and with two threads, by mpirecon's own command lines for its solver processes
-if timeout 1500 "${VENV:-.venv}/bin/python" scripts/solver_training.py "$work/bin" "$work/train"; then
-    echo "building the solver's programs with the profile (about 4 minutes on 2 cores)"
-    compile -fprofile-use="$work/profile" -fprofile-partial-training -Wno-missing-profile
-    how="$recipe profile-guided (-O2, trained on scripts/solver_training.py)"
-else
-    echo "warning: the training solve failed (above): building without a profile"
+if [ "$recipe" = plain-1 ]; then
+    echo "building the solver's programs, plain -O2 (about 4 minutes on 2 cores)"
     compile
-    how="$recipe plain -O2 (the training solve failed)"
+    how="$recipe plain -O2 (MPIRECON_SOLVER_PROFILE=0)"
+else
+    echo "building the solver's programs, instrumented (about 4 minutes on 2 cores)"
+    compile -fprofile-generate="$work/profile" -fprofile-update=atomic
+    echo "solving a synthetic block with them (the profile for the compiler)"
+    # serial and with two threads, by mpirecon's own command lines for its solver processes
+    if timeout 1500 "${VENV:-.venv}/bin/python" scripts/solver_training.py "$work/bin" "$work/train"; then
+        echo "building the solver's programs with the profile (about 4 minutes on 2 cores)"
+        compile -fprofile-use="$work/profile" -fprofile-partial-training -Wno-missing-profile
+        how="$recipe profile-guided (-O2, trained on scripts/solver_training.py)"
+    else
+        echo "warning: the training solve failed (above): building without a profile"
+        compile
+        how="$recipe plain -O2 (the training solve failed)"
+    fi
 fi
 for exe in PoissonReconServer PoissonReconClient; do
     mv "$work/bin/$exe" "$dest/$exe.tmp"

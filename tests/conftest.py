@@ -12,6 +12,26 @@ import numpy as np
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def project() -> dict:
+    """pyproject.toml's [project] table."""
+    import tomllib
+
+    with open(os.path.join(REPO, "pyproject.toml"), "rb") as fh:
+        return tomllib.load(fh)["project"]
+
+
+def claimed_pythons() -> tuple[str, str]:
+    """The oldest and the newest Python that ``requires-python`` (">=3.A,<3.B") claims."""
+    import re
+
+    spec = project()["requires-python"]
+    low, high = re.search(r">=\s*3\.(\d+)", spec), re.search(r"<\s*3\.(\d+)", spec)
+    assert low and high, f"requires-python must bound both ends, got {spec!r}"
+    return f"3.{low.group(1)}", f"3.{int(high.group(1)) - 1}"
+
+
 MONTPELLIER = sorted(glob.glob(os.path.join(REPO, "examples", "data", "montpellier", "*.laz")))
 
 
@@ -40,13 +60,22 @@ def mpi_env() -> dict:
     return env
 
 
-def run_mpirecon(args, n=None, timeout=300, cwd=None):
-    """Run ``mpirecon ARGS`` (under ``mpirun -n N`` when n is given); returns CompletedProcess."""
+def run_mpirecon(args, n=None, timeout=300, cwd=None, env=None):
+    """Run ``mpirecon ARGS`` (under ``mpirun -n N`` when n is given; in ``env``, default
+    mpi_env()); returns CompletedProcess."""
     cmd = [sys.executable, "-m", "mpirecon", *args]
     if n is not None:
         cmd = ["mpirun", "-n", str(n), "--bind-to", "none", *cmd]
-    return subprocess.run(cmd, env=mpi_env(), capture_output=True, text=True, timeout=timeout,
-                          cwd=cwd)
+    return subprocess.run(cmd, env=env or mpi_env(), capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd)
+
+
+def without_open3d() -> dict:
+    """mpi_env() with Open3D made impossible to import in every process (tests/no_open3d)."""
+    env = mpi_env()
+    hide = os.path.join(REPO, "tests", "no_open3d")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [hide, env.get("PYTHONPATH")]))
+    return env
 
 
 def plane_cloud(n=4000, size=10.0, seed=0, z=lambda x, y: 0.0 * x, noise=0.0):
