@@ -2,12 +2,14 @@
 
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from conftest import run_mpirecon
+from conftest import run_mpirecon, without_open3d
 
-from mpirecon.geometry.distance import evaluate
+from mpirecon.geometry.distance import evaluate, mesh_to_mesh
 from mpirecon.geometry.grid import Box
 from mpirecon.geometry.topology import edge_use_counts
 from mpirecon.output.read import read_mesh
@@ -15,6 +17,10 @@ from mpirecon.store.format import read_meta
 from mpirecon.store.reader import StoreReader
 
 GRID, DEPTH = "2x2", "9"
+# the mesh made with Open3D's normals against the default's: |triangles ratio - 1|, and the
+# distances both ways in cells (measured 2026-12-24: 7.4e-6, mean 1.1e-4, p95 5.7e-5; the
+# normals differ in rounding only, the meshes in a few vertices)
+OPEN3D_NORMALS = {"triangles": 5e-5, "mean": 5e-4, "p95": 3e-4}
 # the module's fixture makes three whole runs, which count against the first test's time limit
 # (about 200 s on a 2-core machine: one rank solves every slab of the default one after the other)
 pytestmark = pytest.mark.timeout(1200)
@@ -291,3 +297,74 @@ def test_pivoting_and_alpha_end_to_end(montpellier_store, tmp_path, method, flag
 
     d, _ = cKDTree(points).query(mesh.vertices[::50])
     assert np.quantile(d, 0.9) == 0.0
+
+
+@pytest.mark.slow
+def test_the_default_path_runs_with_open3d_unimportable_in_every_process(runs, montpellier_files,
+                                                                          tmp_path):
+    """Open3D hidden from every process (tests/no_open3d, as where it is not installed): the
+    ingest, the default reconstruct with its report and 3D Tiles, evaluate and preview run,
+    and the mesh is the same, to the byte, as with Open3D importable; a method that needs it
+    is refused before any work, naming the flag and the extra."""
+    env = without_open3d()
+    hidden = subprocess.run([sys.executable, "-c", "import open3d"], env=env,
+                            capture_output=True, text=True)
+    assert hidden.returncode != 0 and "hidden by tests/no_open3d" in hidden.stderr
+    store, mesh = str(tmp_path / "m.h5"), str(tmp_path / "m.ply")
+    proc = run_mpirecon(["ingest", *montpellier_files, "-o", store], n=2, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run_mpirecon(["reconstruct", store, "-o", mesh, "--grid", GRID, "--depth", DEPTH,
+                         "--threads", "1", "--report", str(tmp_path / "r.json"),
+                         "--3dtiles", str(tmp_path / "3dtiles")], n=2, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Open3D 0.20 or newer is not installed on every rank" in proc.stderr
+    assert os.path.exists(tmp_path / "3dtiles" / "tileset.json")
+    with open(mesh, "rb") as a, open(runs[2][0], "rb") as b:
+        assert a.read() == b.read()
+    for command in (["evaluate", mesh, store], ["preview", mesh, "-o", str(tmp_path / "p.png")]):
+        proc = run_mpirecon(command, env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    refused = str(tmp_path / "bpa.ply")
+    proc = run_mpirecon(["reconstruct", store, "-o", refused, "--method", "bpa"], n=2, env=env)
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "--method bpa needs Open3D" in proc.stderr and "mpirecon[open3d]" in proc.stderr
+    assert not os.path.exists(refused)
+
+
+@pytest.mark.slow
+def test_open3ds_normals_make_the_same_mesh_to_a_thousandth_of_a_cell(runs, montpellier_store,
+                                                                      tmp_path):
+    """The default path's normals (scipy's k-d tree and numpy's PCA) against Open3D's (its kNN
+    search with 16 neighbours, oriented to +z): a store that carries Open3D's normals for the
+    same points makes the same mesh, within OPEN3D_NORMALS of the default one."""
+    import open3d as o3d
+
+    meta = read_meta(montpellier_store)
+    b = meta.bbox
+    with StoreReader(meta) as reader:
+        xyz = reader.read_box(Box(b[0], b[1], b[3], b[4], closed_x=True, closed_y=True)).xyz
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz - xyz.mean(axis=0)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16), fast_normal_computation=False)
+    cloud.orient_normals_to_align_with_direction([0.0, 0.0, 1.0])
+    normals = np.asarray(cloud.normals)
+    table = np.zeros(len(xyz), dtype=[(n, "f8") for n in ("x", "y", "z", "nx", "ny", "nz")])
+    for i, name in enumerate("xyz"):
+        table[name], table["n" + name] = xyz[:, i], normals[:, i]
+    np.save(tmp_path / "with_normals.npy", table)
+    store, mesh = str(tmp_path / "o3d.h5"), str(tmp_path / "o3d.ply")
+    proc = run_mpirecon(["ingest", str(tmp_path / "with_normals.npy"), "-o", store])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "normal" in read_meta(store).attributes  # the run takes these, not its own
+    proc = run_mpirecon(["reconstruct", store, "-o", mesh, "--grid", GRID, "--depth", DEPTH,
+                         "--threads", "1"], n=2, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ours, theirs = read_mesh(runs[2][0]), read_mesh(mesh)
+    cell = runs[2][1]["resolved"]["cell"]
+    there = mesh_to_mesh(ours, theirs) / cell
+    back = mesh_to_mesh(theirs, ours) / cell
+    figures = {"triangles": theirs.n_triangles / ours.n_triangles,
+               "mean": max(there.mean(), back.mean()),
+               "p95": max(np.quantile(there, 0.95), np.quantile(back, 0.95))}
+    assert abs(figures["triangles"] - 1) < OPEN3D_NORMALS["triangles"], figures
+    assert figures["mean"] < OPEN3D_NORMALS["mean"], figures
+    assert figures["p95"] < OPEN3D_NORMALS["p95"], figures
