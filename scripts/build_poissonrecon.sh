@@ -14,7 +14,8 @@
 # programs are built without a profile, and MPIRECON_BUILD says so. MPIRECON_SOLVER_PROFILE=0
 # builds once, plain -O2, in half the time (an install test, a quick try): the same mesh bytes.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
-# About 10 minutes on 2 cores (two builds of both programs and two training solves).
+# About 7 minutes on 2 cores (two builds of both programs, each two at once, and two training
+# solves).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dest=build/poissonrecon
@@ -50,25 +51,30 @@ mkdir -p "$dest" "$work/bin"
 rm -f "$dest/MPIRECON_PATCH" "$dest/MPIRECON_BUILD"
 
 # both programs into $work/bin, with the given flags: always the same output path, since the
-# profile's file names follow it
+# profile's file names follow it; the two at once (about 1 GB of memory each)
 compile() {
+    local pids=() exe
     for exe in PoissonReconServer PoissonReconClient; do
         g++ -std=c++17 -O2 "$@" -fopenmp -DFAST_COMPILE -w -I"$src" "$src/$exe.cpp" \
-            -o "$work/bin/$exe" -lz -lpng -ljpeg -lpthread
+            -o "$work/bin/$exe" -lz -lpng -ljpeg -lpthread &
+        pids+=($!)
     done
+    local failed=0 pid
+    for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+    return $failed
 }
 
 if [ "$recipe" = plain-1 ]; then
-    echo "building the solver's programs, plain -O2 (about 4 minutes on 2 cores)"
+    echo "building the solver's programs, plain -O2 (about 2 minutes on 2 cores)"
     compile
     how="$recipe plain -O2 (MPIRECON_SOLVER_PROFILE=0)"
 else
-    echo "building the solver's programs, instrumented (about 4 minutes on 2 cores)"
+    echo "building the solver's programs, instrumented (about 2 minutes on 2 cores)"
     compile -fprofile-generate="$work/profile" -fprofile-update=atomic
     echo "solving a synthetic block with them (the profile for the compiler)"
     # serial and with two threads, by mpirecon's own command lines for its solver processes
     if timeout 1500 "${VENV:-.venv}/bin/python" scripts/solver_training.py "$work/bin" "$work/train"; then
-        echo "building the solver's programs with the profile (about 4 minutes on 2 cores)"
+        echo "building the solver's programs with the profile (about 2 minutes on 2 cores)"
         compile -fprofile-use="$work/profile" -fprofile-partial-training -Wno-missing-profile
         how="$recipe profile-guided (-O2, trained on scripts/solver_training.py)"
     else

@@ -63,10 +63,13 @@ def module_tree(root: str) -> dict:
         found = shutil.which(tool)
         assert found, f"{tool} not found: the install test needs Open MPI's programs"
         os.symlink(os.path.realpath(found), os.path.join(mpi_bin, tool))
-    libdir = subprocess.check_output(["pkg-config", "--variable=libdir", "hdf5-openmpi"],
-                                     text=True).strip()
-    includedir = subprocess.check_output(["pkg-config", "--variable=includedir",
-                                          "hdf5-openmpi"], text=True).strip()
+    # Debian's hdf5-openmpi.pc names its own folders first (then Open MPI's)
+    includedir = subprocess.check_output(["pkg-config", "--cflags-only-I", "hdf5-openmpi"],
+                                         text=True).split()[0].removeprefix("-I")
+    libdir = subprocess.check_output(["pkg-config", "--libs-only-L", "hdf5-openmpi"],
+                                     text=True).split()[0].removeprefix("-L")
+    assert os.path.isfile(os.path.join(includedir, "hdf5.h")), includedir
+    assert any(n.startswith("libhdf5.so") for n in os.listdir(libdir)), libdir
     hdf5 = os.path.join(root, "modules", "hdf5-parallel")
     os.makedirs(hdf5)
     os.symlink(includedir, os.path.join(hdf5, "include"))
@@ -128,6 +131,7 @@ def test_a_fresh_clone_installs_without_root_and_reconstructs_without_open3d():
         assert solver["used"] == "distributed" and not solver.get("falls_back")
         assert got["totals"]["triangles"] > 1_500_000  # 2.15 M measured
         assert os.path.exists(os.path.join(out, "tiles", "tileset.json"))
+        print(json.dumps({**facts, "solver": solver, "triangles": got["totals"]["triangles"]}))
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
