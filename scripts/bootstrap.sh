@@ -142,7 +142,7 @@ if [[ ",$EXTRAS," == *,open3d,* ]] && ! "$PY" -c 'import open3d' 2>"$LOGS/open3d
     say "warning: Open3D is installed but does not import (above): on Debian/Ubuntu it needs"
     say "libgomp1 and libusb-1.0-0"
 fi
-# the distributed Poisson solver's programs (--solver distributed): about 10 minutes, once
+# the distributed Poisson solver's programs (--solver distributed): about 7 minutes, once
 if ! VENV="$VENV" bash scripts/build_poissonrecon.sh; then
     if [[ "${MPIRECON_SKIP_APT:-0}" != 1 ]]; then
         say "building PoissonReconServer/PoissonReconClient failed"; exit 1

@@ -12,7 +12,7 @@
 # again with that profile. The client solves about 10% faster (docs/performance.md); the mesh
 # is the same to the byte (no floating-point option changes). If the training solve fails the
 # programs are built without a profile, and MPIRECON_BUILD says so. MPIRECON_SOLVER_PROFILE=0
-# builds once, plain -O2, in half the time (an install test, a quick try): the same mesh bytes.
+# builds once, plain -O2, in about 2 minutes (an install test, a quick try): the same mesh bytes.
 # Needs g++, Boost.Asio, zlib, libpng and libjpeg headers; installs them with apt-get if missing.
 # About 7 minutes on 2 cores (two builds of both programs, each two at once, and two training
 # solves).

@@ -3,7 +3,7 @@ scripts/bootstrap.sh`` as a cluster user does (docs/usage.md, "Installing on a c
 modules"): as an unprivileged user, into a new virtual environment on the newest Python that
 ``requires-python`` claims, with MPI and parallel HDF5 found as modules provide them (``PATH``,
 ``HDF5_DIR``, ``LD_LIBRARY_PATH``), no system package installed and no Open3D; then the
-default reconstruct of the example block runs in it, as that user.
+default reconstruct of one tile of the example block runs in it, as that user.
 
 Run as root (CI), the user is ``nobody`` (setpriv) and the Python a copy of the interpreter's
 installation in a folder of its own, as a Python module would be; run as another user, that
@@ -121,15 +121,17 @@ def test_a_fresh_clone_installs_without_root_and_reconstructs_without_open3d():
         store, mesh = os.path.join(out, "m.h5"), os.path.join(out, "m.ply")
         report = os.path.join(out, "m.json")
         mpirun = ["mpirun", "-n", "2", "--bind-to", "none", venv_python, "-m", "mpirecon"]
-        run(mpirun + ["ingest", *MONTPELLIER, "-o", store], 600)
-        run(mpirun + ["reconstruct", store, "-o", mesh, "--grid", "2x2", "--depth", "9",
+        # one tile of the example (73,355 points): that the installed environment runs the
+        # default path; the whole block without Open3D is tests/test_end_to_end.py's
+        run(mpirun + ["ingest", MONTPELLIER[0], "-o", store], 600)
+        run(mpirun + ["reconstruct", store, "-o", mesh, "--grid", "2x1", "--depth", "8",
                       "--threads", "1", "--report", report,
                       "--3dtiles", os.path.join(out, "tiles")], 900)
         with open(report) as fh:
             got = json.load(fh)
         solver = got["resolved"]["solver"]
         assert solver["used"] == "distributed" and not solver.get("falls_back")
-        assert got["totals"]["triangles"] > 1_500_000  # 2.15 M measured
+        assert got["totals"]["triangles"] > 300_000  # 366,846 measured
         assert os.path.exists(os.path.join(out, "tiles", "tileset.json"))
         print(json.dumps({**facts, "solver": solver, "triangles": got["totals"]["triangles"]}))
     finally:

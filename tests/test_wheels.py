@@ -14,6 +14,7 @@ import json
 import re
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from conftest import claimed_pythons, project
@@ -83,11 +84,16 @@ def test_the_open3d_extra_installs_as_the_docs_say(arch, tmp_path):
     name = "open3d-cpu" if arch == "x86_64" else "open3d"
     spec = next(r.split(";")[0].strip() for r in extra if r.startswith(name + ">"))
     oldest, newest = claimed_pythons()
-    for python, glibc, release in ((oldest, (2, 35), "0.20."), (newest, (2, 35), "0.20."),
-                                   ("3.11", GLIBC, "0.18."), (newest, GLIBC, None)):
+    cases = ((oldest, (2, 35), "0.20."), (newest, (2, 35), "0.20."), ("3.11", GLIBC, "0.18."),
+             (newest, GLIBC, None))
+    for python, glibc, _ in cases:
+        (tmp_path / f"{python}-{glibc[1]}").mkdir()
+    with ThreadPoolExecutor(len(cases)) as pool:  # the registry answers them side by side
+        procs = list(pool.map(lambda c: resolve([spec], c[0], arch,
+                                                tmp_path / f"{c[0]}-{c[1][1]}", glibc=c[1]),
+                              cases))
+    for (python, glibc, release), proc in zip(cases, procs):
         where = tmp_path / f"{python}-{glibc[1]}"
-        where.mkdir()
-        proc = resolve([spec], python, arch, where, glibc=glibc)
         if release is None:
             assert proc.returncode != 0, (f"Open3D now has a glibc 2.{glibc[1]} wheel for "
                                           f"Python {python}: say so in docs/usage.md")
