@@ -300,19 +300,18 @@ def test_pivoting_and_alpha_end_to_end(montpellier_store, tmp_path, method, flag
 
 
 @pytest.mark.slow
-def test_the_default_path_runs_with_open3d_unimportable_in_every_process(runs, montpellier_files,
+def test_the_default_path_runs_with_open3d_unimportable_in_every_process(runs, montpellier_store,
                                                                           tmp_path):
     """Open3D hidden from every process (tests/no_open3d, as where it is not installed): the
-    ingest, the default reconstruct with its report and 3D Tiles, evaluate and preview run,
-    and the mesh is the same, to the byte, as with Open3D importable; a method that needs it
-    is refused before any work, naming the flag and the extra."""
+    default reconstruct with its report and 3D Tiles, evaluate and preview run, and the mesh
+    is the same, to the byte, as with Open3D importable; a method that needs it is refused
+    before any work, naming the flag and the extra. (The ingest without Open3D: the install
+    test's, tests/test_install.py, where none is installed.)"""
     env = without_open3d()
     hidden = subprocess.run([sys.executable, "-c", "import open3d"], env=env,
                             capture_output=True, text=True)
     assert hidden.returncode != 0 and "hidden by tests/no_open3d" in hidden.stderr
-    store, mesh = str(tmp_path / "m.h5"), str(tmp_path / "m.ply")
-    proc = run_mpirecon(["ingest", *montpellier_files, "-o", store], n=2, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    store, mesh = montpellier_store, str(tmp_path / "m.ply")
     proc = run_mpirecon(["reconstruct", store, "-o", mesh, "--grid", GRID, "--depth", DEPTH,
                          "--threads", "1", "--report", str(tmp_path / "r.json"),
                          "--3dtiles", str(tmp_path / "3dtiles")], n=2, timeout=600, env=env)

@@ -96,8 +96,11 @@ def test_a_fresh_clone_installs_without_root_and_reconstructs_without_open3d():
             prefix = os.path.join(root, "python")
             subprocess.check_call(["chown", "-R", f"{NOBODY}:{NOBODY}", root])
         env = user_environment(prefix, modules, home, tmp)
+        # CFLAGS: h5py's C compiled at -O1 without debug information: the same build path,
+        # about 2.5 minutes where its -O3 -g default took 5 (2026-12-24, 2 cores)
         env.update(PYTHON=os.path.join(prefix, "bin", f"python{newest}"), MPIRECON_SKIP_APT="1",
-                   MPIRECON_EXTRAS="", MPIRECON_NPM="0", MPIRECON_SOLVER_PROFILE="0")
+                   MPIRECON_EXTRAS="", MPIRECON_NPM="0", MPIRECON_SOLVER_PROFILE="0",
+                   CFLAGS="-O1 -g0")
         user = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups"] \
             if as_root else []
 
