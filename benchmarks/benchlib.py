@@ -62,6 +62,20 @@ def seam_comparison(mesh, reference, seams, cell: float) -> tuple[dict, dict, di
     return fig, ref, compared
 
 
+def side_by_side(ways: dict, repeats: int) -> dict:
+    """Best seconds of each of ``ways`` (name: function), run alternately; and their
+    results (the last run's)."""
+    seconds = {name: [] for name in ways}
+    results = {}
+    names = list(ways)
+    for r in range(repeats):
+        for name in names if r % 2 == 0 else reversed(names):
+            began = time.perf_counter()
+            results[name] = ways[name]()
+            seconds[name].append(time.perf_counter() - began)
+    return {"seconds": {n: min(s) for n, s in seconds.items()}, "results": results}
+
+
 def print_table(head: list[str], rows: list[list]) -> None:
     """Right-aligned columns of ten."""
     print(" ".join(f"{h:>10}" for h in head))

@@ -23,12 +23,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 os.environ["OMP_NUM_THREADS"] = "1"  # before Open3D's OpenMP starts: one core each
 
 import numpy as np  # noqa: E402
-from benchlib import AUTZEN_TILES, EXAMPLE_TILES, REPO, write_json  # noqa: E402
+from benchlib import AUTZEN_TILES, EXAMPLE_TILES, REPO, side_by_side, write_json  # noqa: E402
 
 sys.path.insert(0, REPO)
 
@@ -46,17 +45,9 @@ BUNNY = os.path.join(REPO, "tests", "data", "bunny.ply")
 RESULTS = os.path.join(REPO, "benchmarks", "results", "open3d_replacements.json")
 
 
-def best_of(ways: dict, repeats: int) -> tuple[dict, dict]:
-    """Best seconds of each way (name: function), run alternately, and the last results."""
-    seconds = {name: [] for name in ways}
-    results = {}
-    names = list(ways)
-    for r in range(repeats):
-        for name in names if r % 2 == 0 else reversed(names):
-            began = time.perf_counter()
-            results[name] = ways[name]()
-            seconds[name].append(time.perf_counter() - began)
-    return {n: min(s) for n, s in seconds.items()}, results
+def _timed(ways: dict, repeats: int) -> tuple[dict, dict]:
+    got = side_by_side(ways, repeats)
+    return got["seconds"], got["results"]
 
 
 def angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -99,7 +90,7 @@ def normals_rows(repeats: int) -> list[dict]:
 
         sparse = cKDTree(xyz).query_ball_point(xyz, radius, return_length=True) < 3
         for name, (ours, search) in searches.items():
-            seconds, got = best_of({"open3d": lambda s=search: open3d_normals(xyz, s),
+            seconds, got = _timed({"open3d": lambda s=search: open3d_normals(xyz, s),
                                     "ours": ours}, repeats)
             a = angles(got["ours"], got["open3d"])
             planes = a if name.startswith("kNN") else a[~sparse]
@@ -136,7 +127,7 @@ def tangent_row(repeats: int) -> dict:
         cloud.orient_normals_consistent_tangent_plane(16)
         return np.asarray(cloud.normals)
 
-    seconds, got = best_of({"open3d": theirs, "ours": lambda: orient_consistent_tangent_planes(
+    seconds, got = _timed({"open3d": theirs, "ours": lambda: orient_consistent_tangent_planes(
         mesh.vertices, normals, 16)}, repeats)
     share = {n: float(np.mean((v[known] * truth[known]).sum(axis=1) > 0)) for n, v in got.items()}
     return {"what": "tangent planes k=16, bunny", "points": int(mesh.n_vertices),
@@ -168,7 +159,7 @@ def distance_row(repeats: int) -> dict:
                             o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
         return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
 
-    seconds, got = best_of({"open3d": theirs,
+    seconds, got = _timed({"open3d": theirs,
                             "ours": lambda: point_to_mesh_distances(mesh, points)}, repeats)
     gap = float(np.abs(got["ours"] - got["open3d"]).max())
     return {"what": f"distances to {mesh.n_triangles:,} triangles", "points": len(points),

@@ -24,10 +24,10 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
-from benchlib import AUTZEN_TILES, EXAMPLE_TILES, REPO, mpi_env, print_table, write_json
+from benchlib import (AUTZEN_TILES, EXAMPLE_TILES, REPO, mpi_env, print_table, side_by_side,
+                      write_json)
 
 sys.path.insert(0, REPO)
 
@@ -39,20 +39,6 @@ from mpirecon.store.reader import sample_spacing  # noqa: E402
 from mpirecon.surface.coverage import COVERAGE_CELLS, chunk_coverage  # noqa: E402
 
 BLOCKS = (("example block", EXAMPLE_TILES), ("Autzen", AUTZEN_TILES))
-
-
-def side_by_side(ways: dict, repeats: int) -> dict:
-    """Best seconds of each of ``ways`` (name: function), run alternately; and their
-    results (the last run's)."""
-    seconds = {name: [] for name in ways}
-    results = {}
-    names = list(ways)
-    for r in range(repeats):
-        for name in names if r % 2 == 0 else reversed(names):
-            began = time.perf_counter()
-            results[name] = ways[name]()
-            seconds[name].append(time.perf_counter() - began)
-    return {"seconds": {n: min(s) for n, s in seconds.items()}, "results": results}
 
 
 def row(what: str, got: dict, same: bool) -> dict:
