@@ -10,11 +10,10 @@ RANKS=${RANKS:-2}
 GRID=${GRID:-2x2}
 DEPTH=${DEPTH:-9}
 mkdir -p out
-echo "== ingest: examples/data/montpellier/*.laz -> out/montpellier.h5"
-"$PY" -m mpirecon ingest examples/data/montpellier/*.laz -o out/montpellier.h5
-echo "== reconstruct on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellier.ply and 3D Tiles"
-"${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct out/montpellier.h5 \
-    -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json \
+echo "== reconstruct the tiles on $RANKS ranks, grid $GRID, depth $DEPTH -> out/montpellier.ply and"
+echo "   3D Tiles (ingested first into the store out/montpellier.h5, which the next run reuses)"
+"${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct examples/data/montpellier/*.laz \
+    --store out/montpellier.h5 -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json \
     --3dtiles out/montpellier-3dtiles
 echo "== quality: distance from every input point to the mesh"
 "$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 --grid "$GRID" \

@@ -221,18 +221,19 @@ def test_bad_config_files(montpellier_store, tmp_path, content, pattern):
     assert_clean_failure(proc, out, t0, pattern)
 
 
-def test_usage_errors_say_error_once_and_a_laz_names_ingest(tmp_path):
+def test_usage_errors_say_error_once_and_a_missing_tile_is_named(tmp_path):
     proc = run_mpirecon(["reconstruct", "--grid", "2x2"], n=2, timeout=60)
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if "error" in line]
     assert lines == ["mpirecon: error: reconstruct: the following arguments are required: "
-                     "store"], proc.stderr
+                     "STORE|POINTS"], proc.stderr
     tile = os.path.join(os.path.dirname(__file__), "data", "autzen_trim.laz")
     out = str(tmp_path / "m.ply")
     started = time.monotonic()
-    proc = run_mpirecon(["reconstruct", tile, "-o", out], n=2, timeout=60)
-    assert_clean_failure(proc, out, started, "a point cloud file, not a point store: make "
-                         "one with 'mpirecon ingest")
+    proc = run_mpirecon(["reconstruct", tile, str(tmp_path / "gone.laz"), "-o", out], n=2,
+                        timeout=60)
+    assert_clean_failure(proc, out, started, f"{tmp_path / 'gone.laz'}: no such file")
+    assert not os.path.exists(tmp_path / "m.store.h5")  # no store half-made either
     proc = run_mpirecon(["--version"], timeout=60)
     assert proc.returncode == 0 and proc.stdout.startswith("mpirecon 0.")
 

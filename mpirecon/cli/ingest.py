@@ -16,22 +16,27 @@ def add_parser(sub, common) -> None:
     ing.add_argument("inputs", nargs="+",
                      help="input point files, or directories of them (searched to any depth)")
     ing.add_argument("-o", "--output", required=True, help="store to write (HDF5)")
-    ing.add_argument("--cell-size", type=number, default=None,
-                     help="x-y cell width of the store's index (default: extent / 512)")
-    ing.add_argument("--batch", type=positive_int, default=1_000_000,
-                     help="points read at a time per rank: bounds memory (default 1000000)")
+    add_store_options(ing)
     ing.add_argument("--threads", type=positive_int, default=None,
                      help="LAZ decoding threads per rank (default: the node's cores divided "
                           "among its ranks)")
-    ing.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
-                     help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
-                          "without one); inputs that record another are refused")
-    ing.add_argument("--allow-mixed-crs", action="store_true",
-                     help="ingest files whose coordinate systems differ (refused by default)")
-    ing.add_argument("--allow-scattered", action="store_true",
-                     help="ingest files that lie so far apart that one is likely in other "
-                          "units or another coordinate system (refused by default)")
 
+
+def add_store_options(group) -> None:
+    """The flags that shape a store, for ``ingest`` and for ``reconstruct`` given point files."""
+    group.add_argument("--cell-size", type=number, default=None,
+                       help="x-y cell width of the store's index (default: extent / 512)")
+    group.add_argument("--batch", type=positive_int, default=1_000_000,
+                       help="points read at a time per rank: bounds memory (default 1000000)")
+    group.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
+                       help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
+                            "without one); inputs that record another are refused")
+    group.add_argument("--allow-mixed-crs", action="store_true",
+                       help="ingest files whose coordinate systems differ (refused by "
+                            "default)")
+    group.add_argument("--allow-scattered", action="store_true",
+                       help="ingest files that lie so far apart that one is likely in other "
+                            "units or another coordinate system (refused by default)")
 
 def run(args) -> int:
     """On every rank of the launch (one process is fine): see store/ingest.py."""

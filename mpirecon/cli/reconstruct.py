@@ -1,12 +1,14 @@
-"""``mpirecon reconstruct``: the store meshed on every rank; its flags (grouped as in the README),
-a --config file's defaults for them, the configuration they make, and the exit statuses of a
-run that failed in part."""
+"""``mpirecon reconstruct``: the store meshed on every rank (or point files, ingested first
+into a store that later runs reuse); its flags (grouped as in the README), a --config file's
+defaults for them, the configuration they make, and the exit statuses of a run that failed in
+part."""
 
 from __future__ import annotations
 
 import argparse
+import os
 
-from ..config import MIN_COVERAGE
+from ..config import MIN_COVERAGE, refusal
 from ..errors import ConfigError, MpireconError
 from .args import (
     add_frame_flags,
@@ -26,13 +28,22 @@ from .common import (
     set_openmp_threads,
     setup_logging,
 )
+from .ingest import add_store_options
 
 
 def add_parser(sub, common):
     """The ``reconstruct`` subcommand and its flags, in the groups the README lists."""
     rec = sub.add_parser("reconstruct", parents=[common],
-                         help="mesh a point store on all MPI ranks")
-    rec.add_argument("store", help="point store made by 'mpirecon ingest'")
+                         help="mesh a point store, or point files, on all MPI ranks")
+    rec.add_argument("inputs", nargs="+", metavar="STORE|POINTS",
+                     help="a point store made by 'mpirecon ingest', or LAS/LAZ/PLY/XYZ/NPY "
+                          "files and directories of them: ingested first by the same ranks "
+                          "into --store, which the next run with the same files reuses")
+    ing = rec.add_argument_group("point files (ingested before the run)")
+    ing.add_argument("--store", default=None, metavar="STORE.h5",
+                     help="where the point files' store goes (default: beside the output, "
+                          "MESH.store.h5); reused while the files are unchanged")
+    add_store_options(ing)
     out = rec.add_argument_group("outputs")
     out.add_argument("-o", "--output", default=None,
                      help="mesh to write: .ply (binary, double-precision vertices), .h5 "
@@ -240,7 +251,7 @@ def parse_with_config_file(parser, argv):
     for key, value in values.items():
         dest = key.replace("-", "_")
         action = by_dest.get(dest)
-        if action is None or dest in ("help", "config", "store", "output"):
+        if action is None or dest in ("help", "config", "inputs", "store", "output"):
             unknown.append(key)
             continue
         if isinstance(value, list):
@@ -258,8 +269,8 @@ def parse_with_config_file(parser, argv):
             defaults.pop(other, None)
     if unknown:
         raise ConfigError(f"{args.config}: unknown keys {', '.join(sorted(unknown))} (the keys "
-                          "are reconstruct's flag names; store and output stay on the command "
-                          "line)")
+                          "are reconstruct's flag names; the inputs, --store and the output "
+                          "stay on the command line)")
     rec.set_defaults(**defaults)
     return parser.parse_args(argv)
 
@@ -319,13 +330,42 @@ def run(args) -> int:
     from ..run.pipeline import reconstruct
 
     def work() -> int:
-        report = reconstruct(args.store, args.output, config, comm, report_path=args.report,
+        store, ready = store_to_read(args, config, comm)
+        report = reconstruct(store, args.output, config, comm, report_path=args.report,
                              tiles=args.tiles, workdir=args.workdir, resume=args.resume,
                              chunks=args.chunks, log_dir=args.log_dir,
                              solver_dir=args.solver_dir, origin=args.origin,
-                             float32=args.float32, tiles3d=args.tiles3d)
+                             float32=args.float32, tiles3d=args.tiles3d, store_ready=ready)
         raise_if_chunks_failed(report, args.output, args.workdir)
         raise_if_coverage_too_low(report, args.output)
         return 0
 
     return on_every_rank(comm, work)
+
+
+def store_to_read(args, config, comm):
+    """Collective: the store the run reads, and how it came to be (None: given as a store).
+    Point files go into --store (default MESH.store.h5 beside the output), once the run's
+    flags are known to go together, by the run's own ranks; reused while they are unchanged."""
+    from ..run.pipeline import check_request
+    from ..store.reuse import is_point_store, store_for_inputs
+
+    inputs = args.inputs
+    if len(inputs) == 1 and is_point_store(inputs[0]):
+        if args.store:
+            raise refusal(f"--store is where point files are ingested; {inputs[0]} is a "
+                          "store already")
+        return inputs[0], None
+    check_request(config, args.output, workdir=args.workdir, resume=args.resume,
+                  chunks=args.chunks, tiles=args.tiles, tiles3d=args.tiles3d,
+                  origin=args.origin, float32=args.float32)
+    if args.chunks is not None and not args.store:
+        raise refusal("--chunks jobs share one store: give it with --store (the first job to "
+                      "find it missing or stale would ingest it while the others read it), "
+                      "or make it first with 'mpirecon ingest'")
+    store = args.store or os.path.splitext(args.output)[0] + ".store.h5"
+    ready = store_for_inputs(inputs, store, comm, cell_size=args.cell_size, crs=args.crs,
+                             allow_mixed_crs=args.allow_mixed_crs,
+                             allow_scattered=args.allow_scattered, batch=args.batch,
+                             threads=config.threads)
+    return ready.path, ready

@@ -42,6 +42,8 @@ from ..planning.plan import make_plan, warn_if_finer_than_the_data
 from ..poissonrecon.solve import choose_solver
 from ..store.filters import clip_extent, without_z_outliers
 from ..store.format import mpio_available, read_meta
+from ..store.reuse import StoreReady
+from . import faults
 from .finish import chunk_job_report, final_report, rank_rows, run_coverage
 from .stages import ChunkFiles, mesh_chunks
 from .timeline import Timeline
@@ -57,7 +59,7 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
                 workdir: str | None = None, resume: bool = False,
                 chunks: list[int] | None = None, log_dir: str | None = None,
                 solver_dir: str | None = None, origin=None, float32: bool = False,
-                tiles3d: str | None = None) -> dict:
+                tiles3d: str | None = None, store_ready: StoreReady | None = None) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY; HDF5 for .h5, binary glTF for .glb, OBJ for
     .obj: by its extension) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
@@ -70,24 +72,11 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     the solve's temporary files go (a directory every rank sees; default: the output's).
     ``origin`` ("auto", "none", (x, y, z)) and ``float32``: the frame of the output's vertices
     (output/frame.py; .glb and .obj are always written less an origin). ``tiles3d``: also a
-    3D Tiles tileset with levels of detail into that directory (output/tiles3d.py)."""
-    config.validate()
-    if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
-        raise refusal("--solver distributed solves all chunks at once: --workdir, "
-                          "--resume and --chunks are not available with it")
-    if chunks is not None:
-        if workdir is None:
-            raise refusal("--chunks needs --workdir: the chunks are kept there for "
-                              "'mpirecon merge'")
-        if output is not None or tiles is not None or tiles3d is not None:
-            raise refusal("--chunks writes only into --workdir; write the mesh with "
-                              "'mpirecon merge WORKDIR -o MESH'")
-    elif output is None:
-        raise refusal("an output mesh (-o) is needed, unless --chunks is given")
-    else:
-        check_frame(output_format(output), origin, float32)
-    if resume and workdir is None:
-        raise refusal("--resume needs --workdir (where the finished chunks are kept)")
+    3D Tiles tileset with levels of detail into that directory (output/tiles3d.py).
+    ``store_ready`` (store/reuse.py): how ``store`` was just made from point files (its ingest
+    then starts the run's clock and timeline) or found unchanged."""
+    check_request(config, output, workdir=workdir, resume=resume, chunks=chunks, tiles=tiles,
+                  tiles3d=tiles3d, origin=origin, float32=float32)
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
         config, solver = choose_solver(comm, config, _chunk_by_chunk_only(workdir, chunks))
@@ -95,9 +84,32 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
             store, output, report_path, tiles, workdir, resume, chunks, log_dir,
             merge_only=False, solver=solver,
             solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or ".")),
-            frame=(origin, float32), tiles3d=tiles3d))
+            frame=(origin, float32), tiles3d=tiles3d, store_ready=store_ready))
     finally:
         comm.Free()
+
+
+def check_request(config: ReconstructionConfig, output, *, workdir=None, resume=False,
+                  chunks=None, tiles=None, tiles3d=None, origin=None, float32=False) -> None:
+    """The refusals that need no file and no rank: reconstruct's flags that cannot go
+    together (the command line checks them before it ingests point files, too)."""
+    config.validate()
+    if config.poisson.solver == "distributed" and (workdir or resume or chunks is not None):
+        raise refusal("--solver distributed solves all chunks at once: --workdir, "
+                      "--resume and --chunks are not available with it")
+    if chunks is not None:
+        if workdir is None:
+            raise refusal("--chunks needs --workdir: the chunks are kept there for "
+                          "'mpirecon merge'")
+        if output is not None or tiles is not None or tiles3d is not None:
+            raise refusal("--chunks writes only into --workdir; write the mesh with "
+                          "'mpirecon merge WORKDIR -o MESH'")
+    elif output is None:
+        raise refusal("an output mesh (-o) is needed, unless --chunks is given")
+    else:
+        check_frame(output_format(output), origin, float32)
+    if resume and workdir is None:
+        raise refusal("--resume needs --workdir (where the finished chunks are kept)")
 
 
 def _chunk_by_chunk_only(workdir, chunks) -> str | None:
@@ -150,13 +162,20 @@ class RunRequest:
     solver: dict | None = None  # choose_solver's account, for the report
     frame: tuple = (None, False)  # --origin, --float32 (output/frame.py)
     tiles3d: str | None = None    # --3dtiles DIR (output/tiles3d.py)
+    store_ready: StoreReady | None = None  # ingested just now from point files, or reused
 
 
 def _run(comm, config, request: RunRequest) -> dict:
-    """Collective: the run, stage by stage; the report on every rank."""
-    started = time.perf_counter()
+    """Collective: the run, stage by stage; the report on every rank. A store ingested just
+    before (from the point files given) starts the run's clock: its wall time and timeline
+    are the whole job's."""
+    ready = request.store_ready
+    started = ready.started if ready is not None else time.perf_counter()
+    injected = None if request.merge_only else faults.announce(comm)
     meta, files = _checked_inputs(comm, config, request)
     ctx, my_chunks, resolved = _planned(comm, config, meta, request, started)
+    if injected:
+        resolved["fault_injection"] = injected
     if request.chunks is not None:  # an independent chunk job: stage 1 into the work dir
         got, _, _ = mesh_chunks(ctx, my_chunks, files, stage_one_only=True)
         return chunk_job_report(ctx, got, request.store, resolved, request.report_path,
@@ -254,10 +273,17 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
                                       tuple(store_corner), plan.solve_layout)
                           if comm.Get_rank() == 0 else None, root=0)
     ctx = RunContext(comm, meta, config, threads, geometry, started, Timeline(started))
-    ctx.timeline.add("inputs and plan", 0.0, ctx.timeline.now())
+    planned_from = 0.0
+    ready = request.store_ready
+    if ready is not None and not ready.reused:  # the ingest is the job's first stage
+        planned_from = ready.ended - started
+        ctx.timeline.add("ingest", 0.0, planned_from)
+    ctx.timeline.add("inputs and plan", planned_from, ctx.timeline.now())
     resolved = {**geometry.resolved(), "threads_per_rank": threads,
                 "extent_xy": list(meta.bbox_xy),
                 "memory_per_rank": memory_limit if np.isfinite(memory_limit) else None}
+    if ready is not None:
+        resolved["store"] = ready.record()
     if ctx.rank == 0:  # what the cost model predicted, beside what each chunk then measured
         resolved["predicted"] = {c.id: cost.as_dict() for c, cost in zip(plan.chunks,
                                                                            plan.costs)}

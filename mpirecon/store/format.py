@@ -12,7 +12,8 @@ Layout (``format_version`` 1, documented in docs/store.md):
     /index/cell_offsets     (NCX*NCY + 1,) int64   points of cell c are [off[c], off[c+1])
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
                      cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
-                     sources (JSON), rgb_max,
+                     sources (JSON: each input's path, size, mtime_ns, points, crs),
+                     rgb_max, ingest_options (JSON: the options that shaped the store),
                      surface_z [zlo zhi]   the z range of its surfaces: points beyond it are
                                            isolated (birds, multipath; zrange.py)
                      z_outliers [below above]   how many points lie beyond it
@@ -62,6 +63,7 @@ class StoreMeta:
     z_outliers: tuple[int, int] = (0, 0)  # isolated points below and above surface_z
     epsg: int | None = None           # crs's EPSG code, found at ingest (0: it has none);
     #                                   None: a store from before ingest recorded it
+    ingest_options: str = ""          # ingest's options as JSON (store/reuse.py compares them)
 
     @property
     def bbox_xy(self) -> tuple[float, float, float, float]:
@@ -205,7 +207,12 @@ def read_meta(path: str) -> StoreMeta:
                          surface_z=(tuple(float(v) for v in f.attrs["surface_z"])
                                     if "surface_z" in f.attrs else None),
                          z_outliers=tuple(int(v) for v in f.attrs.get("z_outliers", (0, 0))),
-                         epsg=int(f.attrs["crs_epsg"]) if "crs_epsg" in f.attrs else None)
+                         epsg=int(f.attrs["crs_epsg"]) if "crs_epsg" in f.attrs else None,
+                         ingest_options=_text(f.attrs.get("ingest_options", "")))
+
+
+def _text(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
 
 
 def mpio_available() -> bool:

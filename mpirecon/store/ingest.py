@@ -52,6 +52,7 @@ from .format import (
 )
 from .ingest_progress import PassProgress
 from .inputs import PointCloud, expand_inputs, iter_batches, set_decoder_threads
+from .reuse import options_record
 from .sources import crs_words, refuse_scattered
 from .zrange import agree, search_extremes, widen_extremes
 
@@ -88,14 +89,15 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
     comm = (MPI.COMM_SELF if comm is None else comm).Dup()
     set_decoder_threads(threads_per_rank(threads, ranks_on_this_node(comm)))
     try:
-        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs, allow_scattered,
-                       given_crs(crs))
+        return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
+                       allow_scattered, given_crs(crs),
+                       options_record(cell_size, crs, allow_mixed_crs, allow_scattered))
     finally:
         comm.Free()
 
 
 def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
-            allow_scattered, crs="") -> StoreMeta:
+            allow_scattered, crs="", options="") -> StoreMeta:
     from mpi4py import MPI
 
     # a directory: its point files, listed once (not by every rank on a shared filesystem)
@@ -119,6 +121,7 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
     raise_if_any(comm, error)
     meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs,
                               allow_scattered, crs)
+    meta = dataclasses.replace(meta, ingest_options=options)
 
     counts, error = None, None
     n_cells = meta.cell_shape[0] * meta.cell_shape[1]
@@ -162,7 +165,13 @@ def _subset(cloud: PointCloud, mask: np.ndarray) -> PointCloud:
 
 
 def _file_stats(index: int, path: str, batch: int) -> dict:
-    """Pass 1 over one file."""
+    """Pass 1 over one file (its size and modification time first: what a later run
+    compares to reuse the store, store/reuse.py)."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise InputError(f"{path}: no such file" if not os.path.exists(path)
+                         else f"{path}: cannot read it: {exc}") from None
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     kept = dropped = rgb_max = 0
     names, crs = None, ""
@@ -181,7 +190,8 @@ def _file_stats(index: int, path: str, batch: int) -> dict:
     if dropped:
         log.warning("%s: dropped %d points with NaN or infinite coordinates", path, dropped)
     log.info("read %s: %d points", path, kept)
-    return {"index": index, "path": os.path.abspath(path), "points": kept,
+    return {"index": index, "path": os.path.abspath(path), "size": st.st_size,
+            "mtime_ns": st.st_mtime_ns, "points": kept,
             "dropped_non_finite": dropped, "crs": crs, "lo": lo, "hi": hi,
             "attributes": sorted(names or ()), "rgb_max": rgb_max}
 
@@ -221,8 +231,8 @@ def _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs, allow_scatte
     bbox = np.concatenate([lo, hi])
     origin, cs, shape = choose_cell_grid(bbox, cell_size)
     attributes = tuple(sorted(names))
-    sources = tuple({k: s[k] for k in ("path", "points", "dropped_non_finite", "crs")}
-                    for s in every)
+    sources = tuple({k: s[k] for k in ("path", "size", "mtime_ns", "points",
+                                       "dropped_non_finite", "crs")} for s in every)
     system = recorded or crs
     meta = StoreMeta(path=output, point_count=int(total), bbox=tuple(map(float, bbox)),
                      cell_origin=origin, cell_size=cs, cell_shape=shape,
@@ -323,6 +333,7 @@ def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) 
         fh.attrs["crs_epsg"] = meta.epsg
     fh.attrs["sources"] = json.dumps(list(meta.sources))
     fh.attrs["rgb_max"] = meta.rgb_max
+    fh.attrs["ingest_options"] = meta.ingest_options
 
 
 def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,
