@@ -198,3 +198,26 @@ def test_a_damaged_kept_chunk_is_computed_again_on_resume(clean, montpellier_sto
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "chunk 1:" in proc.stderr and "computing it again" in proc.stderr
     assert open(mesh, "rb").read() == clean
+
+
+def test_a_fault_variable_left_set_is_announced_on_every_rank_and_a_bad_one_refused(
+        montpellier_store, tmp_path):
+    """The tests' fault injection ships in the package: a user's job that inherits
+    MPIRECON_INJECT_FAULT from a test shell must never fail silently because of it."""
+    mesh, report = str(tmp_path / "m.ply"), str(tmp_path / "r.json")
+    small = ["--bbox", "770550,6277550,770600,6277600", "--depth", "6", "--threads", "1"]
+    proc = run_with_env(["reconstruct", montpellier_store, "-o", mesh, "--report", report,
+                         "-q", *small], 2, faulty("raise:999"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for rank in (0, 1):
+        assert (f"[{rank}/2] WARNING mpirecon.run.faults: rank {rank}: MPIRECON_INJECT_FAULT="
+                "raise:999 is set: the test suite's fault injection is ACTIVE and will make "
+                "chunk 999 raise an error") in proc.stderr, proc.stderr[-3000:]
+    assert json.load(open(report))["resolved"]["fault_injection"] == "raise:999"
+    os.remove(mesh)
+    proc = run_with_env(["reconstruct", montpellier_store, "-o", mesh, *small], 2,
+                        faulty("1"))
+    assert proc.returncode == 2
+    assert ("mpirecon: error: MPIRECON_INJECT_FAULT='1' is set in the environment: it is the "
+            "test suite's fault injection") in proc.stderr
+    assert proc.stderr.count("mpirecon: error") == 1 and not os.path.exists(mesh)
