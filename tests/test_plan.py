@@ -379,3 +379,57 @@ def test_too_few_slabs_at_the_solvers_deepest_partitions_blame_the_data_not_the_
     assert "2^12 partitions, the solver's most" in deepest and "server" not in deepest
     stopped = _why_slabs_too_few(SimpleNamespace(solve=dict(solve, partition_depth=9)), config)
     assert "a larger --solver-server-memory gives more" in stopped
+
+
+def test_a_plan_for_480_ranks_reads_in_a_screen_and_keeps_every_figure_in_its_json(
+        montpellier_store, tmp_path):
+    """Past LISTED_ROWS chunks and LISTED_RANKS ranks the plan summarises: min, median, max
+    and the worst by name; --json holds every chunk and rank, --full prints them (issue 42:
+    480 ranks printed 487 lines, the longest 2,945 characters)."""
+    js = str(tmp_path / "plan.json")
+    args = ["plan", montpellier_store, "--grid", "24x20", "--ranks", "480", "--depth", "9"]
+    proc = run_mpirecon([*args, "--json", js], timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert len(lines) <= 40 and max(map(len, lines)) <= 200, (len(lines), proc.stdout)
+    assert "(the 24 slowest chunks of 480; every chunk and rank: --json FILE or --full)" \
+        in proc.stdout
+    text = " ".join(line.strip() for line in lines)  # prose is folded at 100 characters
+    assert "per rank: peak min " in text and "over 480 (highest: rank " in text
+    plan = json.load(open(js))
+    assert len(plan["chunks"]) == 480 and len(plan["rank_peaks"]) == 480
+    busy = plan["rank_busy_seconds"]
+    assert len(busy) == 480
+    worst = max(range(480), key=busy.__getitem__)
+    assert f"max {busy[worst]:.1f} s (one thread) over 480 (highest: rank {worst} " in text
+    full = run_mpirecon([*args, "--full"], timeout=120)
+    rows = [line.split()[0] for line in full.stdout.splitlines()
+            if len(line.split()) == 7 and "," in line.split()[1]]  # chunk ix,iy rank ...
+    assert full.returncode == 0 and rows == [str(c) for c in range(480)]
+    small = run_mpirecon(["plan", montpellier_store, "--grid", "2x2", "--ranks", "4"],
+                         timeout=120)
+    assert re.search(r"^per rank: peak( \d+){4} MB$", small.stdout, re.M), small.stdout
+    assert "median" not in small.stdout
+
+
+def test_a_report_of_480_ranks_is_summarised_unless_full(tmp_path, capsys):
+    from mpirecon.cli.report import report_cli
+
+    ranks = [{"rank": r, "chunks": [r], "busy_seconds": 10.0 + r % 7,
+              "peak_rss_bytes": (400 + r) * 10**6} for r in range(480)]
+    chunks = [{"id": c, "status": "failed" if c < 30 else "done", "message": "boom"}
+              for c in range(480)]
+    report = {"output": "m.ply", "ranks_used": 480, "ranks": ranks, "chunks": chunks,
+              "totals": {"vertices": 1, "triangles": 1, "chunks": 480, "chunks_done": 450,
+                         "chunks_empty": 0, "chunks_failed": 30, "seconds": 1.0}}
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(report))
+    report_cli(str(path), None)
+    short = capsys.readouterr().out.splitlines()
+    assert len(short) < 35 and max(map(len, short)) < 200
+    assert "  ... and 6 more failed chunks (--full lists them)" in short
+    assert any("max 879 MB over 480 (highest: rank 479 879" in line for line in short)
+    report_cli(str(path), None, full=True)
+    assert len(capsys.readouterr().out.splitlines()) == 1 + 30 + 480
+    proc = run_mpirecon(["report", str(path), "--full"], timeout=120)  # the flag, as typed
+    assert proc.returncode == 0 and len(proc.stdout.splitlines()) == 1 + 30 + 480

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import textwrap
 
 from ..config import PoissonConfig, ReconstructionConfig
 from ..geometry.grid import parse_grid
@@ -13,25 +14,34 @@ from ..planning.plan import RunPlan, choose_grid, make_plan
 from ..store.filters import without_z_outliers
 from ..store.format import read_meta
 from .args import memory, number, positive_int
+from .summary import LISTED_RANKS, LISTED_ROWS, WIDTH, figures, rows_to_show
 
 
 def run(args) -> None:
     plan_cli(args)
 
 
-def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None) -> str:
+def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None,
+                full: bool = False) -> str:
+    """The plan as text: a row per chunk and the ranks' figures, summarised past a screen
+    (cli/summary.py) unless ``full``."""
+    listed_rows, listed_ranks = (10**9, 10**9) if full else (LISTED_ROWS, LISTED_RANKS)
     lines = [f"grid {config.grid[0]}x{config.grid[1]} ({config.split}), {len(plan.chunks)} "
              f"chunks on "
              f"{plan.n_ranks} ranks, finest cell {plan.cell:.4g} "
              f"({config.poisson.effective_depth_rule}), predicted by mpirecon.costmodel",
              f"{'chunk':>5} {'ix,iy':>6} {'rank':>4} {'points':>10} {'peak MB':>8} "
              f"{'triangles':>10} {'seconds':>8}"]
-    for chunk, owner, cost in zip(plan.chunks, plan.owners, plan.costs):
+    shown, left_out = rows_to_show([c.seconds for c in plan.costs], listed_rows)
+    for i in shown:
+        chunk, owner, cost = plan.chunks[i], plan.owners[i], plan.costs[i]
         lines.append(f"{chunk.id:>5} {f'{chunk.ix},{chunk.iy}':>6} {owner:>4} {cost.points:>10} "
                      f"{cost.peak_rss / 1e6:>8.0f} {cost.triangles:>10.0f} "
                      f"{cost.seconds:>8.1f}")
-    busy = [sum(c.seconds for c, o in zip(plan.costs, plan.owners) if o == r)
-            for r in range(plan.n_ranks)]
+    if left_out:
+        lines.append(f"  (the {len(shown)} slowest chunks of {len(plan.chunks)}; every chunk "
+                     "and rank: --json FILE or --full)")
+    busy = plan.busy_seconds
     if plan.solve is not None:
         solve = plan.solve
         shares = solve["slabs_per_rank"]
@@ -52,9 +62,12 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
     else:
         lines.append("chunk by chunk (Open3D's Poisson)" if config.method == "poisson"
                      else f"chunk by chunk ({config.method})")
-    lines.append(f"per rank: peak {' '.join(f'{p / 1e6:.0f}' for p in plan.rank_peaks)} MB; "
-                 f"busy {' '.join(f'{b:.0f}' for b in busy)} s (one thread); makespan / mean "
-                 f"busy {max(busy) / max(sum(busy) / len(busy), 1e-9):.2f}")
+    ranks = [f"rank {r}" for r in range(plan.n_ranks)]
+    lines.append("per rank: peak " + figures([p / 1e6 for p in plan.rank_peaks], ranks, "MB",
+                                             listed=listed_ranks))
+    lines.append("  busy " + figures(busy, ranks, "s (one thread)", fmt="{:.1f}",
+                                     listed=listed_ranks)
+                 + f"; makespan / mean busy {max(busy) / max(sum(busy) / len(busy), 1e-9):.2f}")
     total = sum(c.triangles for c in plan.costs)
     lines.append(f"total: {sum(c.points for c in plan.costs)} points read, about {total:.3g} "
                  f"triangles before trimming, {sum(busy):.0f} CPU s")
@@ -62,7 +75,15 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
         verdict = "fits" if plan.largest_peak <= limit else "does NOT fit"
         lines.append(f"largest rank peak {plan.largest_peak / 1e9:.2f} GB {verdict} "
                      f"{limit / 1e9:.2f} GB per rank")
-    return "\n".join(lines)
+    return "\n".join(wrapped(line) for line in lines)
+
+
+def wrapped(line: str, width: int = WIDTH) -> str:
+    """A line of prose folded to ``width``, its continuations indented under its start."""
+    if len(line) <= width:
+        return line
+    indent = " " * (len(line) - len(line.lstrip()) + 2)
+    return "\n".join(textwrap.wrap(line, width, subsequent_indent=indent))
 
 
 def plan_cli(args) -> None:
@@ -88,11 +109,12 @@ def plan_cli(args) -> None:
               f"{limit / 1e9:.2f} GB per rank on {args.ranks} ranks)")
     else:
         plan = make_plan(meta, config, args.ranks, kept=args.with_workdir)
-    print(format_plan(plan, config, limit))
+    print(format_plan(plan, config, limit, full=args.full))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": args.ranks,
                        "cell": plan.cell, "rank_peaks": plan.rank_peaks,
+                       "rank_busy_seconds": plan.busy_seconds,
                        "solver": solver, "distributed_solve": plan.solve,
                        "chunks": [dict(id=c.id, ix=c.ix, iy=c.iy, rank=o, **cost.as_dict())
                                   for c, o, cost in zip(plan.chunks, plan.owners,
@@ -140,7 +162,12 @@ def add_parser(sub, common) -> None:
                           "(default 1G)")
     pla.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
                      help="as reconstruct's: the memory the server may take (default 1G)")
-    pla.add_argument("--json", default=None, help="also write the plan as JSON here")
+    pla.add_argument("--json", default=None,
+                     help="also write the plan as JSON here (every chunk and rank)")
+    pla.add_argument("--full", action="store_true",
+                     help="print every chunk and every rank's figures (by default a plan "
+                          f"past {LISTED_ROWS} chunks or {LISTED_RANKS} ranks is summarised: "
+                          "min, median, max and the worst by name)")
     pla.add_argument("--plot", default=None, metavar="PNG",
                      help="draw the chunk grid over the point density, each chunk coloured by "
                           "its predicted cost and labelled with its rank")

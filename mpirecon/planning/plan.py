@@ -91,6 +91,14 @@ class RunPlan:
     def largest_peak(self) -> float:
         return max(self.rank_peaks, default=0.0)
 
+    @property
+    def busy_seconds(self) -> list[float]:
+        """Each rank's predicted seconds (one thread): the sum over its chunks."""
+        busy = [0.0] * self.n_ranks
+        for owner, cost in zip(self.owners, self.costs):
+            busy[owner] += cost.seconds
+        return busy
+
 
 def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
               memory_limit: float | None = None, force: bool = False,
