@@ -10,6 +10,8 @@ cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
 source scripts/mpi_env.sh
 PY=.venv/bin/python
+# the Node.js bootstrap put in the venv where the system's is too old (the output tests call node)
+[[ -x .venv/bin/node ]] && export PATH="$PWD/.venv/bin:$PATH"
 quick=0
 if [[ "${1:-}" == "--quick" ]]; then quick=1; shift; fi
 logdir=$(mktemp -d)

@@ -1,4 +1,4 @@
-// Opens a tileset in CesiumJS in headless Chromium (Debian's chromium-headless-shell, drawn
+// Opens a tileset in CesiumJS in headless Chromium (Debian's chromium-headless-shell or npm's, drawn
 // in software by SwiftShader) and takes a screenshot of each view, nearer and nearer; prints
 // one JSON object: the tileset's place on the globe and, per view, the tiles drawn, the
 // errors, and the screenshots (with the tileset hidden as well, so that a test can see what it
@@ -13,9 +13,21 @@ const path = require("path");
 const readers = path.resolve(__dirname, "..", "..", "build", "tiles-readers", "node_modules");
 const puppeteer = require(path.join(readers, "puppeteer-core"));
 
-// Debian's chromium-headless-shell (puppeteer's "shell" mode), or any Chromium given
+// Debian's chromium-headless-shell (puppeteer's "shell" mode), else the headless shell that
+// scripts/bootstrap.sh unpacked from npm where there is none (build/chromium: Ubuntu), or any
+// Chromium given
 const SHELL = "/usr/bin/chromium-headless-shell";
-const BROWSER = process.env.MPIRECON_CHROMIUM || SHELL;
+const UNPACKED = path.resolve(__dirname, "..", "..", "build", "chromium");
+const BROWSER = process.env.MPIRECON_CHROMIUM ? path.resolve(process.env.MPIRECON_CHROMIUM)
+  : (fs.existsSync(SHELL) || !fs.existsSync(path.join(UNPACKED, "chromium")) ? SHELL
+      : path.join(UNPACKED, "chromium"));
+const HEADLESS_SHELL = BROWSER === SHELL || BROWSER.startsWith(UNPACKED)
+  || BROWSER.endsWith("headless-shell");
+// the unpacked one's NSS libraries and fonts are beside it, not on the system
+const ENV = BROWSER.startsWith(UNPACKED)
+  ? {...process.env, FONTCONFIG_PATH: UNPACKED,
+     LD_LIBRARY_PATH: [path.join(UNPACKED, "lib"), process.env.LD_LIBRARY_PATH]
+       .filter(Boolean).join(":")} : process.env;
 const SECONDS = Number(process.env.MPIRECON_VIEW_SECONDS || 120);  // per view, to load
 
 function save(file, view) {  // the view's picture (a PNG data URL) into file
@@ -27,7 +39,7 @@ function save(file, view) {  // the view's picture (a PNG data URL) into file
 async function main(url, outdir, ranges, globe) {
   fs.mkdirSync(outdir, {recursive: true});
   const browser = await puppeteer.launch({
-    executablePath: BROWSER, headless: BROWSER.endsWith("headless-shell") ? "shell" : true,
+    executablePath: BROWSER, headless: HEADLESS_SHELL ? "shell" : true, env: ENV,
     protocolTimeout: 1000 * 4 * SECONDS,
     args: ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
            "--ignore-gpu-blocklist", "--disable-dev-shm-usage"]});

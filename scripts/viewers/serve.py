@@ -2,7 +2,9 @@
 (``cesium_views.js``, screenshots of views nearer and nearer) and loaders.gl's 3D Tiles loader
 in Node (``loadersgl_read.js``, every tile's content parsed). Both read it over HTTP from a
 server on the loopback address that this module runs; the Node modules are in
-build/tiles-readers and Chromium is Debian's chromium-headless-shell (scripts/bootstrap.sh).
+build/tiles-readers and Chromium is Debian's chromium-headless-shell, or where there is none
+(Ubuntu, whose Chromium is a snap) the headless shell of npm's @sparticuz/chromium unpacked into
+build/chromium (scripts/bootstrap.sh).
 
 Used by tests/test_outputs.py, and to make the README's picture (docs/cesium_views.jpg: the
 globe, the root tile from afar, the leaves from near):
@@ -65,8 +67,16 @@ def served(tileset_dir: str):
             server.server_close()
 
 
+# the browsers cesium_views.js looks for, in its order
+BROWSERS = ("/usr/bin/chromium-headless-shell",
+            os.path.join(os.path.dirname(os.path.dirname(HERE)), "build", "chromium", "chromium"))
+
+
 def _node(script: str, *args: str, timeout: float) -> dict:
-    proc = subprocess.run(["node", os.path.join(HERE, script), *args], capture_output=True,
+    # the venv's Node first, where scripts/bootstrap.sh put one (the system's is too old)
+    node = shutil.which("node", path=os.pathsep.join([os.path.dirname(sys.executable),
+                                                      os.environ.get("PATH", "")])) or "node"
+    proc = subprocess.run([node, os.path.join(HERE, script), *args], capture_output=True,
                           text=True, timeout=timeout)
     if proc.returncode != 0:
         raise RuntimeError(f"{script} failed ({proc.returncode}): {proc.stderr[-3000:]}")
@@ -78,6 +88,11 @@ def cesium_views(tileset_dir: str, out_dir: str, ranges=None, globe_m: float = 0
     """CesiumJS's views of the tileset (see cesium_views.js) from ``ranges`` metres (default
     lod_ranges), screenshots in ``out_dir``; with ``globe_m``, a picture of the globe from
     that far first."""
+    if not os.environ.get("MPIRECON_CHROMIUM") and not any(os.path.exists(p) for p in BROWSERS):
+        raise RuntimeError("no headless Chromium for CesiumJS: scripts/bootstrap.sh installs "
+                           "Debian's chromium-headless-shell, or where there is none (Ubuntu) "
+                           "unpacks npm's @sparticuz/chromium into build/chromium (x86_64); "
+                           "MPIRECON_CHROMIUM names another")
     if ranges is None:
         with open(os.path.join(tileset_dir, "tileset.json")) as fh:
             ranges = lod_ranges(json.load(fh))
