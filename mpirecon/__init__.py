@@ -15,7 +15,7 @@ planning/, output/, run/, cli/.
 
 import logging as _logging
 
-__version__ = "0.3.0"  # in the work directory hash: chunks of another version are redone
+from ._version import __version__  # noqa: F401 (the package's version, mpirecon/_version.py)
 
 __all__ = ["reconstruct", "merge", "ReconstructionConfig", "PoissonConfig", "NormalsConfig",
            "BallPivotingConfig", "AlphaConfig", "PointFilter", "MpireconError"]

@@ -8,9 +8,9 @@ import re
 from conftest import REPO
 
 PACKAGE = os.path.join(REPO, "mpirecon")
-# lowest first; a module may import its own layer and the ones before it (config and errors
-# and atomic are for everyone)
-LAYERS = ["errors", "config", "atomic", "geometry", "parallel", "store", "surface", "merge",
+# lowest first; a module may import its own layer and the ones before it (the version, errors,
+# config and atomic are for everyone)
+LAYERS = ["_version", "errors", "config", "atomic", "geometry", "parallel", "store", "surface", "merge",
           "poissonrecon", "planning", "output", "run", "cli"]
 
 
@@ -69,9 +69,7 @@ def test_lower_layers_never_import_higher_ones():
             continue
         for line, target in imported(path, parts):
             theirs = layer_of(target) if target else None
-            if theirs is None:
-                if target and target[0] == "__version__":
-                    continue  # the package's version
+            if theirs is None:  # the package itself: its lazy public API is above every layer
                 wrong.append(f"{os.path.relpath(path, REPO)}:{line} imports mpirecon.{target}")
             elif LAYERS.index(theirs) > LAYERS.index(own):
                 wrong.append(f"{os.path.relpath(path, REPO)}:{line} ({own}) imports "
@@ -127,3 +125,14 @@ def test_the_open3d_check_sees_an_import(tmp_path):
     path = tmp_path / "engine.py"
     path.write_text("import open3d as o3d\nfrom open3d.geometry import PointCloud\nimport numpy\n")
     assert open3d_imports(str(path)) == [1, 2]
+
+
+def test_the_version_is_said_once_for_the_package_and_once_for_pip():
+    from mpirecon import __version__
+    from mpirecon.cli.reconstruct import toml_reader
+
+    with open(os.path.join(REPO, "pyproject.toml"), "rb") as fh:
+        assert toml_reader().load(fh)["project"]["version"] == __version__
+    sayers = [os.path.relpath(p, REPO) for p, _ in modules()
+              if re.search(r"^__version__ = ", open(p).read(), re.M)]
+    assert sayers == ["mpirecon/_version.py"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .. import __version__
+from .._version import __version__
 from ..errors import ConfigError, MpireconError
 from ..parallel.node import launched_ranks
 from . import evaluate, info, ingest, merge, plan, preview, reconstruct, report

@@ -19,7 +19,7 @@ import struct
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..errors import OutputError
 from ..geometry.mesh import vertex_normals
 from .frame import Frame

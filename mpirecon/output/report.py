@@ -7,7 +7,7 @@ import os
 import resource
 import sys
 
-from .. import __version__
+from .._version import __version__
 from ..atomic import write_atomically
 
 

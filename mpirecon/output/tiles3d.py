@@ -34,7 +34,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..atomic import write_atomically
 from ..errors import MpireconError, OutputError
 from ..geometry.mesh import Mesh, concatenate, loaded, vertex_normals

@@ -24,7 +24,7 @@ from ..atomic import write_atomically
 from ..errors import InputError
 from ..geometry.mesh import Mesh
 from ..surface.chunk import ChunkSurface, surface_summary
-from .workdir import UNREADABLE, MeshOnDisk, _savez
+from .workdir import UNREADABLE, MeshOnDisk, save_npz
 
 # a surface's arrays, each saved when it is not None (the mesh's under "mesh_")
 _MESH_ARRAYS = ("vertices", "triangles", "colors", "normals")
@@ -116,7 +116,7 @@ def surface_to_disk(surface: ChunkSurface, directory: str) -> SurfaceOnDisk:
         arrays["area_probes"] = surface.ground[0]
     try:
         os.makedirs(directory, exist_ok=True)
-        write_atomically(path, lambda tmp: _savez(tmp, {k: v for k, v in arrays.items()
+        write_atomically(path, lambda tmp: save_npz(tmp, {k: v for k, v in arrays.items()
                                                         if v is not None}))
     except OSError as exc:
         raise InputError(f"{path}: cannot keep a chunk surface on disk: {exc}") from None

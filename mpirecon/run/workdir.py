@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..atomic import write_atomically
 from ..config import ReconstructionConfig, config_from_dict
 from ..errors import ConfigError, InputError
@@ -92,7 +92,7 @@ def keep_mesh(mesh: Mesh, directory: str, chunk_id: int) -> MeshOnDisk:
               if getattr(mesh, k) is not None}
     try:
         os.makedirs(directory, exist_ok=True)
-        write_atomically(path, lambda tmp: _savez(tmp, arrays))
+        write_atomically(path, lambda tmp: save_npz(tmp, arrays))
     except OSError as exc:
         raise InputError(f"{path}: cannot keep a finished chunk mesh: {exc}") from None
     return MeshOnDisk(path, mesh.n_vertices, mesh.n_triangles)
@@ -211,7 +211,7 @@ class WorkDir:
             if got.ground is not None:
                 arrays["area_probes"] = got.ground[0]
                 status["area"] = got.ground[1]
-            write_atomically(base + ".npz", lambda tmp: _savez(tmp, arrays))
+            write_atomically(base + ".npz", lambda tmp: save_npz(tmp, arrays))
             status.update(status="done", details=got.details, vertices=got.mesh.n_vertices,
                           triangles=got.mesh.n_triangles)
         else:
@@ -274,6 +274,6 @@ class KeptSurface:
         return surface_summary(self, rank, self.n_vertices, self.n_triangles)
 
 
-def _savez(path: str, arrays: dict) -> None:
+def save_npz(path: str, arrays: dict) -> None:
     with open(path, "wb") as fh:  # a file object: np.savez would add ".npz" to a bare name
         np.savez(fh, **arrays)

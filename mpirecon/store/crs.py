@@ -86,12 +86,3 @@ def esri_wkt(wkt: str) -> str:
         return crs.to_wkt("WKT1_ESRI")
     except Exception:  # a system ESRI's dialect cannot say (a compound one): keep the WKT
         return crs.to_wkt()
-
-
-def group_by_meaning(texts) -> list[str]:
-    """The distinct systems among ``texts``, the first spelling of each kept."""
-    kept: list[str] = []
-    for text in texts:
-        if not any(same_crs(text, k) for k in kept):
-            kept.append(text)
-    return kept

@@ -45,10 +45,6 @@ class StoreReader:
     def __exit__(self, *exc):
         self.close()
 
-    def count_in_cells(self, box: Box) -> int:
-        """Points in the cells under the box (an upper bound of the points in the box)."""
-        return sum(stop - start for start, stop in row_ranges(box, self.meta, self._offsets))
-
     def read_box(self, box: Box) -> PointCloud:
         """Exactly the points inside the box (``Box.contains``), reading only its cells."""
         ranges = row_ranges(box, self.meta, self._offsets)
