@@ -104,9 +104,18 @@ def test_a_file_that_is_not_a_store_is_never_overwritten(tmp_path):
     assert not os.path.exists(tmp_path / "m.ply")
 
 
-def test_point_files_with_chunks_need_the_store_named(tmp_path):
-    proc = run_mpirecon(["reconstruct", MONTPELLIER[0], "--workdir", str(tmp_path / "W"),
-                         "--chunks", "0", *RUN], n=2, timeout=120)
+def test_chunk_jobs_given_point_files_read_a_store_made_before_and_never_ingest(tmp_path):
+    job = ["reconstruct", MONTPELLIER[0], "--workdir", str(tmp_path / "W"), "--chunks", "0",
+           *RUN]
+    proc = run_mpirecon(job, n=2, timeout=120)
     assert proc.returncode == 2
-    assert "--chunks jobs share one store: give it with --store" in proc.stderr
+    assert "--chunks jobs share one store: name it with --store" in proc.stderr
     assert os.listdir(tmp_path) == []  # refused before any file was made
+    store = str(tmp_path / "s.h5")
+    proc = run_mpirecon([*job, "--store", store], n=2, timeout=120)
+    assert proc.returncode == 2 and "--chunks jobs never ingest" in proc.stderr
+    assert not os.path.exists(store)
+    ingest([MONTPELLIER[0]], store)
+    proc = run_mpirecon([*job, "--store", store, "--solver", "open3d"], n=2, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"reusing the store {store}" in proc.stderr

@@ -360,12 +360,12 @@ def store_to_read(args, config, comm):
                   chunks=args.chunks, tiles=args.tiles, tiles3d=args.tiles3d,
                   origin=args.origin, float32=args.float32)
     if args.chunks is not None and not args.store:
-        raise refusal("--chunks jobs share one store: give it with --store (the first job to "
-                      "find it missing or stale would ingest it while the others read it), "
-                      "or make it first with 'mpirecon ingest'")
+        raise refusal("--chunks jobs share one store: name it with --store (made first by "
+                      "'mpirecon ingest', or by one run without --chunks; the jobs never "
+                      "ingest)")
     store = args.store or os.path.splitext(args.output)[0] + ".store.h5"
     ready = store_for_inputs(inputs, store, comm, cell_size=args.cell_size, crs=args.crs,
                              allow_mixed_crs=args.allow_mixed_crs,
                              allow_scattered=args.allow_scattered, batch=args.batch,
-                             threads=config.threads)
+                             threads=config.threads, may_ingest=args.chunks is None)
     return ready.path, ready

@@ -124,10 +124,13 @@ class StoreReady:
 
 def store_for_inputs(inputs: list[str], store: str, comm, *, cell_size=None, crs=None,
                      allow_mixed_crs: bool = False, allow_scattered: bool = False,
-                     batch: int | None = None, threads: int | None = None) -> StoreReady:
+                     batch: int | None = None, threads: int | None = None,
+                     may_ingest: bool = True) -> StoreReady:
     """Collective: ``store`` reused for the point files and directories ``inputs``, or ingested
-    from them on every rank of ``comm`` (ingest.py), with the reason in the log. The same
-    StoreReady, or the same InputError, on every rank."""
+    from them on every rank of ``comm`` (ingest.py), with the reason in the log; where
+    ``may_ingest`` is False (jobs of an array, which would all ingest at once) a store that
+    cannot be reused is an InputError. The same StoreReady, or the same InputError, on every
+    rank."""
     from ..parallel.collective import on_root
     from .ingest import DEFAULT_BATCH, ingest
     from .inputs import expand_inputs
@@ -148,6 +151,10 @@ def store_for_inputs(inputs: list[str], store: str, comm, *, cell_size=None, crs
             log.info("reusing the store %s: made from these %d input files, unchanged since "
                      "(no ingest)", store, len(files))
         return StoreReady(store, len(files), None, started, started)
+    if not may_ingest:
+        raise InputError(f"{store} cannot stand for these point files ({why}), and --chunks "
+                         "jobs never ingest (they would all at once): make it first with "
+                         f"'mpirecon ingest ... -o {store}', or with one run without --chunks")
     if rank0:
         log.info("ingesting %d input files into the store %s on %d ranks (%s); later runs "
                  "with the same files reuse it", len(files), store, comm.Get_size(), why)
