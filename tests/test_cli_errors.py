@@ -9,8 +9,10 @@ import pytest
 from conftest import run_mpirecon
 
 
-def assert_clean_failure(proc, out_path, started, pattern):
-    assert proc.returncode != 0, proc.stdout + proc.stderr
+def assert_clean_failure(proc, out_path, started, pattern, status=2):
+    """Failed with the README's exit status (2: bad input or configuration), one error line
+    that names the cause, in under a minute, with nothing written."""
+    assert proc.returncode == status, (proc.returncode, proc.stdout + proc.stderr)
     errors = [line for line in proc.stderr.splitlines() if line.startswith("mpirecon: error:")]
     assert errors, proc.stderr
     assert pattern in errors[0], errors[0]
@@ -79,7 +81,7 @@ def test_output_directory_missing(montpellier_store, tmp_path):
     out = str(tmp_path / "nodir" / "mesh.ply")
     t0 = time.monotonic()
     proc = run_mpirecon(["reconstruct", montpellier_store, "-o", out], n=2, timeout=60)
-    assert proc.returncode != 0 and "does not exist" in proc.stderr
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
     assert time.monotonic() - t0 < 60 and not os.path.exists(out)
 
 
@@ -176,8 +178,7 @@ def test_strict_mode_writes_nothing_when_a_chunk_fails(tmp_path):
     t0 = time.monotonic()
     proc = run_mpirecon(["reconstruct", store, "-o", out, "--grid", "2x1", "--method", "alpha",
                          "--on-chunk-error", "fail", "--threads", "1"], n=2, timeout=120)
-    assert_clean_failure(proc, out, t0, "chunk 1")
-    assert proc.returncode == 3
+    assert_clean_failure(proc, out, t0, "chunk 1", status=3)
 
 
 def test_too_fine_a_resolution_is_warned_with_its_cost(tmp_path):

@@ -136,9 +136,23 @@ def _area(mesh):
     return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum()
 
 
-# Within these the meshes are "the same": moving every point of the clean survey 1 cm in a
-# random direction changes its mesh by 0.13 m mean and 0.76 m p95 (one way), 4% of its area.
-SAME = {"area": 0.05, "mean_cells": 0.25, "p95_cells": 1.5, "triangles": 0.06, "coverage": 0.005}
+# Within these a survey with duplicates meshes "the same" as the clean one, per kind of
+# duplicate: relative change of area and triangles, mesh-to-mesh distance (both ways) mean and
+# 95th percentile in cells (0.64 m), loss of coverage. Measured on 2026-12-24, the largest of
+# both ways (area, triangles, mean, p95, coverage lost):
+#   exact5 0.3%, 0.2%, 0.014, 0.016, 0.0002   exact50 0.05%, 0.5%, 0.026, 0.053, 0
+#   z5     0.2%, 0.2%, 0.047, 0.188, 0.0001   z50     0.3%, 0.8%, 0.065, 0.310, 0
+#   near5  0.3%, 0.4%, 0.080, 0.469, 0        near50  2.2%, 1.6%, 0.144, 1.069, 0
+#   issue  0.3%, 0.02%, 0.116, 0.793, 0 (distributed); 0.8%, 0.3%, 0.115, 0.531, 0 (open3d)
+# Each bound is its kind's worst with a margin for another machine's floating point.
+SAME = {"exact": {"area": 0.01, "triangles": 0.01, "mean_cells": 0.04, "p95_cells": 0.08,
+                  "coverage": 0.002},
+        "z": {"area": 0.01, "triangles": 0.015, "mean_cells": 0.09, "p95_cells": 0.42,
+              "coverage": 0.002},
+        "near": {"area": 0.03, "triangles": 0.025, "mean_cells": 0.19, "p95_cells": 1.35,
+                 "coverage": 0.003},
+        "issue": {"area": 0.012, "triangles": 0.006, "mean_cells": 0.15, "p95_cells": 1.0,
+                  "coverage": 0.002}}
 
 
 @pytest.mark.slow
@@ -153,14 +167,15 @@ def test_duplicates_leave_the_mesh_as_it_is(surveys, name, solver):
     proc, mesh, report = _mesh(surveys, name, "--solver", solver)
     assert proc.returncode == 0, proc.stderr[-2000:]
     dirty, dirty_report = read_mesh(str(mesh)), json.load(open(report))
-    assert abs(_area(dirty) / _area(clean) - 1) < SAME["area"]
-    assert abs(dirty.n_triangles / clean.n_triangles - 1) < SAME["triangles"]
+    same = SAME[name.rstrip("0123456789")]
+    assert abs(_area(dirty) / _area(clean) - 1) < same["area"]
+    assert abs(dirty.n_triangles / clean.n_triangles - 1) < same["triangles"]
     for a, b in ((dirty, clean), (clean, dirty)):
         d = mesh_to_mesh(a, b)
-        assert d.mean() < SAME["mean_cells"] * CELL and np.quantile(d, 0.95) < \
-            SAME["p95_cells"] * CELL, (d.mean(), np.quantile(d, 0.95))
+        assert d.mean() < same["mean_cells"] * CELL and np.quantile(d, 0.95) < \
+            same["p95_cells"] * CELL, (d.mean() / CELL, np.quantile(d, 0.95) / CELL)
     assert dirty_report["coverage"]["fraction"] > clean_report["coverage"]["fraction"] - \
-        SAME["coverage"]
+        same["coverage"]
     # the support radius and the spacing did not shrink with the duplicates
     assert dirty_report["resolved"]["support_radius"] == pytest.approx(
         clean_report["resolved"]["support_radius"], rel=0.03)

@@ -32,9 +32,9 @@ def distributed_run(store, out, grid, n, extra=()):
 
 @pytest.mark.slow
 def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
-    """2x2 against 1x1 at the same cell: open edges near the interior seam lines at most 1.1x,
-    non-manifold edges at most the single mesh's + 1%, the two meshes within a fraction of a
-    cell; every seam vertex one vertex; coordinates georeferenced. On 1 rank: the same bytes
+    """2x2 against 1x1 at the same cell: open edges near the interior seam lines as many (two
+    of slack), non-manifold edges no more than the single mesh's, the two meshes within a
+    hundredth of a cell; every seam vertex one vertex; coordinates georeferenced. On 1 rank: the same bytes
     (the slabs follow the problem, not the ranks)."""
     import sys
 
@@ -57,9 +57,12 @@ def test_distributed_solve_meets_the_seam_figures(montpellier_store, tmp_path):
     fig, ref, compared = seam_comparison(chunked, single, seam_lines(meta.bbox_xy, 2, 2),
                                          RESOLUTION)
     assert ref["boundary_edges_near_seams"] > 50   # the lines cross open ground and roofs
-    assert fig["boundary_edges_near_seams"] <= 1.1 * ref["boundary_edges_near_seams"], fig
-    assert fig["non_manifold_edges"] <= 1.01 * ref["non_manifold_edges"] + 0, fig
-    assert compared["distance_mean_cells"] < 1 and compared["distance_p95_cells"] < 3
+    # measured (2026-12-24): 81 open edges near the seams against 81, 0 non-manifold edges
+    # against 0, and 0.00 cells between the two meshes (mean and 95th percentile): one
+    # solve's surface, cut; a stray edge or two of slack, no more
+    assert fig["boundary_edges_near_seams"] <= 1.01 * ref["boundary_edges_near_seams"] + 2, fig
+    assert fig["non_manifold_edges"] <= ref["non_manifold_edges"], fig
+    assert compared["distance_mean_cells"] < 0.01 and compared["distance_p95_cells"] < 0.05
     q = report["quality"]
     assert q["welded_vertices"] > 100 and q["open_edges_near_seams"] == \
         fig["boundary_edges_near_seams"]

@@ -58,8 +58,10 @@ def test_mesh_is_large_and_close_to_the_points(runs, montpellier_store):
     with StoreReader(meta) as reader:
         points = reader.read_box(Box(b[0], b[1], b[3], b[4], closed_x=True, closed_y=True)).xyz
     figures = evaluate(mesh, points, sample=100_000)
-    assert figures["distance_mean"] < 0.25, figures
-    assert figures["distance_p95"] < 0.5, figures
+    # measured 0.0551 m and 0.2077 m (2026-12-24; docs 0.054 / 0.208): about 20% of margin for
+    # another machine's floating point and build of the solver, no more
+    assert figures["distance_mean"] < 0.065, figures
+    assert figures["distance_p95"] < 0.25, figures
 
 
 @pytest.mark.slow

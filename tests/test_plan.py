@@ -71,7 +71,7 @@ def test_force_runs_a_plan_that_does_not_fit(montpellier_store, tmp_path):
 
 
 @pytest.mark.slow
-def test_predicted_peak_is_within_30_percent_of_a_measured_chunk(montpellier_store, tmp_path):
+def test_predicted_peak_is_within_15_percent_of_a_measured_chunk(montpellier_store, tmp_path):
     """One chunk alone in its process, at a resolution the model was not fitted at."""
     report = str(tmp_path / "r.json")
     proc = run_mpirecon(["reconstruct", montpellier_store, "--grid", "2x2", "--resolution",
@@ -81,8 +81,11 @@ def test_predicted_peak_is_within_30_percent_of_a_measured_chunk(montpellier_sto
     r = json.load(open(report))
     predicted = r["resolved"]["predicted"]["1"]
     measured = r["ranks"][0]["peak_rss_bytes"]
-    assert abs(predicted["peak_rss_bytes"] / measured - 1) < 0.3, (predicted, measured)
-    assert abs(predicted["triangles"] / r["chunks"][0]["triangles"] - 1) < 0.5
+    # measured +0.8% and +4.2% (two runs, 2026-12-24; RSS is noisy) and +7.2% triangles; the
+    # model's own error predicting a grid and resolution left out of its fit is 11.1%
+    # (docs/performance.md): within 15% and 12%
+    assert abs(predicted["peak_rss_bytes"] / measured - 1) < 0.15, (predicted, measured)
+    assert abs(predicted["triangles"] / r["chunks"][0]["triangles"] - 1) < 0.12
 
 
 def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
