@@ -109,7 +109,7 @@ def run_case(store: str, work: str, label: str, ranks: int, grid: str, resolutio
     row["rank_column_surface_cells"] = [
         round(max([v for (rank, _), v in column_cells.items() if rank == r], default=0))
         for r in range(ranks)]
-    # each rank's high-water mark as each of its stages ended (run/timeline.py)
+    # each rank's high-water mark as each of its stages ended (parallel/timeline.py)
     row["rank_stage_peaks_mb"] = [
         {t["stage"]: round(t["peak_rss_bytes"] / MB) for t in report["timeline"]
          if t["rank"] == r and "peak_rss_bytes" in t} for r in range(ranks)]

@@ -51,7 +51,7 @@ from benchlib import (  # noqa: E402
     write_json,
 )
 
-from mpirecon.run.timeline import stage_seconds  # noqa: E402
+from mpirecon.parallel.timeline import stage_seconds  # noqa: E402
 
 BLOCKS = {"montpellier": EXAMPLE_TILES, "autzen": AUTZEN_TILES}
 RECONSTRUCT = ("--grid", "2x2", "--depth", "9", "--threads", "1", "-q")

@@ -9,8 +9,8 @@ a work directory's chunks. The package only logs to ``logging.getLogger("mpireco
 NullHandler: nothing is printed unless the application configures logging).
 
 The layers, lowest first (each imports only those before it; tests/test_layers.py):
-errors, config, atomic; geometry/, parallel/, store/, surface/, merge/, poissonrecon/,
-planning/, output/, run/, cli/.
+_version, errors, config, atomic; geometry/, parallel/, store/, context (the run context),
+surface/, merge/, poissonrecon/, planning/, output/, run/, cli/.
 """
 
 import logging as _logging

@@ -10,7 +10,8 @@ from conftest import REPO
 PACKAGE = os.path.join(REPO, "mpirecon")
 # lowest first; a module may import its own layer and the ones before it (the version, errors,
 # config and atomic are for everyone)
-LAYERS = ["_version", "errors", "config", "atomic", "geometry", "parallel", "store", "surface", "merge",
+LAYERS = ["_version", "errors", "config", "atomic", "geometry", "parallel", "store", "context",
+          "surface", "merge",
           "poissonrecon", "planning", "output", "run", "cli"]
 
 

@@ -163,7 +163,7 @@ def test_peak_rss_is_the_process_own_not_its_parents():
     import numpy as np
 
     ballast = np.ones(400_000_000 // 8)  # noqa: F841 - the parent's memory
-    code = "from mpirecon.output.report import peak_rss_bytes; print(peak_rss_bytes())"
+    code = "from mpirecon.parallel.node import peak_rss_bytes; print(peak_rss_bytes())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert int(out) < 200e6

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from mpirecon.poissonrecon.phases import WAIT, client_phases
-from mpirecon.run.timeline import Timeline, stage_seconds
+from mpirecon.parallel.timeline import Timeline, stage_seconds
 
 # a PoissonReconClient's log (PoissonRecon 18.75, --verbose 2), shortened
 CLIENT_LOG = """Got range: 76 (MB)
@@ -67,7 +67,7 @@ def test_the_stage_that_raises_the_ranks_memory_shows_it():
     # a fresh process: this one's high-water mark may already stand above what is allocated
     code = """
 import numpy as np
-from mpirecon.run.timeline import Timeline
+from mpirecon.parallel.timeline import Timeline
 timeline = Timeline(started=0.0)
 with timeline.stage("small"):
     pass

@@ -44,7 +44,7 @@ def run(args) -> int:
 
     comm = MPI.COMM_WORLD
     setup_logging(comm.Get_rank(), comm.Get_size(), args.verbose, args.quiet)
-    from ..output.report import peak_rss_bytes
+    from ..parallel.node import peak_rss_bytes
     from ..store.ingest import ingest
 
     def work() -> int:

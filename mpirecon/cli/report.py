@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from ..errors import InputError
-from ..run.timeline import stage_seconds
+from ..parallel.timeline import stage_seconds
 from .summary import LISTED_RANKS, LISTED_ROWS, figures
 
 

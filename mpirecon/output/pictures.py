@@ -171,7 +171,7 @@ SOLVER = "solver: "  # the solver's own phases (poissonrecon/phases.py) begin so
 
 
 def plot_stages(report: dict, out: str) -> None:
-    """One row per rank: a bar per stage span (run/timeline.py), coloured by stage, and under
+    """One row per rank: a bar per stage span (parallel/timeline.py), coloured by stage, and under
     it, thinner, the distributed solver's own phases (its client's waits and work, from its
     log). The title says how much of the run went outside the solve."""
     from matplotlib.patches import Patch

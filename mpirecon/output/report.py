@@ -4,26 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import resource
-import sys
 
 from .._version import __version__
 from ..atomic import write_atomically
-
-
-def peak_rss_bytes() -> int:
-    """Peak resident set size of this process so far. On Linux the high-water mark of its own
-    memory (VmHWM): getrusage's ru_maxrss survives exec, so a process started by a big parent
-    (pytest, a workflow manager) would report the parent's peak as its own."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux, bytes on macOS
-    return int(peak if sys.platform == "darwin" else peak * 1024)
 
 
 def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list[dict],
@@ -56,7 +39,7 @@ def build_report(*, store, output, config: dict, chunks: list[dict], ranks: list
         # how much of the input the mesh covers (coverage.py; pipeline._run_coverage)
         "coverage": coverage or {},
         "ranks": sorted(ranks, key=lambda r: r["rank"]),
-        # every rank's stages, seconds since the run started (run/timeline.py)
+        # every rank's stages, seconds since the run started (parallel/timeline.py)
         "timeline": sorted(timeline, key=lambda row: (row["rank"], row["start"])),
         "totals": {"points": sum(c["points"] for c in chunks),
                    "points_read": sum(c["points_read"] for c in chunks),

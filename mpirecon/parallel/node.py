@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import os
+import resource
+import sys
 
 
 def usable_cores() -> int:
@@ -76,3 +78,18 @@ def launched_ranks_on_this_node() -> int:
     """How many ranks the launcher started on this node, before MPI starts (the world size
     where it does not say: never more threads than cores)."""
     return _launcher_number(LOCAL_SIZE_VARIABLES, launched_ranks())
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far. On Linux the high-water mark of its own
+    memory (VmHWM): getrusage's ru_maxrss survives exec, so a process started by a big parent
+    (pytest, a workflow manager) would report the parent's peak as its own."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux, bytes on macOS
+    return int(peak if sys.platform == "darwin" else peak * 1024)

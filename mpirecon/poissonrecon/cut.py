@@ -16,7 +16,7 @@ from ..geometry.arrays import distinct
 from ..geometry.grid import Box
 from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
 from ..geometry.topology import edge_use_counts, manifold_triangles
-from ..parallel.context import RunContext
+from ..context import RunContext
 from ..store.filters import read_chunk
 from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import area_probes, chunk_coverage, probe_points

@@ -48,7 +48,7 @@ from ..errors import ChunkError, ConfigError, InputError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel import stopping
 from ..parallel.collective import raise_if_any
-from ..parallel.context import RunContext
+from ..context import RunContext
 from ..parallel.progress import Progress
 from ..store.filters import read_chunk
 from ..store.reader import StoreReader

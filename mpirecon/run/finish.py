@@ -11,10 +11,11 @@ import time
 import numpy as np
 
 from ..errors import OutputError
-from ..output.report import build_report, peak_rss_bytes, write_report
+from ..output.report import build_report, write_report
+from ..parallel.node import peak_rss_bytes
 from ..output.tiles import write_tile_index
 from ..parallel.collective import on_root
-from ..parallel.context import RunContext
+from ..context import RunContext
 from ..surface.coverage import AREA_WARNING, COVERAGE_CELLS, PROBES, area_sums, weighted_sums
 from .write import Written, coverage_words
 

@@ -28,16 +28,21 @@ import numpy as np
 
 from ..atomic import check_directory, remove_leftovers
 from ..config import ReconstructionConfig, refusal
+from ..context import RunContext
 from ..errors import InputError
 from ..geometry.run import RunGeometry
 from ..output.formats import output_format
 from ..output.frame import check_frame
-from ..output.report import peak_rss_bytes
 from ..output.tiles import prepare_tile_dir
 from ..output.tiles3d import prepare_3dtiles_dir
 from ..parallel.collective import on_root
-from ..parallel.context import RunContext
-from ..parallel.node import node_memory_per_rank, ranks_on_this_node, threads_per_rank
+from ..parallel.node import (
+    node_memory_per_rank,
+    peak_rss_bytes,
+    ranks_on_this_node,
+    threads_per_rank,
+)
+from ..parallel.timeline import Timeline
 from ..planning.plan import make_plan, warn_if_finer_than_the_data
 from ..poissonrecon.solve import choose_solver
 from ..store.filters import clip_extent, without_z_outliers
@@ -46,7 +51,6 @@ from ..store.reuse import StoreReady
 from . import faults
 from .finish import chunk_job_report, final_report, rank_rows, run_coverage
 from .stages import ChunkFiles, mesh_chunks
-from .timeline import Timeline
 from .workdir import WorkDir, config_hash
 from .write import write_outputs
 

@@ -21,7 +21,7 @@ from ..atomic import temporary_dir
 from ..errors import ChunkError, InputError, MpireconError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import allreduce_quantile, raise_if_any
-from ..parallel.context import RunContext
+from ..context import RunContext
 from ..parallel.progress import Progress
 from ..poissonrecon.cut import finish_shared
 from ..poissonrecon.solve import distributed_surfaces

@@ -30,7 +30,7 @@ from ..output.tiles import write_tiles
 from ..output.tiles3d import write_3dtiles, write_tileset
 from ..output.xdmf import write_xdmf, xdmf_path
 from ..parallel.collective import on_root
-from ..parallel.context import RunContext
+from ..context import RunContext
 from ..store.crs import store_epsg
 from .held import LazyParts, let_go
 

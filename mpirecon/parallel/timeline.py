@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-from ..output.report import peak_rss_bytes
+from .node import peak_rss_bytes
 
 
 class Timeline:
