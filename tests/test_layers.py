@@ -137,3 +137,14 @@ def test_the_version_is_said_once_for_the_package_and_once_for_pip():
     sayers = [os.path.relpath(p, REPO) for p, _ in modules()
               if re.search(r"^__version__ = ", open(p).read(), re.M)]
     assert sayers == ["mpirecon/_version.py"]
+
+
+def test_no_function_is_longer_than_80_lines_but_the_argument_parser():
+    long = []
+    for path, parts in modules():
+        for node in ast.walk(ast.parse(open(path).read())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > 80 and (parts, node.name) != (["cli", "reconstruct"], "add_parser"):
+                    long.append(f"{'/'.join(parts)}.py:{node.lineno} {node.name}: {lines}")
+    assert long == []

@@ -171,12 +171,43 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     server_exe, client_exe = programs
     rank, size = comm.Get_rank(), comm.Get_size()
     raise_if_any(comm, _files_refusal(partition_depth, threads))
+    server_log = os.path.join(work, "server.log")
+    server, address, token = _start_server(comm, server_exe, points, work, out, server_log,
+                                           lattice, config.poisson, threads, slabs,
+                                           partition_depth)
+    mine = clients_of_rank(slabs, rank, size)
+    client, cannot = None, ""
+    client_log = os.path.join(work, f"client-{rank}.log")
+    client_started = timeline.now() if timeline is not None else 0.0
+    if mine:
+        try:
+            client = _start(client_command(client_exe, *address, slabs=mine,
+                                           serial=threads == 1),
+                            client_log, threads, token)
+        except OSError as exc:  # reported in the agreed state below
+            cannot = f"cannot start a client on rank {rank}: {exc}"
+    if rank == 0:
+        log.info("distributed Poisson: solving with %d slabs (2^%d partitions; server %s:%d)",
+                 slabs, partition_depth, *address)
+    try:
+        _watch(comm, server, client, cannot, server_log, slabs, address, work,
+               config.solve_timeout)
+    finally:
+        _stop([server, client])
+    if client is not None and timeline is not None:  # the solver's phases in the timeline
+        for span in client_phases(_tail(client_log, None), client_started):
+            timeline.add(*span)
+    return _finished(comm, server, client, mine, server_log, out, work, slabs)
+
+
+def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, threads,
+                  slabs, partition_depth):
+    """Collective: the server started on rank 0; (its process on rank 0, None elsewhere; its
+    address and the run's token, everywhere), or its failure raised on every rank."""
     # one thread: the solver's own serial mode, in which its sums run in one order and two
     # runs give the same mesh (with OpenMP, even on one thread, a few triangles differ)
     server, error, address, token = None, None, None, None
-    server_log = os.path.join(work, "server.log")
-    pc = config.poisson
-    if rank == 0:
+    if comm.Get_rank() == 0:
         token = secrets.token_hex(16)
         try:  # the server coordinates and merges: one thread is its share of rank 0's
             server = _start(server_command(
@@ -193,54 +224,48 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     if error is not None:
         _stop([server])
         raise error
-    mine = clients_of_rank(slabs, rank, size)
-    client, cannot = None, ""
-    client_log = os.path.join(work, f"client-{rank}.log")
-    client_started = timeline.now() if timeline is not None else 0.0
-    if mine:
-        try:
-            client = _start(client_command(client_exe, *address, slabs=mine,
-                                           serial=threads == 1),
-                            client_log, threads, token)
-        except OSError as exc:  # reported in the agreed state below
-            cannot = f"cannot start a client on rank {rank}: {exc}"
-    deadline = time.monotonic() + config.solve_timeout if config.solve_timeout else None
+    return server, address, token
+
+
+def _watch(comm, server, client, cannot, server_log, slabs, address, work, solve_timeout):
+    """Collective: every POLL_SECONDS the ranks agree on their processes' states until every
+    one is done; a failure, a stall, a stop signal or --solve-timeout anywhere raises on
+    every rank (the caller stops the processes)."""
+    rank = comm.Get_rank()
+    deadline = time.monotonic() + solve_timeout if solve_timeout else None
     waiting = _ConnectionWatch(server_log, slabs, address) if rank == 0 else None
     started, said = time.monotonic(), time.monotonic()
     stalled = _StallWatch()
-    if rank == 0:
-        log.info("distributed Poisson: solving with %d slabs (2^%d partitions; server %s:%d)",
-                 slabs, partition_depth, *address)
-    try:
-        with stopping.agreed():  # a stop signal ends the solve on every rank together
-            while True:
-                if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
-                    said = time.monotonic()
-                    log.info("distributed Poisson: solving for %.0f s; the server says: %s",
-                             said - started, _last_line(server_log))
-                state = cannot or _state(rank, server, server_log, client, deadline)
-                if state == "running" and waiting is not None:
-                    state = waiting.state()
-                reports = comm.allgather((state, *_activity(rank, server, client),
-                                          stopping.requested()))
-                stopping.raise_if_requested([r[3] for r in reports])
-                states = [r[0] for r in reports]
-                failed = [s for s in states if s not in ("running", "done")]
-                if not failed and "running" in states:
-                    failed = [f for f in [stalled.state(reports)] if f]
-                if failed:
-                    failed = _every_failure(comm, failed, lambda: cannot or _state(
-                        rank, server, server_log, client, deadline))
-                    raise SolveFailed(f"the distributed Poisson solve failed"
-                                      f"{disk_note(work)}: {'; '.join(failed)}")
-                if all(s == "done" for s in states):
-                    break
-                time.sleep(POLL_SECONDS)
-    finally:
-        _stop([server, client])
-    if client is not None and timeline is not None:  # the solver's phases in the timeline
-        for span in client_phases(_tail(client_log, None), client_started):
-            timeline.add(*span)
+    with stopping.agreed():  # a stop signal ends the solve on every rank together
+        while True:
+            if rank == 0 and time.monotonic() - said >= SAY_SECONDS:
+                said = time.monotonic()
+                log.info("distributed Poisson: solving for %.0f s; the server says: %s",
+                         said - started, _last_line(server_log))
+            state = cannot or _state(rank, server, server_log, client, deadline)
+            if state == "running" and waiting is not None:
+                state = waiting.state()
+            reports = comm.allgather((state, *_activity(rank, server, client),
+                                      stopping.requested()))
+            stopping.raise_if_requested([r[3] for r in reports])
+            states = [r[0] for r in reports]
+            failed = [s for s in states if s not in ("running", "done")]
+            if not failed and "running" in states:
+                failed = [f for f in [stalled.state(reports)] if f]
+            if failed:
+                failed = _every_failure(comm, failed, lambda: cannot or _state(
+                    rank, server, server_log, client, deadline))
+                raise SolveFailed(f"the distributed Poisson solve failed"
+                                  f"{disk_note(work)}: {'; '.join(failed)}")
+            if all(s == "done" for s in states):
+                return
+            time.sleep(POLL_SECONDS)
+
+
+def _finished(comm, server, client, mine, server_log, out, work, slabs) -> SolveRun:
+    """Collective: what the finished solve did (its slab ranges, each rank's slabs, peaks and
+    threads), once rank 0 has checked that every slab's mesh is there."""
+    rank = comm.Get_rank()
     ranges, refused, text = comm.bcast(_read_log(server_log) if rank == 0 else None, root=0)
     mine_done = comm.allgather((mine, client.peak if client else 0,
                                 client.threads if client else 0))

@@ -190,33 +190,11 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, 
         if len(ranges) != slabs:  # the same log on every rank: every rank raises
             raise SolveFailed(f"the Poisson server's log names {len(ranges)} slab ranges, not "
                               f"{slabs}")
-        notes["distributed_solve"] = {
-            "points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
-            "cube_side": lattice.side, "slabs": slabs, "partition_depth": depth,
-            "partition_files": partition_files(slabs, depth),
-            "slab_boundaries_x": [round(b, 4) for _, b in ranges[:-1]],
-            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
-            "solver_peak_rss_bytes": int(max(run.client_peaks + [run.server_peak])),
-            **run.as_dict()}
-        if comm.Get_rank() == 0:
-            log.info("distributed Poisson: %d points, depth %d, %d slabs over 2^%d partitions "
-                     "(%s per rank), solved in %.1f s; largest client %.0f MB, server %.0f MB",
-                     total, lattice.depth, slabs, depth,
-                     "/".join(str(k) for k in sorted(set(run.slabs_per_rank))), solve_seconds,
-                     max(run.client_peaks) / 1e6, run.server_peak / 1e6)
+        notes["distributed_solve"] = _solve_figures(comm, run, total, lattice, slabs, depth,
+                                                    ranges, normals_seconds, solve_seconds)
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
-            slab_files = _slab_headers(comm, out, slabs)
-            surfaces = []
-            progress = Progress(comm, comm.allreduce(len(my_chunks)))
-            for _ in empty:
-                progress.chunk_done(0)
-            try:
-                surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice,
-                                        progress, merged, notes["distributed_solve"], wait)
-            except Exception as exc:  # noqa: BLE001 - agreed on below
-                error = exc
-            finally:
-                progress.finish()  # every rank, before the next collective
+            surfaces, error = _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo,
+                                   lattice, merged, notes["distributed_solve"], wait)
         raise_if_any(comm, error)
         solve_notes = notes["distributed_solve"]  # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
@@ -233,6 +211,45 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, 
             comm.Barrier()  # nobody reads the solver's files any more
             if comm.Get_rank() == 0:
                 shutil.rmtree(work, ignore_errors=True)
+
+
+def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, normals_seconds,
+                   solve_seconds) -> dict:
+    """The report's account of the solve (rank 0 logs its summary)."""
+    if comm.Get_rank() == 0:
+        log.info("distributed Poisson: %d points, depth %d, %d slabs over 2^%d partitions "
+                 "(%s per rank), solved in %.1f s; largest client %.0f MB, server %.0f MB",
+                 total, lattice.depth, slabs, depth,
+                 "/".join(str(k) for k in sorted(set(run.slabs_per_rank))), solve_seconds,
+                 max(run.client_peaks) / 1e6, run.server_peak / 1e6)
+    return {"points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
+            "cube_side": lattice.side, "slabs": slabs, "partition_depth": depth,
+            "partition_files": partition_files(slabs, depth),
+            "slab_boundaries_x": [round(b, 4) for _, b in ranges[:-1]],
+            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
+            "solver_peak_rss_bytes": int(max(run.client_peaks + [run.server_peak])),
+            **run.as_dict()}
+
+
+def _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo, lattice, merged,
+         solve_notes, wait):
+    """Collective: the slab files' headers, then this rank's chunks cut from them, with the
+    progress of all chunks (the empty ones count as done); (surfaces, this rank's error or
+    None: the caller agrees on it)."""
+    comm = ctx.comm
+    slab_files = _slab_headers(comm, out, slabs)
+    surfaces, error = [], None
+    progress = Progress(comm, comm.allreduce(len(my_chunks)))
+    for _ in empty:
+        progress.chunk_done(0)
+    try:
+        surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice, progress,
+                                merged, solve_notes, wait)
+    except Exception as exc:  # noqa: BLE001 - agreed on by the caller
+        error = exc
+    finally:
+        progress.finish()  # every rank, before the next collective
+    return surfaces, error
 
 
 def _slab_headers(comm, out: str, slabs: int):

@@ -80,41 +80,8 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     "fail", the run fails on every rank). Stage 1 is taken from the work directory where it is
     kept there, and kept there when computed. Returns (results, bytes read, threshold); with
     ``stage_one_only`` the stage-1 outcomes and no threshold."""
-    comm, config, meta = ctx.comm, ctx.config, ctx.meta
-    rank = comm.Get_rank()
-    with_colours = meta.has_colours
-    spill_to = files.workdir.merge_dir if files.workdir is not None else None
-    solved_together = False  # the distributed solve ran (did not fall back)
-    if config.poisson.solver == "distributed":  # validate(): poisson only
-        if spill_to is None:
-            # without a work directory the cuts and then the finished meshes wait on disk,
-            # beside the solver's files: held in memory they would add up to the rank's whole
-            # share of the mesh (the cuts until the threshold, the meshes until the write)
-            try:
-                files.held_dir = temporary_dir("held", files.scratch)
-            except OSError as exc:  # this rank's surfaces and meshes wait in memory instead
-                log.warning("rank %d: surfaces and finished meshes wait in memory (%s: %s)",
-                            rank, files.scratch, exc)
-        held = files.held_dir
-        wait = (lambda surface: surface_to_disk(surface, held)) if held else None
-        files.notes["surfaces_wait"] = "on disk" if held else "in memory"
-        try:
-            results, surfaces, bytes_read = distributed_surfaces(
-                ctx, my_chunks, files.scratch, files.notes, wait)
-            solved_together = True
-        except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
-            if not files.falls_back:
-                raise
-            files.remove_held()  # chunk by chunk without W: the finished meshes in memory
-            files.notes.pop("surfaces_wait", None)
-            _fall_back(comm, files.notes, exc)
-            results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
-        if solved_together and spill_to is None:
-            spill_to = files.held_dir
-            files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
-    else:
-        results, surfaces, bytes_read = _surfaces_chunk_by_chunk(ctx, my_chunks, files)
-    error = None
+    comm, config = ctx.comm, ctx.config
+    results, surfaces, bytes_read, spill_to = _stage_one(ctx, my_chunks, files)
     if stage_one_only:
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
 
@@ -124,31 +91,7 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
                                               if s.densities is not None],
                                        config.poisson.density_quantile)
     try:
-        while surfaces:
-            surface = surfaces.pop(0)
-            try:
-                if isinstance(surface, KeptSurface):  # back from the work directory
-                    kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
-                                                                with_colours)
-                    surface.started, surface.reused = kept.started, kept.reused
-                elif isinstance(surface, SurfaceOnDisk):  # a cut that waited on disk
-                    with ctx.timeline.stage("surface from disk"):
-                        surface = surface.load()
-                finish = finish_shared if surface.ids is not None else finish_chunk
-                with ctx.timeline.stage("trim and clip"):
-                    result = finish(surface, config, threshold)
-                if spill_to and result.mesh.n_triangles:  # waits on disk for the write
-                    with ctx.timeline.stage("finished mesh to disk"):
-                        result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)
-                results.append(result)
-            except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank
-                error = _chunk_error(surface.chunk, rank, exc)
-                if config.on_chunk_error == "fail":
-                    break
-                results.append(_failed(surface.chunk, exc, meta, surface))
-                results[-1].started = surface.started
-                error = None
-            del surface
+        error = _stage_two(ctx, surfaces, results, files, threshold, spill_to)
     finally:
         surfaces.clear()
     try:
@@ -160,6 +103,76 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
         raise
     results.sort(key=lambda r: r.chunk.id)
     return results, bytes_read, threshold
+
+
+def _stage_one(ctx: RunContext, my_chunks, files: ChunkFiles):
+    """Collective: this rank's stage-1 outcomes (results of empty or failed chunks, surfaces
+    waiting for the threshold), the bytes it read, and where the finished meshes wait (a
+    directory, or None: in memory). The distributed solve where asked, falling back to chunk
+    by chunk where it fails and may; chunk by chunk otherwise."""
+    config = ctx.config
+    spill_to = files.workdir.merge_dir if files.workdir is not None else None
+    if config.poisson.solver != "distributed":  # validate(): poisson only
+        return (*_surfaces_chunk_by_chunk(ctx, my_chunks, files), spill_to)
+    if spill_to is None:
+        # without a work directory the cuts and then the finished meshes wait on disk,
+        # beside the solver's files: held in memory they would add up to the rank's whole
+        # share of the mesh (the cuts until the threshold, the meshes until the write)
+        try:
+            files.held_dir = temporary_dir("held", files.scratch)
+        except OSError as exc:  # this rank's surfaces and meshes wait in memory instead
+            log.warning("rank %d: surfaces and finished meshes wait in memory (%s: %s)",
+                        ctx.rank, files.scratch, exc)
+    held = files.held_dir
+    wait = (lambda surface: surface_to_disk(surface, held)) if held else None
+    files.notes["surfaces_wait"] = "on disk" if held else "in memory"
+    try:
+        results, surfaces, bytes_read = distributed_surfaces(
+            ctx, my_chunks, files.scratch, files.notes, wait)
+    except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
+        if not files.falls_back:
+            raise
+        files.remove_held()  # chunk by chunk without W: the finished meshes in memory
+        files.notes.pop("surfaces_wait", None)
+        _fall_back(ctx.comm, files.notes, exc)
+        return (*_surfaces_chunk_by_chunk(ctx, my_chunks, files), spill_to)
+    if spill_to is None:
+        spill_to = files.held_dir
+        files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
+    return results, surfaces, bytes_read, spill_to
+
+
+def _stage_two(ctx: RunContext, surfaces: list, results: list, files: ChunkFiles,
+               threshold: float, spill_to):
+    """This rank's waiting surfaces trimmed at ``threshold`` and clipped, one at a time, into
+    ``results`` (each surface let go once done); the first chunk's error where the run must
+    fail on it (on_chunk_error "fail"), else None (failed chunks are kept as results)."""
+    config, meta = ctx.config, ctx.meta
+    with_colours = meta.has_colours
+    while surfaces:
+        surface = surfaces.pop(0)
+        try:
+            if isinstance(surface, KeptSurface):  # back from the work directory
+                kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
+                                                            with_colours)
+                surface.started, surface.reused = kept.started, kept.reused
+            elif isinstance(surface, SurfaceOnDisk):  # a cut that waited on disk
+                with ctx.timeline.stage("surface from disk"):
+                    surface = surface.load()
+            finish = finish_shared if surface.ids is not None else finish_chunk
+            with ctx.timeline.stage("trim and clip"):
+                result = finish(surface, config, threshold)
+            if spill_to and result.mesh.n_triangles:  # waits on disk for the write
+                with ctx.timeline.stage("finished mesh to disk"):
+                    result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)
+            results.append(result)
+        except Exception as exc:  # noqa: BLE001 - agreed on by the caller, on every rank
+            if config.on_chunk_error == "fail":
+                return _chunk_error(surface.chunk, ctx.rank, exc)
+            results.append(_failed(surface.chunk, exc, meta, surface))
+            results[-1].started = surface.started
+        del surface
+    return None
 
 
 def _counted_densities(surface) -> np.ndarray:
