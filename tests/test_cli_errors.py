@@ -271,3 +271,24 @@ def test_every_reconstruct_flag_has_help_in_the_readmes_groups():
     for action in rec._actions:
         if action.option_strings and action.dest != "help":
             assert action.help and len(action.help) > 10, action.option_strings
+
+
+def test_docs_usage_names_every_flag_of_every_command():
+    """docs/usage.md is where a user looks a flag up: every command's every flag is there (as
+    itself or as its short form)."""
+    import re
+
+    from mpirecon.cli.main import build_parser
+
+    doc = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                            "docs", "usage.md")).read()
+    commands = next(a for a in build_parser()._actions if hasattr(a, "choices")
+                    and isinstance(a.choices, dict)).choices
+    missing = []
+    for name, parser in commands.items():
+        for action in parser._actions:
+            if action.dest == "help" or not action.option_strings:
+                continue
+            if not any(re.search(re.escape(o) + r"(?![\w-])", doc) for o in action.option_strings):
+                missing.append(f"{name} {'/'.join(action.option_strings)}")
+    assert len(commands) >= 8 and missing == []
