@@ -11,12 +11,12 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..context import RunContext
 from ..errors import InputError, SolveFailed
 from ..geometry.arrays import distinct
 from ..geometry.grid import Box
 from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
 from ..geometry.topology import edge_use_counts, manifold_triangles
-from ..context import RunContext
 from ..store.filters import read_chunk
 from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import area_probes, chunk_coverage, probe_points

@@ -44,11 +44,11 @@ import time
 import numpy as np
 
 from ..atomic import temporary_dir
+from ..context import RunContext
 from ..errors import ChunkError, ConfigError, InputError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel import stopping
 from ..parallel.collective import raise_if_any
-from ..context import RunContext
 from ..parallel.progress import Progress
 from ..store.filters import read_chunk
 from ..store.reader import StoreReader

@@ -10,12 +10,12 @@ import time
 
 import numpy as np
 
+from ..context import RunContext
 from ..errors import OutputError
 from ..output.report import build_report, write_report
-from ..parallel.node import peak_rss_bytes
 from ..output.tiles import write_tile_index
 from ..parallel.collective import on_root
-from ..context import RunContext
+from ..parallel.node import peak_rss_bytes
 from ..surface.coverage import AREA_WARNING, COVERAGE_CELLS, PROBES, area_sums, weighted_sums
 from .write import Written, coverage_words
 

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..atomic import temporary_dir
+from ..context import RunContext
 from ..errors import ChunkError, InputError, MpireconError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import allreduce_quantile, raise_if_any
-from ..context import RunContext
 from ..parallel.progress import Progress
 from ..poissonrecon.cut import finish_shared
 from ..poissonrecon.solve import distributed_surfaces

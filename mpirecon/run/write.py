@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..context import RunContext
 from ..errors import OutputError
 from ..geometry.borders import seam_vertex_mask
 from ..geometry.grid import interior_seams
@@ -30,7 +31,6 @@ from ..output.tiles import write_tiles
 from ..output.tiles3d import write_3dtiles, write_tileset
 from ..output.xdmf import write_xdmf, xdmf_path
 from ..parallel.collective import on_root
-from ..context import RunContext
 from ..store.crs import store_epsg
 from .held import LazyParts, let_go
 
