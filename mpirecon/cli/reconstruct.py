@@ -347,6 +347,7 @@ def store_to_read(args, config, comm):
     """Collective: the store the run reads, and how it came to be (None: given as a store).
     Point files go into --store (default MESH.store.h5 beside the output), once the run's
     flags are known to go together, by the run's own ranks; reused while they are unchanged."""
+    from ..output.outputs import Outputs
     from ..run.pipeline import check_request
     from ..store.reuse import is_point_store, store_for_inputs
 
@@ -356,9 +357,9 @@ def store_to_read(args, config, comm):
             raise refusal(f"--store is where point files are ingested; {inputs[0]} is a "
                           "store already")
         return inputs[0], None
-    check_request(config, args.output, workdir=args.workdir, resume=args.resume,
-                  chunks=args.chunks, tiles=args.tiles, tiles3d=args.tiles3d,
-                  origin=args.origin, float32=args.float32)
+    check_request(config, Outputs(args.output, args.report, args.tiles, args.tiles3d,
+                                  args.origin, args.float32),
+                  workdir=args.workdir, resume=args.resume, chunks=args.chunks)
     if args.chunks is not None and not args.store:
         raise refusal("--chunks jobs share one store: name it with --store (made first by "
                       "'mpirecon ingest', or by one run without --chunks; the jobs never "

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..context import RunContext
 from ..errors import OutputError
+from ..output.outputs import Outputs
 from ..output.report import build_report, write_report
 from ..output.tiles import write_tile_index
 from ..parallel.collective import on_root
@@ -50,12 +51,13 @@ def rank_rows(ctx: RunContext, results, bytes_read: int, peak_before_merge: int)
     return ctx.comm.gather(row, root=0)
 
 
-def final_report(ctx: RunContext, store: str, output: str, report_path, tiles,
-                 summaries, ranks, resolved: dict, coverage: dict, written: Written) -> dict:
+def final_report(ctx: RunContext, store: str, outputs: Outputs, summaries, ranks,
+                 resolved: dict, coverage: dict, written: Written) -> dict:
     """Collective: the report, on every rank; rank 0 writes it (and the tiles' index) and
     logs the run's outcome. A report or index that cannot be written takes the mesh with it:
     a mesh without them would look like a complete run."""
     timeline = gathered_timeline(ctx)
+    output, report_path, tiles = outputs.mesh, outputs.report, outputs.tiles
 
     def finish():
         report = build_report(store=store, output=output, config=ctx.config.as_dict(),

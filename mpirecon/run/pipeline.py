@@ -31,8 +31,7 @@ from ..config import ReconstructionConfig, refusal
 from ..context import RunContext
 from ..errors import InputError
 from ..geometry.run import RunGeometry
-from ..output.formats import output_format
-from ..output.frame import check_frame
+from ..output.outputs import Outputs
 from ..output.tiles import prepare_tile_dir
 from ..output.tiles3d import prepare_3dtiles_dir
 from ..parallel.collective import on_root
@@ -79,22 +78,21 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     3D Tiles tileset with levels of detail into that directory (output/tiles3d.py).
     ``store_ready`` (store/reuse.py): how ``store`` was just made from point files (its ingest
     then starts the run's clock and timeline) or found unchanged."""
-    check_request(config, output, workdir=workdir, resume=resume, chunks=chunks, tiles=tiles,
-                  tiles3d=tiles3d, origin=origin, float32=float32)
+    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32)
+    check_request(config, outputs, workdir=workdir, resume=resume, chunks=chunks)
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:
         config, solver = choose_solver(comm, config, _chunk_by_chunk_only(workdir, chunks))
         return _run(comm, config, RunRequest(
-            store, output, report_path, tiles, workdir, resume, chunks, log_dir,
-            merge_only=False, solver=solver,
+            store, outputs, workdir, resume, chunks, log_dir, merge_only=False, solver=solver,
             solver_dir=solver_dir or os.path.dirname(os.path.abspath(output or ".")),
-            frame=(origin, float32), tiles3d=tiles3d, store_ready=store_ready))
+            store_ready=store_ready))
     finally:
         comm.Free()
 
 
-def check_request(config: ReconstructionConfig, output, *, workdir=None, resume=False,
-                  chunks=None, tiles=None, tiles3d=None, origin=None, float32=False) -> None:
+def check_request(config: ReconstructionConfig, outputs: Outputs, *, workdir=None,
+                  resume=False, chunks=None) -> None:
     """The refusals that need no file and no rank: reconstruct's flags that cannot go
     together (the command line checks them before it ingests point files, too)."""
     config.validate()
@@ -105,13 +103,13 @@ def check_request(config: ReconstructionConfig, output, *, workdir=None, resume=
         if workdir is None:
             raise refusal("--chunks needs --workdir: the chunks are kept there for "
                           "'mpirecon merge'")
-        if output is not None or tiles is not None or tiles3d is not None:
+        if outputs.mesh is not None or outputs.tiles is not None or \
+                outputs.tiles3d is not None:
             raise refusal("--chunks writes only into --workdir; write the mesh with "
                           "'mpirecon merge WORKDIR -o MESH'")
-    elif output is None:
+    elif outputs.mesh is None:
         raise refusal("an output mesh (-o) is needed, unless --chunks is given")
-    else:
-        check_frame(output_format(output), origin, float32)
+    outputs.check()
     if resume and workdir is None:
         raise refusal("--resume needs --workdir (where the finished chunks are kept)")
 
@@ -133,7 +131,8 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
     ``output``, seamlessly, with the configuration they were made with; chunks that are not
     done there are reported failed and the output marked incomplete. Collective. ``origin``
     and ``float32``: as for reconstruct."""
-    check_frame(output_format(output), origin, float32)
+    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32)
+    outputs.check()
     comm = comm.Dup()
     try:
         store, config = on_root(comm, lambda: WorkDir(workdir).run_config()[:2])
@@ -141,10 +140,8 @@ def merge(workdir: str, output: str, comm, report_path: str | None = None,
             config = dataclasses.replace(config, threads=threads)
         if min_coverage is not None:
             config = dataclasses.replace(config, min_coverage=min_coverage).validate()
-        return _run(comm, config, RunRequest(store, output, report_path, tiles, workdir,
-                                             resume=True, chunks=None, log_dir=None,
-                                             merge_only=True, frame=(origin, float32),
-                                             tiles3d=tiles3d))
+        return _run(comm, config, RunRequest(store, outputs, workdir, resume=True, chunks=None,
+                                             log_dir=None, merge_only=True))
     finally:
         comm.Free()
 
@@ -154,9 +151,7 @@ class RunRequest:
     """What reconstruct and merge were asked to do, with what files."""
 
     store: str
-    output: str | None
-    report_path: str | None
-    tiles: str | None
+    outputs: Outputs
     workdir: str | None
     resume: bool
     chunks: list[int] | None
@@ -164,8 +159,6 @@ class RunRequest:
     merge_only: bool
     solver_dir: str = "."
     solver: dict | None = None  # choose_solver's account, for the report
-    frame: tuple = (None, False)  # --origin, --float32 (output/frame.py)
-    tiles3d: str | None = None    # --3dtiles DIR (output/tiles3d.py)
     store_ready: StoreReady | None = None  # ingested just now from point files, or reused
 
 
@@ -182,7 +175,7 @@ def _run(comm, config, request: RunRequest) -> dict:
         resolved["fault_injection"] = injected
     if request.chunks is not None:  # an independent chunk job: stage 1 into the work dir
         got, _, _ = mesh_chunks(ctx, my_chunks, files, stage_one_only=True)
-        return chunk_job_report(ctx, got, request.store, resolved, request.report_path,
+        return chunk_job_report(ctx, got, request.store, resolved, request.outputs.report,
                                 files.workdir)
     _warn_once_without_mpi_h5py(ctx.rank)
     try:
@@ -192,14 +185,12 @@ def _run(comm, config, request: RunRequest) -> dict:
         peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
         summaries = [r.summary(ctx.rank) for r in results]
         coverage = run_coverage(comm, summaries, config.min_coverage)
-        written = write_outputs(ctx, results, request.output, request.tiles, coverage,
-                                files.workdir, request.frame, request.tiles3d)
+        written = write_outputs(ctx, results, request.outputs, coverage, files.workdir)
     finally:
         files.remove_held()  # the finished meshes that waited on disk: written, or not to be
     ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)
-    return final_report(ctx, request.store, request.output, request.report_path,
-                        request.tiles, comm.gather(summaries, root=0), ranks, resolved,
-                        coverage, written)
+    return final_report(ctx, request.store, request.outputs, comm.gather(summaries, root=0),
+                        ranks, resolved, coverage, written)
 
 
 def _checked_inputs(comm, config, request: RunRequest):
@@ -210,13 +201,14 @@ def _checked_inputs(comm, config, request: RunRequest):
 
     def check():
         meta = read_meta(request.store)
-        for path in (request.output, request.report_path):
+        outputs = request.outputs
+        for path in (outputs.mesh, outputs.report):
             if path:
                 check_directory(path)
-        if request.tiles:
-            prepare_tile_dir(request.tiles)
-        if request.tiles3d:
-            prepare_3dtiles_dir(request.tiles3d, meta.crs)
+        if outputs.tiles:
+            prepare_tile_dir(outputs.tiles)
+        if outputs.tiles3d:
+            prepare_3dtiles_dir(outputs.tiles3d, meta.crs)
         digest = ""
         if workdir is not None:
             digest = _check_workdir(workdir, request.store, config, meta, request.merge_only)
@@ -228,9 +220,9 @@ def _checked_inputs(comm, config, request: RunRequest):
         return meta, digest
 
     meta, digest = on_root(comm, check)
-    _remove_leftovers(comm, [request.output, request.report_path, request.tiles,
-                             request.solver_dir, workdir and workdir.path,
-                             workdir and workdir.chunk_dir, workdir and workdir.merge_dir])
+    _remove_leftovers(comm, [*request.outputs.written_beside, request.solver_dir,
+                             workdir and workdir.path, workdir and workdir.chunk_dir,
+                             workdir and workdir.merge_dir])
     files = ChunkFiles(workdir, digest, reuse=request.resume, load_only=request.merge_only,
                        log_dir=None if request.merge_only else log_dir,
                        scratch=request.solver_dir,

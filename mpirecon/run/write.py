@@ -24,6 +24,7 @@ from ..output.frame import frame_for
 from ..output.glb import GlbWriter
 from ..output.mesh_h5 import write_merged_h5
 from ..output.obj import ObjWriter
+from ..output.outputs import Outputs
 from ..output.ply import write_merged_ply
 from ..output.sidecars import prj_path, write_prj
 from ..output.streamed import write_streamed
@@ -46,13 +47,13 @@ class Written:
     tile_rows: list | None = None   # the tiles' index, written last by the report's stage
 
 
-def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, coverage: dict,
-                  workdir=None, frame_options=(None, False), tiles3d=None) -> Written:
-    """Collective: the merged mesh into ``output`` (and the tiles into ``tiles``), marked
-    incomplete where chunks failed or the mesh covers too little of its input. Every rank's
-    finished meshes are let go, written or not. ``frame_options``: --origin, --float32;
-    ``tiles3d``: the 3D Tiles directory, written after the mesh."""
+def write_outputs(ctx: RunContext, results, outputs: Outputs, coverage: dict,
+                  workdir=None) -> Written:
+    """Collective: the merged mesh (and the per-chunk tiles, the 3D Tiles tileset after the
+    mesh), marked incomplete where chunks failed or the mesh covers too little of its input.
+    Every rank's finished meshes are let go, written or not."""
     comm, rank = ctx.comm, ctx.rank
+    tiles, tiles3d = outputs.tiles, outputs.tiles3d
     try:
         with ctx.timeline.stage("merge plan (seams, weld)"):
             merge, my_plans = _merge_plan(ctx, results)
@@ -73,7 +74,7 @@ def write_outputs(ctx: RunContext, results, output: str, tiles: str | None, cove
         parts, pieces = _final_parts(results, my_plans, ctx)
         layout = merge.layout if rank == 0 else None
         with ctx.timeline.stage("write mesh"):
-            _write_mesh(ctx, output, parts, layout, comments, frame_options)
+            _write_mesh(ctx, outputs.mesh, parts, layout, comments, outputs.frame_options)
         if tiles3d:  # the tileset last: a directory without it is an unfinished run's
             on_root(comm, lambda: write_tileset(tiles3d, tileset))
     finally:  # what a failed write did not take
