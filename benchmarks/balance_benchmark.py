@@ -8,7 +8,7 @@ each rank's busy seconds (its chunks' surfaces, from the report) and the makespa
 mean per-rank busy time (1.00 is perfect balance).
 
     .venv/bin/python benchmarks/balance_benchmark.py [--grids 2x1,2x2,3x3] [--ranks 2]
-        [--resolution 0.3] [--json out/balance.json]
+        [--resolution 0.3] [--json benchmarks/results/balance.json]
 """
 
 from __future__ import annotations

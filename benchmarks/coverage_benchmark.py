@@ -9,7 +9,7 @@ twin 1 cm away, 4% exact copies), and failures made on purpose: the 4 cm support
 those duplicates once made of the survey's spacing, a support radius of a tenth of the
 Montpellier spacing, and a density trim at the 90% quantile.
 
-    python benchmarks/coverage_benchmark.py [--ranks 2] [--json out/coverage.json]
+    python benchmarks/coverage_benchmark.py [--ranks 2] [--json benchmarks/results/coverage.json]
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ on a small file system (a tmpfs mounted for the run: needs root), the Montpellie
 ranks, grid 2x2, depth 9. For each case the exit status, the seconds, what was left in both
 directories and of the solver's processes, and the error line.
 
-    sudo python benchmarks/disk_faults.py [--json docs/disk_faults.json]
+    sudo python benchmarks/disk_faults.py [--json benchmarks/results/disk_faults.json]
 
 Not in CI: it mounts file systems. The fast faults (processes killed, stopped, SIGTERM) are
 tests (tests/test_solver_faults.py); a file-size limit stands for a full output disk in

@@ -17,7 +17,7 @@ any solver as fast as Open3D's; and 2 T1 / Tc the best speedup from 1 rank to 2 
 asks 1.8). Not part of the test suite; about 7 minutes on 2 cores.
 
     python benchmarks/parallel_ceiling.py [--repeats 3] [--blocks montpellier,autzen]
-                                          [--json OUT.json]
+                                          [--json benchmarks/results/parallel_ceiling.json]
 """
 
 from __future__ import annotations

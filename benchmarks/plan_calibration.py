@@ -6,7 +6,7 @@ peak. The script prints per chunk the predicted and measured figures, fits the m
 coefficients by least squares, and prints the fit with each chunk's relative error (in-sample,
 and leave-one-configuration-out: each grid x resolution predicted by a fit to the others).
 
-    .venv/bin/python benchmarks/plan_calibration.py [--store S.h5] [--json out.json]
+    .venv/bin/python benchmarks/plan_calibration.py [--store S.h5] [--json benchmarks/results/cost_model_data.json]
         [--grids 1x1,2x2,3x3] [--resolutions 0.3,0.2,0.15]
 """
 

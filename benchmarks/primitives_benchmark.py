@@ -14,7 +14,7 @@ way it was done before, side by side in one run (alternating, best of --repeats)
 Each row also says whether both ways gave the same answer (the same bits). Not part of the test
 suite; about a minute on 2 cores.
 
-    python benchmarks/primitives_benchmark.py [--repeats 5] [--json OUT.json]
+    python benchmarks/primitives_benchmark.py [--repeats 5] [--json benchmarks/results/primitives.json]
 """
 
 from __future__ import annotations

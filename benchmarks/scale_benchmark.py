@@ -9,7 +9,7 @@ chunks wait on disk), and the reconstruction runs with that grid, one thread per
 JSON. Not part of the test suite; about 25 minutes on a 2-core machine at the defaults.
 
     python benchmarks/scale_benchmark.py [--copies 124] [--columns 12] [--ranks 2]
-        [--resolution 0.4] [--memory 4GB] [--keep DIR] [--json out/scale-benchmark.json]
+        [--resolution 0.4] [--memory 4GB] [--keep DIR] [--json benchmarks/results/scale.json]
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def main(argv=None):
     p.add_argument("--resolution", type=float, default=0.4)
     p.add_argument("--memory", default="4GB")
     p.add_argument("--keep", default=None, help="keep the inputs, store and mesh here")
-    p.add_argument("--json", default=os.path.join(REPO, "out", "scale-benchmark.json"))
+    p.add_argument("--json", default=os.path.join(REPO, "benchmarks", "results", "scale.json"))
     args = p.parse_args(argv)
     work = args.keep or tempfile.mkdtemp(prefix="mpirecon-scale-")
     os.makedirs(work, exist_ok=True)

@@ -47,7 +47,7 @@ def main(argv=None):
     p.add_argument("--store", default=None)
     p.add_argument("--grid", default="4x4")
     p.add_argument("--resolution", type=float, default=0.15)
-    p.add_argument("--json", default=os.path.join(REPO, "out", "scaling-benchmark.json"))
+    p.add_argument("--json", default=os.path.join(REPO, "benchmarks", "results", "scaling.json"))
     args = p.parse_args(argv)
     work = tempfile.mkdtemp(prefix="mpirecon-scaling-")
     store = args.store

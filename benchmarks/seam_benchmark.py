@@ -14,7 +14,7 @@ merged PLY:
 Prints a table and writes JSON.
 
     python benchmarks/seam_benchmark.py [--store S.h5] [--resolution 0.2] [--ranks 2]
-        [--grids 2x2,3x3,4x1] [--splits uniform] [--merges zip,crop] [--json out/seams.json]
+        [--grids 2x2,3x3,4x1] [--splits uniform] [--merges zip,crop] [--json benchmarks/results/seams_chunk_by_chunk.json]
         [--extra "--overlap 0.1"]
 
 With ``--splits uniform,balanced`` each grid also runs as a k-d split; its seams (each column

@@ -10,7 +10,7 @@ one-slab mesh's count near the same lines, non-manifold edges, and the distance 
 meshes in cell widths. Prints a table and writes JSON.
 
     python benchmarks/slab_benchmark.py [--store S.h5] [--slabs 2,3,4] [--depth 10]
-        [--trim-quantile 0.02] [--json out/slabs.json]
+        [--trim-quantile 0.02] [--json benchmarks/results/slab.json]
 
 The points' normals are mpirecon's default (PCA over 16 neighbours, oriented to +z), over the
 whole block at once. Server and clients run single-threaded, so that runs repeat exactly.

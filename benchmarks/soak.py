@@ -5,7 +5,7 @@ and its largest process, the most files any of its processes held open, what it 
 (in the output directory, the system's temporary directory, /dev/shm), and whether its mesh
 is byte for byte the first run's.
 
-    python benchmarks/soak.py [--runs 20] [--json docs/soak.json]
+    python benchmarks/soak.py [--runs 20] [--json benchmarks/results/soak.json]
 
 Ends with one line: growth of memory and open files from the first runs to the last ones,
 leftovers, identical meshes. Not in CI (minutes of runs).

@@ -8,7 +8,7 @@ server and clients are processes of their own, not counted in the ranks') and th
 writes JSON.
 
     python benchmarks/solver_benchmark.py [--store S.h5] [--grids 1x1,3x3] [--ranks 2]
-        [--resolution 0.2] [--repeat 1] [--json out/solvers.json]
+        [--resolution 0.2] [--repeat 1] [--json benchmarks/results/solver.json]
 """
 
 from __future__ import annotations
