@@ -330,9 +330,12 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
         fits = plan(400e6)
     assert fits.solve["client_peak_bytes"] <= 400e6 and "more than" not in caplog.text
-    # a server that may take 99 MB stops the partitions at 2^6 (its model there: 97 MB; at
-    # 2^7: 101 MB)
-    monkeypatch.setattr(plan_module, "SERVER_MEMORY", 99e6)
+    # a server allowed just what the shallowest partitions (2^6) need stops them there: the
+    # model's own figure for this store (a server allowed nothing gets that layout), not a
+    # constant that every refit of the model moves
+    shallowest = plan(320e6, server_memory=1.0).solve
+    assert shallowest["partition_depth"] == 6
+    monkeypatch.setattr(plan_module, "SERVER_MEMORY", shallowest["server_peak_bytes"] * 1.01)
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
         capped = plan(320e6)

@@ -77,7 +77,7 @@ def test_a_store_and_its_files_agree_until_one_changes(tmp_path):
     assert "other options" in why_ingest(store, [tile], options_record(2.0, None, False, False))
     other = str(tmp_path / "b.laz")
     shutil.copy(MONTPELLIER[1], other)
-    assert "made from 1 other files" in why_ingest(store, [tile, other], options)
+    assert "made from 1 file, not these 2" in why_ingest(store, [tile, other], options)
     assert f"{tile} where this run gives {other}" in why_ingest(store, [other], options)
     os.utime(tile, ns=(1, 1))
     assert why_ingest(store, [tile], options) == (f"{tile} has changed since it was ingested: "

@@ -56,9 +56,10 @@ def why_ingest(store: str, files: list[str], options: str) -> str | None:
     made_from = [(s.get("path"), s.get("size"), s.get("mtime_ns")) for s in meta.sources]
     wanted = [file_identity(f) for f in files]
     if [m[0] for m in made_from] != [w[0] for w in wanted]:
-        return (f"it was made from {len(made_from)} other files" if
-                len(made_from) != len(wanted) else
-                f"it was made from other files ({_first_other(made_from, wanted)})")
+        if len(made_from) != len(wanted):
+            return (f"it was made from {len(made_from)} file{'s' * (len(made_from) != 1)}, "
+                    f"not these {len(wanted)}")
+        return f"it was made from other files ({_first_other(made_from, wanted)})"
     for (path, size, mtime), (_, now_size, now_mtime) in zip(made_from, wanted):
         if size is None or mtime is None:
             return "it does not record its inputs' sizes and times (made by an older mpirecon)"
