@@ -292,3 +292,39 @@ def test_docs_usage_names_every_flag_of_every_command():
             if not any(re.search(re.escape(o) + r"(?![\w-])", doc) for o in action.option_strings):
                 missing.append(f"{name} {'/'.join(action.option_strings)}")
     assert len(commands) >= 8 and missing == []
+
+
+# flags that two commands declare each for itself, because they mean something else there
+OWN_MEANING = {
+    "-o": "each command's own output", "--output": "each command's own output",
+    "-v": "before and after the command", "--verbose": "before and after the command",
+    "-q": "before and after the command", "--quiet": "before and after the command",
+    "--grid": "evaluate: the chunks to compare by; plan: none means chosen",
+    "--threads": "ingest: LAZ decoding threads",
+    "--max-memory-per-rank": "plan: choose the grid that fits; reconstruct: refuse",
+    "--min-coverage": "merge: default the run's own",
+    "--full": "plan's chunks and ranks, report's ranks", "--plot": "a plan, a timeline",
+}
+
+
+def test_each_flag_is_declared_once():
+    """A flag that several commands share is declared in cli/flags.py (one help text); any
+    other flag declared twice must mean something else in each place (OWN_MEANING)."""
+    import ast
+    import collections
+
+    cli = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                       "mpirecon", "cli")
+    where = collections.defaultdict(list)
+    for name in sorted(os.listdir(cli)):
+        if name.endswith(".py"):
+            for node in ast.walk(ast.parse(open(os.path.join(cli, name)).read())):
+                if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == \
+                        "add_argument":
+                    for arg in node.args:
+                        if isinstance(arg, ast.Constant) and str(arg.value).startswith("-"):
+                            where[arg.value].append(f"{name}:{node.lineno}")
+    twice = {flag: places for flag, places in where.items()
+             if len(places) > 1 and flag not in OWN_MEANING}
+    assert twice == {}
+    assert len(where["--solver-slabs"]) == 1 and where["--report"][0].startswith("flags.py")

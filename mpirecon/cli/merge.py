@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .args import add_frame_flags, number, positive_int
+from .args import number
 from .common import (
     on_every_rank,
     raise_if_chunks_failed,
@@ -10,6 +10,7 @@ from .common import (
     set_openmp_threads,
     setup_logging,
 )
+from .flags import add_extra_outputs, add_threads
 
 
 def add_parser(sub, common) -> None:
@@ -19,18 +20,10 @@ def add_parser(sub, common) -> None:
     mer.add_argument("workdir", help="work directory of runs with --workdir / --chunks")
     mer.add_argument("-o", "--output", required=True,
                      help="mesh to write (.ply, .h5, .glb or .obj)")
-    mer.add_argument("--report", default=None, help="write the JSON report here")
-    mer.add_argument("--tiles", default=None, metavar="DIR",
-                     help="also write one PLY per chunk and an index tiles.json into DIR")
-    mer.add_argument("--threads", type=positive_int, default=None,
-                     help="threads per rank (default: node cores / ranks on the node)")
+    add_extra_outputs(mer)
+    add_threads(mer)
     mer.add_argument("--min-coverage", type=number, default=None, metavar="FRACTION",
                      help="as reconstruct's (default: the run's own)")
-    add_frame_flags(mer)
-    mer.add_argument("--3dtiles", dest="tiles3d", default=None, metavar="DIR",
-                     help="also write a 3D Tiles 1.1 tileset with levels of detail into DIR "
-                          "(tileset.json, one glb per tile; needs the store's CRS)")
-
 
 def run(args) -> int:
     set_openmp_threads(args.threads)

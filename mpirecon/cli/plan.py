@@ -13,7 +13,8 @@ from ..geometry.grid import parse_grid
 from ..planning.plan import RunPlan, choose_grid, make_plan
 from ..store.filters import without_z_outliers
 from ..store.format import read_meta
-from .args import memory, number, positive_int
+from .args import memory, positive_int
+from .flags import add_depth_or_resolution, add_solver, add_solver_sizing, add_split_and_overlap
 from .summary import LISTED_RANKS, LISTED_ROWS, WIDTH, figures, rows_to_show
 
 
@@ -136,32 +137,15 @@ def add_parser(sub, common) -> None:
     where.add_argument("--grid", default=None, help="chunks along x and y, NXxNY")
     where.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
                        help="choose the grid with the fewest chunks that fits SIZE per rank")
-    cell = pla.add_mutually_exclusive_group()
-    cell.add_argument("--depth", type=positive_int, default=None,
-                      help="as reconstruct's: the octree depth of the largest chunk (default 9)")
-    cell.add_argument("--resolution", type=number, default=None,
-                      help="as reconstruct's: the finest cell width (instead of --depth)")
-    pla.add_argument("--overlap", type=number, default=0.05,
-                     help="fraction of a chunk's width read beyond each side (default 0.05)")
-    pla.add_argument("--split", default="uniform",
-                     help="uniform (default), balanced or cost")
+    add_depth_or_resolution(pla)
+    add_split_and_overlap(pla)
     pla.add_argument("--ranks", type=positive_int, default=1,
                      help="ranks to plan for (default 1)")
     pla.add_argument("--with-workdir", action="store_true",
                      help="plan for a run with --workdir (finished chunks wait on disk, so a "
                           "rank needs its largest chunk's memory, not the sum)")
-    pla.add_argument("--solver", default="auto", choices=("auto", "open3d", "distributed"),
-                     help="the Poisson solver to plan for (default auto: distributed, or "
-                          "open3d with --with-workdir, as reconstruct picks where "
-                          "scripts/build_poissonrecon.sh has built the programs)")
-    pla.add_argument("--solver-slabs", type=positive_int, default=None,
-                     help="the distributed solve's slabs (default: from the surface's size "
-                          "and --solver-slab-memory, as reconstruct counts them)")
-    pla.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
-                     help="as reconstruct's: the memory a client may take for one slab "
-                          "(default 1G)")
-    pla.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
-                     help="as reconstruct's: the memory the server may take (default 1G)")
+    add_solver(pla, choices=("auto", "open3d", "distributed"))
+    add_solver_sizing(pla)
     pla.add_argument("--json", default=None,
                      help="also write the plan as JSON here (every chunk and rank)")
     pla.add_argument("--full", action="store_true",

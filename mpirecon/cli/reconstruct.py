@@ -11,7 +11,6 @@ import os
 from ..config import MIN_COVERAGE, refusal
 from ..errors import ConfigError, MpireconError
 from .args import (
-    add_frame_flags,
     int_list,
     memory,
     number,
@@ -27,6 +26,14 @@ from .common import (
     raise_if_coverage_too_low,
     set_openmp_threads,
     setup_logging,
+)
+from .flags import (
+    add_depth_or_resolution,
+    add_extra_outputs,
+    add_solver,
+    add_solver_sizing,
+    add_split_and_overlap,
+    add_threads,
 )
 from .ingest import add_store_options
 
@@ -49,34 +56,16 @@ def add_parser(sub, common):
                      help="mesh to write: .ply (binary, double-precision vertices), .h5 "
                           "(HDF5, written in parallel, with an XDMF sidecar), .glb (binary "
                           "glTF, float32 less an origin) or .obj (text)")
-    out.add_argument("--report", default=None, help="write the JSON report here")
-    out.add_argument("--tiles", default=None, metavar="DIR",
-                     help="also write one PLY per chunk and an index tiles.json into DIR")
-    add_frame_flags(out)
-    out.add_argument("--3dtiles", dest="tiles3d", default=None, metavar="DIR",
-                     help="also write a 3D Tiles 1.1 tileset with levels of detail into DIR "
-                          "(tileset.json, one glb per tile; needs the store's CRS)")
+    add_extra_outputs(out)
     grid = rec.add_argument_group("chunks")
     grid.add_argument("--grid", default="1x1", help="chunks along x and y, NXxNY (default 1x1)")
-    grid.add_argument("--split", default="uniform",
-                      help="uniform: equal chunk widths (default); balanced: a k-d split, "
-                           "columns at point-count quantiles of x, then each column's rows "
-                           "at its own quantiles of y; cost: the same at quantiles of the "
-                           "predicted time (both from the cell index)")
-    grid.add_argument("--overlap", type=number, default=0.05,
-                      help="fraction of a chunk's width read beyond each side (default 0.05)")
+    add_split_and_overlap(grid)
     grid.add_argument("--method", default="poisson",
                       help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha "
                            "(alpha shapes)")
-    grid.add_argument("--threads", type=positive_int, default=None,
-                      help="threads per rank (default: node cores / ranks on the node)")
+    add_threads(grid)
     poi = rec.add_argument_group("poisson")
-    size = poi.add_mutually_exclusive_group()
-    size.add_argument("--depth", type=positive_int, default=None,
-                      help="octree depth per chunk, 1..16: the finest cell at which the "
-                           "largest chunk fits it (default 9)")
-    size.add_argument("--resolution", type=number, default=None,
-                      help="finest cell width in store units (instead of --depth)")
+    add_depth_or_resolution(poi)
     poi.add_argument("--samples-per-node", type=number, default=1.5,
                      help="fewest points in an octree node before it is refined no more "
                           "(default 1.5; more smooths noisy data)")
@@ -96,25 +85,8 @@ def add_parser(sub, common):
     poi.add_argument("--support-radius", type=number, default=None,
                      help="trim vertices farther than this (x-y) from any input point "
                           "(default: 4 x the store's x-y point spacing, at least 1.5 cells)")
-    poi.add_argument("--solver", default="auto",
-                     help="distributed: one Poisson solve over all chunks by PoissonRecon's "
-                          "server (rank 0) and clients (the ranks), built by "
-                          "scripts/build_poissonrecon.sh: seamless; open3d: Open3D's Poisson, "
-                          "one solve per chunk; auto (default): distributed, unless the run "
-                          "has --workdir or --chunks or the programs are missing, and open3d "
-                          "if the distributed solve fails")
-    poi.add_argument("--solver-slabs", type=positive_int, default=None,
-                     help="distributed solve: slabs along x, dealt out to the ranks' clients "
-                          "(default: from the surface's size and --solver-slab-memory; at "
-                          "most 4096); the mesh depends on the slabs, never on the ranks")
-    poi.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
-                     help="distributed solve: the memory a client may take for one slab "
-                          "(default 1G), which sets the number of slabs; a client holds one "
-                          "slab at a time, whatever its share")
-    poi.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
-                     help="distributed solve: the memory the server (beside rank 0) may take "
-                          "(default 1G); it solves the whole space down to the partitions, "
-                          "so it caps how many slabs a large survey can have")
+    add_solver(poi)
+    add_solver_sizing(poi)
     poi.add_argument("--solver-dir", default=None,
                      help="distributed solve: directory for its temporary files, seen by "
                           "every rank (default: the output's directory)")
