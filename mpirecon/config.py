@@ -22,13 +22,16 @@ ORIENTATIONS = ("+z", "sensor", "tangent")
 NEIGHBOURHOODS = ("knn", "radius", "hybrid")
 
 
-# the command line's flag -> the field of the Python API that it sets
+# the command line's flag -> the field of the Python API that it sets (cli/reconstruct.py makes
+# the configuration from this table; a test checks it against the dataclasses and the parser)
 FIELDS = {
     "--grid": "grid", "--split": "split", "--overlap": "overlap", "--method": "method",
     "--threads": "threads", "--merge": "merge", "--seam-tolerance": "seam_tolerance",
     "--weld-tolerance": "weld_tolerance", "--on-chunk-error": "on_chunk_error",
     "--chunk-timeout": "chunk_timeout", "--solve-timeout": "solve_timeout",
     "--max-memory-per-rank": "max_memory_per_rank", "--min-coverage": "min_coverage",
+    "--force": "force", "--reestimate-normals": "normals.reestimate",
+    "--linear-fit": "poisson.linear_fit",
     "--knn": "normals.k", "--normals": "normals.neighbourhood",
     "--normal-radius": "normals.radius", "--orient": "normals.orient",
     "--sensor": "normals.sensor", "--ball-radius": "bpa.radii",
@@ -48,6 +51,9 @@ FIELDS = {
     # reconstruct()'s own arguments
     "--workdir": "workdir", "--resume": "resume", "--chunks": "chunks",
 }
+OWN_ARGUMENTS = ("workdir", "resume", "chunks")  # FIELDS' entries that are not configuration
+# fields with no flag: set by the run from the store (z_range), or for the Python API only
+WITHOUT_FLAGS = ("filters.z_range", "poisson.support_spacings", "min_points")
 FLAG = re.compile(r"--[a-z][a-z-]*")
 
 

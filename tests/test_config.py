@@ -103,3 +103,33 @@ def test_the_solvers_memory_flags_reach_the_config():
     assert config.poisson.slab_memory == 700e6 and config.poisson.server_memory == 16e9
     args = parse_with_config_file(build_parser(), ["reconstruct", "s.h5", "-o", "m.ply"])
     assert config_from_args(args).poisson.server_memory is None  # the plan's 1 GB
+
+
+def test_every_field_has_one_flag_and_the_flags_defaults_are_the_fields():
+    """config.FIELDS is the one table from flag to field: it covers every field of every
+    section, names only flags reconstruct has, and the configuration the flags make by
+    default is the dataclasses' own default (the defaults agree where both say one)."""
+    import dataclasses
+
+    from mpirecon.cli.main import build_parser
+    from mpirecon.cli.reconstruct import config_from_args
+    from mpirecon.config import FIELDS, OWN_ARGUMENTS, WITHOUT_FLAGS, ReconstructionConfig
+
+    parser = build_parser()
+    flags = {o for a in parser.reconstruct_parser._actions for o in a.option_strings}
+    assert set(FIELDS) <= flags
+    config = ReconstructionConfig()
+    paths = set()
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(value):
+            paths |= {f"{field.name}.{f.name}" for f in dataclasses.fields(value)}
+        else:
+            paths.add(field.name)
+    assert paths - set(WITHOUT_FLAGS) == set(FIELDS.values()) - set(OWN_ARGUMENTS)
+    assert config_from_args(parser.parse_args(["reconstruct", "s.h5"])) == config.validate()
+    given = config_from_args(parser.parse_args(["reconstruct", "s.h5", "--normals", "radius",
+                                                "--normal-radius", "0.5", "--solver-slabs",
+                                                "3", "--linear-fit", "--force"]))
+    assert (given.normals.neighbourhood, given.normals.radius, given.poisson.slabs,
+            given.poisson.linear_fit, given.force) == ("radius", 0.5, 3, True, True)

@@ -111,7 +111,7 @@ def add_parser(sub, common):
     nor = rec.add_argument_group("normals")
     nor.add_argument("--knn", type=positive_int, default=16,
                      help="neighbours for normal estimation (default 16)")
-    nor.add_argument("--normals", default="knn", dest="neighbourhood",
+    nor.add_argument("--normals", default="knn",
                      help="neighbourhood for normals: knn (default), radius or hybrid "
                           "(radius, at most --knn neighbours)")
     nor.add_argument("--normal-radius", type=number, default=None,
@@ -248,7 +248,11 @@ def parse_with_config_file(parser, argv):
 
 
 def config_from_args(args):
+    """The configuration the flags say, field by field as config.FIELDS maps them (a flag's
+    dest is its name: --solver-slabs sets args.solver_slabs)."""
     from ..config import (
+        FIELDS,
+        OWN_ARGUMENTS,
         AlphaConfig,
         BallPivotingConfig,
         NormalsConfig,
@@ -258,34 +262,17 @@ def config_from_args(args):
     )
     from ..geometry.grid import parse_grid
 
-    return ReconstructionConfig(
-        grid=parse_grid(args.grid), split=args.split, overlap=args.overlap, method=args.method,
-        threads=args.threads, merge=args.merge, seam_tolerance=args.seam_tolerance,
-        weld_tolerance=args.weld_tolerance, on_chunk_error=args.on_chunk_error,
-        chunk_timeout=args.chunk_timeout, solve_timeout=args.solve_timeout,
-        max_memory_per_rank=args.max_memory_per_rank,
-        force=args.force, min_coverage=args.min_coverage,
-        normals=NormalsConfig(k=args.knn, neighbourhood=args.neighbourhood,
-                              radius=args.normal_radius, orient=args.orient,
-                              sensor=args.sensor, reestimate=args.reestimate_normals),
-        bpa=BallPivotingConfig(radii=args.ball_radius, clustering=args.clustering_radius,
-                               angle_threshold=args.angle_threshold,
-                               fill_holes=args.fill_holes),
-        alpha=AlphaConfig(alpha=args.alpha),
-        filters=PointFilter(keep_classes=args.keep_classes, drop_classes=args.drop_classes,
-                            bbox=args.bbox, voxel=args.voxel,
-                            duplicate_tolerance=args.duplicate_tolerance,
-                            keep_z_outliers=args.keep_z_outliers, returns=args.returns),
-        poisson=PoissonConfig(depth=args.depth, resolution=args.resolution, scale=args.scale,
-                              samples_per_node=args.samples_per_node,
-                              point_weight=args.point_weight, full_depth=args.full_depth,
-                              linear_fit=args.linear_fit, density_quantile=args.trim_quantile,
-                              support_radius=args.support_radius, solver=args.solver,
-                              slabs=args.solver_slabs,
-                              slab_memory=args.solver_slab_memory,
-                              server_memory=args.solver_server_memory),
-    ).validate()
-
+    sections: dict[str, dict] = {"": {}}
+    for flag, field in FIELDS.items():
+        if field in OWN_ARGUMENTS:
+            continue
+        value = getattr(args, flag[2:].replace("-", "_"))
+        head, _, name = field.rpartition(".")
+        sections.setdefault(head, {})[name] = parse_grid(value) if field == "grid" else value
+    parts = {"normals": NormalsConfig, "bpa": BallPivotingConfig, "alpha": AlphaConfig,
+             "filters": PointFilter, "poisson": PoissonConfig}
+    return ReconstructionConfig(**sections.pop(""), **{
+        head: parts[head](**values) for head, values in sections.items()}).validate()
 
 def run(args) -> int:
     try:
