@@ -1,5 +1,6 @@
 """The flags that several commands take, each declared once here with one help text:
-reconstruct's and plan's sizing of the run, reconstruct's and merge's extra outputs.
+reconstruct's and plan's sizing of the run, reconstruct's and merge's extra outputs, and the
+options that shape a store (ingest, and reconstruct given point files).
 tests/test_cli_errors.py checks that no other flag is declared twice."""
 
 from __future__ import annotations
@@ -66,3 +67,20 @@ def add_solver_sizing(group) -> None:
                        help="distributed solve: the memory the server (beside rank 0) may take "
                             "(default 1G); it solves the whole space down to the partitions, "
                             "so it caps how many slabs a large survey can have")
+
+
+def add_store_options(group) -> None:
+    """The flags that shape a store, for ``ingest`` and for ``reconstruct`` given point files."""
+    group.add_argument("--cell-size", type=number, default=None,
+                       help="x-y cell width of the store's index (default: extent / 512)")
+    group.add_argument("--batch", type=positive_int, default=1_000_000,
+                       help="points read at a time per rank: bounds memory (default 1000000)")
+    group.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
+                       help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
+                            "without one); inputs that record another are refused")
+    group.add_argument("--allow-mixed-crs", action="store_true",
+                       help="ingest files whose coordinate systems differ (refused by "
+                            "default)")
+    group.add_argument("--allow-scattered", action="store_true",
+                       help="ingest files that lie so far apart that one is likely in other "
+                            "units or another coordinate system (refused by default)")

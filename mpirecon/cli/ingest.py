@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import logging
 
-from .args import number, positive_int
+from .args import positive_int
 from .common import on_every_rank, setup_logging
+from .flags import add_store_options
 
 
 def add_parser(sub, common) -> None:
@@ -21,22 +22,6 @@ def add_parser(sub, common) -> None:
                      help="LAZ decoding threads per rank (default: the node's cores divided "
                           "among its ranks)")
 
-
-def add_store_options(group) -> None:
-    """The flags that shape a store, for ``ingest`` and for ``reconstruct`` given point files."""
-    group.add_argument("--cell-size", type=number, default=None,
-                       help="x-y cell width of the store's index (default: extent / 512)")
-    group.add_argument("--batch", type=positive_int, default=1_000_000,
-                       help="points read at a time per rank: bounds memory (default 1000000)")
-    group.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
-                       help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
-                            "without one); inputs that record another are refused")
-    group.add_argument("--allow-mixed-crs", action="store_true",
-                       help="ingest files whose coordinate systems differ (refused by "
-                            "default)")
-    group.add_argument("--allow-scattered", action="store_true",
-                       help="ingest files that lie so far apart that one is likely in other "
-                            "units or another coordinate system (refused by default)")
 
 def run(args) -> int:
     """On every rank of the launch (one process is fine): see store/ingest.py."""

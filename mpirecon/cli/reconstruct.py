@@ -33,9 +33,9 @@ from .flags import (
     add_solver,
     add_solver_sizing,
     add_split_and_overlap,
+    add_store_options,
     add_threads,
 )
-from .ingest import add_store_options
 
 
 def add_parser(sub, common):

@@ -52,7 +52,7 @@ from .format import (
 )
 from .ingest_progress import PassProgress
 from .inputs import PointCloud, expand_inputs, iter_batches, set_decoder_threads
-from .reuse import options_record
+from .reuse import file_identity, options_record
 from .sources import crs_words, refuse_scattered
 from .zrange import agree, search_extremes, widen_extremes
 
@@ -167,11 +167,7 @@ def _subset(cloud: PointCloud, mask: np.ndarray) -> PointCloud:
 def _file_stats(index: int, path: str, batch: int) -> dict:
     """Pass 1 over one file (its size and modification time first: what a later run
     compares to reuse the store, store/reuse.py)."""
-    try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise InputError(f"{path}: no such file" if not os.path.exists(path)
-                         else f"{path}: cannot read it: {exc}") from None
+    _, size, mtime_ns = file_identity(path)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     kept = dropped = rgb_max = 0
     names, crs = None, ""
@@ -190,8 +186,8 @@ def _file_stats(index: int, path: str, batch: int) -> dict:
     if dropped:
         log.warning("%s: dropped %d points with NaN or infinite coordinates", path, dropped)
     log.info("read %s: %d points", path, kept)
-    return {"index": index, "path": os.path.abspath(path), "size": st.st_size,
-            "mtime_ns": st.st_mtime_ns, "points": kept,
+    return {"index": index, "path": os.path.abspath(path), "size": size,
+            "mtime_ns": mtime_ns, "points": kept,
             "dropped_non_finite": dropped, "crs": crs, "lo": lo, "hi": hi,
             "attributes": sorted(names or ()), "rgb_max": rgb_max}
 

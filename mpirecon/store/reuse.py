@@ -85,7 +85,7 @@ def _looks_like_a_store(path: str) -> bool:
     """An HDF5 file with the store's format attribute."""
     import h5py
 
-    if os.path.isdir(path) or not h5py.is_hdf5(path):
+    if not is_point_store(path):
         return False
     try:
         with h5py.File(path, "r") as f:
