@@ -5,7 +5,7 @@ a strip of it (--breadth) that crosses fewer.
 
     python benchmarks/server_memory_benchmark.py [--cases 6:2,8:2,9:2,9:16,...] [--depth 11]
         [--side 1000] [--breadth 1000] [--spacing 1.0] [--against DIR]
-        [--json docs/server_memory.json]
+        [--json PATH]
 
 Each case P:S runs PoissonReconServer over 2^P partitions with S slabs, and two clients that
 solve S/2 slabs each (--multi), one thread each, the way mpirecon runs them. The server's peak
@@ -13,12 +13,15 @@ is its maximum resident set (GNU time's %M). The server solves the coarse system
 slab shares, over the whole cube, down to the partition depth: the table shows how that grows,
 and a least-squares fit of its peak to the partition cells the surface crosses
 (``covered_partition_cells``) alone. planning/costmodel.py's server model (fitted by
-solve_scale_benchmark.py fit on these rows, those of patch level 3) adds a part per covered
+benchmarks/fit_cost_model.py on these rows, those of patch level 3) adds a part per covered
 cell over the slabs; a server of an earlier level also grew as slabs x 4^P.
 
 --against DIR runs each case a second time, right after, with the programs in DIR (another
 build, e.g. of an earlier patch level of scripts/patch_poissonrecon.py), and prints both
 servers' peaks side by side and whether the two wrote the same slab meshes, byte for byte.
+
+The rows go to benchmarks/results/server_memory_terrain.json, or _strip.json with a
+--breadth below --side, unless --json says otherwise.
 
 Not part of the test suite: about a minute per case on a 2-core machine.
 """
@@ -26,6 +29,7 @@ Not part of the test suite: about a minute per case on a 2-core machine.
 from __future__ import annotations
 
 import argparse
+import datetime
 import hashlib
 import os
 import subprocess
@@ -194,10 +198,13 @@ def main(argv=None):
                       f"{r['server_peak_mb'] / r['against']['server_peak_mb']:.2f}",
                       r["seconds"], r["against"]["seconds"],
                       "yes" if r["same_mesh"] else "NO"] for r in rows])
-    write_json(args.json, {"points": len(xyz), "side_m": args.side, "breadth_m": breadth,
+    shape = "strip" if breadth < args.side else "terrain"
+    write_json(args.json or os.path.join(REPO, "benchmarks", "results",
+                                         f"server_memory_{shape}.json"), {"points": len(xyz), "side_m": args.side, "breadth_m": breadth,
                            "depth": args.depth,
                            "patch_level": patch_level(os.path.dirname(find_programs()[0])),
                            "against": args.against and against_level,
+                           "measured": datetime.date.today().isoformat(),
                            "rows": rows, "fit": model})
 
 

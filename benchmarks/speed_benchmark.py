@@ -17,7 +17,7 @@ and the distance from every input point to the mesh (mpirecon evaluate: mean and
 percentile). Prints the table and the ratios the issue asks for; writes JSON.
 
     python benchmarks/speed_benchmark.py [--repeats 3] [--blocks montpellier,autzen]
-        [--json docs/speed_benchmark.json] [--other-programs DIR] [--runs single,default 2]
+        [--json benchmarks/results/speed.json] [--other-programs DIR] [--runs single,default 2]
 
 ``--other-programs DIR`` adds "default 2 other": the default run with the solver's programs
 in DIR (MPIRECON_POISSONRECON), e.g. an earlier build kept aside, in the same rounds.
@@ -169,7 +169,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--blocks", default="montpellier,autzen")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=os.path.join(REPO, "benchmarks", "results", "speed.json"))
     ap.add_argument("--other-programs", default=None, metavar="DIR",
                     help="also the default on 2 ranks with the solver's programs in DIR")
     ap.add_argument("--runs", default=",".join(RUNS), help="which runs (comma-separated)")

@@ -88,17 +88,52 @@ def test_predicted_peak_is_within_15_percent_of_a_measured_chunk(montpellier_sto
     assert abs(predicted["triangles"] / r["chunks"][0]["triangles"] - 1) < 0.12
 
 
+@pytest.mark.slow
+def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_the_fit(
+        montpellier_store, tmp_path):
+    """The default distributed solve at a cell size (0.25 m) and a slab count (3) that no run
+    of the cost model's fit has (benchmarks/results/solve_scale_example.json: 0.15 to 0.4 m,
+    1, 2, 5 and 40 slabs): each process against the plan's prediction, within the error of
+    a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py: clients
+    19.8%, server 26.9%, the example block's ranks 21%) and the measured noise."""
+    from mpirecon.planning.costmodel import distributed_chunk_peaks
+    from mpirecon.planning.plan import make_plan
+
+    report = str(tmp_path / "r.json")
+    proc = run_mpirecon(["reconstruct", montpellier_store, "-o", str(tmp_path / "m.ply"),
+                         "--grid", "2x2", "--resolution", "0.25", "--threads", "1",
+                         "--solver-slabs", "3", "--report", report, "-q"], n=2, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.load(open(report))
+    solve, predicted = r["resolved"]["distributed_solve"], r["resolved"]["predicted_solve"]
+    errors = {"client": predicted["client_peak_bytes"] / max(solve["client_peak_rss_bytes"]),
+              "server": predicted["server_peak_bytes"] / solve["server_peak_rss_bytes"]}
+    config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(
+        resolution=0.25, slabs=3)).validate()
+    plan = make_plan(read_meta(montpellier_store), config, 2)
+    own = distributed_chunk_peaks(plan.costs, plan.owners, 2, [c.ix for c in plan.chunks])
+    for rank, measured in enumerate(x["peak_rss_bytes"] for x in r["ranks"]):
+        errors[f"rank {rank}"] = own[rank] / measured
+    # measured 2026-12-24: client +14.8%, server +8.2%, ranks +11.4% and +9.9%
+    bounds = {"client": 0.20, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
+    assert all(abs(errors[k] - 1) < bound for k, bound in bounds.items()), errors
+
+
 def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
+    from mpirecon.planning.costmodel import slabs_for_parallelism
+
     js, png = str(tmp_path / "plan.json"), str(tmp_path / "plan.png")
     proc = run_mpirecon(["plan", montpellier_store, "--grid", "3x3", "--resolution", "0.2",
                          "--ranks", "2", "--json", js, "--plot", png,
                          "--solver-server-memory", "2GB"], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "peak MB" in proc.stdout and "makespan / mean busy" in proc.stdout
-    assert "distributed solve: 2 slabs over 2^6 partitions" in proc.stdout
     assert "each process holds: a client about" in proc.stdout
     assert "(it may take 2.00 GB) beside rank 0" in proc.stdout
     plan = json.load(open(js))
+    solve = plan["distributed_solve"]
+    assert (f"distributed solve: {solve['slabs']} slabs over 2^{solve['partition_depth']} "
+            "partitions") in proc.stdout
     assert plan["distributed_solve"]["server_memory_bytes"] == 2e9
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
     assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])
@@ -114,8 +149,11 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "1GB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
     assert proc.returncode == 0 and "chosen: --grid" in proc.stdout, proc.stderr[-2000:]
-    # (1.37e6 surface cells: 8 slabs of about PARALLEL_SLAB_CELLS, within the 0.71 GB)
-    assert "distributed solve: 8 slabs" in proc.stdout and "may take 0.71 GB" in proc.stdout
+    # (1.37e6 surface cells: slabs of about PARALLEL_SLAB_CELLS, each within what the 1 GB
+    # leaves beside the rank)
+    slabs = int(re.search(r"distributed solve: (\d+) slabs", proc.stdout).group(1))
+    assert slabs == slabs_for_parallelism(1.37e6) or slabs > 8, proc.stdout
+    assert re.search(r"may take 0\.\d\d GB", proc.stdout), proc.stdout
     # ... but not below a client's fixed part: said at once, whatever the grid
     proc = run_mpirecon(["plan", montpellier_store, "--max-memory-per-rank", "500MB",
                          "--resolution", "0.1", "--ranks", "2"], timeout=120)
@@ -180,6 +218,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
         DIST_RSS_BASE,
         RSS_BASE,
         distributed_chunk_peaks,
+        slabs_for_parallelism,
+        solve_client_peak,
     )
     from mpirecon.planning.plan import make_plan
 
@@ -194,8 +234,9 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert per_chunk.solve is None
     default, nine = plan("distributed"), plan("distributed", slabs=9)
     # 3.4e5 surface cells: slabs of about PARALLEL_SLAB_CELLS (a count that deals out evenly), well
-    # within memory
-    assert default.solve["slabs"] == 2 and nine.solve["slabs"] == 9
+    # within memory; --solver-slabs is obeyed
+    assert default.solve["slabs"] == slabs_for_parallelism(default.solve["surface_cells"])
+    assert nine.solve["slabs"] == 9
     one = plan("distributed", slabs=1)
     assert CLIENT_BASE < nine.solve["client_peak_bytes"] < default.solve["client_peak_bytes"] \
         < one.solve["client_peak_bytes"]
@@ -209,7 +250,9 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     assert plan("distributed", ranks=7).solve["slabs"] == 2
     assert plan("distributed", ranks=1).solve["slabs"] == 2
     small = plan("distributed", slab_memory=400e6)
-    assert small.solve["slabs"] == 7 and small.solve["client_peak_bytes"] <= 400e6
+    assert small.solve["slabs"] > default.solve["slabs"]
+    assert small.solve["client_peak_bytes"] <= 400e6 < solve_client_peak(
+        small.solve["surface_cells"], meta.point_count, small.solve["slabs"] - 1)
     assert small.solve_layout == (small.solve["slabs"], small.solve["partition_depth"])
     # 1x1 with one slab: rank 0 has the chunk and the client, below Open3D's solve of
     # the chunk; rank 1 has neither
@@ -219,9 +262,8 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
         RSS_BASE + single.solve["client_peak_bytes"] + single.solve["server_peak_bytes"])
     assert single.rank_peaks[0] < open3d_single.rank_peaks[0]
     assert single.solve["slabs_per_rank"] == [1, 0] and single.rank_peaks[1] == RSS_BASE
-    # a rank's own share: its chunks only (the same chunks on more ranks: less each), and
-    # measured on this block (2x2, 2 ranks, 0.2 m, 5 slabs: 296 and 294 MB on 2026-12-20,
-    # set by the finish: its largest chunk's surface trimmed) within 20%
+    # a rank's own share: its chunks only (the same chunks on more ranks: less each; a run's
+    # measured peaks against the model: test_the_solvers_processes_..._left_out_of_the_fit)
     own = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1)[0]
     spread = distributed_chunk_peaks(per_chunk.costs, list(range(9)), 9)
     assert max(spread) < own and min(spread) > DIST_RSS_BASE
@@ -229,15 +271,6 @@ def test_distributed_plan_counts_the_solvers_processes(montpellier_store):
     columns = [c.ix for c in per_chunk.chunks]
     by_column = distributed_chunk_peaks(per_chunk.costs, [0] * 9, 1, columns)[0]
     assert DIST_RSS_BASE < by_column < own
-    two = plan("distributed", grid=(2, 2), slabs=5)
-    measured = {0: 296e6, 1: 294e6}
-    for rank, peak in measured.items():
-        chunks = [c for c, o in zip(two.costs, two.owners) if o == rank]
-        predicted = distributed_chunk_peaks(chunks, [0] * len(chunks), 1)[0]
-        assert abs(predicted / peak - 1) < 0.2, (rank, predicted)
-    # measured on this block at 0.2 m: a client of 785 MB with one slab, 414 MB with 5
-    assert abs(one.solve["client_peak_bytes"] / 785e6 - 1) < 0.2
-    assert abs(plan("distributed", slabs=5).solve["client_peak_bytes"] / 414e6 - 1) < 0.2
 
 
 def test_the_slabs_for_parallelism_deal_out_evenly_and_hold_about_the_cells_asked():

@@ -43,42 +43,29 @@ TRIANGLES_PER_CELL = 12.67  # untrimmed Poisson triangles per refined cell ...
 TRIANGLE_CELLS_PER_POINT = 0.5427  # ... with the triangles' own saturation
 SECONDS_PER_POINT = 1.954e-5
 SECONDS_PER_CELL = 1.363e-4
-# The distributed solve's own processes (--solver distributed): a PoissonReconClient solves
-# its slabs one after the other (--multi), so its peak is a fixed part and its largest slab's
-# points and surface cells (the store cells' covered x-y area / cell^2, not saturated). The
-# points count apart from the cells because the solver's samples and its octree follow the
-# points where the cells outnumber them, and the surface where the points are dense (walls,
-# trees): per cell alone, a city's slab at 4 points a cell took twice the bytes of the
-# example's at 1.2. The partitions of the space (2^pDepth) cost the client little (2 to 32
-# slabs of a terrain, 2^6 to 2^10: within the noise; nor does the octree's depth: the same
-# terrain at depths 10 to 13 with the same finest cells took 613-638 MB). Refitted on
-# 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory
-# model") to the largest client of 24 runs (the example block at 0.15 to 0.4 m with 1 to 40
-# slabs, the synthetic cities of 20 M and 50 M points with 23 to 116 slabs, the weak-scaling
-# runs of 0.4 M to 3.2 M points), in the plan's own form (the mean slab times the imbalance),
-# by the least worst relative error: every one within 15.2% (a fit that leaves each out
-# predicts it within 20%); PoissonRecon 18.75 patched, serial.
+# The distributed solve's own processes (--solver distributed). Fitted by
+# benchmarks/fit_cost_model.py (by the least worst relative error) to the runs of
+# benchmarks/results/solve_scale_*.json and server_memory_*.json; its output,
+# benchmarks/results/cost_model_fit.json, has every process against these constants and
+# against a fit that leaves out its group of near-duplicates (docs/performance.md, "The
+# memory model", quotes the errors). PoissonRecon 18.75 as patched here, one thread.
+#
+# A client solves its slabs one after the other (--multi): its peak is a fixed part and its
+# largest slab's points and surface cells (the store cells' covered x-y area / cell^2, not
+# saturated). Points count apart from cells: the solver's samples and octree follow the
+# points where they outnumber the cells (walls, trees). The partition depth and the octree's
+# depth cost a client little (within the noise over 2^6 to 2^10 partitions, depths 10 to 13).
 CLIENT_BASE = 310.3e6             # bytes: a client with almost nothing to solve
 CLIENT_PER_POINT = 381.5          # bytes per point of the slab it holds
 CLIENT_PER_SURFACE_CELL = 1011.7  # bytes per surface cell of that slab
 SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
-# cube, down to the partition depth p. Its peak is a fixed part, a part per covered cell of
-# depth p (the x-y cells of depth p the surface crosses: the coarse tree) and a part per such
-# cell of one slab (the covered cells over the slabs: the coarse sub-tree of a slab it reads).
-# Nothing in it grows with the slabs: upstream's server did, as slabs x 4^p (about 13 B per
-# slab per cell of the 2^p x 2^p cross-section, whether the surface is there or not), through
-# its load balance's table and every slab's coarse map, which scripts/patch_poissonrecon.py
-# (level 3) keeps to one row per start and one map at a time. Refitted on 2026-12-23
-# (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The server") to the 18
-# servers of level 3 measured, by the least worst relative error: a terrain of 1 M points
-# filling its cube and a strip of it filling a quarter, at p = 6 to 10 with 2 to 256 slabs
-# (benchmarks/server_memory_benchmark.py), and the example block at 0.15 to 0.4 m with 1 to
-# 40 slabs: every one within 14.9% (a fit that leaves each out predicts it within 27%). A
-# part per cell of the cross-section (the strip's servers against the terrain's) fitted to
-# zero: the load balance's energies of every range of partitions (about 40 B per cell of
-# it, read in the source) are freed before the coarse solve, and below its peak at every
-# depth measured.
+# cube, down to the partition depth p: a fixed part, a part per covered cell of depth p (the
+# x-y cells of depth p the surface crosses: the coarse tree) and a part per such cell of one
+# slab (the coarse sub-tree of a slab it reads). Nothing in it grows with the slabs since
+# scripts/patch_poissonrecon.py's level 3 (upstream's grew as slabs x 4^p: its load
+# balance's table and every slab's coarse map); a part per cell of the 2^p x 2^p
+# cross-section fits to zero (the strip's servers against the terrain's).
 SERVER_BASE = 96.15e6              # bytes: the server with almost nothing to share
 SERVER_PER_COVERED_CELL = 827.7    # bytes per covered x-y cell of depth p
 SERVER_PER_SLAB_CELL = 287.0       # bytes per covered x-y cell of depth p, over the slabs
@@ -95,19 +82,11 @@ EVEN_DEAL = 8  # ... in a count that deals out evenly over 1, 2, 4 and 8 ranks
 # The distributed solve's ranks themselves (their solver processes apart) run no Open3D solve.
 # A rank's own peak is the largest of three stages, each measured as the rank's high-water
 # mark when it ended (the report's timeline, peak_rss_bytes): its read (its chunks' points
-# with their normals, float32, until the points file is written, and one chunk's read,
-# duplicate merge and normal estimation on top: the largest chunk's), its cut (the surfaces
-# of one column of its chunks cut from the slab meshes, and one chunk's surface made of its
-# cut; the cuts wait on disk) and its finish (one chunk's surface back from disk, trimmed and
-# clipped: per surface cell of its largest chunk). After the read a rank's resident base is
-# lower than during it (the points are gone, the reader's buffers too). Refitted on
-# 2026-12-22 (benchmarks/solve_scale_benchmark.py fit; docs/performance.md, "The memory
-# model") to 46 ranks of 17 runs (the example block, 2x2, 0.15 to 0.4 m; the synthetic
-# cities of 20 M (4x4 and 1x1) and 50 M points (6x6), 0.4 m, 2 ranks; the weak-scaling runs
-# on 1 to 8 ranks), each stage by the least worst relative error on the ranks where it set
-# the mark: every rank's peak within 19.6% (the finish sets that: the example's ranks over,
-# the weak runs' under). A fit that leaves out one run predicts it within 36% (the 50 M
-# city, the only one whose cut set the peak with columns that large); within 26% the others.
+# with their normals, float32, until the points file is written, and the largest chunk's
+# read, duplicate merge and normals on top), its cut (the surfaces of one column of its
+# chunks cut from the slab meshes, and one chunk's surface made of its cut; the cuts wait on
+# disk) and its finish (one chunk's surface back from disk, trimmed and clipped). After the
+# read a rank's resident base is lower (the points and the reader's buffers are gone).
 DIST_RSS_BASE = 287.9e6                 # bytes: a rank reading, scipy, Open3D, h5py, MPI loaded
 DIST_BYTES_PER_POINT = 30.6             # float32 x y z and normal, per point held, and more
 DIST_NORMALS_BYTES_PER_POINT = 118.5    # one chunk read, merged, its normals: per its point
