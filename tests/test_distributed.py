@@ -114,11 +114,13 @@ def test_trimming_before_the_cut_is_the_trimming_of_the_shared_mesh(tmp_path):
     assert open_edges(out) == open_edges(expect)
 
 
-def test_cuts_that_wait_on_disk_hold_only_their_counted_densities_and_finish_alike(tmp_path):
-    """The distributed path's cuts wait on disk for the agreed threshold (run/held.py): in
-    memory only the densities in the core box (what the threshold counts); loaded back, each
-    finishes to the same part as the cut that never left memory, and its file is gone."""
-    from mpirecon.run.held import SurfaceOnDisk, surface_to_disk
+@pytest.mark.parametrize("where", ["in memory", "on disk"])
+def test_cuts_that_wait_hold_only_their_counted_densities_and_finish_alike(where, tmp_path):
+    """The distributed path's cuts wait for the agreed threshold (run/waiting.py): their
+    counted densities are those in the core box (what the threshold counts); taken back,
+    each finishes to the same part as the cut that never waited, and on disk its file is
+    gone and nothing else of it stays in memory."""
+    from mpirecon.run.waiting import InMemory, OnDisk
 
     plane = grid_mesh(n=30, size=15.0)
     densities = np.random.default_rng(3).uniform(0, 1, plane.n_vertices)
@@ -130,14 +132,18 @@ def test_cuts_that_wait_on_disk_hold_only_their_counted_densities_and_finish_ali
         s.counted = s.chunk.core.contains(s.mesh.vertices[:, 0], s.mesh.vertices[:, 1])
         s.probes, s.ground = s.mesh.vertices[:5].copy(), (s.mesh.vertices[:3, :2].copy(), 7.5)
         s.started = 1.25
-    waiting = [surface_to_disk(s, str(tmp_path / "held")) for s in surfaces]
+    held = str(tmp_path / "held")
+    keeper = InMemory() if where == "in memory" else OnDisk(held)
+    assert keeper.where == where
+    waiting = [keeper.keep(s) for s in surfaces]
     for s, w in zip(surfaces, waiting):
-        assert isinstance(w, SurfaceOnDisk) and not hasattr(w, "mesh")
-        assert np.array_equal(w.densities, s.densities[s.counted]) and w.counted is None
+        assert not hasattr(w, "mesh")
+        assert np.array_equal(w.counted, s.densities[s.counted])
         assert (w.n_vertices, w.n_triangles) == (s.mesh.n_vertices, s.mesh.n_triangles)
         assert w.summary(0)["triangles"] == s.summary(0)["triangles"]
-        back = w.load()
-        assert not os.path.exists(w.path)
+        back = w.take()
+        with pytest.raises(RuntimeError, match="already taken"):
+            w.take()
         for name in ("vertices", "triangles", "colors"):
             assert np.array_equal(getattr(back.mesh, name), getattr(s.mesh, name))
         for name in ("densities", "keep", "counted", "ids", "probes"):
@@ -148,7 +154,33 @@ def test_cuts_that_wait_on_disk_hold_only_their_counted_densities_and_finish_ali
         assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
         assert np.array_equal(a.mesh.triangles, b.mesh.triangles)
         assert all(np.array_equal(x, y) for x, y in zip(a.shared, b.shared))
-    assert os.listdir(tmp_path / "held") == []
+    if where == "on disk":
+        assert os.listdir(held) == []
+
+
+def test_a_surface_waiting_in_the_work_directory_comes_back_from_it(tmp_path):
+    """With a work directory a chunk's surface waits where the run keeps it: only its
+    densities in memory, found again by a resumed run the same way."""
+    from mpirecon.run.waiting import InWorkDir
+    from mpirecon.run.workdir import WorkDir
+
+    plane = grid_mesh(n=12, size=6.0)
+    chunk = make_grid((0.0, 0.0, 6.0, 6.0), 1, 1, 0.1)[0]
+    densities = np.linspace(0, 1, plane.n_vertices)
+    surface = ChunkSurface(chunk, plane, densities, np.ones(plane.n_vertices, bool), 40, 50,
+                           2.5, {"depth": 7}, probes=plane.vertices[:4].copy())
+    workdir = WorkDir(str(tmp_path / "W"))
+    os.makedirs(workdir.chunk_dir)
+    workdir.save(surface, "abc", 0)
+    keeper = InWorkDir(workdir, "abc", with_colours=False)
+    for w in (keeper.keep(surface), keeper.found(chunk)):
+        assert np.array_equal(w.counted, densities) and (w.points, w.points_read) == (40, 50)
+        assert w.details == {"depth": 7} and w.n_triangles == plane.n_triangles
+        back = w.take()
+        assert np.array_equal(back.mesh.triangles, plane.triangles)
+        assert np.array_equal(back.densities, densities)
+        assert np.array_equal(back.probes, surface.probes)
+    assert InWorkDir(workdir, "another", False).found(chunk) is None
 
 
 @pytest.mark.parametrize("overlap", [0.25, 0.05])

@@ -35,7 +35,7 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
     the support radius of its points, and the colours of the nearest points. ``merged``: the
     duplicates each chunk left out of the solve; ``solve_notes`` receives which slabs this
     rank read (slabs_read, for the report); ``wait(surface)``, where given, is what each
-    surface becomes until the density threshold is agreed (run/held.surface_to_disk), so
+    surface becomes until the density threshold is agreed (run/waiting.py), so
     that the rank does not hold all its surfaces at once."""
     corner = np.asarray(lattice.corner)
     out, read = [], set()

@@ -6,7 +6,8 @@ problem together, with Kazhdan and Hoppe's distributed solver (PoissonReconServe
 one PoissonReconClient per rank; slabs along x kept consistent by the solver itself):
 
     every rank: its chunks' points (core boxes only, so each point once) with normals
-                estimated over the padded box -> one points file (MPI-IO, chunk after chunk
+                estimated over the padded box (read and oriented by run/solve_stage.py,
+                as every solve prepares a chunk) -> one points file (MPI-IO, chunk after chunk
                 in id order, whichever rank holds them) in a temporary directory that all
                 ranks see
     rank 0: the server; every rank: one client that solves its share of the slabs, one
@@ -45,25 +46,16 @@ import numpy as np
 
 from ..atomic import temporary_dir
 from ..context import RunContext
-from ..errors import ChunkError, ConfigError, InputError, SolveFailed
-from ..geometry.mesh import Mesh
+from ..errors import ConfigError, InputError, SolveFailed
 from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.progress import Progress
-from ..store.filters import read_chunk
-from ..store.reader import StoreReader
-from ..surface.chunk import (
-    ChunkResult,
-    chunk_normals,
-    refuse_collinear,
-    too_few_points,
-    without_duplicates,
-)
+from ..surface.chunk import ChunkResult
 from ..surface.engine import EXTRA, open3d_installed, open3d_problem, refuse_without_open3d
 from ..surface.lattice import Lattice
 from .cut import cut_surfaces
 from .processes import disk_note, solve
-from .programs import POINT_DTYPE, find_programs, point_records, points_header
+from .programs import POINT_DTYPE, find_programs, points_header
 from .slabmesh import read_slab_header, slab_path
 from .slabs import (
     anchor_records,
@@ -143,43 +135,44 @@ def _programs_found() -> bool:
         return False
 
 
-def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, wait=None):
-    """Collective. This rank's chunks after stage 1: (empty results, surfaces, bytes read).
-    ``scratch``: where the solve's temporary directory goes (every rank must see it);
-    ``notes`` receives the solve's figures (for the report); ``wait``: what each surface
-    becomes until the density threshold is agreed (cut.cut_surfaces). Raises the same error
-    on every rank when any part fails."""
-    comm, meta, config = ctx.comm, ctx.meta, ctx.config
-    error = None
+def solver_programs(comm) -> tuple[str, str]:
+    """Collective: the server's and the client's paths, or the same error on every rank."""
+    programs, error = None, None
     try:
         programs = find_programs()
     except Exception as exc:  # noqa: BLE001 - agreed on below
         error = exc
     raise_if_any(comm, error)
-    lattice = solver_lattice(meta.bbox, ctx.geometry.cell, ctx.geometry.origin,
-                             config.poisson.scale)
+    return programs
+
+
+def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty: list,
+                         merged: dict, my_chunks, scratch: str, notes: dict, wait=None,
+                         started: float | None = None):
+    """Collective. This rank's chunks after stage 1 from its oriented points (``records``:
+    {chunk id: solver records relative to the cube's corner}, each chunk's core points once;
+    ``empty``: the chunks too sparse to mesh; ``merged``: {chunk id: duplicates left out}):
+    (empty results, surfaces). ``reader`` reads each chunk's points again for its cut's
+    colours and support trim; ``scratch``: where the solve's temporary directory goes (every
+    rank must see it); ``notes`` receives the solve's figures (for the report); ``wait``:
+    what each surface becomes until the density threshold is agreed (cut.cut_surfaces);
+    ``started``: when the read of the points began (the report's seconds_points count from
+    there). Raises the same error on every rank when any part fails."""
+    comm, config = ctx.comm, ctx.config
+    started = time.perf_counter() if started is None else started
+    lattice = cube_of(ctx)
     work = _shared_temp_dir(comm, scratch)
-    reader = StoreReader(meta, comm)
     try:
-        started = time.perf_counter()
-        records, empty, error = [], [], None
-        try:
-            with ctx.timeline.stage("read points, normals"):
-                records, empty, merged = _oriented_points(ctx, reader, my_chunks,
-                                                          np.asarray(lattice.corner))
-        except Exception as exc:  # noqa: BLE001 - agreed on below
-            error = exc
-        raise_if_any(comm, error)
         points = os.path.join(work, "points.ply")
         with ctx.timeline.stage("points file"):
             total = _write_points(comm, points, records, lattice)
-        del records
+        records.clear()  # the points are in the file
         slabs, depth = ctx.geometry.solve_layout
-        normals_seconds = time.perf_counter() - started
+        points_seconds = time.perf_counter() - started
         done = {r.chunk.id for r in empty}
         todo = [c for c in my_chunks if c.id not in done]
         if total == 0:  # nothing anywhere: every chunk is empty, no solve
-            return empty, [], reader.bytes_read
+            return empty, []
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
         with ctx.timeline.stage("solve"):
@@ -191,7 +184,7 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, 
             raise SolveFailed(f"the Poisson server's log names {len(ranges)} slab ranges, not "
                               f"{slabs}")
         notes["distributed_solve"] = _solve_figures(comm, run, total, lattice, slabs, depth,
-                                                    ranges, normals_seconds, solve_seconds)
+                                                    ranges, points_seconds, solve_seconds)
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
             surfaces, error = _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo,
                                    lattice, merged, notes["distributed_solve"], wait)
@@ -199,12 +192,9 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, 
         solve_notes = notes["distributed_solve"]  # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
         chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
-        return (chunk_results, [s for s in surfaces if not isinstance(s, ChunkResult)],
-                reader.bytes_read)
+        return chunk_results, [s for s in surfaces if not isinstance(s, ChunkResult)]
     finally:
-        # collectives reached on every rank, failed or not; told to stop, none (the other
-        # ranks may be gone: the store's close skips its own) and the files go at once
-        reader.close()
+        # told to stop, no collective (the other ranks may be gone) and the files go at once
         if stopping.requested() is not None:
             shutil.rmtree(work, ignore_errors=True)
         else:
@@ -213,7 +203,14 @@ def distributed_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, 
                 shutil.rmtree(work, ignore_errors=True)
 
 
-def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, normals_seconds,
+def cube_of(ctx: RunContext) -> Lattice:
+    """The solver's cube: the run's lattice cube (its finest cells are those of Open3D's
+    chunks)."""
+    return solver_lattice(ctx.meta.bbox, ctx.geometry.cell, ctx.geometry.origin,
+                          ctx.config.poisson.scale)
+
+
+def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, points_seconds,
                    solve_seconds) -> dict:
     """The report's account of the solve (rank 0 logs its summary)."""
     if comm.Get_rank() == 0:
@@ -226,7 +223,7 @@ def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, normals_seco
             "cube_side": lattice.side, "slabs": slabs, "partition_depth": depth,
             "partition_files": partition_files(slabs, depth),
             "slab_boundaries_x": [round(b, 4) for _, b in ranges[:-1]],
-            "seconds_points": round(normals_seconds, 3), "seconds_solve": round(solve_seconds, 3),
+            "seconds_points": round(points_seconds, 3), "seconds_solve": round(solve_seconds, 3),
             "solver_peak_rss_bytes": int(max(run.client_peaks + [run.server_peak])),
             **run.as_dict()}
 
@@ -290,41 +287,6 @@ def _shared_temp_dir(comm, scratch: str) -> str:
             shutil.rmtree(made, ignore_errors=True)
         raise
     return made
-
-
-def _oriented_points(ctx: RunContext, reader, my_chunks, corner):
-    """This rank's points as solver records relative to the cube's ``corner``, {chunk id:
-    records} (each chunk's core points, without their duplicates, with normals estimated over
-    its padded box so that both sides of a seam see the same neighbourhoods), the chunks too
-    sparse (or degenerate) to mesh, and {chunk id: duplicates left out}."""
-    config, geometry = ctx.config, ctx.geometry
-    records, empty, merged = {}, [], {}
-    with_colours = ctx.meta.has_colours
-    for chunk in my_chunks:
-        cloud = read_chunk(reader, chunk, config.filters, geometry.store_corner)
-        sparse = too_few_points(chunk, cloud, config, with_colours)
-        if sparse is not None:
-            empty.append(sparse)
-            continue
-        try:  # what no solve can mesh fails this chunk, as with the chunk-by-chunk solver
-            refuse_collinear(cloud.xyz)
-        except ChunkError as exc:
-            if config.on_chunk_error == "fail":
-                raise ChunkError(f"chunk {chunk.id} (core box {chunk.core.as_list()}): "
-                                 f"{exc}") from None
-            log.error("chunk %d failed: %s", chunk.id, exc)
-            empty.append(ChunkResult(chunk, Mesh.empty(with_colours), "failed", 0,
-                                     len(cloud), 0.0, message=str(exc)))
-            continue
-        cloud, merged[chunk.id] = without_duplicates(chunk, cloud, config, geometry.duplicates,
-                                                     with_colours)
-        if isinstance(cloud, ChunkResult):
-            empty.append(cloud)
-            continue
-        normals = chunk_normals(cloud, config, ctx.threads)
-        core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
-        records[chunk.id] = point_records(cloud.xyz[core] - corner, normals[core])
-    return records, empty, merged
 
 
 def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:

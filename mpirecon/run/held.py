@@ -6,29 +6,15 @@ up over the rank's chunks; with a work directory each one waits on disk instead
 (``W/merge/chunk_NNNNNN.npz``, workdir.keep_mesh; removed once it is written) and the rank
 holds one chunk at a time.
 
-The distributed solve's cuts wait the same way between the two stages (SurfaceOnDisk): the
-one density threshold needs every chunk's densities before any chunk can be trimmed, and a
-rank's cuts held in memory add up to its whole share of the mesh (3.7 GB per rank at 50 M
-points on 2 ranks, docs/performance.md); on disk only the densities that count stay.
+The stage-1 surfaces wait the same way, for the density threshold: run/waiting.py.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import os
 from collections.abc import Mapping
 
-import numpy as np
-
-from ..atomic import write_atomically
-from ..errors import InputError
 from ..geometry.mesh import Mesh
-from ..surface.chunk import ChunkSurface, surface_summary
-from .workdir import UNREADABLE, MeshOnDisk, save_npz
-
-# a surface's arrays, each saved when it is not None (the mesh's under "mesh_")
-_MESH_ARRAYS = ("vertices", "triangles", "colors", "normals")
-_SURFACE_ARRAYS = ("densities", "keep", "counted", "ids", "probes")
+from .workdir import MeshOnDisk
 
 
 def let_go(mesh: Mesh | MeshOnDisk | None) -> None:
@@ -64,74 +50,3 @@ class LazyParts(Mapping):
             let_go(result.mesh)
             result.mesh = None
 
-
-@dataclasses.dataclass
-class SurfaceOnDisk:
-    """A chunk's cut of the shared mesh waiting on disk for the agreed density threshold:
-    in memory only its counted densities (what the threshold needs) and its figures."""
-
-    chunk: object
-    densities: np.ndarray | None  # the counted ones only: counted is None
-    path: str
-    points: int
-    points_read: int
-    seconds: float
-    details: dict
-    n_vertices: int
-    n_triangles: int
-    area: float | None
-    started: float | None = None
-    reused: bool = False
-    counted = None
-
-    def load(self) -> ChunkSurface:
-        """The surface back, its file removed (each waits once)."""
-        try:
-            with np.load(self.path) as data:
-                arrays = {k: data[k] for k in data.files}
-        except UNREADABLE as exc:
-            raise InputError(f"{self.path}: a waiting chunk surface is unreadable ({exc})") \
-                from None
-        finally:
-            _remove(self.path)
-        mesh = Mesh(*(arrays.get(f"mesh_{k}") for k in _MESH_ARRAYS))
-        ground = (arrays["area_probes"], self.area) if "area_probes" in arrays else None
-        return ChunkSurface(self.chunk, mesh, arrays.get("densities"), arrays.get("keep"),
-                            self.points, self.points_read, self.seconds, self.details,
-                            started=self.started, reused=self.reused,
-                            counted=arrays.get("counted"), ids=arrays.get("ids"),
-                            probes=arrays.get("probes"), ground=ground)
-
-    def summary(self, rank: int) -> dict:
-        return surface_summary(self, rank, self.n_vertices, self.n_triangles)
-
-
-def surface_to_disk(surface: ChunkSurface, directory: str) -> SurfaceOnDisk:
-    """Write ``surface`` under ``directory`` (temporary name, renamed) and keep in memory only
-    what the threshold and the report need."""
-    path = os.path.join(directory, f"surface_{surface.chunk.id:06d}.npz")
-    arrays = {f"mesh_{k}": getattr(surface.mesh, k) for k in _MESH_ARRAYS}
-    arrays.update({k: getattr(surface, k) for k in _SURFACE_ARRAYS})
-    if surface.ground is not None:
-        arrays["area_probes"] = surface.ground[0]
-    try:
-        os.makedirs(directory, exist_ok=True)
-        write_atomically(path, lambda tmp: save_npz(tmp, {k: v for k, v in arrays.items()
-                                                        if v is not None}))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot keep a chunk surface on disk: {exc}") from None
-    counted = surface.densities
-    if counted is not None and surface.counted is not None:
-        counted = counted[surface.counted]
-    return SurfaceOnDisk(surface.chunk, counted, path, surface.points, surface.points_read,
-                         surface.seconds, surface.details, surface.mesh.n_vertices,
-                         surface.mesh.n_triangles,
-                         surface.ground[1] if surface.ground is not None else None,
-                         surface.started, surface.reused)
-
-
-def _remove(path: str) -> None:
-    try:
-        os.remove(path)
-    except FileNotFoundError:
-        pass

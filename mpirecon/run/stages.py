@@ -15,7 +15,6 @@ import time
 import traceback
 from dataclasses import dataclass
 
-import numpy as np
 
 from ..atomic import temporary_dir
 from ..context import RunContext
@@ -24,15 +23,16 @@ from ..geometry.mesh import Mesh
 from ..parallel.collective import allreduce_quantile, raise_if_any
 from ..parallel.progress import Progress
 from ..poissonrecon.cut import finish_shared
-from ..poissonrecon.solve import distributed_surfaces
 from ..store.filters import read_chunk
 from ..store.reader import StoreReader
 from ..surface.chunk import ChunkResult, ChunkSurface, finish_chunk, surface_chunk
 from .chunklog import chunk_log
 from .faults import inject as inject_fault
-from .held import SurfaceOnDisk, let_go, surface_to_disk
+from .held import let_go
+from .solve_stage import solved_surfaces
 from .timelimit import run_with_time_limit
-from .workdir import KeptSurface, WorkDir, keep_mesh
+from .waiting import WaitingSurface, keeper_for
+from .workdir import WorkDir, keep_mesh
 
 log = logging.getLogger(__name__)
 
@@ -81,17 +81,17 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
     kept there, and kept there when computed. Returns (results, bytes read, threshold); with
     ``stage_one_only`` the stage-1 outcomes and no threshold."""
     comm, config = ctx.comm, ctx.config
-    results, surfaces, bytes_read, spill_to = _stage_one(ctx, my_chunks, files)
+    results, surfaces, bytes_read, spill_to, keeper = _stage_one(ctx, my_chunks, files)
     if stage_one_only:
         return sorted(results + surfaces, key=lambda r: r.chunk.id), bytes_read, None
 
     # one density threshold for all chunks, so neighbours trim alike at their seams
     with ctx.timeline.stage("density threshold"):
-        threshold = allreduce_quantile(comm, [_counted_densities(s) for s in surfaces
-                                              if s.densities is not None],
+        threshold = allreduce_quantile(comm, [s.counted for s in surfaces
+                                              if s.counted is not None],
                                        config.poisson.density_quantile)
     try:
-        error = _stage_two(ctx, surfaces, results, files, threshold, spill_to)
+        error = _stage_two(ctx, surfaces, results, threshold, spill_to, keeper.back_stage)
     finally:
         surfaces.clear()
     try:
@@ -107,13 +107,14 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
 
 def _stage_one(ctx: RunContext, my_chunks, files: ChunkFiles):
     """Collective: this rank's stage-1 outcomes (results of empty or failed chunks, surfaces
-    waiting for the threshold), the bytes it read, and where the finished meshes wait (a
-    directory, or None: in memory). The distributed solve where asked, falling back to chunk
-    by chunk where it fails and may; chunk by chunk otherwise."""
+    waiting for the threshold), the bytes it read, where the finished meshes wait (a
+    directory, or None: in memory) and where the surfaces wait (waiting.keeper_for). The
+    distributed solve where asked, falling back to chunk by chunk where it fails and may;
+    chunk by chunk otherwise."""
     config = ctx.config
     spill_to = files.workdir.merge_dir if files.workdir is not None else None
     if config.poisson.solver != "distributed":  # validate(): poisson only
-        return (*_surfaces_chunk_by_chunk(ctx, my_chunks, files), spill_to)
+        return _chunk_by_chunk(ctx, my_chunks, files, spill_to)
     if spill_to is None:
         # without a work directory the cuts and then the finished meshes wait on disk,
         # beside the solver's files: held in memory they would add up to the rank's whole
@@ -123,42 +124,46 @@ def _stage_one(ctx: RunContext, my_chunks, files: ChunkFiles):
         except OSError as exc:  # this rank's surfaces and meshes wait in memory instead
             log.warning("rank %d: surfaces and finished meshes wait in memory (%s: %s)",
                         ctx.rank, files.scratch, exc)
-    held = files.held_dir
-    wait = (lambda surface: surface_to_disk(surface, held)) if held else None
-    files.notes["surfaces_wait"] = "on disk" if held else "in memory"
+    keeper = keeper_for(None, files.digest, ctx.meta.has_colours, files.held_dir)
+    files.notes["surfaces_wait"] = keeper.where
     try:
-        results, surfaces, bytes_read = distributed_surfaces(
-            ctx, my_chunks, files.scratch, files.notes, wait)
+        results, surfaces, bytes_read = solved_surfaces(ctx, my_chunks, files.scratch,
+                                                        files.notes, keeper.keep)
     except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
         if not files.falls_back:
             raise
         files.remove_held()  # chunk by chunk without W: the finished meshes in memory
         files.notes.pop("surfaces_wait", None)
         _fall_back(ctx.comm, files.notes, exc)
-        return (*_surfaces_chunk_by_chunk(ctx, my_chunks, files), spill_to)
+        return _chunk_by_chunk(ctx, my_chunks, files, spill_to)
     if spill_to is None:
         spill_to = files.held_dir
         files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
-    return results, surfaces, bytes_read, spill_to
+    return results, surfaces, bytes_read, spill_to, keeper
 
 
-def _stage_two(ctx: RunContext, surfaces: list, results: list, files: ChunkFiles,
-               threshold: float, spill_to):
+def _chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles, spill_to):
+    """Stage 1 chunk by chunk, the surfaces waiting in the work directory where there is
+    one, else in memory: _stage_one's five."""
+    keeper = keeper_for(files.workdir, files.digest, ctx.meta.has_colours, None)
+    return (*_surfaces_chunk_by_chunk(ctx, my_chunks, files, keeper), spill_to, keeper)
+
+
+def _stage_two(ctx: RunContext, surfaces: list[WaitingSurface], results: list,
+               threshold: float, spill_to, back_stage: str | None):
     """This rank's waiting surfaces trimmed at ``threshold`` and clipped, one at a time, into
-    ``results`` (each surface let go once done); the first chunk's error where the run must
-    fail on it (on_chunk_error "fail"), else None (failed chunks are kept as results)."""
+    ``results`` (each surface let go once done; ``back_stage``: the timeline's name for
+    bringing one back, None where it waited in memory); the first chunk's error where the run
+    must fail on it (on_chunk_error "fail"), else None (failed chunks are kept as results)."""
     config, meta = ctx.config, ctx.meta
-    with_colours = meta.has_colours
     while surfaces:
         surface = surfaces.pop(0)
         try:
-            if isinstance(surface, KeptSurface):  # back from the work directory
-                kept, surface = surface, files.workdir.load(surface.chunk, files.digest,
-                                                            with_colours)
-                surface.started, surface.reused = kept.started, kept.reused
-            elif isinstance(surface, SurfaceOnDisk):  # a cut that waited on disk
-                with ctx.timeline.stage("surface from disk"):
-                    surface = surface.load()
+            if back_stage is None:
+                surface = surface.take()
+            else:
+                with ctx.timeline.stage(back_stage):
+                    surface = surface.take()
             finish = finish_shared if surface.ids is not None else finish_chunk
             with ctx.timeline.stage("trim and clip"):
                 result = finish(surface, config, threshold)
@@ -175,23 +180,14 @@ def _stage_two(ctx: RunContext, surfaces: list, results: list, files: ChunkFiles
     return None
 
 
-def _counted_densities(surface) -> np.ndarray:
-    """The densities that count towards the agreed threshold: all of a chunk's own solve (or
-    of one kept in the work directory), those in the core box of a cut of the shared mesh."""
-    counted = getattr(surface, "counted", None)
-    return surface.densities if counted is None else surface.densities[counted]
-
-
-def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
+def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles, keeper):
     """Collective. Stage 1 chunk by chunk, each surface solved on its own points (Open3D's
-    Poisson, ball pivoting or alpha shapes): (results, surfaces, bytes read)."""
+    Poisson, ball pivoting or alpha shapes) and kept waiting by ``keeper``: (results,
+    surfaces, bytes read)."""
     comm, config, meta = ctx.comm, ctx.config, ctx.meta
     rank = comm.Get_rank()
-    with_colours = meta.has_colours
-    # with a work directory the surfaces wait there between the stages (KeptSurface)
-    spill = files.workdir is not None
     results: list[ChunkResult] = []
-    surfaces: list[ChunkSurface | KeptSurface] = []
+    surfaces: list[WaitingSurface] = []
     error = None
     bytes_read = 0
     progress = Progress(comm, comm.allreduce(len(my_chunks)))
@@ -202,8 +198,7 @@ def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
             started = time.perf_counter() - ctx.started
             if files.reuse:
                 try:
-                    got = files.workdir.load(chunk, files.digest, with_colours,
-                                             densities_only=spill)
+                    got = keeper.found(chunk)
                 except InputError as exc:  # a damaged kept file: redo the chunk, on this rank
                     log.warning("chunk %d: %s; computing it again", chunk.id, exc)
                     got = None
@@ -233,8 +228,8 @@ def _surfaces_chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles):
                     if files.workdir is not None:
                         with ctx.timeline.stage("surface to work dir"):
                             files.workdir.save(got, files.digest, rank)
-                        if isinstance(got, ChunkSurface):
-                            got = KeptSurface.of(got)  # the mesh is let go: it is on disk
+                    if isinstance(got, ChunkSurface):
+                        got = keeper.keep(got)  # in the work directory: the mesh let go
                     (results if isinstance(got, ChunkResult) else surfaces).append(got)
                     progress.chunk_done(points)
                 except Exception as exc:  # noqa: BLE001 - agreed on below, on every rank

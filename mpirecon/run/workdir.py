@@ -33,7 +33,7 @@ from ..atomic import write_atomically
 from ..config import ReconstructionConfig, config_from_dict
 from ..errors import ConfigError, InputError
 from ..geometry.mesh import Mesh
-from ..surface.chunk import ChunkResult, ChunkSurface, surface_summary
+from ..surface.chunk import ChunkResult, ChunkSurface
 
 # Settings that change how a run goes but not what it computes stay out of the hash.
 NOT_HASHED = ("threads", "on_chunk_error", "chunk_timeout", "solve_timeout",
@@ -220,8 +220,9 @@ class WorkDir:
 
     def load(self, chunk, digest: str, with_colours: bool, densities_only: bool = False):
         """The chunk's kept stage-1 outcome (ChunkSurface, or ChunkResult "empty"), or None when
-        it is not finished with this configuration. ``densities_only``: a KeptSurface (the
-        densities read, the surface left on disk)."""
+        it is not finished with this configuration. ``densities_only``: instead of a
+        ChunkSurface its figures and densities (waiting.WaitingSurface's fields: the surface
+        is left on disk)."""
         status = self.status(chunk.id)
         if not _finished(status, digest):
             return None
@@ -232,10 +233,10 @@ class WorkDir:
         try:
             with np.load(self._base(chunk.id) + ".npz") as data:
                 if densities_only:  # npz members are read on access: only this one is
-                    return KeptSurface(
-                        chunk, data["densities"] if "densities" in data.files else None,
-                        status["points"], status["points_read"], status["seconds"],
-                        status.get("details", {}), status["vertices"], status["triangles"])
+                    return {"counted": data["densities"] if "densities" in data.files else None,
+                            "points": status["points"], "points_read": status["points_read"],
+                            "seconds": status["seconds"], "details": status.get("details", {}),
+                            "n_vertices": status["vertices"], "n_triangles": status["triangles"]}
                 arrays = {k: data[k] for k in data.files}
         except UNREADABLE as exc:
             raise InputError(f"{self._base(chunk.id)}.npz: unreadable ({exc})") from None
@@ -245,33 +246,6 @@ class WorkDir:
                             status.get("details", {}), probes=arrays.get("probes"),
                             ground=(arrays["area_probes"], status["area"])
                             if "area_probes" in arrays else None)
-
-
-@dataclass
-class KeptSurface:
-    """A chunk whose surface waits in the work directory between the two stages: only its
-    Poisson densities (for the one global threshold) stay in memory, so a rank holds its
-    largest chunk, not the sum of its chunks."""
-
-    chunk: object
-    densities: np.ndarray | None
-    points: int
-    points_read: int
-    seconds: float
-    details: dict
-    n_vertices: int
-    n_triangles: int
-    started: float | None = None
-    reused: bool = False
-
-    @classmethod
-    def of(cls, surface: ChunkSurface) -> "KeptSurface":
-        return cls(surface.chunk, surface.densities, surface.points, surface.points_read,
-                   surface.seconds, surface.details, surface.mesh.n_vertices,
-                   surface.mesh.n_triangles, surface.started, surface.reused)
-
-    def summary(self, rank: int) -> dict:
-        return surface_summary(self, rank, self.n_vertices, self.n_triangles)
 
 
 def save_npz(path: str, arrays: dict) -> None:

@@ -232,6 +232,34 @@ def without_duplicates(chunk: Chunk, cloud: PointCloud, config: ReconstructionCo
     return thinned, merged
 
 
+@dataclass
+class OrientedCloud:
+    """A chunk's points ready for a surface: without their duplicates, with their normals,
+    and how many of its core points were duplicates."""
+
+    cloud: PointCloud
+    normals: np.ndarray
+    merged: int
+
+
+def oriented_cloud(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
+                   tolerance: float | None, threads: int,
+                   with_colours: bool) -> OrientedCloud | ChunkResult:
+    """What every solve does first with a chunk's points (the chunk-by-chunk surface and the
+    distributed solve's points alike): a ChunkResult "empty" where too few points are left,
+    ChunkError where they bound no surface (collinear), else the points without their
+    duplicates (``tolerance``; None: from the chunk's own spacing) and their normals, estimated
+    over the whole padded cloud so that both sides of a seam see the same neighbourhoods."""
+    sparse = too_few_points(chunk, cloud, config, with_colours)
+    if sparse is not None:
+        return sparse
+    refuse_collinear(cloud.xyz)
+    thinned, merged = without_duplicates(chunk, cloud, config, tolerance, with_colours)
+    if isinstance(thinned, ChunkResult):
+        return thinned
+    return OrientedCloud(thinned, chunk_normals(thinned, config, threads), merged)
+
+
 def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig, *,
                   threads: int = 1, rgb_max: int = 0, geometry: RunGeometry | None = None):
     """Stage 1: normals and the method's surface (a ChunkSurface), or a ChunkResult "empty".
@@ -251,12 +279,11 @@ def surface_chunk(chunk: Chunk, cloud: PointCloud, config: ReconstructionConfig,
     core = chunk.core.contains(cloud.xyz[:, 0], cloud.xyz[:, 1])
     points, probes, points_read = int(core.sum()), probe_points(cloud.xyz[core]), len(cloud)
     ground = area_probes(cloud.xyz, core)
-    refuse_collinear(cloud.xyz)
-    cloud, merged = without_duplicates(chunk, cloud, config, duplicate_tolerance, with_colours)
-    if isinstance(cloud, ChunkResult):
-        cloud.seconds = time.perf_counter() - start
-        return cloud
-    normals = chunk_normals(cloud, config, threads)
+    oriented = oriented_cloud(chunk, cloud, config, duplicate_tolerance, threads, with_colours)
+    if isinstance(oriented, ChunkResult):
+        oriented.seconds = time.perf_counter() - start
+        return oriented
+    cloud, normals, merged = oriented.cloud, oriented.normals, oriented.merged
     colours_in = colours_of(cloud, rgb_max)
     if spacing is None and config.method != "poisson":  # radii and alpha follow from it
         spacing = cloud_spacing(cloud.xyz, dims=3)
