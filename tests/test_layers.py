@@ -148,3 +148,30 @@ def test_no_function_is_longer_than_80_lines_but_the_argument_parser():
                 if lines > 80 and (parts, node.name) != (["cli", "reconstruct"], "add_parser"):
                     long.append(f"{'/'.join(parts)}.py:{node.lineno} {node.name}: {lines}")
     assert long == []
+
+
+def test_the_run_record_is_typed_and_serialised_once():
+    """What the report says a run resolved to is one typed record on the run context: every
+    field the report's ``resolved`` holds is declared there, the figures a run always has are
+    in it even when unknown, the optional ones only once learnt; no module writes a loose
+    ``resolved`` or ``notes`` dict."""
+    from dataclasses import fields
+
+    from mpirecon.context import RunRecord
+    from mpirecon.geometry.run import RunGeometry
+
+    empty = RunRecord().as_dict()
+    assert set(empty) == set(RunRecord.ALWAYS) and all(v is None for v in empty.values())
+    geometry = RunGeometry(0.2, (0.0, 0.0, 0.0), 1.0, None, 0.3, 0.03, ([0, 1], [0, 1]),
+                           (0.0, 0.0, 0.0))
+    record = RunRecord(geometry=geometry, threads_per_rank=2, solver={"used": "open3d"})
+    out = record.as_dict()
+    assert out["cell"] == 0.2 and out["grid_lines"] == {"x": [0.0, 1.0], "y": [0.0, 1.0]}
+    assert out["solver"] == {"used": "open3d"} and "distributed_solve" not in out
+    assert "geometry" not in out
+    declared = {f.name for f in fields(RunRecord)} - {"geometry"}
+    assert set(out) <= declared | set(geometry.resolved())
+    loose = re.compile(r"\b(resolved|notes)\[[^]]+\]\s*=|\b(resolved|notes)\.(update|pop)\(")
+    writers = [os.path.relpath(path, REPO) for path, _ in modules()
+               if loose.search(open(path).read())]
+    assert writers == [], writers

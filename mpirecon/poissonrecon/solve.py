@@ -147,14 +147,14 @@ def solver_programs(comm) -> tuple[str, str]:
 
 
 def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty: list,
-                         merged: dict, my_chunks, scratch: str, notes: dict, wait=None,
+                         merged: dict, my_chunks, scratch: str, wait=None,
                          started: float | None = None):
     """Collective. This rank's chunks after stage 1 from its oriented points (``records``:
     {chunk id: solver records relative to the cube's corner}, each chunk's core points once;
     ``empty``: the chunks too sparse to mesh; ``merged``: {chunk id: duplicates left out}):
     (empty results, surfaces). ``reader`` reads each chunk's points again for its cut's
     colours and support trim; ``scratch``: where the solve's temporary directory goes (every
-    rank must see it); ``notes`` receives the solve's figures (for the report); ``wait``:
+    rank must see it); the solve's figures go to the run's record (ctx.record); ``wait``:
     what each surface becomes until the density threshold is agreed (cut.cut_surfaces);
     ``started``: when the read of the points began (the report's seconds_points count from
     there). Raises the same error on every rank when any part fails."""
@@ -183,13 +183,14 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
         if len(ranges) != slabs:  # the same log on every rank: every rank raises
             raise SolveFailed(f"the Poisson server's log names {len(ranges)} slab ranges, not "
                               f"{slabs}")
-        notes["distributed_solve"] = _solve_figures(comm, run, total, lattice, slabs, depth,
-                                                    ranges, points_seconds, solve_seconds)
+        solve_notes = _solve_figures(comm, run, total, lattice, slabs, depth, ranges,
+                                     points_seconds, solve_seconds)
+        ctx.record.distributed_solve = solve_notes
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
             surfaces, error = _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo,
-                                   lattice, merged, notes["distributed_solve"], wait)
+                                   lattice, merged, solve_notes, wait)
         raise_if_any(comm, error)
-        solve_notes = notes["distributed_solve"]  # which slab files each rank read
+        # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
         chunk_results = empty + [s for s in surfaces if isinstance(s, ChunkResult)]
         return chunk_results, [s for s in surfaces if not isinstance(s, ChunkResult)]

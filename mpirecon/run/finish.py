@@ -52,7 +52,7 @@ def rank_rows(ctx: RunContext, results, bytes_read: int, peak_before_merge: int)
 
 
 def final_report(ctx: RunContext, store: str, outputs: Outputs, summaries, ranks,
-                 resolved: dict, coverage: dict, written: Written) -> dict:
+                 coverage: dict, written: Written) -> dict:
     """Collective: the report, on every rank; rank 0 writes it (and the tiles' index) and
     logs the run's outcome. A report or index that cannot be written takes the mesh with it:
     a mesh without them would look like a complete run."""
@@ -64,7 +64,8 @@ def final_report(ctx: RunContext, store: str, outputs: Outputs, summaries, ranks
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=written.vertices, mesh_triangles=written.triangles,
                               seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
-                              store_meta=ctx.meta, seams=written.seam_rows, resolved=resolved,
+                              store_meta=ctx.meta, seams=written.seam_rows,
+                              resolved=ctx.record.as_dict(),
                               quality=written.quality, coverage=coverage, timeline=timeline)
         if report_path:
             try:
@@ -142,8 +143,7 @@ def _log_coverage(chunks, coverage: dict) -> None:
                               f"{c['uncovered_xy']})" for c in worst[:6]) or "none measured")
 
 
-def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_path,
-                     workdir) -> dict:
+def chunk_job_report(ctx: RunContext, got, store: str, report_path, workdir) -> dict:
     """Collective: the report of an independent chunk job (no mesh: the merge makes it)."""
     comm, rank = ctx.comm, ctx.rank
     timeline = gathered_timeline(ctx)
@@ -157,7 +157,8 @@ def chunk_job_report(ctx: RunContext, got, store: str, resolved: dict, report_pa
                               chunks=[c for part in summaries for c in part], ranks=ranks,
                               mesh_vertices=0, mesh_triangles=0,
                               seconds=time.perf_counter() - ctx.started, n_ranks=ctx.size,
-                              store_meta=ctx.meta, resolved=resolved, timeline=timeline)
+                              store_meta=ctx.meta, resolved=ctx.record.as_dict(),
+                              timeline=timeline)
         report["workdir"] = os.path.abspath(workdir.path)
         if report_path:
             try:

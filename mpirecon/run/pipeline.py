@@ -28,7 +28,7 @@ import numpy as np
 
 from ..atomic import check_directory, remove_leftovers
 from ..config import ReconstructionConfig, refusal
-from ..context import RunContext
+from ..context import RunContext, RunRecord
 from ..errors import InputError
 from ..geometry.run import RunGeometry
 from ..output.outputs import Outputs
@@ -168,20 +168,18 @@ def _run(comm, config, request: RunRequest) -> dict:
     are the whole job's."""
     ready = request.store_ready
     started = ready.started if ready is not None else time.perf_counter()
-    injected = None if request.merge_only else faults.announce(comm)
-    meta, files = _checked_inputs(comm, config, request)
-    ctx, my_chunks, resolved = _planned(comm, config, meta, request, started)
-    if injected:
-        resolved["fault_injection"] = injected
+    record = RunRecord()
+    record.fault_injection = None if request.merge_only else faults.announce(comm)
+    meta, files = _checked_inputs(comm, config, request, record)
+    ctx, my_chunks = _planned(comm, config, meta, request, started, record)
     if request.chunks is not None:  # an independent chunk job: stage 1 into the work dir
         got, _, _ = mesh_chunks(ctx, my_chunks, files, stage_one_only=True)
-        return chunk_job_report(ctx, got, request.store, resolved, request.outputs.report,
+        return chunk_job_report(ctx, got, request.store, request.outputs.report,
                                 files.workdir)
     _warn_once_without_mpi_h5py(ctx.rank)
     try:
         results, bytes_read, threshold = mesh_chunks(ctx, my_chunks, files)
-        resolved.update(density_threshold=threshold if np.isfinite(threshold) else None,
-                        **files.notes)
+        record.density_threshold = threshold if np.isfinite(threshold) else None
         peak_before_merge = peak_rss_bytes()  # the surfaces' stages; the write comes next
         summaries = [r.summary(ctx.rank) for r in results]
         coverage = run_coverage(comm, summaries, config.min_coverage)
@@ -190,12 +188,13 @@ def _run(comm, config, request: RunRequest) -> dict:
         files.remove_held()  # the finished meshes that waited on disk: written, or not to be
     ranks = rank_rows(ctx, results, bytes_read, peak_before_merge)
     return final_report(ctx, request.store, request.outputs, comm.gather(summaries, root=0),
-                        ranks, resolved, coverage, written)
+                        ranks, coverage, written)
 
 
-def _checked_inputs(comm, config, request: RunRequest):
+def _checked_inputs(comm, config, request: RunRequest, record: RunRecord):
     """Collective: the store's metadata and where the run keeps and finds its chunks, once
-    rank 0 has checked every input and output before any work."""
+    rank 0 has checked every input and output before any work; what --solver resolved to in
+    ``record``."""
     workdir = WorkDir(request.workdir) if request.workdir else None
     log_dir = request.log_dir or (workdir.log_dir if workdir else None)
 
@@ -228,14 +227,14 @@ def _checked_inputs(comm, config, request: RunRequest):
                        scratch=request.solver_dir,
                        falls_back=bool(request.solver and request.solver["falls_back"]))
     if request.solver is not None:
-        files.notes["solver"] = {k: v for k, v in request.solver.items() if k != "falls_back"}
+        record.solver = {k: v for k, v in request.solver.items() if k != "falls_back"}
     return meta, files
 
 
-def _planned(comm, config, meta, request: RunRequest, started: float):
+def _planned(comm, config, meta, request: RunRequest, started: float, record: RunRecord):
     """Collective: rank 0's plan (refused, before any point is read, where it does not fit the
-    memory), this rank's chunks, the run context every stage takes, and what the report says
-    the run resolved to."""
+    memory), the run context every stage takes (with ``record``, which receives what the plan
+    resolved) and this rank's chunks."""
     store_corner = meta.bbox[:3]  # decimation voxels are anchored here, whatever the --bbox
     whole = meta
     meta, filters = without_z_outliers(meta, config.filters)
@@ -268,26 +267,24 @@ def _planned(comm, config, meta, request: RunRequest, started: float):
                                       plan.spacing_xy, plan.duplicates, plan.lines,
                                       tuple(store_corner), plan.solve_layout)
                           if comm.Get_rank() == 0 else None, root=0)
-    ctx = RunContext(comm, meta, config, threads, geometry, started, Timeline(started))
+    ctx = RunContext(comm, meta, config, threads, geometry, started, Timeline(started), record)
     planned_from = 0.0
     ready = request.store_ready
     if ready is not None and not ready.reused:  # the ingest is the job's first stage
         planned_from = ready.ended - started
         ctx.timeline.add("ingest", 0.0, planned_from)
     ctx.timeline.add("inputs and plan", planned_from, ctx.timeline.now())
-    resolved = {**geometry.resolved(), "threads_per_rank": threads,
-                "extent_xy": list(meta.bbox_xy),
-                "memory_per_rank": memory_limit if np.isfinite(memory_limit) else None}
+    record.geometry, record.threads_per_rank = geometry, threads
+    record.extent_xy = list(meta.bbox_xy)
+    record.memory_per_rank = memory_limit if np.isfinite(memory_limit) else None
     if ready is not None:
-        resolved["store"] = ready.record()
+        record.store = ready.record()
     if ctx.rank == 0:  # what the cost model predicted, beside what each chunk then measured
-        resolved["predicted"] = {c.id: cost.as_dict() for c, cost in zip(plan.chunks,
-                                                                           plan.costs)}
-        resolved["predicted_rank_peaks"] = [round(p) for p in plan.rank_peaks]
-        if plan.solve is not None:  # the slabs, and what each solver process should hold
-            resolved["predicted_solve"] = plan.solve
+        record.predicted = {c.id: cost.as_dict() for c, cost in zip(plan.chunks, plan.costs)}
+        record.predicted_rank_peaks = [round(p) for p in plan.rank_peaks]
+        record.predicted_solve = plan.solve  # the slabs, what each solver process should hold
         _log_plan(ctx, len(plan.chunks))
-    return ctx, my_chunks, resolved
+    return ctx, my_chunks
 
 
 def _log_plan(ctx: RunContext, chunks: int) -> None:

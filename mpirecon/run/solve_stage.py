@@ -23,7 +23,7 @@ from ..surface.chunk import ChunkResult, oriented_cloud
 log = logging.getLogger(__name__)
 
 
-def solved_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, keep):
+def solved_surfaces(ctx: RunContext, my_chunks, scratch: str, keep):
     """Collective. This rank's chunks after stage 1 by the distributed solve: (results of the
     empty or failed chunks, surfaces waiting as ``keep`` makes them, bytes read). Raises the
     same error on every rank when any part fails."""
@@ -41,7 +41,7 @@ def solved_surfaces(ctx: RunContext, my_chunks, scratch: str, notes: dict, keep)
             error = exc
         raise_if_any(comm, error)
         results, surfaces = distributed_surfaces(ctx, programs, reader, records, empty, merged,
-                                                 my_chunks, scratch, notes, keep, started)
+                                                 my_chunks, scratch, keep, started)
         return results, surfaces, reader.bytes_read
     finally:
         reader.close()  # collective (skipped when told to stop: the other ranks may be gone)

@@ -8,7 +8,6 @@ on every path.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import shutil
 import time
@@ -17,7 +16,7 @@ from dataclasses import dataclass
 
 
 from ..atomic import temporary_dir
-from ..context import RunContext
+from ..context import RunContext, RunRecord
 from ..errors import ChunkError, InputError, MpireconError, SolveFailed
 from ..geometry.mesh import Mesh
 from ..parallel.collective import allreduce_quantile, raise_if_any
@@ -43,7 +42,7 @@ class ChunkFiles:
     hash), whether finished chunks are taken from it (resume, merge) and whether only taken
     (merge: nothing is computed), the per-chunk log directory; for a distributed solve the
     directory that all ranks see for its files, whether a failed distributed solve falls back
-    to the chunk-by-chunk one (--solver auto), and what the solve reports."""
+    to the chunk-by-chunk one (--solver auto)."""
 
     workdir: WorkDir | None = None
     digest: str = ""
@@ -52,7 +51,6 @@ class ChunkFiles:
     log_dir: str | None = None
     scratch: str = "."
     falls_back: bool = False
-    notes: dict = dataclasses.field(default_factory=dict)
     held_dir: str | None = None  # this rank's waiting cuts and finished meshes (no W)
 
     def remove_held(self) -> None:
@@ -63,12 +61,12 @@ class ChunkFiles:
             self.held_dir = None
 
 
-def _fall_back(comm, notes: dict, exc: Exception) -> None:
+def _fall_back(comm, record: RunRecord, exc: Exception) -> None:
     """--solver auto: the distributed solve failed (on every rank), so the chunks are solved
     one by one instead; said in the log and in the report (resolved.solver)."""
     reason = str(exc).splitlines()[0][:500] if str(exc) else type(exc).__name__
-    notes["solver"] = dict(notes.get("solver") or {}, used="open3d", fell_back_because=reason)
-    notes.pop("distributed_solve", None)
+    record.solver = dict(record.solver or {}, used="open3d", fell_back_because=reason)
+    record.distributed_solve = record.surfaces_wait = None
     if comm.Get_rank() == 0:
         log.warning("the distributed solve failed (%s); solving the chunks one by one "
                     "instead (seams as --solver open3d)", reason)
@@ -125,20 +123,19 @@ def _stage_one(ctx: RunContext, my_chunks, files: ChunkFiles):
             log.warning("rank %d: surfaces and finished meshes wait in memory (%s: %s)",
                         ctx.rank, files.scratch, exc)
     keeper = keeper_for(None, files.digest, ctx.meta.has_colours, files.held_dir)
-    files.notes["surfaces_wait"] = keeper.where
+    ctx.record.surfaces_wait = keeper.where
     try:
         results, surfaces, bytes_read = solved_surfaces(ctx, my_chunks, files.scratch,
-                                                        files.notes, keeper.keep)
+                                                        keeper.keep)
     except SolveFailed as exc:  # raised on every rank alike; the data's errors are not
         if not files.falls_back:
             raise
         files.remove_held()  # chunk by chunk without W: the finished meshes in memory
-        files.notes.pop("surfaces_wait", None)
-        _fall_back(ctx.comm, files.notes, exc)
+        _fall_back(ctx.comm, ctx.record, exc)
         return _chunk_by_chunk(ctx, my_chunks, files, spill_to)
     if spill_to is None:
         spill_to = files.held_dir
-        files.notes["finished_meshes_wait"] = "on disk" if spill_to else "in memory"
+        ctx.record.finished_meshes_wait = "on disk" if spill_to else "in memory"
     return results, surfaces, bytes_read, spill_to, keeper
 
 
