@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 from .errors import ConfigError
 
@@ -22,39 +22,23 @@ ORIENTATIONS = ("+z", "sensor", "tangent")
 NEIGHBOURHOODS = ("knn", "radius", "hybrid")
 
 
-# the command line's flag -> the field of the Python API that it sets (cli/reconstruct.py makes
-# the configuration from this table; a test checks it against the dataclasses and the parser)
-FIELDS = {
-    "--grid": "grid", "--split": "split", "--overlap": "overlap", "--method": "method",
-    "--threads": "threads", "--merge": "merge", "--seam-tolerance": "seam_tolerance",
-    "--weld-tolerance": "weld_tolerance", "--on-chunk-error": "on_chunk_error",
-    "--chunk-timeout": "chunk_timeout", "--solve-timeout": "solve_timeout",
-    "--max-memory-per-rank": "max_memory_per_rank", "--min-coverage": "min_coverage",
-    "--force": "force", "--reestimate-normals": "normals.reestimate",
-    "--linear-fit": "poisson.linear_fit",
-    "--knn": "normals.k", "--normals": "normals.neighbourhood",
-    "--normal-radius": "normals.radius", "--orient": "normals.orient",
-    "--sensor": "normals.sensor", "--ball-radius": "bpa.radii",
-    "--clustering-radius": "bpa.clustering", "--angle-threshold": "bpa.angle_threshold",
-    "--fill-holes": "bpa.fill_holes", "--alpha": "alpha.alpha",
-    "--keep-classes": "filters.keep_classes", "--drop-classes": "filters.drop_classes",
-    "--bbox": "filters.bbox", "--voxel": "filters.voxel",
-    "--duplicate-tolerance": "filters.duplicate_tolerance",
-    "--keep-z-outliers": "filters.keep_z_outliers", "--returns": "filters.returns",
-    "--depth": "poisson.depth",
-    "--resolution": "poisson.resolution", "--scale": "poisson.scale",
-    "--samples-per-node": "poisson.samples_per_node", "--point-weight": "poisson.point_weight",
-    "--full-depth": "poisson.full_depth", "--trim-quantile": "poisson.density_quantile",
-    "--support-radius": "poisson.support_radius", "--solver": "poisson.solver",
-    "--solver-slabs": "poisson.slabs", "--solver-slab-memory": "poisson.slab_memory",
-    "--solver-server-memory": "poisson.server_memory",
-    # reconstruct()'s own arguments
-    "--workdir": "workdir", "--resume": "resume", "--chunks": "chunks",
-}
-OWN_ARGUMENTS = ("workdir", "resume", "chunks")  # FIELDS' entries that are not configuration
+def flag(default, name: str, group: str, *, help: str, parse: str | None = None,
+         metavar: str | None = None, choices: tuple | None = None):
+    """A field that a flag of the command line sets, declared once here: its default, the
+    flag, its group in reconstruct's --help (cli/flags.GROUPS), its help text, how its text is
+    read (``parse``: the name of a reader in cli/args.py; "switch": a flag without a value;
+    None: the text itself), its metavar and choices. cli/flags.add_config_flags makes the
+    parsers of reconstruct and plan from it."""
+    return field(default=default, metadata={
+        "flag": name, "group": group, "help": help, "parse": parse, "metavar": metavar,
+        "choices": choices})
+
+
+FLAG = re.compile(r"--[a-z][a-z-]*")
+# reconstruct()'s own arguments, which are not configuration: their flags, for ``refusal``
+OWN_ARGUMENTS = {"--workdir": "workdir", "--resume": "resume", "--chunks": "chunks"}
 # fields with no flag: set by the run from the store (z_range), or for the Python API only
 WITHOUT_FLAGS = ("filters.z_range", "poisson.support_spacings", "min_points")
-FLAG = re.compile(r"--[a-z][a-z-]*")
 
 
 def refusal(text: str) -> ConfigError:
@@ -71,12 +55,32 @@ def _positive(value, name: str) -> None:
 
 @dataclass(frozen=True)
 class NormalsConfig:
-    k: int = 16                    # neighbours for the PCA plane fit
-    neighbourhood: str = "knn"     # knn: k nearest; radius: all within radius; hybrid: both
-    radius: float | None = None    # for radius and hybrid (store units)
-    orient: str = "+z"             # +z: aerial scans; sensor: towards a point; tangent: closed
-    sensor: tuple[float, float, float] | None = None   # for orient "sensor"
-    reestimate: bool = False       # re-estimate even when the store carries normals
+    # neighbours for the PCA plane fit
+    k: int = flag(
+        16, "--knn", "normals", parse="positive_int",
+        help="neighbours for normal estimation (default 16)")
+    # knn: k nearest; radius: all within radius; hybrid: both
+    neighbourhood: str = flag(
+        "knn", "--normals", "normals",
+        help="neighbourhood for normals: knn (default), radius or hybrid (radius, at most --knn "
+             "neighbours)")
+    # for radius and hybrid (store units)
+    radius: float | None = flag(
+        None, "--normal-radius", "normals", parse="number",
+        help="radius for --normals radius/hybrid")
+    # +z: aerial scans; sensor: towards a point; tangent: closed
+    orient: str = flag(
+        "+z", "--orient", "normals",
+        help="normal orientation: +z (aerial, default), sensor (towards --sensor) or tangent "
+             "(consistent tangent planes, closed objects)")
+    # for orient "sensor"
+    sensor: tuple[float, float, float] | None = flag(
+        None, "--sensor", "normals", parse="triple", metavar="X,Y,Z",
+        help="sensor or camera position for --orient sensor")
+    # re-estimate even when the store carries normals
+    reestimate: bool = flag(
+        False, "--reestimate-normals", "normals", parse="switch",
+        help="estimate normals even when the store carries them")
 
     def validate(self) -> None:
         if not (3 <= self.k <= 1000):
@@ -97,10 +101,24 @@ class NormalsConfig:
 
 @dataclass(frozen=True)
 class BallPivotingConfig:
-    radii: tuple[float, ...] | None = None  # None: from the point spacing (RADII_SPACINGS)
-    clustering: float = 0.0        # percent of the smallest radius: closer points are merged
-    angle_threshold: float | None = None  # degrees; triangles bending more are rejected
-    fill_holes: float | None = None  # fill holes whose border is shorter than this
+    # None: from the point spacing (RADII_SPACINGS)
+    radii: tuple[float, ...] | None = flag(
+        None, "--ball-radius", "surfaces", parse="number_list", metavar="R[,R...]",
+        help="bpa: ball radii (default 1.5, 3 and 6 x the point spacing)")
+    # percent of the smallest radius: closer points are merged
+    clustering: float = flag(
+        0.0, "--clustering-radius", "surfaces", parse="number", metavar="PERCENT",
+        help="bpa: merge points closer than this percentage of the smallest radius before pivoting"
+             " (default 0: none)")
+    # degrees; triangles bending more are rejected
+    angle_threshold: float | None = flag(
+        None, "--angle-threshold", "surfaces", parse="number", metavar="DEGREES",
+        help="bpa: reject triangles whose normal deviates more than this from their neighbours' "
+             "(default: none)")
+    # fill holes whose border is shorter than this
+    fill_holes: float | None = flag(
+        None, "--fill-holes", "surfaces", parse="number", metavar="SIZE",
+        help="bpa: close holes whose border is shorter than SIZE")
 
     def validate(self) -> None:
         if self.radii is not None:
@@ -119,7 +137,10 @@ class BallPivotingConfig:
 
 @dataclass(frozen=True)
 class AlphaConfig:
-    alpha: float | None = None     # None: ALPHA_SPACINGS x the point spacing
+    # None: ALPHA_SPACINGS x the point spacing
+    alpha: float | None = flag(
+        None, "--alpha", "surfaces", parse="number",
+        help="alpha: the alpha radius (default 3 x the point spacing)")
 
     def validate(self) -> None:
         _positive(self.alpha, "--alpha")
@@ -132,17 +153,40 @@ RETURNS = ("first", "last", "intermediate", "only")  # of a pulse's returns (as 
 class PointFilter:
     """Which of the store's points a run uses (applied as each chunk reads its points)."""
 
-    keep_classes: tuple[int, ...] | None = None  # ASPRS classes to keep (e.g. 2, 6)
-    drop_classes: tuple[int, ...] | None = None  # classes to drop (e.g. noise: 7, 18)
-    bbox: tuple[float, float, float, float] | None = None  # xmin ymin xmax ymax
-    voxel: float | None = None                   # keep one point per voxel of this size
+    # ASPRS classes to keep (e.g. 2, 6)
+    keep_classes: tuple[int, ...] | None = flag(
+        None, "--keep-classes", "points", parse="int_list", metavar="C[,C...]",
+        help="use only points of these classes (e.g. 2,6: ground and buildings)")
+    # classes to drop (e.g. noise: 7, 18)
+    drop_classes: tuple[int, ...] | None = flag(
+        None, "--drop-classes", "points", parse="int_list", metavar="C[,C...]",
+        help="leave out points of these classes (e.g. 7,18: noise)")
+    # xmin ymin xmax ymax
+    bbox: tuple[float, float, float, float] | None = flag(
+        None, "--bbox", "points", parse="number_list", metavar="XMIN,YMIN,XMAX,YMAX",
+        help="mesh only this x-y box of the store")
+    # keep one point per voxel of this size
+    voxel: float | None = flag(
+        None, "--voxel", "points", parse="number", metavar="SIZE",
+        help="decimate: one point per voxel of SIZE (quick previews)")
     # points closer than this (3-D) to an earlier point are left out; None: a tenth of the
     # point spacing (filters.DUPLICATE_SPACINGS); 0: every point is kept
-    duplicate_tolerance: float | None = None
-    returns: tuple[str, ...] | None = None       # keep these returns of each pulse:
-    #                                              first, last, intermediate, only (PDAL's)
-    keep_z_outliers: bool = False                # keep the points isolated beyond the
-    #                                              store's surface_z (store/zrange.py)
+    duplicate_tolerance: float | None = flag(
+        None, "--duplicate-tolerance", "points", parse="number", metavar="D",
+        help="leave out points closer than D (3-D) to another point: exact and near duplicates "
+             "(default: a tenth of the point spacing; 0: keep every point)")
+    # keep these returns of each pulse: first, last, intermediate, only (PDAL's)
+    returns: tuple[str, ...] | None = flag(
+        None, "--returns", "points", parse="word_list", metavar="R[,R...]",
+        help="use only these returns of each pulse: first, last (of several), intermediate, only "
+             "(single returns); e.g. last,only for the ground under trees, first,only for the "
+             "canopy and roofs")
+    # keep the points isolated beyond the store's surface_z (store/zrange.py)
+    keep_z_outliers: bool = flag(
+        False, "--keep-z-outliers", "points", parse="switch",
+        help="keep the points that ingest found isolated far above or below every surface (birds, "
+             "multipath; 'mpirecon info' counts them): the lattice then spans them too, and its "
+             "cells grow with it")
     z_range: tuple[float, float] | None = None   # set by the run from the store: points
     #                                              beyond are left out
 
@@ -171,26 +215,72 @@ class PointFilter:
 
 @dataclass(frozen=True)
 class PoissonConfig:
-    depth: int | None = None          # octree depth per chunk ...
-    resolution: float | None = None   # ... or the finest cell width in store units (metres)
-    scale: float = 1.1                # the Poisson cube: this many times the extent it covers
-    samples_per_node: float = 1.5
-    point_weight: float = 2.0
-    full_depth: int = 5
-    linear_fit: bool = False
-    density_quantile: float = 0.02    # trim vertices below this quantile of Poisson density
-    support_radius: float | None = None  # trim vertices farther (x-y) from the data; None: auto
+    # octree depth per chunk ...
+    depth: int | None = flag(
+        None, "--depth", "poisson", parse="positive_int",
+        help="octree depth per chunk, 1..16: the finest cell at which the largest chunk fits it "
+             "(default 9)")
+    # ... or the finest cell width in store units (metres)
+    resolution: float | None = flag(
+        None, "--resolution", "poisson", parse="number",
+        help="finest cell width in store units (instead of --depth)")
+    # the Poisson cube: this many times the extent it covers
+    scale: float = flag(
+        1.1, "--scale", "poisson", parse="number",
+        help="the Poisson cube is this many times the extent it covers (default 1.1: a 5%% margin "
+             "on each side, at least 8 cells)")
+    samples_per_node: float = flag(
+        1.5, "--samples-per-node", "poisson", parse="number",
+        help="fewest points in an octree node before it is refined no more (default 1.5; more "
+             "smooths noisy data)")
+    point_weight: float = flag(
+        2.0, "--point-weight", "poisson", parse="number",
+        help="screening: how strongly the surface is held to the points (default 2; 0 is "
+             "unscreened Poisson)")
+    full_depth: int = flag(
+        5, "--full-depth", "poisson", parse="positive_int",
+        help="depth to which the octree is complete everywhere (default 5)")
+    linear_fit: bool = flag(
+        False, "--linear-fit", "poisson", parse="switch",
+        help="place the iso-surface's vertices by linear fit of the implicit function (sharper, "
+             "noisier)")
+    # trim vertices below this quantile of Poisson density
+    density_quantile: float = flag(
+        0.02, "--trim-quantile", "poisson", parse="number",
+        help="trim vertices below this quantile of Poisson density (default 0.02)")
+    # trim vertices farther (x-y) from the data; None: auto
+    support_radius: float | None = flag(
+        None, "--support-radius", "poisson", parse="number",
+        help="trim vertices farther than this (x-y) from any input point (default: 4 x the store's"
+             " x-y point spacing, at least 1.5 cells)")
     support_spacings: float = 4.0     # auto support radius = this x the x-y point spacing
-    solver: str = "auto"              # open3d: one solve per chunk; distributed: one solve
-    #                                   over all chunks by PoissonRecon's server and clients;
-    #                                   auto: distributed where the run can use it
-    #                                   (poissonrecon/solve.choose_solver)
-    slabs: int | None = None          # distributed: slabs along x; None: from slab_memory
-    slab_memory: float | None = None  # distributed: bytes a client may take for one slab;
-    #                                   None: planning/costmodel.SLAB_MEMORY
-    server_memory: float | None = None  # distributed: bytes the server may take (its
-    #                                   predicted peak caps the partitions, so the slabs); None:
-    #                                   planning/costmodel.SERVER_MEMORY
+    # open3d: one solve per chunk; distributed: one solve over all chunks by PoissonRecon's server
+    # and clients; auto: distributed where the run can use it (poissonrecon/solve.choose_solver)
+    solver: str = flag(
+        "auto", "--solver", "poisson",
+        help="distributed: one Poisson solve over all chunks by PoissonRecon's server (rank 0) and"
+             " clients (the ranks), built by scripts/build_poissonrecon.sh: seamless; open3d: "
+             "Open3D's Poisson, one solve per chunk; auto (default): distributed, unless the run "
+             "has --workdir or --chunks or the programs are missing, and open3d if the distributed"
+             " solve fails")
+    # distributed: slabs along x; None: from slab_memory
+    slabs: int | None = flag(
+        None, "--solver-slabs", "poisson", parse="positive_int",
+        help="distributed solve: slabs along x, dealt out to the ranks' clients (default: from the"
+             " surface's size and --solver-slab-memory; at most 4096); the mesh depends on the "
+             "slabs, never on the ranks")
+    # distributed: bytes a client may take for one slab; None: planning/costmodel.SLAB_MEMORY
+    slab_memory: float | None = flag(
+        None, "--solver-slab-memory", "poisson", parse="memory", metavar="SIZE",
+        help="distributed solve: the memory a client may take for one slab (default 1G), which "
+             "sets the number of slabs; a client holds one slab at a time, whatever its share")
+    # distributed: bytes the server may take (its predicted peak caps the partitions, so the slabs);
+    # None: planning/costmodel.SERVER_MEMORY
+    server_memory: float | None = flag(
+        None, "--solver-server-memory", "poisson", parse="memory", metavar="SIZE",
+        help="distributed solve: the memory the server (beside rank 0) may take (default 1G); it "
+             "solves the whole space down to the partitions, so it caps how many slabs a large "
+             "survey can have")
 
     def validate(self) -> None:
         if self.depth is not None and self.resolution is not None:
@@ -247,23 +337,74 @@ MAX_SLABS = 4096  # the distributed solve's slabs, at most (poissonrecon/slabs.p
 
 @dataclass(frozen=True)
 class ReconstructionConfig:
-    grid: tuple[int, int] = (1, 1)
-    split: str = "uniform"          # uniform: equal widths; balanced: a k-d split at
-    #                                 point-count quantiles; cost: at quantiles of predicted
-    #                                 time (costmodel)
-    overlap: float = 0.05           # fraction of a chunk's width added on each side
-    method: str = "poisson"
-    threads: int | None = None      # threads per rank; None: node cores / ranks on the node
+    grid: tuple[int, int] = flag(
+        (1, 1), "--grid", "chunks", parse="grid",
+        help="chunks along x and y, NXxNY (default 1x1)")
+    # uniform: equal widths; balanced: a k-d split at point-count quantiles; cost: at quantiles of
+    # predicted time (costmodel)
+    split: str = flag(
+        "uniform", "--split", "chunks",
+        help="uniform: equal chunk widths (default); balanced: a k-d split, columns at point-count"
+             " quantiles of x, then each column's rows at its own quantiles of y; cost: the same "
+             "at quantiles of the predicted time (both from the cell index)")
+    # fraction of a chunk's width added on each side
+    overlap: float = flag(
+        0.05, "--overlap", "chunks", parse="number",
+        help="fraction of a chunk's width read beyond each side (default 0.05)")
+    method: str = flag(
+        "poisson", "--method", "chunks",
+        help="poisson (screened Poisson, default), bpa (ball pivoting) or alpha (alpha shapes)")
+    # threads per rank; None: node cores / ranks on the node
+    threads: int | None = flag(
+        None, "--threads", "chunks", parse="positive_int",
+        help="threads per rank (default: node cores / ranks on the node)")
     min_points: int = 50            # a chunk with fewer points is reported empty, not meshed
-    merge: str = "zip"              # zip: clip exactly and stitch the seams; crop: the seed's
-    seam_tolerance: float | None = None  # farthest gap the zipper closes; None: 4 cell widths
-    weld_tolerance: float | None = None  # seam vertices this close become one; None: cell / 10
-    on_chunk_error: str = "skip"    # skip: mesh the others, mark the output incomplete; fail
-    chunk_timeout: float | None = None  # seconds for one chunk's surface; None: no limit
-    solve_timeout: float | None = None  # seconds for the whole distributed solve; None: none
-    max_memory_per_rank: float | None = None  # bytes; None: the node's memory / its ranks
-    force: bool = False             # run a plan predicted not to fit that memory
-    min_coverage: float = MIN_COVERAGE  # fail (exit 5) a mesh covering less of its input
+    # zip: clip exactly and stitch the seams; crop: the seed's
+    merge: str = flag(
+        "zip", "--merge", "seams",
+        help="zip: clip chunks exactly at their boxes and stitch the seams (default); crop: keep "
+             "triangles by centroid and concatenate")
+    # farthest gap the zipper closes; None: 4 cell widths
+    seam_tolerance: float | None = flag(
+        None, "--seam-tolerance", "seams", parse="number",
+        help="largest gap between two chunks' surfaces that the seam stitcher closes (default: 4 "
+             "finest cell widths)")
+    # seam vertices this close become one; None: cell / 10
+    weld_tolerance: float | None = flag(
+        None, "--weld-tolerance", "seams", parse="number",
+        help="seam vertices of two chunks at most this far apart become one vertex (default: a "
+             "tenth of the finest cell width; 0: no welding)")
+    # skip: mesh the others, mark the output incomplete; fail
+    on_chunk_error: str = flag(
+        "skip", "--on-chunk-error", "runs", choices=ON_CHUNK_ERROR,
+        help="skip (default): a chunk that cannot be meshed is reported and left out, the others "
+             "are written (exit status 3, output marked incomplete); fail: the whole run stops, "
+             "nothing is written")
+    # seconds for one chunk's surface; None: no limit
+    chunk_timeout: float | None = flag(
+        None, "--chunk-timeout", "runs", parse="number", metavar="SECONDS",
+        help="stop a chunk whose surface takes longer and report it failed (it then runs in a "
+             "child process; default: no limit)")
+    # seconds for the whole distributed solve; None: none
+    solve_timeout: float | None = flag(
+        None, "--solve-timeout", "poisson", parse="number", metavar="SECONDS",
+        help="distributed solve: stop it (and fail, or with --solver auto fall back to chunk-by-"
+             "chunk solves) when it takes longer (default: no limit)")
+    # bytes; None: the node's memory / its ranks
+    max_memory_per_rank: float | None = flag(
+        None, "--max-memory-per-rank", "runs", parse="memory", metavar="SIZE",
+        help="refuse, before reading any point, a plan predicted to need more per rank (4GB, "
+             "512MiB; default: the node's memory / its ranks)")
+    # run a plan predicted not to fit that memory
+    force: bool = flag(
+        False, "--force", "runs", parse="switch",
+        help="run even when the plan is predicted not to fit the memory")
+    # fail (exit 5) a mesh covering less of its input
+    min_coverage: float = flag(
+        MIN_COVERAGE, "--min-coverage", "runs", parse="number", metavar="FRACTION",
+        help="fail (exit status 5, output marked incomplete) when the mesh covers less than this "
+             "fraction of the input points (within 3 cells of a vertex; default "
+             f"{MIN_COVERAGE:g}; 0: never)")
     normals: NormalsConfig = field(default_factory=NormalsConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     bpa: BallPivotingConfig = field(default_factory=BallPivotingConfig)
@@ -332,3 +473,23 @@ def config_from_dict(values: dict) -> ReconstructionConfig:
              "alpha": AlphaConfig, "filters": PointFilter}
     nested = {name: cls(**tuples(values.pop(name, {}))) for name, cls in parts.items()}
     return ReconstructionConfig(grid=(nx, ny), **tuples(values), **nested).validate()
+
+
+def config_flags() -> dict:
+    """Every flag of the configuration -> (its field's dotted name, the field), in the order
+    of the dataclasses: the one table of flags (config_from_args, refusal, the parsers)."""
+    out = {}
+
+    def walk(cls, prefix: str) -> None:
+        for f in fields(cls):
+            if "flag" in f.metadata:
+                out[f.metadata["flag"]] = (prefix + f.name, f)
+            elif isinstance(f.default_factory, type):  # a section: its own fields
+                walk(f.default_factory, f"{f.name}.")
+
+    walk(ReconstructionConfig, "")
+    return out
+
+
+# the command line's flag -> the field of the Python API that it sets
+FIELDS = {**{name: dotted for name, (dotted, _) in config_flags().items()}, **OWN_ARGUMENTS}

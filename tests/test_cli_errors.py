@@ -308,23 +308,42 @@ OWN_MEANING = {
 
 
 def test_each_flag_is_declared_once():
-    """A flag that several commands share is declared in cli/flags.py (one help text); any
-    other flag declared twice must mean something else in each place (OWN_MEANING)."""
+    """A flag of the configuration is declared by its field alone (config.flag: flag, help,
+    group, reader) and the parsers are made from it; a flag that several commands share
+    otherwise is declared in cli/flags.py (one help text); any other flag declared twice must
+    mean something else in each place (OWN_MEANING)."""
     import ast
     import collections
 
-    cli = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                       "mpirecon", "cli")
+    from mpirecon.cli.main import build_parser
+    from mpirecon.config import config_flags
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cli = os.path.join(repo, "mpirecon", "cli")
     where = collections.defaultdict(list)
-    for name in sorted(os.listdir(cli)):
-        if name.endswith(".py"):
-            for node in ast.walk(ast.parse(open(os.path.join(cli, name)).read())):
-                if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == \
-                        "add_argument":
-                    for arg in node.args:
-                        if isinstance(arg, ast.Constant) and str(arg.value).startswith("-"):
-                            where[arg.value].append(f"{name}:{node.lineno}")
+    sources = [(name, os.path.join(cli, name)) for name in sorted(os.listdir(cli))
+               if name.endswith(".py")]
+    for name, path in [*sources, ("config.py", os.path.join(repo, "mpirecon", "config.py"))]:
+        for node in ast.walk(ast.parse(open(path).read())):
+            if not isinstance(node, ast.Call):
+                continue
+            called = getattr(node.func, "attr", getattr(node.func, "id", ""))
+            if called in ("add_argument", "flag"):
+                for arg in node.args:
+                    if isinstance(arg, ast.Constant) and str(arg.value).startswith("-"):
+                        where[arg.value].append(f"{name}:{node.lineno}")
     twice = {flag: places for flag, places in where.items()
              if len(places) > 1 and flag not in OWN_MEANING}
     assert twice == {}
+    declared = config_flags()
+    assert all(where[f] == [p for p in where[f] if p.startswith("config.py")]
+               for f in declared if f not in OWN_MEANING), "a configuration flag in cli/"
     assert len(where["--solver-slabs"]) == 1 and where["--report"][0].startswith("flags.py")
+    # reconstruct and plan take each shared flag with its field's help and default
+    parser = build_parser()
+    plan = next(a for a in parser._subparsers._group_actions[0].choices["plan"]._actions
+                if "--solver-slabs" in a.option_strings)
+    rec = next(a for a in parser.reconstruct_parser._actions
+               if "--solver-slabs" in a.option_strings)
+    field = declared["--solver-slabs"][1]
+    assert plan.help == rec.help == field.metadata["help"] and plan.default == field.default

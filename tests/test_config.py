@@ -106,9 +106,10 @@ def test_the_solvers_memory_flags_reach_the_config():
 
 
 def test_every_field_has_one_flag_and_the_flags_defaults_are_the_fields():
-    """config.FIELDS is the one table from flag to field: it covers every field of every
-    section, names only flags reconstruct has, and the configuration the flags make by
-    default is the dataclasses' own default (the defaults agree where both say one)."""
+    """Each field declares its own flag (config.flag), and config.FIELDS, made from them, is
+    the one table from flag to field: it covers every field of every section, names only
+    flags reconstruct has, and the configuration the flags make by default is the
+    dataclasses' own default (the parser takes its defaults from the fields)."""
     import dataclasses
 
     from mpirecon.cli.main import build_parser
@@ -126,7 +127,7 @@ def test_every_field_has_one_flag_and_the_flags_defaults_are_the_fields():
             paths |= {f"{field.name}.{f.name}" for f in dataclasses.fields(value)}
         else:
             paths.add(field.name)
-    assert paths - set(WITHOUT_FLAGS) == set(FIELDS.values()) - set(OWN_ARGUMENTS)
+    assert paths - set(WITHOUT_FLAGS) == set(FIELDS.values()) - set(OWN_ARGUMENTS.values())
     assert config_from_args(parser.parse_args(["reconstruct", "s.h5"])) == config.validate()
     given = config_from_args(parser.parse_args(["reconstruct", "s.h5", "--normals", "radius",
                                                 "--normal-radius", "0.5", "--solver-slabs",

@@ -49,6 +49,15 @@ def triple(text: str) -> tuple[float, float, float]:
     return values
 
 
+def grid(text: str) -> tuple[int, int]:
+    from ..geometry.grid import parse_grid
+
+    try:
+        return parse_grid(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 class Parser(argparse.ArgumentParser):
     """argparse that raises instead of exiting, so every rank reports through one path."""
 

@@ -1,11 +1,21 @@
-"""The flags that several commands take, each declared once here with one help text:
-reconstruct's and plan's sizing of the run, reconstruct's and merge's extra outputs, and the
-options that shape a store (ingest, and reconstruct given point files).
-tests/test_cli_errors.py checks that no other flag is declared twice."""
+"""The flags that several commands take, each declared once: the configuration's, made from
+its fields' own metadata (config.flag) for reconstruct, plan and merge alike; reconstruct's and
+merge's extra outputs; the options that shape a store (ingest, and reconstruct given point
+files). tests/test_cli_errors.py checks that no other flag is declared twice."""
 
 from __future__ import annotations
 
-from .args import add_frame_flags, memory, number, positive_int
+from .args import (
+    add_frame_flags,
+    grid,
+    int_list,
+    memory,
+    number,
+    number_list,
+    positive_int,
+    triple,
+    word_list,
+)
 
 
 def add_extra_outputs(group) -> None:
@@ -19,54 +29,52 @@ def add_extra_outputs(group) -> None:
                             "(tileset.json, one glb per tile; needs the store's CRS)")
 
 
-def add_threads(group) -> None:
-    group.add_argument("--threads", type=positive_int, default=None,
-                       help="threads per rank (default: node cores / ranks on the node)")
+# reconstruct's --help groups the configuration's flags by their fields' group (config.flag)
+GROUPS = {"chunks": "chunks", "poisson": "poisson",
+          "surfaces": "ball pivoting (--method bpa) and alpha shapes (--method alpha)",
+          "normals": "normals", "seams": "seams", "points": "points", "runs": "runs"}
+READERS = {"number": number, "positive_int": positive_int, "memory": memory,
+           "int_list": int_list, "number_list": number_list, "triple": triple,
+           "word_list": word_list, "grid": grid}
+EXCLUSIVE = ({"--depth", "--resolution"},)  # a command line gives one of these at most
 
 
-def add_split_and_overlap(group) -> None:
-    group.add_argument("--split", default="uniform",
-                       help="uniform: equal chunk widths (default); balanced: a k-d split, "
-                            "columns at point-count quantiles of x, then each column's rows "
-                            "at its own quantiles of y; cost: the same at quantiles of the "
-                            "predicted time (both from the cell index)")
-    group.add_argument("--overlap", type=number, default=0.05,
-                       help="fraction of a chunk's width read beyond each side (default 0.05)")
+def add_config_flags(parser, names=None) -> dict:
+    """The configuration's flags, each made from its field's metadata (config.flag): its
+    default, help, metavar, choices and reader. ``names``: only these, into ``parser``
+    itself (plan, merge); None: every one, into the group of ``GROUPS`` its field names,
+    made in that order (reconstruct). Returns the groups made, by name."""
+    from ..config import config_flags
+
+    declared = config_flags()
+    groups: dict = {}
+    if names is None:
+        groups = {key: parser.add_argument_group(title) for key, title in GROUPS.items()}
+    exclusive: dict = {}
+    for name, (_, field) in declared.items():
+        if names is not None and name not in names:
+            continue
+        container = parser if names is not None else groups[field.metadata["group"]]
+        pair = next((p for p in EXCLUSIVE if name in p), None)
+        if pair is not None:
+            key = (id(container), frozenset(pair))
+            if key not in exclusive:
+                exclusive[key] = container.add_mutually_exclusive_group()
+            container = exclusive[key]
+        _add_flag(container, name, field)
+    missing = set(names or ()) - set(declared)
+    if missing:
+        raise ValueError(f"not flags of the configuration: {sorted(missing)}")
+    return groups
 
 
-def add_depth_or_resolution(group) -> None:
-    size = group.add_mutually_exclusive_group()
-    size.add_argument("--depth", type=positive_int, default=None,
-                      help="octree depth per chunk, 1..16: the finest cell at which the "
-                           "largest chunk fits it (default 9)")
-    size.add_argument("--resolution", type=number, default=None,
-                      help="finest cell width in store units (instead of --depth)")
-
-
-def add_solver(group, choices=None) -> None:
-    group.add_argument("--solver", default="auto", choices=choices,
-                       help="distributed: one Poisson solve over all chunks by PoissonRecon's "
-                            "server (rank 0) and clients (the ranks), built by "
-                            "scripts/build_poissonrecon.sh: seamless; open3d: Open3D's "
-                            "Poisson, one solve per chunk; auto (default): distributed, unless "
-                            "the run has --workdir or --chunks or the programs are missing, "
-                            "and open3d if the distributed solve fails")
-
-
-def add_solver_sizing(group) -> None:
-    """The distributed solve's slabs and the memory of its processes."""
-    group.add_argument("--solver-slabs", type=positive_int, default=None,
-                       help="distributed solve: slabs along x, dealt out to the ranks' clients "
-                            "(default: from the surface's size and --solver-slab-memory; at "
-                            "most 4096); the mesh depends on the slabs, never on the ranks")
-    group.add_argument("--solver-slab-memory", type=memory, default=None, metavar="SIZE",
-                       help="distributed solve: the memory a client may take for one slab "
-                            "(default 1G), which sets the number of slabs; a client holds one "
-                            "slab at a time, whatever its share")
-    group.add_argument("--solver-server-memory", type=memory, default=None, metavar="SIZE",
-                       help="distributed solve: the memory the server (beside rank 0) may take "
-                            "(default 1G); it solves the whole space down to the partitions, "
-                            "so it caps how many slabs a large survey can have")
+def _add_flag(container, name: str, field) -> None:
+    meta = field.metadata
+    if meta["parse"] == "switch":
+        container.add_argument(name, action="store_true", help=meta["help"])
+        return
+    container.add_argument(name, type=READERS.get(meta["parse"]), default=field.default,
+                           metavar=meta["metavar"], choices=meta["choices"], help=meta["help"])
 
 
 def add_store_options(group) -> None:

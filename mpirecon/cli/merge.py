@@ -10,7 +10,7 @@ from .common import (
     set_openmp_threads,
     setup_logging,
 )
-from .flags import add_extra_outputs, add_threads
+from .flags import add_config_flags, add_extra_outputs
 
 
 def add_parser(sub, common) -> None:
@@ -21,7 +21,7 @@ def add_parser(sub, common) -> None:
     mer.add_argument("-o", "--output", required=True,
                      help="mesh to write (.ply, .h5, .glb or .obj)")
     add_extra_outputs(mer)
-    add_threads(mer)
+    add_config_flags(mer, ("--threads",))
     mer.add_argument("--min-coverage", type=number, default=None, metavar="FRACTION",
                      help="as reconstruct's (default: the run's own)")
 

@@ -14,7 +14,7 @@ from ..planning.plan import RunPlan, choose_grid, make_plan
 from ..store.filters import without_z_outliers
 from ..store.format import read_meta
 from .args import memory, positive_int
-from .flags import add_depth_or_resolution, add_solver, add_solver_sizing, add_split_and_overlap
+from .flags import add_config_flags
 from .summary import LISTED_RANKS, LISTED_ROWS, WIDTH, figures, rows_to_show
 
 
@@ -137,15 +137,14 @@ def add_parser(sub, common) -> None:
     where.add_argument("--grid", default=None, help="chunks along x and y, NXxNY")
     where.add_argument("--max-memory-per-rank", type=memory, default=None, metavar="SIZE",
                        help="choose the grid with the fewest chunks that fits SIZE per rank")
-    add_depth_or_resolution(pla)
-    add_split_and_overlap(pla)
+    add_config_flags(pla, ("--depth", "--resolution", "--split", "--overlap"))
     pla.add_argument("--ranks", type=positive_int, default=1,
                      help="ranks to plan for (default 1)")
     pla.add_argument("--with-workdir", action="store_true",
                      help="plan for a run with --workdir (finished chunks wait on disk, so a "
                           "rank needs its largest chunk's memory, not the sum)")
-    add_solver(pla, choices=("auto", "open3d", "distributed"))
-    add_solver_sizing(pla)
+    add_config_flags(pla, ("--solver", "--solver-slabs", "--solver-slab-memory",
+                           "--solver-server-memory"))
     pla.add_argument("--json", default=None,
                      help="also write the plan as JSON here (every chunk and rank)")
     pla.add_argument("--full", action="store_true",
