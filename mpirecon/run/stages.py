@@ -14,7 +14,6 @@ import time
 import traceback
 from dataclasses import dataclass
 
-
 from ..atomic import temporary_dir
 from ..context import RunContext, RunRecord
 from ..errors import ChunkError, InputError, MpireconError, SolveFailed
