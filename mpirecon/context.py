@@ -44,6 +44,7 @@ class RunRecord:
     distributed_solve: dict | None = None  # the solve's own figures (poissonrecon/solve.py)
     surfaces_wait: str | None = None     # where the distributed solve's cuts waited
     finished_meshes_wait: str | None = None
+    heights: dict | None = None          # how the 3D Tiles' heights went to the ellipsoid
 
     ALWAYS = ("threads_per_rank", "extent_xy", "memory_per_rank", "density_threshold")
 

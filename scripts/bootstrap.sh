@@ -36,8 +36,10 @@ command -v "$PYTHON" >/dev/null || { say "$PYTHON not found: install Python 3.10
 mkdir -p "$LOGS"
 
 # ---- 1. system packages ----------------------------------------------------------------------
-# libusb and libgomp: open3d's shared library needs them to import.
-APT_PACKAGES=(openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config libusb-1.0-0 libgomp1)
+# libusb and libgomp: open3d's shared library needs them to import. proj-data: the EGM96 geoid
+# grid (egm96_15.gtx) that moves a survey's heights to the ellipsoid for 3D Tiles
+APT_PACKAGES=(openmpi-bin libopenmpi-dev libhdf5-openmpi-dev pkg-config libusb-1.0-0 libgomp1
+              proj-data)
 need_apt=()
 if command -v dpkg-query >/dev/null 2>&1; then
     for p in "${APT_PACKAGES[@]}"; do

@@ -14,7 +14,7 @@ echo "== reconstruct the tiles on $RANKS ranks, grid $GRID, depth $DEPTH -> out/
 echo "   3D Tiles (ingested first into the store out/montpellier.h5, which the next run reuses)"
 "${MPIRUN[@]}" -n "$RANKS" "$PY" -m mpirecon reconstruct examples/data/montpellier/*.laz \
     --store out/montpellier.h5 -o out/montpellier.ply --grid "$GRID" --depth "$DEPTH" --report out/montpellier-report.json \
-    --3dtiles out/montpellier-3dtiles
+    --3dtiles out/montpellier-3dtiles --vertical-datum EPSG:5720  # the tiles' heights: NGF-IGN69
 echo "== quality: distance from every input point to the mesh"
 "$PY" -m mpirecon evaluate out/montpellier.ply out/montpellier.h5 --sample 405937 --grid "$GRID" \
     | tee out/montpellier-quality.json

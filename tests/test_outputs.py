@@ -34,7 +34,7 @@ def merged(tmp_path_factory):
     and a merge of it into any output."""
     out = tmp_path_factory.mktemp("outputs")
     store = str(out / "mont.h5")
-    ingest(TILES[:2], store)
+    ingest(TILES[:2], store, vertical_datum="EPSG:5720")  # the tiles' heights are IGN69's
     work = str(out / "work")
     proc = run_mpirecon(["reconstruct", store, "--grid", "2x2", "--depth", "7", "--threads",
                          "1", "--solver", "open3d", "--workdir", work, "--chunks", "0,1,2,3"],
@@ -308,9 +308,11 @@ def glb_arrays(path):
 
 @pytest.fixture(scope="module")
 def tileset_dir(merged):
-    """The 3D Tiles tileset of the merged mesh (2x2 chunks: four leaves under one root)."""
+    """The 3D Tiles tileset of the merged mesh (2x2 chunks: four leaves under one root), and
+    the merge's report beside it."""
     folder = merged[0] / "tiles3d"
-    merged[2]("mesh-3dtiles.ply", "--3dtiles", str(folder))
+    merged[2]("mesh-3dtiles.ply", "--3dtiles", str(folder), "--report",
+              str(merged[0] / "tiles3d-report.json"))
     return folder
 
 
@@ -354,10 +356,16 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
 
     walk(root, 0, np.zeros(3))
     assert sorted(levels) == [0, 1] and len(levels[1]) == 4  # 2x2 chunks: leaves and a root
-    # georeferenced: the leaves back in Lambert-93 lie on the merged mesh's vertices
-    back = Transformer.from_crs("EPSG:4978", read_meta(store).crs, always_xy=True)
+    # georeferenced: the leaves back in Lambert-93, less the geoid's undulation that raised
+    # their IGN69 heights to the ellipsoid (EGM96: no IGN69 grid is installed), lie on the
+    # merged mesh's vertices
+    assert tileset["extras"]["heights"]["grid"] == "egm96_15.gtx"
+    geodetic = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+    plane = Transformer.from_crs("EPSG:4979", read_meta(store).crs, always_xy=True)
     leaves = np.vstack([ecef for ecef, _ in levels[1]])
-    x, y, z = back.transform(leaves[:, 0], leaves[:, 1], leaves[:, 2])
+    lon, lat, h = geodetic.transform(leaves[:, 0], leaves[:, 1], leaves[:, 2])
+    x, y, _ = plane.transform(lon, lat, h)
+    z = h - egm96_undulations(lon, lat)
     gap, _ = cKDTree(reference.vertices).query(np.column_stack([x, y, z]))
     assert np.percentile(gap, 99) < 0.01
     # crack-free: every level keeps the leaves' open edges (borders and holes), so no two
@@ -370,6 +378,13 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
         assert gap.max() < 1e-3
     n_root = sum(len(t) for _, t in levels[0])
     assert n_root < 0.5 * sum(len(t) for _, t in levels[1])  # the root is coarser
+
+
+def egm96_undulations(lon, lat) -> np.ndarray:
+    """EGM96's geoid undulation at each place, by PROJ's vgridshift on its grid."""
+    from test_heights import egm96_undulation
+
+    return np.array([egm96_undulation(a, b) for a, b in zip(lon, lat)])
 
 
 def open_edge_middles(tiles) -> np.ndarray:
@@ -472,7 +487,26 @@ def test_3d_tiles_open_in_cesiumjs_at_montpellier_and_switch_levels(tileset_dir,
     seen = readers.cesium_views(str(tileset_dir), str(tmp_path))  # at readers.lod_ranges
     assert "error" not in seen and seen["failures"] == [] and seen["errors"] == []
     assert 43.55 < seen["lat"] < 43.65 and 3.80 < seen["lon"] < 3.95  # Montpellier
-    root = json.load(open(tileset_dir / "tileset.json"))["root"]
+    tileset = json.load(open(tileset_dir / "tileset.json"))
+    root = tileset["root"]
+    # CesiumJS puts the root where the tileset says (its bounding sphere's centre at the
+    # height pyproj gives its box's centre), and there the survey's height plus the geoid's
+    # undulation is that height: the point lies within the survey's heights (every leaf
+    # vertex is checked to 1 cm: test_3d_tiles_are_valid_georeferenced_and_crack_free_...)
+    from pyproj import Transformer
+
+    geodetic = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+    transform = np.array(root["transform"]).reshape(4, 4).T
+    centre = transform[:3, 3] + np.array(root["boundingVolume"]["box"][:3])
+    lon, lat, h = geodetic.transform(*centre)
+    assert seen["height"] == pytest.approx(h, abs=0.5)
+    survey = h - egm96_undulations([lon], [lat])[0]
+    z = read_meta(str(tileset_dir.parent / "mont.h5")).bbox[2::3]
+    assert z[0] < survey < z[1], (survey, z)
+    heights = tileset["extras"]["heights"]
+    report = json.load(open(tileset_dir.parent / "tiles3d-report.json"))
+    assert heights["grid"] == report["resolved"]["heights"]["grid"] == "egm96_15.gtx"
+    assert heights["vertical_datum"] == "EPSG:5720" and "fr_ign_RAF20.tif" in heights["warning"]
     root_file = os.path.basename(root["content"]["uri"])
     leaves = sorted(os.path.basename(c["content"]["uri"]) for c in root["children"])
     far, middle, near, nearest = seen["views"]

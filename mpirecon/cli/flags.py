@@ -86,6 +86,12 @@ def add_store_options(group) -> None:
     group.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
                        help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
                             "without one); inputs that record another are refused")
+    group.add_argument("--vertical-datum", default=None, metavar="EPSG:N|ellipsoidal",
+                       help="the heights' vertical datum where the inputs do not record it "
+                            "(most LAS files do not: e.g. EPSG:5720 for NGF-IGN69, EPSG:5703 "
+                            "for NAVD88), or 'ellipsoidal'; 3D Tiles move gravity-related "
+                            "heights to the ellipsoid with PROJ's geoid grid. With reconstruct "
+                            "it overrides the store's")
     group.add_argument("--allow-mixed-crs", action="store_true",
                        help="ingest files whose coordinate systems differ (refused by "
                             "default)")

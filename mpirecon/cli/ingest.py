@@ -36,7 +36,7 @@ def run(args) -> int:
         meta = ingest(args.inputs, args.output, cell_size=args.cell_size, comm=comm,
                       batch=args.batch, allow_mixed_crs=args.allow_mixed_crs,
                       allow_scattered=args.allow_scattered, threads=args.threads,
-                      crs=args.crs)
+                      crs=args.crs, vertical_datum=args.vertical_datum)
         logging.getLogger("mpirecon.store.ingest").info("rank %d: peak RSS %d MB", comm.Get_rank(),
                                                   peak_rss_bytes() // 2**20)
         if comm.Get_rank() == 0:

@@ -168,7 +168,8 @@ def run(args) -> int:
                              tiles=args.tiles, workdir=args.workdir, resume=args.resume,
                              chunks=args.chunks, log_dir=args.log_dir,
                              solver_dir=args.solver_dir, origin=args.origin,
-                             float32=args.float32, tiles3d=args.tiles3d, store_ready=ready)
+                             float32=args.float32, tiles3d=args.tiles3d, store_ready=ready,
+                             vertical_datum=args.vertical_datum)
         raise_if_chunks_failed(report, args.output, args.workdir)
         raise_if_coverage_too_low(report, args.output)
         return 0
@@ -201,5 +202,6 @@ def store_to_read(args, config, comm):
     ready = store_for_inputs(inputs, store, comm, cell_size=args.cell_size, crs=args.crs,
                              allow_mixed_crs=args.allow_mixed_crs,
                              allow_scattered=args.allow_scattered, batch=args.batch,
-                             threads=config.threads, may_ingest=args.chunks is None)
+                             threads=config.threads, may_ingest=args.chunks is None,
+                             vertical_datum=args.vertical_datum)
     return ready.path, ready

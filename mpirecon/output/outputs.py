@@ -18,6 +18,7 @@ class Outputs:
     tiles3d: str | None = None    # --3dtiles DIR
     origin: object = None         # --origin: "auto", "none" or (x, y, z)
     float32: bool = False         # --float32
+    vertical_datum: str = ""      # --vertical-datum: the heights' datum, over the store's
 
     @property
     def frame_options(self) -> tuple:

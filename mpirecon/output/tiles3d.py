@@ -13,13 +13,13 @@ and the other 3D Tiles viewers.
   own chunks once and sends each quarter mesh to the rank that builds its parent (the tiles
   of a level dealt round the ranks), so no rank gathers a level: a rank holds the up to four
   quarters of each tile it builds, about one chunk's mesh each.
-- **Georeferencing**: vertices go from the store's CRS to Earth-centred coordinates
-  (EPSG:4978) with pyproj; each tile's positions are float32 less its own centre, which its
-  transform puts back (the root's holds its Earth-centred centre, a child's its offset from
-  its parent's): float32 rounds to 6e-8 of a tile's half-width (0.03 mm in a 1 km chunk). The
-  store's z is taken as height above the ellipsoid (no geoid grid here: a tileset of
-  orthometric heights sits the geoid undulation, some 50 m in France, off the ellipsoid).
-  Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each
+- **Georeferencing**: vertices go from the store's CRS to longitude, latitude and height
+  above the WGS 84 ellipsoid, their gravity-related heights moved by PROJ's geoid grid
+  (heights.py: a national grid, else EGM96; the choice in the tileset's extras), then to
+  Earth-centred coordinates (EPSG:4978), with pyproj; each tile's positions are float32 less
+  its own centre, which its transform puts back (the root's holds its Earth-centred centre, a
+  child's its offset from its parent's): float32 rounds to 6e-8 of a tile's half-width (0.03
+  mm in a 1 km chunk). Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each
   glb's node turns it, and the viewer turns it back (3D Tiles' y-up convention).
 - **Errors**: a leaf's geometric error is 0; a tile's is the farthest any of its children's
   vertices lies from its mesh, plus its children's largest.
@@ -29,6 +29,7 @@ and the other 3D Tiles viewers.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from types import SimpleNamespace
 
@@ -42,6 +43,9 @@ from ..parallel.collective import first_error
 from ..store.crs import epsg_of
 from .frame import Frame
 from .glb import GlbWriter
+from .heights import height_model
+
+log = logging.getLogger(__name__)
 
 TILESET = "tileset.json"
 QUARTER = 4  # a level holds about a quarter of its children's triangles
@@ -64,13 +68,16 @@ def prepare_3dtiles_dir(directory: str, crs: str) -> None:
 
 
 class Earth:
-    """The store's CRS to Earth-centred coordinates, less an origin."""
+    """The store's CRS to Earth-centred coordinates (its heights above ``vertical_datum``
+    moved to the ellipsoid: heights.py), less an origin."""
 
-    def __init__(self, crs: str, middle):
+    def __init__(self, crs: str, middle, vertical_datum: str = ""):
         from pyproj import Transformer
 
         self.crs = crs
-        self.to_ecef = Transformer.from_crs(crs, "EPSG:4978", always_xy=True)
+        self.heights, self.to_geodetic = height_model(crs, vertical_datum, middle)
+        self.to_ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+        self.middle = [float(v) for v in middle]
         middle = np.asarray(middle, dtype=np.float64)[None, :]
         self.origin = self.ecef(middle)[0]
         step = 1.0  # the projection's Jacobian at the middle, for the normals
@@ -78,7 +85,8 @@ class Earth:
         self.jacobian = (ahead - self.origin).T / step
 
     def ecef(self, xyz: np.ndarray) -> np.ndarray:
-        x, y, z = self.to_ecef.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        lon, lat, h = self.to_geodetic.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        x, y, z = self.to_ecef.transform(lon, lat, h)
         return np.column_stack([x, y, z])
 
     def placed(self, mesh: Mesh) -> Mesh:
@@ -163,14 +171,21 @@ def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> tuple[dict,
 
 
 def write_3dtiles(comm, directory: str, meshes: dict, grid, crs: str, middle,
-                  colours: bool) -> dict | None:
+                  colours: bool, vertical_datum: str = "") -> dict | None:
     """Collective. ``meshes``: this rank's chunk meshes by chunk id (or MeshOnDisk);
-    ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank).
+    ``grid``: (nx, ny); ``middle``: the run extent's middle (the same on every rank);
+    ``vertical_datum``: the heights' (heights.py; rank 0 logs how they were moved).
     Every rank writes its leaves; each coarser tile is built by one rank (parent_owner) from
     its children's quarter meshes, sent to it. Returns the tileset on rank 0 (None
     elsewhere), for write_tileset once the merged mesh is written too. Raises OutputError on
     every rank."""
-    earth, nx = Earth(crs, middle), grid[0]
+    earth, nx = Earth(crs, middle, vertical_datum), grid[0]
+    if comm.Get_rank() == 0:
+        if earth.heights.warning:
+            log.warning("3D Tiles: %s", earth.heights.warning)
+        elif earth.heights.grid:
+            log.info("3D Tiles: heights moved to the ellipsoid by %s (%s)",
+                     earth.heights.grid, earth.heights.description)
 
     def leaves():
         made, up = {}, {}
@@ -302,8 +317,10 @@ def _tileset(tiles, root, earth: Earth) -> dict:
     nothing = float(2.0 * np.linalg.norm(half))
     return {"asset": {"version": "1.1", "generator": f"mpirecon {__version__}"},
             "geometricError": max(nothing, body["geometricError"], 1.0), "root": body,
-            # the store's CRS in full, which the transforms left behind (its EPSG code if any)
-            "extras": {"crs": earth.crs, "epsg": epsg_of(earth.crs)}}
+            # the store's CRS in full, which the transforms left behind (its EPSG code if any),
+            # the store point at the root's origin, and how its heights were moved
+            "extras": {"crs": earth.crs, "epsg": epsg_of(earth.crs), "origin": earth.middle,
+                       "heights": earth.heights.record()}}
 
 
 def write_tileset(directory: str, tileset: dict) -> None:

@@ -45,6 +45,7 @@ from ..parallel.timeline import Timeline
 from ..planning.plan import make_plan, warn_if_finer_than_the_data
 from ..poissonrecon.solve import choose_solver
 from ..store.filters import clip_extent, without_z_outliers
+from ..store.crs import given_vertical_datum
 from ..store.format import mpio_available, read_meta
 from ..store.reuse import StoreReady
 from . import faults
@@ -62,7 +63,8 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
                 workdir: str | None = None, resume: bool = False,
                 chunks: list[int] | None = None, log_dir: str | None = None,
                 solver_dir: str | None = None, origin=None, float32: bool = False,
-                tiles3d: str | None = None, store_ready: StoreReady | None = None) -> dict:
+                tiles3d: str | None = None, store_ready: StoreReady | None = None,
+                vertical_datum: str | None = None) -> dict:
     """Mesh ``store`` into ``output`` (binary PLY; HDF5 for .h5, binary glTF for .glb, OBJ for
     .obj: by its extension) on every rank of ``comm``,
     and with ``tiles`` one PLY per chunk into that directory; return the report on every rank.
@@ -77,8 +79,11 @@ def reconstruct(store: str, output: str | None, config: ReconstructionConfig, co
     (output/frame.py; .glb and .obj are always written less an origin). ``tiles3d``: also a
     3D Tiles tileset with levels of detail into that directory (output/tiles3d.py).
     ``store_ready`` (store/reuse.py): how ``store`` was just made from point files (its ingest
-    then starts the run's clock and timeline) or found unchanged."""
-    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32)
+    then starts the run's clock and timeline) or found unchanged. ``vertical_datum``
+    ("EPSG:5720", "ellipsoidal"): the heights' datum for the 3D Tiles, over the store's
+    (output/heights.py)."""
+    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32,
+                      given_vertical_datum(vertical_datum))
     check_request(config, outputs, workdir=workdir, resume=resume, chunks=chunks)
     comm = comm.Dup()  # library traffic stays off the caller's communicator
     try:

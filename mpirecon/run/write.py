@@ -70,7 +70,9 @@ def write_outputs(ctx: RunContext, results, outputs: Outputs, coverage: dict,
                     comm, tiles3d, {r.chunk.id: r.mesh for r in results}, ctx.config.grid,
                     ctx.meta.crs,
                     ((b[0] + b[3]) / 2, (b[1] + b[4]) / 2, (b[2] + b[5]) / 2),
-                    ctx.meta.has_colours)
+                    ctx.meta.has_colours, outputs.vertical_datum or ctx.meta.vertical_datum)
+                if tileset is not None:  # rank 0's: how the heights were moved
+                    ctx.record.heights = tileset["extras"]["heights"]
         parts, pieces = _final_parts(results, my_plans, ctx)
         layout = merge.layout if rank == 0 else None
         with ctx.timeline.stage("write mesh"):

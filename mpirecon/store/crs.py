@@ -86,3 +86,49 @@ def esri_wkt(wkt: str) -> str:
         return crs.to_wkt("WKT1_ESRI")
     except Exception:  # a system ESRI's dialect cannot say (a compound one): keep the WKT
         return crs.to_wkt()
+
+
+ELLIPSOIDAL = "ellipsoidal"  # --vertical-datum: the heights are already above the ellipsoid
+
+
+def vertical_datum_of(wkt: str) -> str:
+    """The vertical system that a compound system names ("EPSG:N" where PROJ identifies it,
+    else its WKT); "" for a system without one (most LAS files: the heights' datum unsaid)."""
+    crs = _parsed(wkt) if wkt else None
+    if crs is None or not crs.is_compound:
+        return ""
+    vertical = next((c for c in crs.sub_crs_list if c.is_vertical), None)
+    return _spelled(vertical) if vertical is not None else ""
+
+
+def horizontal_of(wkt: str) -> str:
+    """A compound system's horizontal part (WKT), or the system itself."""
+    crs = _parsed(wkt) if wkt else None
+    if crs is None or not crs.is_compound:
+        return wkt
+    return next((c for c in crs.sub_crs_list if not c.is_vertical)).to_wkt()
+
+
+def given_vertical_datum(text: str | None) -> str:
+    """--vertical-datum as given: "ellipsoidal", or a vertical system PROJ knows (EPSG:5720,
+    a WKT), spelled "EPSG:N" where it has a code; "" for None. InputError otherwise."""
+    from ..errors import InputError
+
+    if not text:
+        return ""
+    if text.strip().lower() == ELLIPSOIDAL:
+        return ELLIPSOIDAL
+    crs = _parsed(text)
+    if crs is None or not crs.is_vertical:
+        raise InputError(f"--vertical-datum {text!r}: not a vertical coordinate system PROJ "
+                         "knows (give e.g. EPSG:5720 for NGF-IGN69 height, EPSG:5703 for "
+                         "NAVD88, EPSG:5709 for NAP, or 'ellipsoidal')")
+    return _spelled(crs)
+
+
+def _spelled(crs) -> str:
+    try:
+        code = crs.to_epsg(min_confidence=70)
+    except Exception:  # identification can fail deep in PROJ: then its WKT
+        code = None
+    return f"EPSG:{code}" if code else crs.to_wkt()

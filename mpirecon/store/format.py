@@ -13,6 +13,7 @@ Layout (``format_version`` 1, documented in docs/store.md):
     root attributes: format_version, point_count, bbox [xmin ymin zmin xmax ymax zmax],
                      cell_origin [x0 y0], cell_size, cell_shape [NCX NCY], crs,
                      sources (JSON: each input's path, size, mtime_ns, points, crs),
+                     vertical_datum (the heights': "EPSG:N", a WKT, "ellipsoidal" or ""),
                      rgb_max, ingest_options (JSON: the options that shaped the store),
                      surface_z [zlo zhi]   the z range of its surfaces: points beyond it are
                                            isolated (birds, multipath; zrange.py)
@@ -64,6 +65,9 @@ class StoreMeta:
     epsg: int | None = None           # crs's EPSG code, found at ingest (0: it has none);
     #                                   None: a store from before ingest recorded it
     ingest_options: str = ""          # ingest's options as JSON (store/reuse.py compares them)
+    # the heights' vertical datum (store/crs.vertical_datum_of: "EPSG:5720", a WKT, or
+    # "ellipsoidal"); "": unsaid, by the inputs and at ingest (output/heights.py warns)
+    vertical_datum: str = ""
 
     @property
     def bbox_xy(self) -> tuple[float, float, float, float]:
@@ -208,7 +212,8 @@ def read_meta(path: str) -> StoreMeta:
                                     if "surface_z" in f.attrs else None),
                          z_outliers=tuple(int(v) for v in f.attrs.get("z_outliers", (0, 0))),
                          epsg=int(f.attrs["crs_epsg"]) if "crs_epsg" in f.attrs else None,
-                         ingest_options=_text(f.attrs.get("ingest_options", "")))
+                         ingest_options=_text(f.attrs.get("ingest_options", "")),
+                         vertical_datum=_text(f.attrs.get("vertical_datum", "")))
 
 
 def _text(value) -> str:

@@ -41,7 +41,7 @@ from ..atomic import check_directory, temporary_dir
 from ..errors import InputError
 from ..parallel.collective import first_error, on_root, raise_if_any
 from ..parallel.h5files import write_hdf5_atomically
-from .crs import epsg_of, given_crs, same_crs
+from .crs import epsg_of, given_crs, given_vertical_datum, same_crs, vertical_datum_of
 from .format import (
     ATTRIBUTE_DTYPES,
     FORMAT_VERSION,
@@ -74,14 +74,15 @@ def split_files(inputs: list[str], n: int) -> list[list[int]]:
 def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=None,
            batch: int = DEFAULT_BATCH, allow_mixed_crs: bool = False,
            allow_scattered: bool = False, threads: int | None = None,
-           crs: str | None = None) -> StoreMeta:
+           crs: str | None = None, vertical_datum: str | None = None) -> StoreMeta:
     """Build the store from the input files. Collective on ``comm`` (None: this process
     alone), which is duplicated so that ingest's messages never meet the caller's. Returns the
     store's metadata on every rank; raises the same InputError on every rank on failure,
     leaving no store behind. ``threads``: LAZ decoding threads per rank (default: the node's
     cores divided among its ranks). ``crs`` ("EPSG:2154", a WKT): the coordinate system of
     inputs that record none (XYZ, NPY, LAS without one); inputs that record another are
-    refused."""
+    refused. ``vertical_datum`` ("EPSG:5720", "ellipsoidal"): the heights' datum where the
+    inputs do not say it (a compound system does); it overrides theirs."""
     from mpi4py import MPI
 
     from ..parallel.node import ranks_on_this_node, threads_per_rank
@@ -91,13 +92,14 @@ def ingest(inputs: list[str], output: str, cell_size: float | None = None, comm=
     try:
         return _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
                        allow_scattered, given_crs(crs),
-                       options_record(cell_size, crs, allow_mixed_crs, allow_scattered))
+                       options_record(cell_size, crs, allow_mixed_crs, allow_scattered),
+                       given_vertical_datum(vertical_datum))
     finally:
         comm.Free()
 
 
 def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
-            allow_scattered, crs="", options="") -> StoreMeta:
+            allow_scattered, crs="", options="", vertical_datum="") -> StoreMeta:
     from mpi4py import MPI
 
     # a directory: its point files, listed once (not by every rank on a shared filesystem)
@@ -121,7 +123,8 @@ def _ingest(inputs, output, cell_size, comm, batch, allow_mixed_crs,
     raise_if_any(comm, error)
     meta, attributes = _agree(comm, inputs, output, stats, cell_size, allow_mixed_crs,
                               allow_scattered, crs)
-    meta = dataclasses.replace(meta, ingest_options=options)
+    meta = dataclasses.replace(meta, ingest_options=options,
+                               vertical_datum=vertical_datum or vertical_datum_of(meta.crs))
 
     counts, error = None, None
     n_cells = meta.cell_shape[0] * meta.cell_shape[1]
@@ -330,6 +333,7 @@ def _create_layout(fh, meta: StoreMeta, attributes, offsets, write_index: bool) 
     fh.attrs["sources"] = json.dumps(list(meta.sources))
     fh.attrs["rgb_max"] = meta.rgb_max
     fh.attrs["ingest_options"] = meta.ingest_options
+    fh.attrs["vertical_datum"] = meta.vertical_datum
 
 
 def _write_points(fh, output, inputs, mine, batch, meta, attributes, first_row, counts,

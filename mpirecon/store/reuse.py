@@ -126,7 +126,7 @@ class StoreReady:
 def store_for_inputs(inputs: list[str], store: str, comm, *, cell_size=None, crs=None,
                      allow_mixed_crs: bool = False, allow_scattered: bool = False,
                      batch: int | None = None, threads: int | None = None,
-                     may_ingest: bool = True) -> StoreReady:
+                     may_ingest: bool = True, vertical_datum: str | None = None) -> StoreReady:
     """Collective: ``store`` reused for the point files and directories ``inputs``, or ingested
     from them on every rank of ``comm`` (ingest.py), with the reason in the log; where
     ``may_ingest`` is False (jobs of an array, which would all ingest at once) a store that
@@ -161,5 +161,5 @@ def store_for_inputs(inputs: list[str], store: str, comm, *, cell_size=None, crs
                  "with the same files reuse it", len(files), store, comm.Get_size(), why)
     ingest(files, store, cell_size=cell_size, comm=comm, batch=batch or DEFAULT_BATCH,
            allow_mixed_crs=allow_mixed_crs, allow_scattered=allow_scattered, threads=threads,
-           crs=crs)
+           crs=crs, vertical_datum=vertical_datum)
     return StoreReady(store, len(files), why, started, time.perf_counter())
