@@ -55,6 +55,37 @@ def reference(merged):
     return read_mesh(merged[2]("mesh.ply"))
 
 
+def nearest_majority(vertices, store, sample=3000):
+    """(sampled vertex rows, the class of each one's 8 nearest points of the whole store by
+    majority, ties to the nearest of the tied): the rule, written here with a Counter, apart
+    from surface/classes.py's."""
+    from collections import Counter
+
+    from scipy.spatial import cKDTree
+
+    with h5py.File(store) as f:
+        points, codes = f["points/xyz"][...], f["points/classification"][...]
+    rows = np.random.default_rng(7).choice(len(vertices), min(sample, len(vertices)),
+                                           replace=False)
+    _, nearest = cKDTree(points).query(vertices[rows], k=8)
+    expected = []
+    for near in nearest:
+        votes = Counter(codes[near].tolist())
+        most = max(votes.values())
+        expected.append(next(int(codes[i]) for i in near if votes[int(codes[i])] == most))
+    return rows, np.array(expected)
+
+
+def test_every_vertex_of_the_ply_carries_the_class_of_its_nearest_points(merged, reference):
+    """The merged PLY's vertex property "classification", against the rule applied here to
+    the whole store: the chunk's own points, which the run used, hold every vertex's nearest
+    points (a tie between equally near points may fall either way: at most 0.1%)."""
+    assert reference.classes is not None and reference.classes.dtype == np.uint8
+    rows, expected = nearest_majority(reference.vertices, merged[1])
+    assert (reference.classes[rows] == expected).mean() > 0.999
+    assert {2, 6} <= set(np.unique(reference.classes))  # ground and buildings at least
+
+
 def comment_origin(comments) -> np.ndarray:
     line = next(c for c in comments if c.startswith("mpirecon origin "))
     return np.array([float(v) for v in line.split()[2:5]])
@@ -81,6 +112,13 @@ def test_glb_passes_the_khronos_validator_and_opens_in_two_libraries(merged, ref
     assert positions.dtype == np.float32 and len(positions) == reference.n_vertices
     # float32 less an origin near the data: a millimetre of the float64 coordinates
     assert np.abs(positions + np.array(extras["origin"]) - reference.vertices).max() < 1e-3
+    # the classes as EXT_mesh_features feature IDs into an EXT_structural_metadata table
+    primitive = gltf.meshes[0].primitives[0]
+    assert set(gltf.extensionsUsed) == {"EXT_mesh_features", "EXT_structural_metadata"}
+    assert primitive.extensions["EXT_mesh_features"]["featureIds"][0]["propertyTable"] == 0
+    ids = glb_accessor(gltf, primitive.attributes._FEATURE_ID_0, "u1", 4)[:, 0]
+    np.testing.assert_array_equal(ids, reference.classes)
+    assert glb_class_names(gltf)[6] == "Building" and glb_class_names(gltf)[2] == "Ground"
     mesh = trimesh.load(path, force="mesh", process=False)
     assert len(mesh.vertices) == reference.n_vertices
     assert len(mesh.faces) == reference.n_triangles
@@ -138,8 +176,11 @@ def test_hdf5_mesh_opens_in_meshio_through_its_xdmf(merged, reference):
     np.testing.assert_array_equal(mesh.points, reference.vertices)
     np.testing.assert_array_equal(mesh.cells_dict["triangle"], reference.triangles)
     assert mesh.point_data["normals"].shape == (reference.n_vertices, 3)
+    # the vertices' classes, as the PLY's (checked against the points above)
+    np.testing.assert_array_equal(mesh.point_data["classification"].ravel(), reference.classes)
     with h5py.File(path) as f:
         assert same_crs(f.attrs["crs"], read_meta(merged[1]).crs)
+        np.testing.assert_array_equal(f["classification"][...], reference.classes)
 
 
 def test_a_crs_in_geotiff_keys_is_read_and_two_spellings_are_one(tmp_path):
@@ -296,6 +337,29 @@ def glb_accessor(gltf, index, dtype, width) -> np.ndarray:
     return np.frombuffer(data, dtype=dtype).reshape(-1, width)
 
 
+def glb_class_names(gltf) -> list[str]:
+    """The names column of a pygltflib glb's property table, read from its buffer views."""
+    table = gltf.extensions["EXT_structural_metadata"]["propertyTables"][0]["properties"]
+    blob = gltf.binary_blob()
+
+    def view(k):
+        v = gltf.bufferViews[k]
+        return blob[v.byteOffset:v.byteOffset + v.byteLength]
+
+    text = view(table["name"]["values"])
+    offsets = np.frombuffer(view(table["name"]["stringOffsets"]), "<u4")
+    return [text[a:b].decode() for a, b in zip(offsets[:-1], offsets[1:])]
+
+
+def glb_classes(path) -> np.ndarray:
+    """A glb's feature IDs (the vertices' classes), as stored."""
+    import pygltflib
+
+    gltf = pygltflib.GLTF2().load(path)
+    return glb_accessor(gltf, gltf.meshes[0].primitives[0].attributes._FEATURE_ID_0, "u1",
+                        4)[:, 0]
+
+
 def glb_arrays(path):
     """(positions, triangles) of a glb's one primitive, as stored (pygltflib)."""
     import pygltflib
@@ -348,12 +412,14 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
         assert np.all(np.abs(positions - box[:3]) <= box[[3, 7, 11]] + 1e-3)  # inside its box
         assert np.abs(positions).max() <= box[[3, 7, 11]].max() + 1e-3  # and near its zero
         levels.setdefault(depth, []).append((positions.astype(np.float64) + centre, triangles))
+        classes.setdefault(depth, []).append(glb_classes(str(folder / tile["content"]["uri"])))
         for child in tile.get("children", []):
             assert child["geometricError"] < tile["geometricError"]
             walk(child, depth + 1, centre)
         if not tile.get("children"):
             assert tile["geometricError"] == 0.0
 
+    classes: dict = {}
     walk(root, 0, np.zeros(3))
     assert sorted(levels) == [0, 1] and len(levels[1]) == 4  # 2x2 chunks: leaves and a root
     # georeferenced: the leaves back in Lambert-93, less the geoid's undulation that raised
@@ -366,8 +432,15 @@ def test_3d_tiles_are_valid_georeferenced_and_crack_free_at_every_level(merged, 
     lon, lat, h = geodetic.transform(leaves[:, 0], leaves[:, 1], leaves[:, 2])
     x, y, _ = plane.transform(lon, lat, h)
     z = h - egm96_undulations(lon, lat)
-    gap, _ = cKDTree(reference.vertices).query(np.column_stack([x, y, z]))
+    gap, nearest = cKDTree(reference.vertices).query(np.column_stack([x, y, z]))
     assert np.percentile(gap, 99) < 0.01
+    # each leaf vertex has its class in the merged mesh; the root keeps the classes of the
+    # vertices it keeps (each of its vertices: its nearest leaf vertex's)
+    leaf_classes = np.concatenate(classes[1])
+    assert (leaf_classes == reference.classes[nearest]).mean() > 0.999
+    root_vertices = np.vstack([ecef for ecef, _ in levels[0]])
+    _, near_leaf = cKDTree(leaves).query(root_vertices)
+    assert np.array_equal(np.concatenate(classes[0]), leaf_classes[near_leaf])
     # crack-free: every level keeps the leaves' open edges (borders and holes), so no two
     # neighbouring tiles of any levels open a gap between them; each tile's float32 frame
     # rounds its copy of an edge apart from another's by well under a millimetre
@@ -468,6 +541,13 @@ def test_3d_tiles_load_in_loaders_gl(tileset_dir):
         positions, triangles = glb_arrays(str(tileset_dir / uri))
         assert (tile["vertices"], tile["triangles"]) == (len(positions), len(triangles))
         assert tile["vertices"] > 1000
+        # the feature IDs (the classes) and the property table, as loaders.gl decodes them
+        stored = np.bincount(glb_classes(str(tileset_dir / uri)), minlength=256)
+        ids = {int(k): v for k, v in tile["featureIds"].items()}
+        assert ids == {k: int(n) for k, n in enumerate(stored) if n}
+        table = tile["propertyTable"]
+        assert table["count"] == 256 and table["code"] == list(range(256))
+        assert (table["name"][2], table["name"][6]) == ("Ground", "Building")
     def transforms(tile):
         yield tile["content"]["uri"], tile["transform"]
         for child in tile.get("children", []):
@@ -484,7 +564,7 @@ def test_3d_tiles_open_in_cesiumjs_at_montpellier_and_switch_levels(tileset_dir,
     Montpellier, draws it (the pictures with and without it differ), and swaps the root for
     the leaves as the camera moves in."""
     readers = tiles_readers()
-    seen = readers.cesium_views(str(tileset_dir), str(tmp_path))  # at readers.lod_ranges
+    seen = readers.cesium_views(str(tileset_dir), str(tmp_path), classes_m=150.0)
     assert "error" not in seen and seen["failures"] == [] and seen["errors"] == []
     assert 43.55 < seen["lat"] < 43.65 and 3.80 < seen["lon"] < 3.95  # Montpellier
     tileset = json.load(open(tileset_dir / "tileset.json"))
@@ -516,6 +596,13 @@ def test_3d_tiles_open_in_cesiumjs_at_montpellier_and_switch_levels(tileset_dir,
         assert drawn > (0.002 if view is far else 0.02), (view["range"], drawn)  # not blank
     assert far["drawn"] == [root_file] and middle["drawn"] == [root_file]  # coarse from afar
     assert near["drawn"] == leaves and nearest["drawn"] == leaves  # the leaves from near
+    # styled by class (the tiles' property "code"): buildings red, ground green, vegetation
+    # blue, each a share of the picture that the same view unstyled does not have
+    styled = readers.class_fractions(seen["classes"]["screenshot"])
+    plain = readers.class_fractions(seen["plain"]["screenshot"])
+    assert seen["classes"]["loaded"] and seen["classes"]["errors"] == []
+    for name in ("building", "ground", "vegetation"):
+        assert styled[name] > 0.01 and plain[name] < 0.001, (name, styled, plain)
 
 
 def test_3d_tiles_of_a_store_without_a_crs_are_refused_before_any_work(tmp_path):

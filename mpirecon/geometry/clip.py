@@ -82,7 +82,11 @@ def clip_half_space(mesh: Mesh, axis: int, value: float, keep_below: bool) -> Me
         new_normals = nu + t[:, None] * (nv - nu)
         new_normals /= np.maximum(np.linalg.norm(new_normals, axis=1, keepdims=True), 1e-12)
         normals = np.concatenate([mesh.normals, new_normals[~(on_u | on_v)].astype(np.float32)])
-    grown = Mesh(np.concatenate([mesh.vertices, added]), pieces, colors, normals)
+    classes = None
+    if mesh.classes is not None:  # a vertex made on an edge: the class of its nearer end
+        new_classes = np.where(t < 0.5, mesh.classes[u], mesh.classes[v])
+        classes = np.concatenate([mesh.classes, new_classes[~(on_u | on_v)]])
+    grown = Mesh(np.concatenate([mesh.vertices, added]), pieces, colors, normals, classes)
     return keep_triangles(grown, ~degenerate)
 
 

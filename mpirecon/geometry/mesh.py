@@ -17,6 +17,7 @@ class Mesh:
     triangles: np.ndarray             # (F, 3) int64
     colors: np.ndarray | None = None  # (V, 3) uint8
     normals: np.ndarray | None = None  # (V, 3) float32, unit length
+    classes: np.ndarray | None = None  # (V,) uint8: the LiDAR class (surface/classes.py)
 
     @property
     def n_vertices(self) -> int:
@@ -46,7 +47,9 @@ def keep_triangles(mesh: Mesh, keep: np.ndarray) -> Mesh:
     used, new_index = used_vertices(mesh.n_vertices, triangles)
     colors = mesh.colors[used] if mesh.colors is not None else None
     normals = mesh.normals[used] if mesh.normals is not None else None
-    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors, normals)
+    classes = mesh.classes[used] if mesh.classes is not None else None
+    return Mesh(mesh.vertices[used], new_index[triangles].astype(np.int64), colors, normals,
+                classes)
 
 
 def used_vertices(n_vertices: int, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,6 +104,7 @@ def concatenate(meshes: list[Mesh]) -> Mesh:
         return Mesh.empty()
     with_colors = all(m.colors is not None for m in meshes)
     with_normals = all(m.normals is not None for m in meshes)
+    with_classes = all(m.classes is not None for m in meshes)
     shifts = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
     return Mesh(np.concatenate([m.vertices for m in meshes]).reshape(-1, 3),
                 np.concatenate([m.triangles + s for m, s in zip(meshes, shifts)])
@@ -108,7 +112,8 @@ def concatenate(meshes: list[Mesh]) -> Mesh:
                 np.concatenate([m.colors for m in meshes]).reshape(-1, 3)
                 if with_colors else None,
                 np.concatenate([m.normals for m in meshes]).reshape(-1, 3)
-                if with_normals else None)
+                if with_normals else None,
+                np.concatenate([m.classes for m in meshes]) if with_classes else None)
 
 
 # ---- binary PLY --------------------------------------------------------------------------------

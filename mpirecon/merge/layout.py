@@ -80,4 +80,5 @@ def finalize_part(mesh: Mesh, plan: PartPlan) -> Mesh:
     faces = global_indices(mesh.n_vertices, plan)[mesh.triangles]
     return Mesh(mesh.vertices[keep], faces,
                 mesh.colors[keep] if mesh.colors is not None else None,
-                mesh.normals[keep] if mesh.normals is not None else None)
+                mesh.normals[keep] if mesh.normals is not None else None,
+                mesh.classes[keep] if mesh.classes is not None else None)

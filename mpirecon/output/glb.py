@@ -1,8 +1,9 @@
 """The merged mesh as binary glTF 2.0 (``-o city.glb``), for viewers and game engines.
 
 One mesh, one primitive of triangles: POSITION (float32, less the frame's origin), NORMAL
-(float32, unit), COLOR_0 (normalised unsigned bytes, RGBA) where the store has colour, and
-uint32 indices. glTF is y-up and the store z-up: the one node turns the mesh with a rotation
+(float32, unit), COLOR_0 (normalised unsigned bytes, RGBA) where the store has colour,
+_FEATURE_ID_0 (each vertex's LiDAR class: EXT_mesh_features, with the classes' property table
+in EXT_structural_metadata, features.py) where the store has classes, and uint32 indices. glTF is y-up and the store z-up: the one node turns the mesh with a rotation
 of -90 degrees about x, and records the origin and the CRS in its ``extras`` (a glTF file has
 no place for either). The binary chunk has a fixed layout known from the merge layout, so rank
 0 writes each part at its offsets as it arrives; the JSON chunk, which must give the exact
@@ -22,6 +23,14 @@ import numpy as np
 from .._version import __version__
 from ..errors import OutputError
 from ..geometry.mesh import vertex_normals
+from .features import (
+    ALIGN,
+    FEATURE_STRIDE,
+    feature_id_bytes,
+    features_extension,
+    metadata_extension,
+    property_table_views,
+)
 from .frame import Frame
 
 MAGIC, VERSION, JSON_CHUNK, BIN_CHUNK = 0x46546C67, 2, 0x4E4F534A, 0x004E4942
@@ -39,8 +48,9 @@ def _pad(n: int) -> int:
 class GlbWriter:
     """Writes one GLB: ``part(plan, mesh)`` per chunk, ``strips(faces)``, ``finish()``."""
 
-    def __init__(self, fh, layout, frame: Frame, with_colours: bool, extras: dict):
-        self.fh, self.frame, self.colours = fh, frame, with_colours
+    def __init__(self, fh, layout, frame: Frame, with_colours: bool, extras: dict,
+                 with_classes: bool = False):
+        self.fh, self.frame, self.colours, self.classes = fh, frame, with_colours, with_classes
         self.n_vertices, self.n_faces = layout.vertices, layout.faces
         if self.n_vertices > LARGEST:
             raise OutputError(f"{self.n_vertices} vertices: a glTF mesh indexes at most "
@@ -48,8 +58,19 @@ class GlbWriter:
         sizes = [12 * self.n_vertices, 12 * self.n_vertices]  # positions, normals
         if with_colours:
             sizes.append(4 * self.n_vertices)
+        if with_classes:
+            sizes.append(FEATURE_STRIDE * self.n_vertices)
         sizes.append(12 * self.n_faces)  # indices
-        self.views = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.indices_view = len(sizes) - 1
+        self.table = property_table_views() if with_classes else []
+        sizes += [len(column) for column in self.table]
+        self.sizes, offsets, at = sizes, [], 0
+        for k, size in enumerate(sizes):
+            if k > self.indices_view:  # the property table's columns each start on 8 bytes
+                at = (at + ALIGN - 1) // ALIGN * ALIGN
+            offsets.append(at)
+            at += size
+        self.views = np.array(offsets + [_pad(at)], dtype=np.int64)  # the last: the length
         self.extras = extras
         self.lo = np.full(3, np.inf, dtype=np.float32)
         self.hi = np.full(3, -np.inf, dtype=np.float32)
@@ -81,13 +102,16 @@ class GlbWriter:
             if mesh.colors is not None:
                 colours[:, :3] = np.asarray(mesh.colors, dtype=np.uint8)
             self._view(2, plan.first_vertex, colours)
+        if self.classes:
+            self._view(2 + self.colours, plan.first_vertex,
+                       feature_id_bytes(mesh.classes, mesh.n_vertices))
         self.faces(plan.first_face, mesh.triangles)
 
     def faces(self, first: int, triangles: np.ndarray) -> None:
         triangles = np.asarray(triangles)
         if len(triangles) and (triangles.min() < 0 or triangles.max() >= self.n_vertices):
             raise ValueError(f"a face refers to a vertex past the mesh's {self.n_vertices}")
-        self._view(len(self.views) - 2, first, triangles.astype(np.uint32))
+        self._view(self.indices_view, first, triangles.astype(np.uint32))
 
     def strips(self, faces) -> None:
         if len(faces):
@@ -100,17 +124,27 @@ class GlbWriter:
             {"bufferView": 0, "componentType": FLOAT, "count": n, "type": "VEC3",
              "min": [float(v) for v in lo], "max": [float(v) for v in hi]},
             {"bufferView": 1, "componentType": FLOAT, "count": n, "type": "VEC3"}]
-        views = [{"buffer": 0, "byteOffset": int(self.views[k]),
-                  "byteLength": int(self.views[k + 1] - self.views[k]), "target": ARRAY_BUFFER}
-                 for k in range(len(self.views) - 2)]
+        last = self.indices_view
+
+        def view(k, **more):
+            return {"buffer": 0, "byteOffset": int(self.views[k]),
+                    "byteLength": int(self.sizes[k]), **more}
+
+        views = [view(k, target=ARRAY_BUFFER) for k in range(last)]
+        primitive: dict = {}
         if self.colours:
             attributes["COLOR_0"] = 2
             accessors.append({"bufferView": 2, "componentType": UNSIGNED_BYTE,
                               "normalized": True, "count": n, "type": "VEC4"})
-        last = len(self.views) - 2
-        views.append({"buffer": 0, "byteOffset": int(self.views[last]),
-                      "byteLength": int(self.views[last + 1] - self.views[last]),
-                      "target": ELEMENT_ARRAY_BUFFER})
+        if self.classes:
+            k = 2 + self.colours
+            views[k]["byteStride"] = FEATURE_STRIDE
+            attributes["_FEATURE_ID_0"] = len(accessors)
+            primitive["extensions"] = {"EXT_mesh_features": features_extension()}
+            accessors.append({"bufferView": k, "componentType": UNSIGNED_BYTE, "count": n,
+                              "type": "SCALAR"})
+        views.append(view(last, target=ELEMENT_ARRAY_BUFFER))
+        views += [view(k) for k in range(last + 1, len(self.sizes))]  # the property table
         accessors.append({"bufferView": last, "componentType": UNSIGNED_INT,
                           "count": 3 * self.n_faces, "type": "SCALAR"})
         gltf = {"asset": {"version": "2.0", "generator": f"mpirecon {__version__}"},
@@ -118,9 +152,12 @@ class GlbWriter:
                 "nodes": [{"mesh": 0, "rotation": Z_UP_TO_Y_UP,
                            "extras": {**self.extras, "origin": list(self.frame.origin)}}],
                 "meshes": [{"primitives": [{"attributes": attributes, "indices": len(accessors)
-                                            - 1, "mode": TRIANGLES}]}],
+                                            - 1, "mode": TRIANGLES, **primitive}]}],
                 "buffers": [{"byteLength": int(self.views[-1])}],
                 "bufferViews": views, "accessors": accessors}
+        if self.classes:
+            gltf["extensionsUsed"] = ["EXT_mesh_features", "EXT_structural_metadata"]
+            gltf["extensions"] = {"EXT_structural_metadata": metadata_extension(last + 1)}
         return json.dumps(gltf, separators=(",", ":")).encode("utf-8")
 
     def finish(self) -> None:
@@ -134,6 +171,9 @@ class GlbWriter:
         self.fh.write(struct.pack("<III", MAGIC, VERSION, self.total))
         self.fh.write(struct.pack("<II", self.json_room, JSON_CHUNK) + text)
         self.fh.write(struct.pack("<II", int(self.views[-1]), BIN_CHUNK))
+        for k, column in enumerate(self.table, self.indices_view + 1):
+            self.fh.seek(self.bin_start + int(self.views[k]))
+            self.fh.write(column)
 
 
 def unit_normals(mesh) -> np.ndarray:

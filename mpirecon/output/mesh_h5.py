@@ -5,6 +5,8 @@ Layout (format "mpirecon-mesh", version 1):
     /faces     (F, 3) int64        vertex indices (int64: a city mesh passes 2^31 vertices)
     /normals   (V, 3) float32      unit vertex normals
     /colors    (V, 3) uint8        only when the input had colour
+    /classification (V,) uint8     the LiDAR class of each vertex's nearest points (ASPRS
+                                   codes), only when the input had classes
     /chunks    table: id, first_vertex, vertices, first_face, faces (the seam strips are the
                faces from attribute strip_faces_start to the end)
     attributes: format, format_version, crs, grid, merge, strip_faces_start
@@ -32,7 +34,7 @@ CHUNK_DTYPE = np.dtype([("id", "<i8"), ("first_vertex", "<i8"), ("vertices", "<i
 
 
 def write_merged_h5(comm, path: str, parts, layout, with_colours: bool,
-                    attributes: dict) -> None:
+                    attributes: dict, with_classes: bool = False) -> None:
     """Collective. ``layout`` on rank 0 only (None elsewhere). Raises InputError on every rank
     when the file cannot be written; then no file appears under ``path``."""
     rank = comm.Get_rank()
@@ -68,18 +70,19 @@ def write_merged_h5(comm, path: str, parts, layout, with_colours: bool,
                 return f"{path}: cannot write the mesh: {exc}"
             return None
 
-        error = stream_parts(comm, parts, sink, (with_colours, True))
+        error = stream_parts(comm, parts, sink, (with_colours, True, with_classes))
         if error is None and rank == 0:
             finish(fh)
         return error
 
     write_hdf5_atomically(
         comm, path, parallel,
-        lambda fh: _create(fh, n_vertices, n_faces, with_colours, table, attributes),
+        lambda fh: _create(fh, n_vertices, n_faces, with_colours, table, attributes,
+                           with_classes),
         write, "mesh")
 
 
-def _create(fh, n_vertices, n_faces, with_colours, table, attributes):
+def _create(fh, n_vertices, n_faces, with_colours, table, attributes, with_classes=False):
     fh.attrs["format"] = MESH_FORMAT
     fh.attrs["format_version"] = MESH_FORMAT_VERSION
     for key, value in attributes.items():
@@ -89,6 +92,8 @@ def _create(fh, n_vertices, n_faces, with_colours, table, attributes):
     fh.create_dataset("normals", (n_vertices, 3), dtype="<f4")
     if with_colours:
         fh.create_dataset("colors", (n_vertices, 3), dtype="u1")
+    if with_classes:
+        fh.create_dataset("classification", (n_vertices,), dtype="u1")
     fh.create_dataset("chunks", (len(table),), dtype=CHUNK_DTYPE)
     fh.attrs["strip_faces_start"] = int(table["faces"].sum())
 
@@ -100,6 +105,9 @@ def _write_part(fh, mesh: Mesh, first_vertex: int, first_face: int) -> None:
         fh["normals"][first_vertex:first_vertex + nv] = mesh.normals
         if "colors" in fh:
             fh["colors"][first_vertex:first_vertex + nv] = mesh.colors
+        if "classification" in fh:
+            fh["classification"][first_vertex:first_vertex + nv] = (
+                mesh.classes if mesh.classes is not None else 1)
     if nf:
         fh["faces"][first_face:first_face + nf] = mesh.triangles
 
@@ -122,4 +130,5 @@ def read_mesh_h5(path: str) -> Mesh:
             raise InputError(f"{path}: mesh format version {version}; this mpirecon reads "
                              f"version {MESH_FORMAT_VERSION}")
         return Mesh(fh["vertices"][...], fh["faces"][...],
-                    fh["colors"][...] if "colors" in fh else None, fh["normals"][...])
+                    fh["colors"][...] if "colors" in fh else None, fh["normals"][...],
+                    fh["classification"][...] if "classification" in fh else None)

@@ -54,4 +54,5 @@ def read_mesh(path: str) -> Mesh:
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(f"{path}: faces refer to vertices the file does not have "
                          f"({len(vertices)} vertices, largest index {faces.max()})")
-    return Mesh(vertices, faces, colors, normals)
+    classes = np.asarray(v["classification"], np.uint8) if "classification" in names else None
+    return Mesh(vertices, faces, colors, normals, classes)

@@ -94,7 +94,7 @@ class Earth:
         normals = (mesh.normals if mesh.normals is not None
                    else vertex_normals(mesh.vertices, mesh.triangles))
         turned = np.asarray(normals, dtype=np.float64) @ self.jacobian.T
-        return Mesh(self.ecef(mesh.vertices), mesh.triangles, mesh.colors, turned)
+        return Mesh(self.ecef(mesh.vertices), mesh.triangles, mesh.colors, turned, mesh.classes)
 
 
 def simplified(mesh: Mesh, factor: int = QUARTER) -> Mesh:
@@ -112,13 +112,17 @@ def simplified(mesh: Mesh, factor: int = QUARTER) -> Mesh:
     vertices, faces, _ = s.getMesh()
     vertices = np.asarray(vertices, dtype=np.float64) + centre
     faces = np.asarray(faces, dtype=np.int64)
-    colours = None
-    if mesh.colors is not None:  # each kept vertex takes the colour of the nearest input one
+    colours = classes = None
+    if mesh.colors is not None or mesh.classes is not None:
+        # each kept vertex takes the colour and the class of the nearest input one
         from scipy.spatial import cKDTree
 
         _, nearest = cKDTree(mesh.vertices).query(vertices)
-        colours = np.asarray(mesh.colors)[nearest]
-    return Mesh(vertices, faces, colours, vertex_normals(vertices, faces))
+        if mesh.colors is not None:
+            colours = np.asarray(mesh.colors)[nearest]
+        if mesh.classes is not None:
+            classes = np.asarray(mesh.classes)[nearest]
+    return Mesh(vertices, faces, colours, vertex_normals(vertices, faces), classes)
 
 
 def farthest(points: np.ndarray, mesh: Mesh) -> float:
@@ -161,7 +165,7 @@ def write_glb(path: str, mesh: Mesh, earth: Earth, colours: bool) -> tuple[dict,
 
     def write(tmp):
         with open(tmp, "w+b") as fh:
-            writer = GlbWriter(fh, layout, frame, colours, {})
+            writer = GlbWriter(fh, layout, frame, colours, {}, placed.classes is not None)
             writer.part(SimpleNamespace(first_vertex=0, first_face=0), placed)
             writer.finish()
 

@@ -14,7 +14,8 @@ def xdmf_path(h5_path: str) -> str:
     return os.path.splitext(h5_path)[0] + ".xdmf"
 
 
-def xdmf_text(h5_name: str, n_vertices: int, n_faces: int, with_colours: bool) -> str:
+def xdmf_text(h5_name: str, n_vertices: int, n_faces: int, with_colours: bool,
+              with_classes: bool = False) -> str:
     def item(dataset, rows, width, number, precision):
         return (f'<DataItem Dimensions="{rows} {width}" NumberType="{number}" '
                 f'Precision="{precision}" Format="HDF">{h5_name}:/{dataset}</DataItem>')
@@ -22,6 +23,9 @@ def xdmf_text(h5_name: str, n_vertices: int, n_faces: int, with_colours: bool) -
     attributes = [("normals", "Vector", item("normals", n_vertices, 3, "Float", 4))]
     if with_colours:
         attributes.append(("colors", "Vector", item("colors", n_vertices, 3, "UChar", 1)))
+    if with_classes:
+        attributes.append(("classification", "Scalar",
+                           item("classification", n_vertices, 1, "UChar", 1)))
     lines = ['<?xml version="1.0" ?>',
              '<Xdmf Version="3.0">',
              "  <Domain>",
@@ -39,10 +43,12 @@ def xdmf_text(h5_name: str, n_vertices: int, n_faces: int, with_colours: bool) -
     return "\n".join(lines) + "\n"
 
 
-def write_xdmf(h5_path: str, n_vertices: int, n_faces: int, with_colours: bool) -> str:
+def write_xdmf(h5_path: str, n_vertices: int, n_faces: int, with_colours: bool,
+               with_classes: bool = False) -> str:
     """The sidecar beside ``h5_path`` (written atomically); its path."""
     path = xdmf_path(h5_path)
-    text = xdmf_text(os.path.basename(h5_path), n_vertices, n_faces, with_colours)
+    text = xdmf_text(os.path.basename(h5_path), n_vertices, n_faces, with_colours,
+                     with_classes)
 
     def write(tmp):
         with open(tmp, "w") as fh:

@@ -5,11 +5,14 @@ waiting for their turn)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..errors import MpireconError
 from ..geometry.mesh import Mesh
 from .collective import recv_array, send_array
 
 TAG_VERTICES, TAG_TRIANGLES, TAG_COLOURS, TAG_NORMALS, TAG_HEADER = 11, 12, 13, 14, 15
+TAG_CLASSES = 16
 
 
 def stream_parts(comm, parts, sink, fields: tuple[bool, bool]) -> str | None:
@@ -60,6 +63,9 @@ def _send_mesh(comm, mesh: Mesh, fields) -> None:
         send_array(comm, mesh.colors, 0, TAG_COLOURS)
     if fields[1]:
         send_array(comm, mesh.normals, 0, TAG_NORMALS)
+    if len(fields) > 2 and fields[2]:  # a failed chunk's empty mesh has none
+        send_array(comm, mesh.classes if mesh.classes is not None
+                   else np.zeros(mesh.n_vertices, np.uint8), 0, TAG_CLASSES)
 
 
 def _recv_mesh(comm, source: int, fields) -> Mesh:
@@ -67,4 +73,5 @@ def _recv_mesh(comm, source: int, fields) -> Mesh:
     triangles = recv_array(comm, source, TAG_TRIANGLES)
     colours = recv_array(comm, source, TAG_COLOURS) if fields[0] else None
     normals = recv_array(comm, source, TAG_NORMALS) if fields[1] else None
-    return Mesh(vertices, triangles, colours, normals)
+    classes = recv_array(comm, source, TAG_CLASSES) if len(fields) > 2 and fields[2] else None
+    return Mesh(vertices, triangles, colours, normals, classes)

@@ -24,6 +24,7 @@ from ..poissonrecon.cut import finish_shared
 from ..store.filters import read_chunk
 from ..store.reader import StoreReader
 from ..surface.chunk import ChunkResult, ChunkSurface, finish_chunk, surface_chunk
+from ..surface.classes import vertex_classes
 from .chunklog import chunk_log
 from .faults import inject as inject_fault
 from .held import let_go
@@ -87,10 +88,15 @@ def mesh_chunks(ctx: RunContext, my_chunks, files: ChunkFiles, stage_one_only: b
         threshold = allreduce_quantile(comm, [s.counted for s in surfaces
                                               if s.counted is not None],
                                        config.poisson.density_quantile)
+    # the points again, for each finished mesh's vertex classes (collective open and close)
+    classes_from = StoreReader(ctx.meta, comm) if ctx.meta.has_classes else None
     try:
-        error = _stage_two(ctx, surfaces, results, threshold, spill_to, keeper.back_stage)
+        error = _stage_two(ctx, surfaces, results, threshold, spill_to, keeper.back_stage,
+                           classes_from)
     finally:
         surfaces.clear()
+        if classes_from is not None:
+            classes_from.close()
     try:
         raise_if_any(comm, error)
     except MpireconError:
@@ -146,11 +152,13 @@ def _chunk_by_chunk(ctx: RunContext, my_chunks, files: ChunkFiles, spill_to):
 
 
 def _stage_two(ctx: RunContext, surfaces: list[WaitingSurface], results: list,
-               threshold: float, spill_to, back_stage: str | None):
+               threshold: float, spill_to, back_stage: str | None, classes_from=None):
     """This rank's waiting surfaces trimmed at ``threshold`` and clipped, one at a time, into
     ``results`` (each surface let go once done; ``back_stage``: the timeline's name for
-    bringing one back, None where it waited in memory); the first chunk's error where the run
-    must fail on it (on_chunk_error "fail"), else None (failed chunks are kept as results)."""
+    bringing one back, None where it waited in memory), each mesh's vertices given the class
+    of their nearest points where ``classes_from`` (a store reader) is given; the first
+    chunk's error where the run must fail on it (on_chunk_error "fail"), else None (failed
+    chunks are kept as results)."""
     config, meta = ctx.config, ctx.meta
     while surfaces:
         surface = surfaces.pop(0)
@@ -163,6 +171,13 @@ def _stage_two(ctx: RunContext, surfaces: list[WaitingSurface], results: list,
             finish = finish_shared if surface.ids is not None else finish_chunk
             with ctx.timeline.stage("trim and clip"):
                 result = finish(surface, config, threshold)
+            if classes_from is not None and result.mesh.n_vertices:
+                with ctx.timeline.stage("vertex classes"):
+                    cloud = read_chunk(classes_from, result.chunk, config.filters,
+                                       ctx.geometry.store_corner)
+                    result.mesh.classes = vertex_classes(result.mesh.vertices, cloud.xyz,
+                                                         cloud.classification)
+                    del cloud
             if spill_to and result.mesh.n_triangles:  # waits on disk for the write
                 with ctx.timeline.stage("finished mesh to disk"):
                     result.mesh = keep_mesh(result.mesh, spill_to, result.chunk.id)

@@ -73,7 +73,8 @@ class MeshOnDisk:
             with np.load(self.path) as data:
                 return Mesh(data["vertices"], data["triangles"],
                             data["colors"] if "colors" in data.files else None,
-                            data["normals"] if "normals" in data.files else None)
+                            data["normals"] if "normals" in data.files else None,
+                            data["classes"] if "classes" in data.files else None)
         except UNREADABLE as exc:
             raise InputError(f"{self.path}: a finished chunk mesh is unreadable ({exc})") \
                 from None
@@ -88,7 +89,8 @@ class MeshOnDisk:
 def keep_mesh(mesh: Mesh, directory: str, chunk_id: int) -> MeshOnDisk:
     """Write a finished chunk mesh under ``directory`` (temporary name, renamed)."""
     path = os.path.join(directory, f"chunk_{chunk_id:06d}.npz")
-    arrays = {k: getattr(mesh, k) for k in ("vertices", "triangles", "colors", "normals")
+    arrays = {k: getattr(mesh, k) for k in ("vertices", "triangles", "colors", "normals",
+                                            "classes")
               if getattr(mesh, k) is not None}
     try:
         os.makedirs(directory, exist_ok=True)

@@ -94,17 +94,17 @@ def write_outputs(ctx: RunContext, results, outputs: Outputs, coverage: dict,
 def _write_mesh(ctx: RunContext, output: str, parts, layout, comments: dict,
                 frame_options) -> None:
     """Collective: the merged mesh in the format its name asks for."""
-    comm, colours = ctx.comm, ctx.meta.has_colours
+    comm, colours, classes = ctx.comm, ctx.meta.has_colours, ctx.meta.has_classes
     fmt = output_format(output)
     frame = frame_for(fmt, *frame_options, ctx.meta.bbox)
     if fmt == "h5":  # with the XDMF sidecar that ParaView and meshio open it by
-        write_merged_h5(comm, output, parts, layout, colours, comments["h5"])
+        write_merged_h5(comm, output, parts, layout, colours, comments["h5"], classes)
         on_root(comm, lambda: _sidecar(output, xdmf_path(output), "XDMF", lambda: write_xdmf(
-            output, layout.vertices, layout.faces, colours)))
+            output, layout.vertices, layout.faces, colours, classes)))
         return
     if fmt == "ply":
         write_merged_ply(comm, output, parts, layout, colours, comments=comments["ply"],
-                         frame=frame)
+                         frame=frame, with_classes=classes)
     elif fmt == "obj":
         write_streamed(comm, output, parts, layout, (colours, True),
                        lambda fh, layout, frame: ObjWriter(fh, layout, frame, colours,
@@ -112,9 +112,9 @@ def _write_mesh(ctx: RunContext, output: str, parts, layout, comments: dict,
     else:
         extras = {"crs": ctx.meta.crs, "epsg": store_epsg(ctx.meta),
                   "mpirecon": comments["ply"]} if comm.Get_rank() == 0 else {}
-        write_streamed(comm, output, parts, layout, (colours, True),
-                       lambda fh, layout, frame: GlbWriter(fh, layout, frame, colours, extras),
-                       frame)
+        write_streamed(comm, output, parts, layout, (colours, True, classes),
+                       lambda fh, layout, frame: GlbWriter(fh, layout, frame, colours, extras,
+                                                           classes), frame)
     if ctx.meta.crs:  # the CRS in full, as GIS tools read it beside a file
         on_root(comm, lambda: _sidecar(output, prj_path(output), "CRS (.prj)",
                                        lambda: write_prj(output, ctx.meta.crs)))

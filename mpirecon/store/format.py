@@ -74,6 +74,11 @@ class StoreMeta:
         return (self.bbox[0], self.bbox[1], self.bbox[3], self.bbox[4])
 
     @property
+    def has_classes(self) -> bool:
+        """Whether the points carry their LiDAR class (meshes then do: surface/classes.py)."""
+        return "classification" in self.attributes
+
+    @property
     def has_colours(self) -> bool:
         """Whether meshes get colours: the store has RGB, and not only zeros (LiDAR tiles
         often carry blank RGB fields)."""

@@ -4,8 +4,11 @@
 // errors, and the screenshots (with the tileset hidden as well, so that a test can see what it
 // drew). Node modules from build/tiles-readers (scripts/bootstrap.sh).
 //   node scripts/viewers/cesium_views.js http://127.0.0.1:PORT/ OUTDIR RANGES_M [GLOBE_M]
+//        [CLASSES_M]
 // RANGES_M: the views' distances from the tileset's middle, a JSON list of metres; GLOBE_M: a
-// first picture of the globe from that far, the tileset a red dot.
+// first picture of the globe from that far, the tileset a red dot; CLASSES_M: a last view from
+// that far styled by the vertices' LiDAR classes (cesium_page.html's BY_CLASS), and the same
+// view unstyled.
 // The page (cesium_page.html) is at the URL's root, Cesium's build at /cesium/, the tileset at
 // /tileset/ (scripts/viewers/serve.py serves them).
 const fs = require("fs");
@@ -36,7 +39,7 @@ function save(file, view) {  // the view's picture (a PNG data URL) into file
   return file;
 }
 
-async function main(url, outdir, ranges, globe) {
+async function main(url, outdir, ranges, globe, classes) {
   fs.mkdirSync(outdir, {recursive: true});
   const browser = await puppeteer.launch({
     executablePath: BROWSER, headless: HEADLESS_SHELL ? "shell" : true, env: ENV,
@@ -73,12 +76,20 @@ async function main(url, outdir, ranges, globe) {
         views.push(seen);
       }
     }
+    if (!place.error && classes) {  // by class, and the same view plain, to compare
+      for (const byClass of [true, false]) {
+        const seen = await page.evaluate(
+          (r, s, c) => window.mpirecon.tiles.view(r, -60, s, true, c), classes, SECONDS, byClass);
+        seen.screenshot = save(path.join(outdir, byClass ? "classes.png" : "plain.png"), seen);
+        place[byClass ? "classes" : "plain"] = seen;
+      }
+    }
     console.log(JSON.stringify({...place, views, failures}));
   } finally {
     await browser.close();
   }
 }
 
-const [url, outdir, ranges, globe] = process.argv.slice(2);
-main(url, outdir, JSON.parse(ranges), Number(globe || 0))
+const [url, outdir, ranges, globe, classes] = process.argv.slice(2);
+main(url, outdir, JSON.parse(ranges), Number(globe || 0), Number(classes || 0))
   .catch((err) => { console.error(String(err && err.stack || err)); process.exit(2); });

@@ -7,7 +7,7 @@ build/tiles-readers and Chromium is Debian's chromium-headless-shell, or where t
 build/chromium (scripts/bootstrap.sh).
 
 Used by tests/test_outputs.py, and to make the README's picture (docs/cesium_views.jpg: the
-globe, the root tile from afar, the leaves from near):
+globe, the root tile from afar, the leaves from near, the block by LiDAR class):
 
     .venv/bin/python scripts/viewers/serve.py TILESET_DIR OUT_DIR
 """
@@ -31,6 +31,7 @@ REPO = os.path.dirname(os.path.dirname(HERE))
 MODULES = os.path.join(REPO, "build", "tiles-readers", "node_modules")
 CESIUM_BUILD = os.path.join(MODULES, "cesium", "Build", "Cesium")
 GLOBE_M = 2.5e6  # the README's picture of where on Earth
+CLASSES_M = 250.0  # ... and of the block by class, from this far
 # CesiumJS draws a tile's children once its screen-space error, geometric error x the
 # picture's height / (distance x 2 tan(vertical fov / 2)), passes 16 pixels: with the page's
 # 1024 x 640 picture and Cesium's 60 degree fov (the horizontal one, the wider), a metre of
@@ -84,10 +85,10 @@ def _node(script: str, *args: str, timeout: float) -> dict:
 
 
 def cesium_views(tileset_dir: str, out_dir: str, ranges=None, globe_m: float = 0,
-                 timeout: float = 900) -> dict:
+                 timeout: float = 900, classes_m: float = 0) -> dict:
     """CesiumJS's views of the tileset (see cesium_views.js) from ``ranges`` metres (default
     lod_ranges), screenshots in ``out_dir``; with ``globe_m``, a picture of the globe from
-    that far first."""
+    that far first; with ``classes_m``, a view from that far styled by class, and plain."""
     if not os.environ.get("MPIRECON_CHROMIUM") and not any(os.path.exists(p) for p in BROWSERS):
         raise RuntimeError("no headless Chromium for CesiumJS: scripts/bootstrap.sh installs "
                            "Debian's chromium-headless-shell, or where there is none (Ubuntu) "
@@ -98,7 +99,7 @@ def cesium_views(tileset_dir: str, out_dir: str, ranges=None, globe_m: float = 0
             ranges = lod_ranges(json.load(fh))
     with served(tileset_dir) as url:
         return _node("cesium_views.js", url, out_dir, json.dumps(list(ranges)), str(globe_m),
-                     timeout=timeout)
+                     str(classes_m), timeout=timeout)
 
 
 def lod_ranges(tileset: dict) -> list[float]:
@@ -119,6 +120,26 @@ def loaders_gl_read(tileset_dir: str, timeout: float = 300) -> dict:
         return _node("loadersgl_read.js", url + "tileset/tileset.json", timeout=timeout)
 
 
+# the class colours of cesium_page.html's BY_CLASS, as a lit pixel of each shows: its own
+# channel well above the two others
+CLASS_COLOURS = {"building": 0, "ground": 1, "vegetation": 2}
+
+
+def class_fractions(picture: str) -> dict:
+    """The share of a picture's pixels in each BY_CLASS colour (its channel over 80, at least
+    3 times each other one: shading dims a colour, never mixes it)."""
+    import numpy as np
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(picture).convert("RGB"), dtype=np.int32)
+    out = {}
+    for name, channel in CLASS_COLOURS.items():
+        own = rgb[..., channel]
+        others = np.delete(rgb, channel, axis=2)
+        out[name] = float(((own > 80) & (own >= 3 * others.max(axis=2) + 1)).mean())
+    return out
+
+
 def drawn_fraction(with_tileset: str, without: str) -> float:
     """The share of a screenshot's pixels that the tileset changed."""
     import numpy as np
@@ -134,16 +155,18 @@ def main(argv) -> int:
     read = loaders_gl_read(tileset_dir)
     print(f"loaders.gl: {len(read['tiles'])} tiles, {read['vertices']:,} vertices, "
           f"{read['triangles']:,} triangles")
-    seen = cesium_views(tileset_dir, out_dir, globe_m=GLOBE_M)
+    seen = cesium_views(tileset_dir, out_dir, globe_m=GLOBE_M, classes_m=CLASSES_M)
     print(f"CesiumJS: tileset at {seen['lat']:.5f} N {seen['lon']:.5f} E, "
           f"{seen['height']:.1f} m, radius {seen['radius']:.1f} m; failures {seen['failures']}")
     print(f"{'range m':>9} {'pixels drawn':>12}  tiles drawn")
     for view in seen["views"]:
         share = drawn_fraction(view["screenshot"], view["without"])
         print(f"{view['range']:9.1f} {share:12.1%}  {' '.join(view['drawn'])}")
+    print(f"by class: {class_fractions(seen['classes']['screenshot'])} of the pixels "
+          f"(plain: {class_fractions(seen['plain']['screenshot'])})")
     picture = os.path.join(out_dir, "views.jpg")
     side_by_side([seen["globe"], seen["views"][0]["screenshot"],
-                  seen["views"][2]["screenshot"]], picture)
+                  seen["views"][2]["screenshot"], seen["classes"]["screenshot"]], picture)
     print(f"the README's picture: {picture}")
     return 0
 
