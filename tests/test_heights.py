@@ -99,3 +99,25 @@ def test_ingest_keeps_the_datum_of_the_inputs_or_the_one_given(tmp_path):
     assert read_meta(str(tmp_path / "b.h5")).vertical_datum == "EPSG:5720"
     ingest([str(tmp_path / "p.npy")], str(tmp_path / "c.h5"), crs="EPSG:2154")
     assert read_meta(str(tmp_path / "c.h5")).vertical_datum == ""
+
+
+def test_a_las_whose_wkt_is_compound_gives_its_vertical_datum_to_the_store(tmp_path):
+    """A LAS 1.4 whose WKT VLR names a compound system (Lambert-93 + NGF-IGN69 height): the
+    store keeps the vertical part as its heights' datum, with no flag given."""
+    import laspy
+    import pyproj
+
+    from mpirecon.store.format import read_meta
+    from mpirecon.store.ingest import ingest
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(
+        pyproj.CRS("EPSG:2154+5720").to_wkt()))
+    header.offsets, header.scales = [770000.0, 6277000.0, 0.0], [0.01, 0.01, 0.01]
+    las = laspy.LasData(header)
+    rng = np.random.default_rng(2)
+    las.x, las.y = rng.uniform(770000, 770100, 500), rng.uniform(6277000, 6277100, 500)
+    las.z = rng.uniform(20, 40, 500)
+    las.write(str(tmp_path / "compound.las"))
+    ingest([str(tmp_path / "compound.las")], str(tmp_path / "s.h5"))
+    assert read_meta(str(tmp_path / "s.h5")).vertical_datum == "EPSG:5720"
