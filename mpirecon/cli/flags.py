@@ -77,6 +77,16 @@ def _add_flag(container, name: str, field) -> None:
                            metavar=meta["metavar"], choices=meta["choices"], help=meta["help"])
 
 
+def add_vertical_datum(group) -> None:
+    """--vertical-datum: ingest, reconstruct (point files, or over a store's) and merge."""
+    group.add_argument("--vertical-datum", default=None, metavar="EPSG:N|ellipsoidal",
+                       help="the heights' vertical datum where the inputs do not record it "
+                            "(most LAS files do not: e.g. EPSG:5720 for NGF-IGN69, EPSG:5703 "
+                            "for NAVD88), or 'ellipsoidal'; 3D Tiles move gravity-related "
+                            "heights to the ellipsoid with PROJ's geoid grid. With reconstruct "
+                            "and merge it overrides the store's")
+
+
 def add_store_options(group) -> None:
     """The flags that shape a store, for ``ingest`` and for ``reconstruct`` given point files."""
     group.add_argument("--cell-size", type=number, default=None,
@@ -86,12 +96,7 @@ def add_store_options(group) -> None:
     group.add_argument("--crs", default=None, metavar="EPSG:N|WKT",
                        help="the coordinate system of inputs that record none (XYZ, NPY, LAS "
                             "without one); inputs that record another are refused")
-    group.add_argument("--vertical-datum", default=None, metavar="EPSG:N|ellipsoidal",
-                       help="the heights' vertical datum where the inputs do not record it "
-                            "(most LAS files do not: e.g. EPSG:5720 for NGF-IGN69, EPSG:5703 "
-                            "for NAVD88), or 'ellipsoidal'; 3D Tiles move gravity-related "
-                            "heights to the ellipsoid with PROJ's geoid grid. With reconstruct "
-                            "it overrides the store's")
+    add_vertical_datum(group)
     group.add_argument("--allow-mixed-crs", action="store_true",
                        help="ingest files whose coordinate systems differ (refused by "
                             "default)")

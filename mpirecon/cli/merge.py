@@ -10,7 +10,7 @@ from .common import (
     set_openmp_threads,
     setup_logging,
 )
-from .flags import add_config_flags, add_extra_outputs
+from .flags import add_config_flags, add_extra_outputs, add_vertical_datum
 
 
 def add_parser(sub, common) -> None:
@@ -21,6 +21,7 @@ def add_parser(sub, common) -> None:
     mer.add_argument("-o", "--output", required=True,
                      help="mesh to write (.ply, .h5, .glb or .obj)")
     add_extra_outputs(mer)
+    add_vertical_datum(mer)
     add_config_flags(mer, ("--threads",))
     mer.add_argument("--min-coverage", type=number, default=None, metavar="FRACTION",
                      help="as reconstruct's (default: the run's own)")
@@ -36,7 +37,8 @@ def run(args) -> int:
     def work() -> int:
         report = merge(args.workdir, args.output, comm, report_path=args.report,
                        tiles=args.tiles, threads=args.threads, min_coverage=args.min_coverage,
-                       origin=args.origin, float32=args.float32, tiles3d=args.tiles3d)
+                       origin=args.origin, float32=args.float32, tiles3d=args.tiles3d,
+                       vertical_datum=args.vertical_datum)
         raise_if_chunks_failed(report, args.output, args.workdir, merging=True)
         raise_if_coverage_too_low(report, args.output)
         return 0

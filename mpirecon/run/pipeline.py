@@ -131,12 +131,13 @@ def _chunk_by_chunk_only(workdir, chunks) -> str | None:
 def merge(workdir: str, output: str, comm, report_path: str | None = None,
           tiles: str | None = None, threads: int | None = None,
           min_coverage: float | None = None, origin=None, float32: bool = False,
-          tiles3d: str | None = None) -> dict:
+          tiles3d: str | None = None, vertical_datum: str | None = None) -> dict:
     """Merge the chunks kept in ``workdir`` (by runs with --chunks or --workdir) into
     ``output``, seamlessly, with the configuration they were made with; chunks that are not
-    done there are reported failed and the output marked incomplete. Collective. ``origin``
-    and ``float32``: as for reconstruct."""
-    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32)
+    done there are reported failed and the output marked incomplete. Collective. ``origin``,
+    ``float32`` and ``vertical_datum``: as for reconstruct."""
+    outputs = Outputs(output, report_path, tiles, tiles3d, origin, float32,
+                      given_vertical_datum(vertical_datum))
     outputs.check()
     comm = comm.Dup()
     try:
