@@ -31,7 +31,7 @@ REPO = os.path.dirname(os.path.dirname(HERE))
 MODULES = os.path.join(REPO, "build", "tiles-readers", "node_modules")
 CESIUM_BUILD = os.path.join(MODULES, "cesium", "Build", "Cesium")
 GLOBE_M = 2.5e6  # the README's picture of where on Earth
-CLASSES_M = 250.0  # ... and of the block by class, from this far
+CLASSES_M = 150.0  # ... and of the block by class, from this far
 # CesiumJS draws a tile's children once its screen-space error, geometric error x the
 # picture's height / (distance x 2 tan(vertical fov / 2)), passes 16 pixels: with the page's
 # 1024 x 640 picture and Cesium's 60 degree fov (the horizontal one, the wider), a metre of
