@@ -6,15 +6,15 @@ fitted again: a tool of its own, apart from the benchmarks that measure the runs
 
 RESULT.json: solve_scale_benchmark.py's runs (by default every `solve_scale_*.json` of
 benchmarks/results); SERVER.json: server_memory_benchmark.py's servers (by default its
-`server_memory_terrain.json` and `server_memory_strip.json`). For each process kind (the largest client of a run,
-each rank's own process, the server) it prints the committed model's error on every process
-measured, the constants a fit by the least worst relative error would give (the criterion the
-models are held to: every process within 20%), and each process predicted by a fit that
-leaves out its whole group of near-duplicates (the same run measured twice, or a 4x4 and a
+`server_memory_terrain.json` and `server_memory_strip.json`). For each process kind (the largest
+client of a run, each rank's own process, the server) it prints the committed model's error on
+every process measured, the constants a fit by the least worst relative error would give (the
+criterion the models are held to: every process within 20%), and each process predicted by a fit
+that leaves out its whole group of near-duplicates (the same run measured twice, or a 4x4 and a
 1x1 grid whose slabs are the same: rows whose model inputs agree within 2%), so that a row is
-never predicted from its own twin. Runs marked `held_out` (measured to check a prediction)
-are never fitted: the committed model's error on them is printed apart. Then the projection to
-the seed's 1.18 billion points. Takes seconds; the data it reads takes hours to measure
+never predicted from its own twin. Runs marked `held_out` (measured to check a prediction) are
+never fitted: the committed model's error on them is printed apart. Then the projection to the
+seed's 1.18 billion points. Takes seconds; the data it reads takes hours to measure
 (solve_scale_benchmark.py, server_memory_benchmark.py).
 """
 
@@ -177,8 +177,8 @@ def fit_client_model(runs) -> dict:
     print_table(["run", "slabs", "client_MB", "minimax_MB", "error", "left_out"], rows)
     print(f"least worst error, client ({len(y)} runs, the plan's form): {coef[0] / MB:.1f} MB "
           f"+ {coef[1]:.1f} B x points + {coef[2]:.1f} B x surface cells of the mean slab x "
-          f"{costmodel.SLAB_IMBALANCE}; worst error {worst:.1%}, of a fit leaving each out with its "
-          f"near-duplicates "
+          f"{costmodel.SLAB_IMBALANCE}; worst error {worst:.1%}, of a fit leaving each out "
+          f"with its near-duplicates "
           f"{np.abs(left).max():.1%}")
     return {"fit": [round(coef[0]), round(coef[1], 1), round(coef[2], 1)], "rows": rows,
             "worst_error": round(worst, 3),
@@ -352,8 +352,8 @@ def fit_rank_constants(inputs, labels, groups) -> dict:
           + ", ".join(f"{n} {c / MB:.1f} MB" if "base" in n else f"{n} {c:.1f} B"
                       for n, c in zip(names, constants))
           + f"; worst error {error:.1%}, of a fit leaving each run out "
-          f"{max(left.values()):.1%}, near-duplicates left out together (" + ", ".join(f"{labels[run]} {e:.0%}"
-                                                   for run, e in left.items()) + ")")
+          f"{max(left.values()):.1%}, near-duplicates left out together ("
+          + ", ".join(f"{labels[run]} {e:.0%}" for run, e in left.items()) + ")")
     return {"least_worst_fit": [round(c, 1) for c in constants],
             "least_worst_error": round(error, 3),
             "worst_left_out_run_error": round(max(left.values()), 3)}

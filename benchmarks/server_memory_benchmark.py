@@ -199,13 +199,13 @@ def main(argv=None):
                       r["seconds"], r["against"]["seconds"],
                       "yes" if r["same_mesh"] else "NO"] for r in rows])
     shape = "strip" if breadth < args.side else "terrain"
-    write_json(args.json or os.path.join(REPO, "benchmarks", "results",
-                                         f"server_memory_{shape}.json"), {"points": len(xyz), "side_m": args.side, "breadth_m": breadth,
-                           "depth": args.depth,
-                           "patch_level": patch_level(os.path.dirname(find_programs()[0])),
-                           "against": args.against and against_level,
-                           "measured": datetime.date.today().isoformat(),
-                           "rows": rows, "fit": model})
+    path = args.json or os.path.join(REPO, "benchmarks", "results", f"server_memory_{shape}.json")
+    write_json(path, {"points": len(xyz), "side_m": args.side, "breadth_m": breadth,
+                      "depth": args.depth,
+                      "patch_level": patch_level(os.path.dirname(find_programs()[0])),
+                      "against": args.against and against_level,
+                      "measured": datetime.date.today().isoformat(),
+                      "rows": rows, "fit": model})
 
 
 if __name__ == "__main__":

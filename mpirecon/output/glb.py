@@ -2,12 +2,13 @@
 
 One mesh, one primitive of triangles: POSITION (float32, less the frame's origin), NORMAL
 (float32, unit), COLOR_0 (normalised unsigned bytes, RGBA) where the store has colour,
-_FEATURE_ID_0 (each vertex's LiDAR class: EXT_mesh_features, with the classes' property table
-in EXT_structural_metadata, features.py) where the store has classes, and uint32 indices. glTF is y-up and the store z-up: the one node turns the mesh with a rotation
-of -90 degrees about x, and records the origin and the CRS in its ``extras`` (a glTF file has
-no place for either). The binary chunk has a fixed layout known from the merge layout, so rank
-0 writes each part at its offsets as it arrives; the JSON chunk, which must give the exact
-bounds of the positions, is written last into room kept for it at the front of the file.
+_FEATURE_ID_0 (each vertex's LiDAR class: EXT_mesh_features, with the classes' property table in
+EXT_structural_metadata, features.py) where the store has classes, and uint32 indices. glTF is
+y-up and the store z-up: the one node turns the mesh with a rotation of -90 degrees about x, and
+records the origin and the CRS in its ``extras`` (a glTF file has no place for either). The
+binary chunk has a fixed layout known from the merge layout, so rank 0 writes each part at its
+offsets as it arrives; the JSON chunk, which must give the exact bounds of the positions, is
+written last into room kept for it at the front of the file.
 
 A GLB's lengths are 32-bit: a mesh whose file would pass 4 GiB is refused before anything is
 written (PLY and HDF5 have no such limit; 3D Tiles split a city into tiles).

@@ -13,14 +13,14 @@ and the other 3D Tiles viewers.
   own chunks once and sends each quarter mesh to the rank that builds its parent (the tiles
   of a level dealt round the ranks), so no rank gathers a level: a rank holds the up to four
   quarters of each tile it builds, about one chunk's mesh each.
-- **Georeferencing**: vertices go from the store's CRS to longitude, latitude and height
-  above the WGS 84 ellipsoid, their gravity-related heights moved by PROJ's geoid grid
-  (heights.py: a national grid, else EGM96; the choice in the tileset's extras), then to
-  Earth-centred coordinates (EPSG:4978), with pyproj; each tile's positions are float32 less
-  its own centre, which its transform puts back (the root's holds its Earth-centred centre, a
-  child's its offset from its parent's): float32 rounds to 6e-8 of a tile's half-width (0.03
-  mm in a 1 km chunk). Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each
-  glb's node turns it, and the viewer turns it back (3D Tiles' y-up convention).
+- **Georeferencing**: vertices go from the store's CRS to longitude, latitude and height above
+  the WGS 84 ellipsoid, their gravity-related heights moved by PROJ's geoid grid (heights.py: a
+  national grid, else EGM96; the choice in the tileset's extras), then to Earth-centred
+  coordinates (EPSG:4978), with pyproj; each tile's positions are float32 less its own centre,
+  which its transform puts back (the root's holds its Earth-centred centre, a child's its offset
+  from its parent's): float32 rounds to 6e-8 of a tile's half-width (0.03 mm in a 1 km chunk).
+  Normals are turned by the projection's local Jacobian at the origin. glTF is y-up: each glb's
+  node turns it, and the viewer turns it back (3D Tiles' y-up convention).
 - **Errors**: a leaf's geometric error is 0; a tile's is the farthest any of its children's
   vertices lies from its mesh, plus its children's largest.
 - ``tileset.json`` is written last, by rank 0: a directory without it is an unfinished run.
