@@ -474,9 +474,9 @@ def check_held_out(runs) -> list[list]:
                     costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
                                                 r["partition_depth"], r["slabs"]))]
         for rank, peak in enumerate(r["rank_peaks_mb"]):
-            if rank_figures(r, rank) is not None:
-                figures.append((f"rank {rank}", peak,
-                                costmodel.distributed_own_peak(*rank_figures(r, rank))))
+            mine = rank_figures(r, rank)
+            if mine is not None:
+                figures.append((f"rank {rank}", peak, costmodel.distributed_own_peak(*mine)))
         for process, measured, model in figures:
             rows.append([r["label"], r["points"], r["slabs"], r.get("solver_patch_level", "<3"),
                          process, measured, round(model / MB),
