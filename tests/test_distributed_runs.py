@@ -96,6 +96,13 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
         assert solve["slabs"] == 40 and solve["partition_depth"] > 5
         assert sum(solve["slabs_per_rank"]) == 40 and len(solve["slabs_per_rank"]) == n
         assert solve["client_threads"] == [1] * n
+        # each slab once, as its client logged it: runs of partitions side by side, and the
+        # points its client read (every point once in some slab, beside the two anchors)
+        slabs = solve["client_slabs"]
+        assert [s["slab"] for s in slabs] == list(range(40))
+        assert all(a["partitions"][1] == b["partitions"][0] for a, b in zip(slabs, slabs[1:]))
+        assert 0.999 * solve["points"] <= sum(s["points"] for s in slabs) <= solve["points"] + 2
+        assert all(s["nodes"] > 0 and s["padding_points"] > 0 for s in slabs)
         # the slabs each rank read: those whose x-range reaches one of its chunks' padded
         # boxes, as the report's chunks say; never all 40 for a rank of one column
         bounds = [-np.inf] + solve["slab_boundaries_x"] + [np.inf]

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from mpirecon.poissonrecon.phases import WAIT, client_phases
+from mpirecon.poissonrecon.phases import WAIT, client_phases, client_slabs
 from mpirecon.parallel.timeline import Timeline, stage_seconds
 
 # a PoissonReconClient's log (PoissonRecon 18.75, --verbose 2), shortened
@@ -79,3 +79,30 @@ print(*(row["peak_rss_bytes"] for row in timeline.rows(rank=0)))
                          check=True).stdout
     small, large = map(int, out.split())
     assert large - small >= 190e6
+
+
+# two slabs of one client (--multi 2), as PoissonReconClient 18.75 logged them at 8 copies of
+# the example block (benchmarks/solve_scale_benchmark.py weak), the lines between left out
+MULTI_LOG = """Range[0]: [ 0 , 11 ) +/- 4
+Input Points / Padded Input Points / Samples / Padded Samples: 188443 / 147172 / 163437 / 34998
+Nodes [Padded Data Field 201754 / 13250277]: 2886585
+Range[1]: [ 11 , 17 ) +/- 4
+Input Points / Padded Input Points / Samples / Padded Samples: 215019 / 263064 / 177792 / 64765
+[PROCESS 1]         : 2.2 (s), 518.7 (MB) / 518.7 (MB)
+All Nodes / Active Nodes / Ghost Nodes: 3390841 / 3139336 / 251505
+All Nodes / Active Nodes / Ghost Nodes: 3590889 / 3347864 / 243025
+"""
+
+
+def test_each_slabs_figures_come_from_the_client_log():
+    first, second = client_slabs(MULTI_LOG)
+    assert first == {"slab": 0, "partitions": [0, 11], "points": 188443,
+                     "padding_points": 147172, "samples": 163437, "padding_samples": 34998,
+                     "nodes": 3390841}
+    assert second["slab"] == 1 and second["partitions"] == [11, 17]
+    assert second["padding_points"] == 263064 and second["nodes"] == 3590889
+    # a log cut short (a failed client) gives what it has
+    assert client_slabs(MULTI_LOG.split("[PROCESS")[0])[1] == {
+        "slab": 1, "partitions": [11, 17], "points": 215019, "padding_points": 263064,
+        "samples": 177792, "padding_samples": 64765}
+    assert client_slabs("") == []

@@ -31,3 +31,29 @@ def client_phases(log: str, start: float) -> list[tuple[str, float, float]]:
             spans.append((name, at, at + seconds))
         at += seconds
     return spans
+
+
+# what the client logs of each slab it solves (--verbose 2): its partition range, the points
+# of its own partitions and of the padding it reads around them (4 partitions a side), the
+# samples each made, and the octree's nodes once its system is set (phase 3)
+_RANGE = re.compile(r"^Range\[(\d+)\]: \[ (\d+) , (\d+) \)", re.M)
+_POINTS = re.compile(r"^Input Points / Padded Input Points / Samples / Padded Samples: "
+                     r"(\d+) / (\d+) / (\d+) / (\d+)", re.M)
+_NODES = re.compile(r"^All Nodes / Active Nodes / Ghost Nodes: (\d+) / (\d+) / (\d+)", re.M)
+SLAB_FIGURES = ("points", "padding_points", "samples", "padding_samples", "nodes")
+
+
+def client_slabs(log: str) -> list[dict]:
+    """Per slab a client solved (in the order it logged them): its index, its partition range
+    and SLAB_FIGURES, where the log has them (phase 1 logs every slab's range and points
+    before phase 3 logs their nodes, in the same order)."""
+    ranges, points, nodes = _RANGE.findall(log), _POINTS.findall(log), _NODES.findall(log)
+    out = []
+    for i, (slab, first, end) in enumerate(ranges):
+        row = {"slab": int(slab), "partitions": [int(first), int(end)]}
+        if i < len(points):
+            row.update(zip(SLAB_FIGURES[:4], map(int, points[i])))
+        if i < len(nodes):
+            row["nodes"] = int(nodes[i][0])
+        out.append(row)
+    return out

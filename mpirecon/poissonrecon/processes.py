@@ -14,14 +14,14 @@ import resource
 import secrets
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..errors import SolveFailed
 from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
-from .phases import client_phases
+from .phases import client_phases, client_slabs
 from .programs import (
     PREFIX_ENV,
     REFUSED,
@@ -142,7 +142,8 @@ def _tail(path: str, chars: int | None = 2000) -> str:
 class SolveRun:
     """What the solve's processes did: each slab's partition range (from the server's whole
     log), the log's end, the connections the server refused, and per rank its client's slabs,
-    peak memory (bytes) and busy threads, and the server's peak (rank 0)."""
+    peak memory (bytes) and busy threads, the server's peak (rank 0), and what each slab's
+    client logged of it (phases.client_slabs: its own and its padding's points, its nodes)."""
 
     slab_ranges: list[tuple[int, int]]
     server_log: str
@@ -151,11 +152,12 @@ class SolveRun:
     client_peaks: list[int]
     client_threads: list[int]
     server_peak: int
+    client_slabs: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
                 "client_threads": self.client_threads, "server_peak_rss_bytes": self.server_peak,
-                "connections_refused": self.refused}
+                "connections_refused": self.refused, "client_slabs": self.client_slabs}
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
@@ -194,10 +196,14 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
                config.solve_timeout)
     finally:
         _stop([server, client])
+    client_text = _tail(client_log, None) if client is not None else ""
     if client is not None and timeline is not None:  # the solver's phases in the timeline
-        for span in client_phases(_tail(client_log, None), client_started):
+        for span in client_phases(client_text, client_started):
             timeline.add(*span)
-    return _finished(comm, server, client, mine, server_log, out, work, slabs)
+    run = _finished(comm, server, client, mine, server_log, out, work, slabs)
+    run.client_slabs = sorted((s for part in comm.allgather(client_slabs(client_text))
+                               for s in part), key=lambda s: s["slab"])
+    return run
 
 
 def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, threads,
