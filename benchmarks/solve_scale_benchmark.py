@@ -13,9 +13,11 @@ the seams, weak scaling; the runs that benchmarks/fit_cost_model.py fits the mem
         the city's default on its 4x4 grid with each given number of slabs (--solver-slabs),
         alternating: what the slabs cost in time (their padding) against what they save in
         each client's memory
-    python benchmarks/solve_scale_benchmark.py weak [--ks 1,4,8] [--resolution 0.2]
-        K copies on K ranks (make_input(dir, K, 2), grid Kx2, one thread each): the largest
-        process against K=1's
+    python benchmarks/solve_scale_benchmark.py weak [--ks 1,2,4,8,8:8] [--resolution 0.2]
+        K copies on K ranks (make_input(dir, K, 2): two copies wide, K/2 long; K:C, C copies
+        wide), grid Kx2, one thread each: the largest rank, client and server against K=1's,
+        the client model's prediction, and the largest slab's own points, padding and octree
+        as its client logged them
     python benchmarks/solve_scale_benchmark.py example [--cases 0.2:1,0.2:5,0.2:auto,...]
         the example block at several cell sizes and slab counts: small clients for the fit
     python benchmarks/solve_scale_benchmark.py threads [--resolution 0.2]
@@ -153,8 +155,16 @@ def slab_measures(store: str, solve: dict, cell: float) -> dict:
     slabs = solve["slabs"]
     points = np.bincount(slab_of_column, counts.sum(axis=0), minlength=slabs)
     cells = np.bincount(slab_of_column, np.count_nonzero(counts, axis=0), minlength=slabs)
+    # the length (cells of the run) of the surface along each cut between two slabs: a slab's
+    # padding grows with it (docs/performance.md, "Weak scaling of memory")
+    columns = np.clip(np.searchsorted(meta.cell_origin[0] + np.arange(1, ncx) * meta.cell_size,
+                                      solve["slab_boundaries_x"]), 0, ncx - 1)
+    cut = np.count_nonzero(counts[:, columns], axis=0) * meta.cell_size / cell
+    sides = [(cut[i - 1] if i > 0 else 0.0) + (cut[i] if i < slabs - 1 else 0.0)
+             for i in range(slabs)]
     return {"slab_points": [int(p) for p in points],
-            "slab_surface_cells": [round(c * meta.cell_size ** 2 / cell ** 2) for c in cells]}
+            "slab_surface_cells": [round(c * meta.cell_size ** 2 / cell ** 2) for c in cells],
+            "slab_boundary_cells": [round(b) for b in sides]}
 
 
 def near_seams(mesh_path: str, store: str, nx: int, ny: int) -> dict:
@@ -218,26 +228,59 @@ def slab_counts(args) -> list[dict]:
 
 
 def weak(args) -> list[dict]:
+    """K copies of the example on K ranks, two copies wide or as ``--ks`` says (K:C, C wide),
+    on a grid Kx2 (so that each slab holds about the points of one of K=1's): each process
+    kind's peak against K=1's, the client model's prediction beside it, and what the client
+    of the largest slab logged of its own points, its padding's and its octree
+    (phases.client_slabs)."""
     rows = []
-    for k in map(int, args.ks.split(",")):
+    for case in args.ks.split(","):
+        k, columns = (int(v) for v in (case.split(":") + ["2"])[:2])
         work = tempfile.mkdtemp(prefix=f"mpirecon-weak{k}-")
         try:
-            store, total = ingest_city(work, k, 2, min(k, 2))
+            store, total = ingest_city(work, k, columns, min(k, 2))
             row = run_case(store, work, f"weak-K{k}", k, f"{k}x2", args.resolution)
-            row["points"], row["K"] = total, k
+            row["points"], row["K"], row["columns"] = total, k, min(columns, k)
+            kinds = {"client": "PoissonReconCli", "server": "PoissonReconSer",
+                     "rank": "python"}
+            for kind, name in kinds.items():
+                row[f"largest_{kind}_mb"] = max((p for n, p in row["processes_mb"] if n == name),
+                                                default=0)
             row["largest_process_mb"] = max(p for _, p in row["processes_mb"])
+            report = json.load(open(os.path.join(work, f"weak-K{k}.json")))
+            row["client_slabs"] = report["resolved"]["distributed_solve"].get("client_slabs", [])
             rows.append(row)
             print_row(row)
         finally:
             shutil.rmtree(work, ignore_errors=True)
-    first = rows[0]["largest_process_mb"]
+    first = rows[0]
     for row in rows:
-        row["largest_vs_K1"] = round(row["largest_process_mb"] / first, 3)
-    print_table(["K", "points", "slabs", "wall_s", "largest_MB", "vs_K1", "job_MB"],
-                [[r["K"], r["points"], r.get("slabs", "-"), r["wall_s"],
-                  r["largest_process_mb"], r["largest_vs_K1"], r["job_peak_mb"]]
-                 for r in rows])
+        for kind in ("process", "rank", "client", "server"):
+            row[f"{kind}_vs_K1"] = round(row[f"largest_{kind}_mb"]
+                                         / first[f"largest_{kind}_mb"], 3)
+    print_table(["K", "columns", "points", "slabs (p)", "wall_s", "rank_MB", "vs_K1",
+                 "client_MB", "vs_K1", "model_MB", "server_MB", "vs_K1"],
+                [[r["K"], r["columns"], r["points"],
+                  f"{r.get('slabs', '-')} ({r.get('partition_depth', '-')})", r["wall_s"],
+                  r["largest_rank_mb"], r["rank_vs_K1"], r["largest_client_mb"],
+                  r["client_vs_K1"], r.get("predicted_client_mb", "-"),
+                  r["largest_server_mb"], r["server_vs_K1"]] for r in rows])
+    print("\nthe largest slab by octree nodes, per run (its client's log):")
+    print_table(["K", "slab", "points", "padding", "nodes", "cut_cells"],
+                [_largest_slab(r) for r in rows])
     return rows
+
+
+def _largest_slab(row: dict) -> list:
+    """K, and the slab with the most octree nodes: its own points, its padding's points, its
+    nodes, and the length of the surface along its cuts (slab_measures)."""
+    slabs = [s for s in row["client_slabs"] if "nodes" in s]
+    if not slabs:
+        return [row["K"]] + ["-"] * 5
+    big = max(slabs, key=lambda s: s["nodes"])
+    cut = row.get("slab_boundary_cells", [])
+    return [row["K"], big["slab"], big["points"], big["padding_points"], big["nodes"],
+            cut[big["slab"]] if big["slab"] < len(cut) else "-"]
 
 
 def example(args) -> list[dict]:
@@ -346,7 +389,7 @@ def main(argv=None):
     sl.add_argument("--grid", default="4x4")
     sl.add_argument("--json", default=None)
     w = sub.add_parser("weak")
-    w.add_argument("--ks", default="1,4,8")
+    w.add_argument("--ks", default="1,2,4,8,8:8")
     w.add_argument("--resolution", type=float, default=0.2)
     w.add_argument("--json", default=None)
     e = sub.add_parser("example")
