@@ -95,7 +95,7 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     of the cost model's fit has (benchmarks/results/solve_scale_example.json: 0.15 to 0.4 m,
     1, 2, 5 and 40 slabs): each process against the plan's prediction, within the error of
     a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py: clients
-    19.8%, server 26.9%, the example block's ranks 21%) and the measured noise."""
+    18.0%, server 26.9%, the example block's ranks 21%) and the measured noise."""
     from mpirecon.planning.costmodel import distributed_chunk_peaks
     from mpirecon.planning.plan import make_plan
 
@@ -115,7 +115,7 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     for rank, measured in enumerate(x["peak_rss_bytes"] for x in r["ranks"]):
         errors[f"rank {rank}"] = own[rank] / measured
     # measured 2026-12-24: client +14.8%, server +8.2%, ranks +11.4% and +9.9%
-    bounds = {"client": 0.20, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
+    bounds = {"client": 0.18, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
     assert all(abs(errors[k] - 1) < bound for k, bound in bounds.items()), errors
 
 
