@@ -263,12 +263,18 @@ class PoissonConfig:
              "Open3D's Poisson, one solve per chunk; auto (default): distributed, unless the run "
              "has --workdir or --chunks or the programs are missing, and open3d if the distributed"
              " solve fails")
-    # distributed: slabs along x; None: from slab_memory
+    # distributed: slabs along the data's longer side; None: from slab_memory
     slabs: int | None = flag(
         None, "--solver-slabs", "poisson", parse="positive_int",
-        help="distributed solve: slabs along x, dealt out to the ranks' clients (default: from the"
-             " surface's size and --solver-slab-memory; at most 4096); the mesh depends on the "
-             "slabs, never on the ranks")
+        help="distributed solve: slabs along the data's longer side, dealt out to the ranks' "
+             "clients (default: from the surface's size and --solver-slab-memory; at most "
+             "4096); the mesh depends on the slabs, never on the ranks")
+    # distributed: the axis the slabs follow; auto: the data's longer side (poissonrecon/slabs)
+    slab_axis: str = flag(
+        "auto", "--solver-axis", "poisson", choices=("auto", "x", "y"),
+        help="distributed solve: the axis the slabs follow (auto, default: the data's longer "
+             "horizontal side, so that the cuts between slabs run across the shorter one: a "
+             "slab's padding grows with its cuts' length)")
     # distributed: bytes a client may take for one slab; None: planning/costmodel.SLAB_MEMORY
     slab_memory: float | None = flag(
         None, "--solver-slab-memory", "poisson", parse="memory", metavar="SIZE",

@@ -40,8 +40,9 @@ from mpirecon.poissonrecon.slabs import (
     open_files_needed,
     partition_files,
     point_offsets,
+    slab_axis,
+    slab_extents,
     slab_layout,
-    slab_ranges_x,
     solver_lattice,
     spanned_partitions,
 )
@@ -243,9 +244,11 @@ def test_solver_cube_is_the_lattice_cube_and_slab_boundaries_follow():
     assert slab_starts(log) == [13] and slab_ranges(log) == [(0, 13), (13, 32)]
     step = lattice.side / 32
     ranges = slab_ranges(log)
-    assert slab_ranges_x(ranges, lattice, 5) == [(lo[0], lo[0] + 13 * step),
+    assert slab_extents(ranges, lattice, 5) == [(lo[0], lo[0] + 13 * step),
                                                  (lo[0] + 13 * step, lo[0] + 32 * step)]
-    assert slab_ranges_x(ranges, lattice, 6)[0][1] == lo[0] + 13 * lattice.side / 64
+    assert slab_extents(ranges, lattice, 6)[0][1] == lo[0] + 13 * lattice.side / 64
+    # slabs along y: the same partitions, from the cube's corner in y
+    assert slab_extents(ranges, lattice, 5, axis=1)[1] == (lo[1] + 13 * step, lo[1] + 32 * step)
     assert slab_starts("no partition") == [] and slab_ranges("no partition") == []
 
 
@@ -350,11 +353,15 @@ def test_slab_layout_follows_the_problem_never_the_ranks():
     assert slabs == spanned_partitions(bbox, lattice, 9) < 4096
     # the solver refuses a base depth past the partition depth: the partitions follow it
     assert slab_layout(1, bbox, lattice, base_depth=7) == (1, 7)
-    # a strip 5 wide in a cube about 100 wide
+    # a strip 5 wide and 100 long: its slabs follow its length (their cuts 5 long, not 100),
+    # so 9 of them need no finer partitions than a square's (across it: 2^9, a slab of 1 m)
     strip = (0.0, 0.0, 0.0, 5.0, 100.0, 5.0)
-    slabs, depth = slab_layout(9, strip, solver_lattice(strip, 0.25, (0.0, 0.0, 0.0)))
-    assert slabs == 9 and depth == 9
-    assert partition_files(9, 9) == 9 * 512
+    assert slab_axis(strip) == 1 and slab_axis(bbox) == 0
+    assert slab_axis((0.0, 0.0, 0.0, 100.0, 5.0, 5.0)) == 0
+    strip_lattice = solver_lattice(strip, 0.25, (0.0, 0.0, 0.0))
+    assert slab_layout(9, strip, strip_lattice) == (9, 6)
+    assert spanned_partitions(strip, strip_lattice, 6) == 51   # 2 m partitions, off the grid
+    assert partition_files(9, 6) == 9 * 64
     with pytest.raises(ConfigError, match="poisson.slabs must be between"):
         PoissonConfig(slabs=MAX_SLABS + 1).validate()
     assert MAX_SLABS == 4096

@@ -103,9 +103,16 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
         assert all(a["partitions"][1] == b["partitions"][0] for a, b in zip(slabs, slabs[1:]))
         assert 0.999 * solve["points"] <= sum(s["points"] for s in slabs) <= solve["points"] + 2
         assert all(s["nodes"] > 0 and s["padding_points"] > 0 for s in slabs)
+        # each rank's client solved its share of them, and logged its peak in each step
+        assert [sum(s["rank"] == r for s in slabs) for r in range(n)] == solve["slabs_per_rank"]
+        # at most its peak as the rank sampled it (the kernel's high-water mark, whose counters
+        # are batched: up to 0.06% below the client's own samples here)
+        for steps, peak in zip(solve["client_step_peak_bytes"], solve["client_peak_rss_bytes"]):
+            assert len(steps) == 4 and 0.5 * peak < max(steps.values()) <= 1.005 * peak, (
+                steps, peak)
         # the slabs each rank read: those whose x-range reaches one of its chunks' padded
         # boxes, as the report's chunks say; never all 40 for a rank of one column
-        bounds = [-np.inf] + solve["slab_boundaries_x"] + [np.inf]
+        bounds = [-np.inf] + solve["slab_boundaries"] + [np.inf]
         for rank, read in enumerate(solve["slabs_read_per_rank"]):
             boxes = [c["padded"] for c in report["chunks"] if c["rank"] == rank]
             expect = sorted({i for x0, _, x1, _ in boxes for i in range(40)
@@ -114,6 +121,70 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
             assert read == expect, (rank, read, expect)
             assert 0 < len(read) < 40
     assert reports[0]["resolved"]["distributed_solve"]["slabs_per_rank"] == [20, 20]
+
+
+def turned_block(folder, tiles):
+    """The example's tiles turned over their diagonal (x and y swapped about the block's
+    corner): 100 m across x and 150 m along y where the example is 150 by 100; and the
+    function that turns the turned coordinates back."""
+    import laspy
+
+    blocks = [laspy.read(t) for t in tiles]
+    x0 = min(float(np.min(b.x)) for b in blocks)
+    y0 = min(float(np.min(b.y)) for b in blocks)
+    paths = []
+    for i, las in enumerate(blocks):
+        x, y = np.asarray(las.x), np.asarray(las.y)
+        las.x, las.y = x0 + (y - y0), y0 + (x - x0)
+        paths.append(os.path.join(folder, f"turned{i}.laz"))
+        las.write(paths[-1])
+
+    def back(xyz):
+        out = np.array(xyz, dtype=np.float64)
+        out[:, 0], out[:, 1] = x0 + (xyz[:, 1] - y0), y0 + (xyz[:, 0] - x0)
+        return out
+    return paths, back
+
+
+@pytest.mark.slow
+def test_slabs_follow_the_longer_side_on_any_number_of_ranks(montpellier_store,
+                                                             montpellier_files, tmp_path):
+    """The example turned (longer along y): its slabs follow y (slabs.slab_axis), each rank
+    takes a run of rows and reads only the slab files that reach them, 2 and 3 ranks give
+    the same bytes, and the mesh is the example's (slabs along x) turned, but for the order
+    of the solver's sums (the turn is a reflection): measured 2026-12-24 at 0.4 m, a vertex
+    0.0012 m from the other mesh on average, 99% within 0.0136 m."""
+    from scipy.spatial import cKDTree
+
+    from mpirecon.store.ingest import ingest
+
+    tiles, back = turned_block(str(tmp_path), montpellier_files)
+    turned = str(tmp_path / "turned.h5")
+    ingest(tiles, turned)
+    paths = [str(tmp_path / f"turned{n}.ply") for n in (2, 3)]
+    reports = [distributed_run(turned, p, "1x4", n, extra=("--solver-slabs", "6"))
+               for p, n in zip(paths, (2, 3))]
+    with open(paths[0], "rb") as a, open(paths[1], "rb") as b:
+        assert a.read() == b.read()
+    for report in reports:
+        solve = report["resolved"]["distributed_solve"]
+        assert solve["slab_axis"] == "y" and solve["slabs"] == 6
+        assert report["resolved"]["predicted_solve"]["slab_axis"] == "y"
+        bounds = [-np.inf] + solve["slab_boundaries"] + [np.inf]
+        for rank, read in enumerate(solve["slabs_read_per_rank"]):
+            rows = [c for c in report["chunks"] if c["rank"] == rank]
+            assert len({c["iy"] for c in rows}) == len(rows)  # a run of rows (one column)
+            expect = sorted({i for _, y0, _, y1 in (c["padded"] for c in rows)
+                             for i in range(6) if bounds[i] - RESOLUTION <= y1
+                             and bounds[i + 1] + RESOLUTION >= y0})
+            assert read == expect and 0 < len(read) < 6, (rank, read, expect)
+    plain = distributed_run(montpellier_store, str(tmp_path / "plain.ply"), "4x1", 2,
+                            extra=("--solver-slabs", "6"))
+    assert plain["resolved"]["distributed_solve"]["slab_axis"] == "x"
+    ours, theirs = read_mesh(paths[0]), read_mesh(str(tmp_path / "plain.ply"))
+    distance, _ = cKDTree(theirs.vertices).query(back(ours.vertices))
+    assert distance.mean() < 0.002 and np.percentile(distance, 99) < 0.02
+    assert abs(len(ours.triangles) / len(theirs.triangles) - 1) < 1e-4
 
 
 def fake_programs(directory, server_body, client_body):

@@ -203,7 +203,7 @@ def test_report_follows_the_contract(runs):
     assert solve["points"] == 405_937 - merged
     one_rank = runs[1][1]["resolved"]["distributed_solve"]
     assert solve["slabs"] == one_rank["slabs"] and solve["partition_depth"] >= 5
-    assert len(solve["slab_boundaries_x"]) == solve["slabs"] - 1
+    assert len(solve["slab_boundaries"]) == solve["slabs"] - 1
     assert solve["solver_peak_rss_bytes"] > 0 and solve["server_peak_rss_bytes"] > 0
     assert report["configuration"]["grid"] == GRID
     assert report["configuration"]["poisson"]["depth"] == int(DEPTH)

@@ -95,7 +95,7 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     of the cost model's fit has (benchmarks/results/solve_scale_example.json: 0.15 to 0.4 m,
     1, 2, 5 and 40 slabs): each process against the plan's prediction, within the error of
     a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py: clients
-    18.0%, server 26.9%, the example block's ranks 21%) and the measured noise."""
+    16.9%, server 26.9%, the example block's ranks 21%) and the measured noise (2%)."""
     from mpirecon.planning.costmodel import distributed_chunk_peaks
     from mpirecon.planning.plan import make_plan
 
@@ -115,7 +115,7 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     for rank, measured in enumerate(x["peak_rss_bytes"] for x in r["ranks"]):
         errors[f"rank {rank}"] = own[rank] / measured
     # measured 2026-12-24: client +14.8%, server +8.2%, ranks +11.4% and +9.9%
-    bounds = {"client": 0.18, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
+    bounds = {"client": 0.19, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
     assert all(abs(errors[k] - 1) < bound for k, bound in bounds.items()), errors
 
 
@@ -132,8 +132,9 @@ def test_plan_command_prints_writes_json_and_draws(montpellier_store, tmp_path):
     assert "(it may take 2.00 GB) beside rank 0" in proc.stdout
     plan = json.load(open(js))
     solve = plan["distributed_solve"]
-    assert (f"distributed solve: {solve['slabs']} slabs over 2^{solve['partition_depth']} "
-            "partitions") in proc.stdout
+    assert solve["slab_axis"] == "x"   # the example is 150 m across x, 100 m along y
+    assert (f"distributed solve: {solve['slabs']} slabs along x over "
+            f"2^{solve['partition_depth']} partitions") in proc.stdout
     assert plan["distributed_solve"]["server_memory_bytes"] == 2e9
     assert len(plan["chunks"]) == 9 and {c["rank"] for c in plan["chunks"]} == {0, 1}
     assert all(c["peak_rss_bytes"] > 0 and c["points"] > 0 for c in plan["chunks"])

@@ -115,16 +115,17 @@ def test_every_chunk_is_assigned_once_to_an_existing_rank(costs, ranks):
 
 @SETTINGS
 @given(costs=st.lists(st.floats(0, 1e6), min_size=1, max_size=64), ranks=st.integers(1, 40),
-       nx=st.integers(1, 8))
-def test_column_runs_are_contiguous_along_x_and_balanced(costs, ranks, nx):
-    # the distributed solve's owners: runs of the chunks in column order, about equal cost
+       nx=st.integers(1, 8), axis=st.integers(0, 1))
+def test_column_runs_are_contiguous_along_the_slabs_and_balanced(costs, ranks, nx, axis):
+    # the distributed solve's owners: runs of the chunks in column order (row order where the
+    # slabs follow y), about equal cost
     ny = -(-len(costs) // nx)
     chunks = make_grid((0.0, 0.0, 1.0, 1.0), nx, ny, 0.05)[:len(costs)]
-    owners = assign_columns(chunks, costs, ranks)
+    owners = assign_columns(chunks, costs, ranks, axis)
     assert len(owners) == len(costs) and all(0 <= o < ranks for o in owners)
-    in_order = [owners[i] for i in sorted(range(len(chunks)),
-                                           key=lambda i: (chunks[i].ix, chunks[i].iy))]
-    assert in_order == sorted(in_order)  # each rank one run, ranks in x order
+    key = ((lambda c: (c.ix, c.iy)) if axis == 0 else (lambda c: (c.iy, c.ix)))
+    in_order = [owners[i] for i in sorted(range(len(chunks)), key=lambda i: key(chunks[i]))]
+    assert in_order == sorted(in_order)  # each rank one run, ranks in the slabs' order
     assert len(set(owners)) == min(ranks, len(costs))  # no rank idle while one has two
     if sum(costs) > 0:
         load = np.bincount(owners, weights=costs, minlength=ranks)

@@ -37,7 +37,7 @@ from mpirecon.poissonrecon.programs import (
     write_points_ply,
 )
 from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header, slab_path
-from mpirecon.poissonrecon.slabs import anchor_records, slab_layout, slab_ranges_x, solver_lattice
+from mpirecon.poissonrecon.slabs import anchor_records, slab_layout, slab_extents, solver_lattice
 
 SLABS = 4
 CELL = 0.25
@@ -126,7 +126,7 @@ def finish(*procs, timeout=120):
 def test_the_slab_files_make_the_one_merged_mesh(problem, clean, tmp_path):
     _, lattice, depth, bbox = problem
     out, run, _ = clean
-    ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+    ranges = slab_extents(run.slab_ranges, lattice, depth)
     files = [read_slab_header(slab_path(out, i)) for i in range(SLABS)]
     # the same solve, merged by the server into one mesh
     server, _, merged_path, address = start_server(problem, tmp_path, "t" * 32,
@@ -191,7 +191,7 @@ def test_the_servers_memory_does_not_grow_with_the_slabs(tmp_path):
 def test_a_box_is_cut_without_the_other_slabs_files(problem, clean, tmp_path, monkeypatch):
     _, lattice, depth, bbox = problem
     out, run, data = clean
-    ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+    ranges = slab_extents(run.slab_ranges, lattice, depth)
     copies = str(tmp_path / "mesh.ply")
     for i, raw in enumerate(data):
         with open(slab_path(copies, i), "wb") as fh:

@@ -6,7 +6,13 @@ import sys
 
 import pytest
 
-from mpirecon.poissonrecon.phases import WAIT, client_phases, client_slabs
+from mpirecon.poissonrecon.phases import (
+    PHASES,
+    WAIT,
+    client_phases,
+    client_slabs,
+    client_step_peaks,
+)
 from mpirecon.parallel.timeline import Timeline, stage_seconds
 
 # a PoissonReconClient's log (PoissonRecon 18.75, --verbose 2), shortened
@@ -106,3 +112,13 @@ def test_each_slabs_figures_come_from_the_client_log():
         "slab": 1, "partitions": [11, 17], "points": 215019, "padding_points": 263064,
         "samples": 177792, "padding_samples": 64765}
     assert client_slabs("") == []
+
+
+def test_the_clients_own_peak_in_each_step_comes_from_its_log():
+    # the first figure of each [PROCESS k] line (its sampled resident set), never the second
+    # (ru_maxrss, which the client inherits from the rank that started it)
+    peaks = client_step_peaks(CLIENT_LOG + "[PROCESS 3]         : 1.0 (s), 600.5 (MB) / 601 (MB)\n")
+    assert peaks == {PHASES[1]: round(564.0 * 2**20), PHASES[3]: round(600.5 * 2**20),
+                     PHASES[5]: round(554.1 * 2**20), PHASES[7]: round(535.5 * 2**20),
+                     "solver: step 9": round(535.5 * 2**20)}
+    assert client_step_peaks("") == {}

@@ -46,8 +46,8 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
     if plan.solve is not None:
         solve = plan.solve
         shares = solve["slabs_per_rank"]
-        lines.append(f"distributed solve: {solve['slabs']} slabs over 2^"
-                     f"{solve['partition_depth']} partitions ({solve['partition_files']} "
+        lines.append(f"distributed solve: {solve['slabs']} slabs along {solve['slab_axis']} "
+                     f"over 2^{solve['partition_depth']} partitions ({solve['partition_files']} "
                      f"partition files), about {solve['surface_cells']:.3g} surface cells; "
                      f"slabs per rank's client {min(shares)} to {max(shares)}, one at a time; "
                      f"a slab may take {solve['slab_memory_bytes'] / 1e9:.2f} GB")
@@ -144,7 +144,7 @@ def add_parser(sub, common) -> None:
                      help="plan for a run with --workdir (finished chunks wait on disk, so a "
                           "rank needs its largest chunk's memory, not the sum)")
     add_config_flags(pla, ("--solver", "--solver-slabs", "--solver-slab-memory",
-                           "--solver-server-memory"))
+                           "--solver-server-memory", "--solver-axis"))
     pla.add_argument("--json", default=None,
                      help="also write the plan as JSON here (every chunk and rank)")
     pla.add_argument("--full", action="store_true",

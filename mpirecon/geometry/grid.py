@@ -224,11 +224,19 @@ def assign_chunks(costs: list[float] | np.ndarray, n_ranks: int) -> list[int]:
     return owner
 
 
-def assign_columns(chunks, costs: list[float] | np.ndarray, n_ranks: int) -> list[int]:
-    """Owner rank of every chunk as contiguous runs along x: the chunks in column order (ix,
-    then iy) cut into ``n_ranks`` runs of about equal cost, each cut where the running cost is
-    nearest its share. For the distributed solve, whose mesh comes back in slabs along x: a
-    rank whose chunks are neighbouring columns reads the few slabs that reach them, not all.
+def chunk_line(chunk, axis: int) -> int:
+    """The line of chunks across ``axis`` that ``chunk`` belongs to: its column for x (0),
+    its row for y (1)."""
+    return chunk.ix if axis == 0 else chunk.iy
+
+
+def assign_columns(chunks, costs: list[float] | np.ndarray, n_ranks: int,
+                   axis: int = 0) -> list[int]:
+    """Owner rank of every chunk as contiguous runs along ``axis`` (0: x, 1: y): the chunks
+    in column order (ix, then iy; for y, in row order) cut into ``n_ranks`` runs of about
+    equal cost, each cut where the running cost is nearest its share. For the distributed
+    solve, whose mesh comes back in slabs along that axis: a rank whose chunks are
+    neighbouring columns (rows) reads the few slabs that reach them, not all.
 
     The balance is worse than assign_chunks' by at most one chunk per rank; the result
     depends only on the inputs."""
@@ -237,7 +245,8 @@ def assign_columns(chunks, costs: list[float] | np.ndarray, n_ranks: int) -> lis
     costs = np.asarray(costs, dtype=float)
     if len(costs) and not costs.sum() > 0:  # nothing to weigh: as many chunks each
         costs = np.ones(len(costs))
-    order = sorted(range(len(chunks)), key=lambda i: (chunks[i].ix, chunks[i].iy, i))
+    order = sorted(range(len(chunks)), key=lambda i: (chunk_line(chunks[i], axis),
+                                                      chunk_line(chunks[i], 1 - axis), i))
     ends = np.cumsum(costs[order]) if len(order) else np.zeros(0)
     total = float(ends[-1]) if len(ends) else 0.0
     owner, first = [0] * len(chunks), 0

@@ -55,9 +55,10 @@ SECONDS_PER_CELL = 1.363e-4
 # saturated). Points count apart from cells: the solver's samples and octree follow the
 # points where they outnumber the cells (walls, trees). The partition depth and the octree's
 # depth cost a client little (within the noise over 2^6 to 2^10 partitions, depths 10 to 13).
-# Not counted yet: the padding along a slab's cuts, which grows with their length (44 KB
-# per 0.2 m cell of cut, both sides; benchmarks/results/solve_scale_weak.json): the model
-# misses long, thin slabs (-10% at 8 copies two wide; docs/performance.md, issue 43).
+# Not counted yet: the padding along a slab's cuts, which grows with their length, and a
+# largest slab with more surface than its points say (benchmarks/results/solve_scale_weak.json:
+# -9% at 8 copies two wide, -21% for slabs cut across a corridor; docs/performance.md, "Weak
+# scaling of memory"; the slabs follow the data's longer side to keep the cuts short).
 CLIENT_BASE = 310.3e6             # bytes: a client with almost nothing to solve
 CLIENT_PER_POINT = 381.5          # bytes per point of the slab it holds
 CLIENT_PER_SURFACE_CELL = 1011.7  # bytes per surface cell of that slab

@@ -21,6 +21,7 @@ from ..geometry.grid import (
     assign_chunks,
     assign_columns,
     balanced_lines,
+    chunk_line,
     grid_lines,
     make_grid,
 )
@@ -29,6 +30,7 @@ from ..poissonrecon.slabs import (
     clients_of_rank,
     most_slabs_for_files,
     partition_files,
+    slab_axis,
     slab_layout,
     solver_lattice,
 )
@@ -169,26 +171,30 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
     costs = chunk_costs(meta, offsets, mine, cell)
     distributed = config.method == "poisson" and config.poisson.solver == "distributed"
     seconds = [c.seconds for c in costs]
-    # the distributed solve's mesh comes back in slabs along x: each rank a run of columns
-    owners = (assign_columns(mine, seconds, n_ranks) if distributed
+    # the distributed solve's mesh comes back in slabs along the data's longer side: each
+    # rank a run of the columns (or rows) across it
+    axis = slab_axis(meta.bbox, config.poisson.slab_axis)
+    owners = (assign_columns(mine, seconds, n_ranks, axis) if distributed
               else assign_chunks(seconds, n_ranks))
     held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
     peaks = rank_peaks(costs, owners, n_ranks, held)
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
     solve = None
     if distributed:
-        own = distributed_chunk_peaks(costs, owners, n_ranks, [c.ix for c in mine])
+        own = distributed_chunk_peaks(costs, owners, n_ranks,
+                                      [chunk_line(c, axis) for c in mine])
         peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, own,
-                                          memory_limit)
+                                          memory_limit, axis)
     return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
                    solve)
 
 
-def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memory_limit):
+def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memory_limit,
+                       axis):
     """The ranks' peaks with the distributed solve's processes, and the solve's layout: its
     slabs (--solver-slabs, or from the surface's cells and the memory a slab may take: never
-    from the ranks), partition depth, each rank's share, what each process is predicted to
-    hold."""
+    from the ranks) along ``axis`` (slabs.slab_axis), partition depth, each rank's share, what
+    each process is predicted to hold."""
     lattice = solver_lattice(meta.bbox, cell, origin, config.poisson.scale)
     x0, y0, x1, y1 = meta.bbox_xy
     _, cells = covered_cells(Box(x0, y0, x1, y1, closed_x=True, closed_y=True), meta,
@@ -207,14 +213,15 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     wanted = config.poisson.slabs or max(
         slabs_for_memory(surface, meta.point_count, budget),
         min(slabs_for_parallelism(surface),
-            most_slabs_for_files(meta.bbox, lattice, base_depth, server_fits=server_fits)))
-    slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits)
+            most_slabs_for_files(meta.bbox, lattice, base_depth, server_fits=server_fits,
+                                 axis=axis)))
+    slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits, axis)
     client = solve_client_peak(surface, meta.point_count, slabs)
     server = solve_server_peak(surface, lattice.depth, depth, slabs)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client, server)
     return (distributed_rank_peaks(peaks, solving),
-            {"slabs": slabs, "partition_depth": depth,
+            {"slabs": slabs, "partition_depth": depth, "slab_axis": "xy"[axis],
              "partition_files": partition_files(slabs, depth),
              "surface_cells": round(surface), "slabs_per_rank": clients,
              "slab_memory_bytes": round(budget), "server_memory_bytes": round(server_memory),

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from ..context import RunContext
 from ..errors import InputError, SolveFailed
 from ..geometry.arrays import distinct
-from ..geometry.grid import Box
+from ..geometry.grid import Box, chunk_line
 from ..geometry.mesh import Mesh, keep_triangles, used_vertices, vertex_normals
 from ..geometry.topology import edge_use_counts, manifold_triangles
 from ..store.filters import read_chunk
@@ -22,15 +22,16 @@ from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import area_probes, chunk_coverage, probe_points
 from ..surface.trim import support_mask
 from .slabmesh import SlabCut, cut_slabs, slab_offsets, slabs_reaching
+from .slabs import slab_axis
 
 log = logging.getLogger(__name__)
 
 
-def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice, progress,
+def cut_surfaces(ctx: RunContext, slab_files, ranges, reader, chunks, lattice, progress,
                  merged, solve_notes: dict, wait=None):
     """Each chunk's surface: the solver's mesh (``slab_files``: its slabs' headers, slab i
-    covering ``ranges_x[i]`` along x, relative to the solver's cube ``lattice``) cut to its
-    padded box, read from the slab files that reach this rank's chunks only (vertex order
+    covering ``ranges[i]`` along the slabs' axis (slabs.slab_axis), relative to the solver's
+    cube ``lattice``) cut to its padded box, read from the slab files that reach this rank's chunks only (vertex order
     kept, so two chunks cut an edge they share alike), with its densities, the vertices within
     the support radius of its points, and the colours of the nearest points. ``merged``: the
     duplicates each chunk left out of the solve; ``solve_notes`` receives which slabs this
@@ -38,15 +39,17 @@ def cut_surfaces(ctx: RunContext, slab_files, ranges_x, reader, chunks, lattice,
     surface becomes until the density threshold is agreed (run/waiting.py), so
     that the rank does not hold all its surfaces at once."""
     corner = np.asarray(lattice.corner)
+    axis = slab_axis(ctx.meta.bbox, ctx.config.poisson.slab_axis)
     out, read = [], set()
-    # a column of chunks at a time: the slab files that reach it are read once for all its
-    # chunks, and the rank holds one column's cuts, not all of its chunks' at once (a rank's
-    # columns lie side by side, so only the slabs across a column line are read twice)
-    for ix in sorted({c.ix for c in chunks}):
-        column = [c for c in chunks if c.ix == ix]
+    # a column of chunks at a time (a row, where the slabs follow y): the slab files that
+    # reach it are read once for all its chunks, and the rank holds one column's cuts, not
+    # all of its chunks' at once (a rank's columns lie side by side, so only the slabs across
+    # a column line are read twice)
+    for line in sorted({chunk_line(c, axis) for c in chunks}):
+        column = [c for c in chunks if chunk_line(c, axis) == line]
         try:
-            cuts, column_read = cut_boxes(slab_files, ranges_x, [c.padded for c in column],
-                                          corner, lattice.cell)
+            cuts, column_read = cut_boxes(slab_files, ranges, [c.padded for c in column],
+                                          corner, lattice.cell, axis)
         except InputError as exc:
             raise SolveFailed(f"the distributed Poisson solve's mesh: {exc}") from None
         read.update(column_read)
@@ -97,17 +100,22 @@ def _surfaces_of_column(ctx: RunContext, chunks, cuts, reader, lattice, progress
         progress.chunk_done(len(cloud))
 
 
-def cut_boxes(slab_files, ranges_x, boxes, corner, margin: float):
+def cut_boxes(slab_files, ranges, boxes, corner, margin: float, axis: int = 0):
     """The solver's mesh cut to each box (geometry/grid.Box, absolute x-y): the vertices
     inside it and the triangles with all three corners inside it (slabmesh.cut_slabs), from
-    the slab files whose x-range reaches one of the boxes (``margin`` to spare) and no other;
-    and the indices of the slabs read."""
+    the slab files whose range along ``axis`` reaches one of the boxes (``margin`` to spare)
+    and no other; and the indices of the slabs read."""
     offsets = slab_offsets(slab_files)
     wanted = sorted({i for box in boxes
-                     for i in slabs_reaching(ranges_x, box.xmin, box.xmax, margin)})
+                     for i in slabs_reaching(ranges, *box_span(box, axis), margin)})
     cuts = cut_slabs([slab_files[i] for i in wanted], [offsets[i] for i in wanted], boxes,
                      corner)
     return cuts, wanted
+
+
+def box_span(box: Box, axis: int) -> tuple[float, float]:
+    """A box's extent along ``axis`` (0: x, 1: y)."""
+    return (box.xmin, box.xmax) if axis == 0 else (box.ymin, box.ymax)
 
 
 def cut_mesh(cut: SlabCut, corner):

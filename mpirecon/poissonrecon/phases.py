@@ -57,3 +57,19 @@ def client_slabs(log: str) -> list[dict]:
             row["nodes"] = int(nodes[i][0])
         out.append(row)
     return out
+
+
+# '[PROCESS k] : S (s), L (MB) / G (MB)': L is the client's resident set sampled through the
+# step (its Profiler, every 10 ms), G its ru_maxrss, which a process started by a large
+# parent inherits across exec; MB are 2^20 bytes
+_PEAK = re.compile(r"^\[PROCESS (\d+)\][^:]*: [\d.]+ \(s\), ([\d.]+) \(MB\)", re.M)
+
+
+def client_step_peaks(log: str) -> dict[str, int]:
+    """The client's own peak memory (bytes) in each step it logged, over all its slabs, by the
+    step's name (PHASES): where its peak comes from."""
+    peaks: dict[str, int] = {}
+    for step, mib in _PEAK.findall(log):
+        name = PHASES.get(int(step), f"solver: step {step}")
+        peaks[name] = max(peaks.get(name, 0), round(float(mib) * (1 << 20)))
+    return peaks

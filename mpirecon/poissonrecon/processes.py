@@ -21,7 +21,7 @@ from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
-from .phases import client_phases, client_slabs
+from .phases import client_phases, client_slabs, client_step_peaks
 from .programs import (
     PREFIX_ENV,
     REFUSED,
@@ -142,8 +142,10 @@ def _tail(path: str, chars: int | None = 2000) -> str:
 class SolveRun:
     """What the solve's processes did: each slab's partition range (from the server's whole
     log), the log's end, the connections the server refused, and per rank its client's slabs,
-    peak memory (bytes) and busy threads, the server's peak (rank 0), and what each slab's
-    client logged of it (phases.client_slabs: its own and its padding's points, its nodes)."""
+    peak memory (bytes) and busy threads, the server's peak (rank 0), what each slab's
+    client logged of it (phases.client_slabs: its own and its padding's points, its nodes,
+    and the rank whose client solved it) and per rank its client's own peak in each of its
+    steps (phases.client_step_peaks)."""
 
     slab_ranges: list[tuple[int, int]]
     server_log: str
@@ -153,30 +155,32 @@ class SolveRun:
     client_threads: list[int]
     server_peak: int
     client_slabs: list[dict] = field(default_factory=list)
+    client_step_peaks: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
                 "client_threads": self.client_threads, "server_peak_rss_bytes": self.server_peak,
-                "connections_refused": self.refused, "client_slabs": self.client_slabs}
+                "connections_refused": self.refused, "client_slabs": self.client_slabs,
+                "client_step_peak_bytes": self.client_step_peaks}
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
-          threads: int, slabs: int, partition_depth: int, timeline=None) -> SolveRun:
+          threads: int, slabs: int, partition_depth: int, timeline=None,
+          axis: int = 0) -> SolveRun:
     """Collective: the server on rank 0 and one client per rank that solves its share of the
-    ``slabs`` (clients_of_rank; none on ranks past the slabs), one after the other, with the
-    rank's threads, until the server has written each slab's mesh (slabmesh.slab_path). Every
-    connection sends the run's token first (a random secret that rank 0 makes and sends the
-    ranks over MPI): the server drops any other and goes on waiting. The ranks agree every
-    POLL_SECONDS on the state of their processes, so a client or server that fails (or a
-    solve past --solve-timeout) stops every process on every rank and fails the run
-    everywhere."""
+    ``slabs`` along ``axis`` (slabs.slab_axis; clients_of_rank; none on ranks past the slabs), one
+    after the other, with the rank's threads, until the server has written each slab's mesh
+    (slabmesh.slab_path). Every connection sends the run's token first (a random secret that rank 0
+    makes and sends the ranks over MPI): the server drops any other and goes on waiting. The ranks
+    agree every POLL_SECONDS on the state of their processes, so a client or server that fails (or a
+    solve past --solve-timeout) stops every process on every rank and fails the run everywhere."""
     server_exe, client_exe = programs
     rank, size = comm.Get_rank(), comm.Get_size()
     raise_if_any(comm, _files_refusal(partition_depth, threads))
     server_log = os.path.join(work, "server.log")
     server, address, token = _start_server(comm, server_exe, points, work, out, server_log,
                                            lattice, config.poisson, threads, slabs,
-                                           partition_depth)
+                                           partition_depth, axis)
     mine = clients_of_rank(slabs, rank, size)
     client, cannot = None, ""
     client_log = os.path.join(work, f"client-{rank}.log")
@@ -201,13 +205,15 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
         for span in client_phases(client_text, client_started):
             timeline.add(*span)
     run = _finished(comm, server, client, mine, server_log, out, work, slabs)
-    run.client_slabs = sorted((s for part in comm.allgather(client_slabs(client_text))
-                               for s in part), key=lambda s: s["slab"])
+    mine_logged = [dict(s, rank=rank) for s in client_slabs(client_text)]
+    run.client_slabs = sorted((s for part in comm.allgather(mine_logged) for s in part),
+                              key=lambda s: s["slab"])
+    run.client_step_peaks = comm.allgather(client_step_peaks(client_text))
     return run
 
 
 def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, threads,
-                  slabs, partition_depth):
+                  slabs, partition_depth, axis):
     """Collective: the server started on rank 0; (its process on rank 0, None elsewhere; its
     address and the run's token, everywhere), or its failure raised on every rank."""
     # one thread: the solver's own serial mode, in which its sums run in one order and two
@@ -220,7 +226,7 @@ def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, 
                 server_exe, points, work, out, slabs, depth=lattice.depth,
                 partition_depth=partition_depth, samples_per_node=pc.samples_per_node,
                 point_weight=pc.point_weight, base_depth=min(pc.full_depth, lattice.depth),
-                linear_fit=pc.linear_fit, serial=threads == 1,
+                linear_fit=pc.linear_fit, serial=threads == 1, axis=axis,
                 address_prefix=os.environ.get(PREFIX_ENV)), server_log, 1, token)
             address = _wait_for_address(server, server_log)
         except Exception as exc:  # noqa: BLE001 - agreed on below

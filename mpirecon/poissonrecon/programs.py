@@ -109,9 +109,9 @@ def server_command(server: str, points: str, temp_dir: str, out: str, clients: i
                    depth: int, partition_depth: int, samples_per_node: float,
                    point_weight: float, base_depth: int, linear_fit: bool, scale: float = 1.0,
                    port: int = 0, serial: bool = False, address_prefix: str | None = None,
-                   keep_separate: bool = True) -> list[str]:
-    """The server's command line: ``clients`` slabs along x (--alignDir 0) over 2^
-    ``partition_depth`` partitions, one mesh file per slab (--keepSeparate: no process ever
+                   keep_separate: bool = True, axis: int = 0) -> list[str]:
+    """The server's command line: ``clients`` slabs along ``axis`` (0: x, 1: y: --alignDir)
+    over 2^``partition_depth`` partitions, one mesh file per slab (--keepSeparate: no process ever
     writes or reads the whole mesh), densities in the output, the partition and connections
     logged (--verbose 2, which slab_ranges reads). ``address_prefix``: the server announces
     its first address that starts so (a node with several networks: the one the other nodes
@@ -120,7 +120,7 @@ def server_command(server: str, points: str, temp_dir: str, out: str, clients: i
            "--port", str(port), "--depth", str(depth), "--pDepth", str(partition_depth),
            "--scale", repr(float(scale)), "--samplesPerNode", repr(float(samples_per_node)),
            "--pointWeight", repr(float(point_weight)), "--baseDepth", str(base_depth),
-           "--alignDir", "0", "--density", "--verbose", "2",
+           "--alignDir", str(axis), "--density", "--verbose", "2",
            # the partition's files spread over folders of at most this many
            "--filesPerDir", str(FILES_PER_DIR)]
     if keep_separate:
@@ -154,7 +154,7 @@ def server_address(log: str) -> tuple[str, int] | None:
 
 
 def slab_ranges(log: str) -> list[tuple[int, int]]:
-    """Each slab's [first, end) partition along x (in 1/2^pDepth of the cube): the server's
+    """Each slab's [first, end) partition along its axis (in 1/2^pDepth of the cube): the server's
     first 'Range[ i ]: [ a , b )' block (the unpadded ranges; the padded ones follow); empty
     before the server has partitioned."""
     ranges = [(int(a), int(b)) for _, a, b in

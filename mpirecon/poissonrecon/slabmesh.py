@@ -242,7 +242,7 @@ def _joined(ids, vertices, densities, triangles) -> SlabCut:
                    np.concatenate(triangles) if triangles else np.zeros((0, 3), np.int64))
 
 
-def slabs_reaching(ranges_x, x0: float, x1: float, margin: float) -> list[int]:
-    """The slabs whose x-range (``ranges_x``: (start, end) per slab) reaches [x0, x1], with
-    ``margin`` to spare (a vertex on a boundary plane belongs to both slabs)."""
-    return [i for i, (a, b) in enumerate(ranges_x) if a - margin <= x1 and b + margin >= x0]
+def slabs_reaching(ranges, lo: float, hi: float, margin: float) -> list[int]:
+    """The slabs whose range along their axis (``ranges``: (start, end) per slab) reaches
+    [lo, hi], with ``margin`` to spare (a vertex on a boundary plane belongs to both slabs)."""
+    return [i for i, (a, b) in enumerate(ranges) if a - margin <= hi and b + margin >= lo]

@@ -1,10 +1,11 @@
 """The distributed solve's geometry, as pure arithmetic: its cube (the run's lattice cube), the
-slabs along x it cuts that cube into (how many, from the problem: not from the ranks, so that
-the mesh is the same on any number of them), the solver's partition depth, how many slabs each
-rank's client solves, where the slab boundaries lie, and where each chunk's points go in the
-points file. No MPI, no processes: the plan (planning/) uses these too.
+slabs it cuts that cube into along the data's longer side (slab_axis; how many, from the
+problem: not from the ranks, so that the mesh is the same on any number of them), the solver's
+partition depth, how many slabs each rank's client solves, where the slab boundaries lie, and
+where each chunk's points go in the points file. No MPI, no processes: the plan (planning/) uses
+these too.
 
-The solver cuts its cube along x into 2^p partitions (p: its --pDepth) and gives each slab a
+The solver cuts its cube along that axis into 2^p partitions (p: its --pDepth) and gives each slab a
 run of them balanced by points; a slab's client holds one slab in memory at a time, whatever
 number of slabs it solves (--multi). More slabs cost time (a boundary plane each) and less
 memory per slab: measured on the example block at 0.2 m with one client, 1, 2, 4, 8, 16 slabs
@@ -50,19 +51,34 @@ def anchor_records(lattice: Lattice) -> np.ndarray:
     return point_records(corners, np.tile([0.0, 0.0, 1.0], (2, 1)))
 
 
-def spanned_partitions(bbox, lattice: Lattice, depth: int) -> int:
-    """How many of the 2^depth partitions of the cube along x the data's x-extent reaches."""
+def slab_axis(bbox, asked: str = "auto") -> int:
+    """The axis the slabs follow (0: x, 1: y; the solver's --alignDir): ``asked``
+    (--solver-axis x or y), or by default the data's longer horizontal side, so that every
+    cut between two slabs runs across the shorter one. A slab's padding grows with its cuts'
+    length, not with its width: eight copies of the example two wide and four long, cut
+    along x, gave clients 1.27x K=1's; eight in a row, 1.09x (docs/performance.md, "Weak
+    scaling of memory")."""
+    if asked in ("x", "y"):
+        return "xy".index(asked)
+    return 0 if bbox[3] - bbox[0] >= bbox[4] - bbox[1] else 1
+
+
+def spanned_partitions(bbox, lattice: Lattice, depth: int, axis: int | None = None) -> int:
+    """How many of the 2^depth partitions of the cube along ``axis`` (None: slab_axis) the
+    data's extent reaches."""
+    axis = slab_axis(bbox) if axis is None else axis
     step = lattice.side / 2 ** depth
-    first = math.floor((bbox[0] - lattice.corner[0]) / step)
-    last = math.ceil((bbox[3] - lattice.corner[0]) / step)
+    first = math.floor((bbox[axis] - lattice.corner[axis]) / step)
+    last = math.ceil((bbox[3 + axis] - lattice.corner[axis]) / step)
     return max(1, int(last - first))
 
 
 def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0,
-                server_fits=None) -> tuple[int, int]:
+                server_fits=None, axis: int | None = None) -> tuple[int, int]:
     """(slabs, partition depth) of a solve that wants ``wanted`` slabs: the smallest --pDepth
     from PARTITION_DEPTH (and at least the solver's ``base_depth``, which it must not exceed)
-    at which the data's x-extent spans PARTITIONS_PER_SLAB partitions per slab (the solver
+    at which the data's extent along ``axis`` (None: slab_axis) spans PARTITIONS_PER_SLAB
+    partitions per slab (the solver
     balances whole partitions), at most MAX_PARTITION_DEPTH and the octree's depth, and no
     deeper than ``server_fits(depth, slabs)`` allows (the server's memory grows with the
     depth and the slabs: planning/costmodel.solve_server_peak); and at most as many slabs as
@@ -71,25 +87,27 @@ def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0,
     wanted = max(1, min(int(wanted), MAX_SLABS))
     ceiling = min(MAX_PARTITION_DEPTH, lattice.depth)
     depth = min(max(PARTITION_DEPTH, base_depth), ceiling)
-    while depth < ceiling and (spanned_partitions(bbox, lattice, depth)
+    while depth < ceiling and (spanned_partitions(bbox, lattice, depth, axis)
                                < PARTITIONS_PER_SLAB * wanted):
         if server_fits is not None and not server_fits(
-                depth + 1, min(wanted, spanned_partitions(bbox, lattice, depth + 1))):
+                depth + 1, min(wanted, spanned_partitions(bbox, lattice, depth + 1, axis))):
             break
         depth += 1
     # a slab is a whole number of partitions: never more slabs than the data spans
-    return min(wanted, spanned_partitions(bbox, lattice, depth)), depth
+    return min(wanted, spanned_partitions(bbox, lattice, depth, axis)), depth
 
 
 def most_slabs_for_files(bbox, lattice: Lattice, base_depth: int = 0,
-                         limit: int = MAX_PARTITION_FILES, server_fits=None) -> int:
+                         limit: int = MAX_PARTITION_FILES, server_fits=None,
+                         axis: int | None = None) -> int:
     """The most slabs whose layout (slab_layout) writes at most ``limit`` partition files
     (at least one slab): more slabs need deeper partitions, and each slab's client writes one
     file per partition."""
     low, high = 1, MAX_SLABS  # the file count grows with the slabs: bisect
     while low < high:
         mid = (low + high + 1) // 2
-        if partition_files(*slab_layout(mid, bbox, lattice, base_depth, server_fits)) <= limit:
+        if partition_files(*slab_layout(mid, bbox, lattice, base_depth, server_fits,
+                                        axis)) <= limit:
             low = mid
         else:
             high = mid - 1
@@ -115,13 +133,14 @@ def clients_of_rank(slabs: int, rank: int, size: int) -> int:
     return len(range(rank, slabs, size))
 
 
-def slab_ranges_x(ranges, lattice: Lattice, depth: int) -> list[tuple[float, float]]:
-    """Each slab's x-range [start, end) in the run's coordinates, from its partition range
-    (programs.slab_ranges: in partitions of the cube) and the cube (``depth``: the partition
-    depth): its vertices lie in it (boundary planes included)."""
+def slab_extents(ranges, lattice: Lattice, depth: int, axis: int = 0
+                 ) -> list[tuple[float, float]]:
+    """Each slab's range [start, end) along ``axis`` (slab_axis) in the run's coordinates,
+    from its partition range (programs.slab_ranges: in partitions of the cube) and the cube
+    (``depth``: the partition depth): its vertices lie in it (boundary planes included)."""
     step = lattice.side / 2 ** depth
-    x0 = lattice.corner[0]
-    return [(x0 + a * step, x0 + b * step) for a, b in ranges]
+    start = lattice.corner[axis]
+    return [(start + a * step, start + b * step) for a, b in ranges]
 
 
 def point_offsets(counts: dict[int, int], anchors: int = 2) -> dict[int, int]:

@@ -3,7 +3,8 @@
 Open3D's Poisson solves each chunk on its own, and two independent solves disagree near their
 seam by about a cell wherever one looks (docs/seams.md). Here all ranks solve one Poisson
 problem together, with Kazhdan and Hoppe's distributed solver (PoissonReconServer on rank 0,
-one PoissonReconClient per rank; slabs along x kept consistent by the solver itself):
+one PoissonReconClient per rank; slabs along the data's longer side (slabs.slab_axis) kept
+consistent by the solver itself):
 
     every rank: its chunks' points (core boxes only, so each point once) with normals
                 estimated over the padded box (read and oriented by run/solve_stage.py,
@@ -61,7 +62,8 @@ from .slabs import (
     anchor_records,
     partition_files,
     point_offsets,
-    slab_ranges_x,
+    slab_axis,
+    slab_extents,
     solver_lattice,
 )
 
@@ -175,16 +177,17 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
             return empty, []
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
+        axis = slab_axis(ctx.meta.bbox, config.poisson.slab_axis)
         with ctx.timeline.stage("solve"):
             run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
-                        depth, ctx.timeline)
+                        depth, ctx.timeline, axis)
         solve_seconds = time.perf_counter() - solve_start
-        ranges = slab_ranges_x(run.slab_ranges, lattice, depth)
+        ranges = slab_extents(run.slab_ranges, lattice, depth, axis)
         if len(ranges) != slabs:  # the same log on every rank: every rank raises
             raise SolveFailed(f"the Poisson server's log names {len(ranges)} slab ranges, not "
                               f"{slabs}")
         solve_notes = _solve_figures(comm, run, total, lattice, slabs, depth, ranges,
-                                     points_seconds, solve_seconds)
+                                     points_seconds, solve_seconds, axis)
         ctx.record.distributed_solve = solve_notes
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
             surfaces, error = _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo,
@@ -212,7 +215,7 @@ def cube_of(ctx: RunContext) -> Lattice:
 
 
 def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, points_seconds,
-                   solve_seconds) -> dict:
+                   solve_seconds, axis) -> dict:
     """The report's account of the solve (rank 0 logs its summary)."""
     if comm.Get_rank() == 0:
         log.info("distributed Poisson: %d points, depth %d, %d slabs over 2^%d partitions "
@@ -223,7 +226,8 @@ def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, points_secon
     return {"points": total, "depth": lattice.depth, "cube_corner": list(lattice.corner),
             "cube_side": lattice.side, "slabs": slabs, "partition_depth": depth,
             "partition_files": partition_files(slabs, depth),
-            "slab_boundaries_x": [round(b, 4) for _, b in ranges[:-1]],
+            "slab_axis": "xy"[axis],
+            "slab_boundaries": [round(b, 4) for _, b in ranges[:-1]],
             "seconds_points": round(points_seconds, 3), "seconds_solve": round(solve_seconds, 3),
             "solver_peak_rss_bytes": int(max(run.client_peaks + [run.server_peak])),
             **run.as_dict()}
