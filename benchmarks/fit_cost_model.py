@@ -12,10 +12,11 @@ every process measured, the constants a fit by the least worst relative error wo
 criterion the models are held to: every process within 20%), and each process predicted by a fit
 that leaves out its whole group of near-duplicates (the same run measured twice, or a 4x4 and a
 1x1 grid whose slabs are the same: rows whose model inputs agree within 2%), so that a row is
-never predicted from its own twin. Runs marked `held_out` (measured to check a prediction) are
-never fitted: the committed model's error on them is printed apart. Then the projection to the
-seed's 1.18 billion points. Takes seconds; the data it reads takes hours to measure
-(solve_scale_benchmark.py, server_memory_benchmark.py).
+never predicted from its own twin. Runs marked `held_out` (measured to check a prediction,
+or in a layout the plan never chooses: slabs forced across the longer side) are never fitted:
+the committed model's error on them is printed apart. Then the projection to the seed's 1.18
+billion points. Takes seconds; the data it reads takes hours to measure (solve_scale_benchmark.py,
+server_memory_benchmark.py).
 """
 
 from __future__ import annotations

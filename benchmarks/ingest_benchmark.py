@@ -25,10 +25,14 @@ import numpy as np
 from benchlib import EXAMPLE_TILES, REPO, run_mpirecon
 
 
-def make_input(folder: str, copies: int, columns: int | None = None) -> tuple[list[str], int]:
+def make_input(folder: str, copies: int, columns: int | None = None,
+               mirrored: bool = False) -> tuple[list[str], int]:
     """One LAZ per copy of the block: copy k sits (k mod columns) blocks east and
     (k // columns) blocks north (by default one row: a city a block wide and `copies` blocks
-    long), jittered by 1 cm, with the source tiles' attributes and CRS."""
+    long), jittered by 1 cm, with the source tiles' attributes and CRS. ``mirrored``: every
+    other column and row turned over, so that neighbouring copies meet edge to its own edge
+    and the city has no seams between copies (where unlike edges meet, the surface steps,
+    and a slab that holds such a seam holds more surface than its points say)."""
     import laspy
 
     blocks = [laspy.read(t) for t in EXAMPLE_TILES]
@@ -49,8 +53,11 @@ def make_input(folder: str, copies: int, columns: int | None = None) -> tuple[li
         header.offsets = np.array([x.min() + dx, y.min() + dy, z.min()])
         header.vlrs.extend(v for v in first.vlrs if getattr(v, "record_id", None) == 2112)
         las = laspy.LasData(header)
-        las.x = x + dx + rng.normal(0, 0.01, len(x))
-        las.y = y + dy + rng.normal(0, 0.01, len(y))
+        flip_x, flip_y = mirrored and (k % columns) % 2 == 1, mirrored and (k // columns) % 2 == 1
+        xs = x.min() + x.max() - x if flip_x else x
+        ys = y.min() + y.max() - y if flip_y else y
+        las.x = xs + dx + rng.normal(0, 0.01, len(x))
+        las.y = ys + dy + rng.normal(0, 0.01, len(y))
         las.z = z
         for f in fields:
             las[f] = data[f]

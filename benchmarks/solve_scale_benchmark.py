@@ -13,11 +13,14 @@ the seams, weak scaling; the runs that benchmarks/fit_cost_model.py fits the mem
         the city's default on its 4x4 grid with each given number of slabs (--solver-slabs),
         alternating: what the slabs cost in time (their padding) against what they save in
         each client's memory
-    python benchmarks/solve_scale_benchmark.py weak [--ks 1,2,4,8,8:8] [--resolution 0.2]
-        K copies on K ranks (make_input(dir, K, 2): two copies wide, K/2 long; K:C, C copies
-        wide), grid Kx2, one thread each: the largest rank, client and server against K=1's,
-        the client model's prediction, and the largest slab's own points, padding and octree
-        as its client logged them
+    python benchmarks/solve_scale_benchmark.py weak [--ks 1,2,4,8,8:2:x,8:8,8:1:x,8:1]
+        [--resolution 0.2]
+        K mirrored copies on K ranks (make_input(dir, K, 2, mirrored=True): two copies wide,
+        K/2 long, no seams between copies; K:C, C copies wide; K:C:A, slabs along A), grid
+        Kx2 (2xK where the slabs follow y), one thread each: the largest rank, client and
+        server against K=1's, the client model's prediction, each step's peak of the largest
+        client, and the largest slab's own points, padding and octree as its client logged
+        them
     python benchmarks/solve_scale_benchmark.py example [--cases 0.2:1,0.2:5,0.2:auto,...]
         the example block at several cell sizes and slab counts: small clients for the fit
     python benchmarks/solve_scale_benchmark.py threads [--resolution 0.2]
@@ -54,8 +57,9 @@ sys.path.insert(0, REPO)
 MB = 1e6
 
 
-def ingest_city(work: str, copies: int, columns: int, ranks: int) -> tuple[str, int]:
-    paths, total = make_input(work, copies, columns)
+def ingest_city(work: str, copies: int, columns: int, ranks: int,
+                mirrored: bool = False) -> tuple[str, int]:
+    paths, total = make_input(work, copies, columns, mirrored)
     store = os.path.join(work, "city.h5")
     proc = run_mpirecon(ranks, "ingest", *paths, "-o", store, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -150,15 +154,20 @@ def slab_measures(store: str, solve: dict, cell: float) -> dict:
     meta = read_meta(store)
     ncx, ncy = meta.cell_shape
     counts = np.diff(read_cell_offsets(meta)).reshape(ncy, ncx)
-    centres = meta.cell_origin[0] + (np.arange(ncx) + 0.5) * meta.cell_size
-    slab_of_column = np.searchsorted(solve["slab_boundaries_x"], centres)
+    axis = "xy".index(solve.get("slab_axis", "x"))
+    if axis == 1:  # slabs along y: the store's rows take the place of its columns
+        counts = counts.T
+    boundaries = solve.get("slab_boundaries", solve.get("slab_boundaries_x"))
+    ncx = counts.shape[1]
+    centres = meta.cell_origin[axis] + (np.arange(ncx) + 0.5) * meta.cell_size
+    slab_of_column = np.searchsorted(boundaries, centres)
     slabs = solve["slabs"]
     points = np.bincount(slab_of_column, counts.sum(axis=0), minlength=slabs)
     cells = np.bincount(slab_of_column, np.count_nonzero(counts, axis=0), minlength=slabs)
     # the length (cells of the run) of the surface along each cut between two slabs: a slab's
     # padding grows with it (docs/performance.md, "Weak scaling of memory")
-    columns = np.clip(np.searchsorted(meta.cell_origin[0] + np.arange(1, ncx) * meta.cell_size,
-                                      solve["slab_boundaries_x"]), 0, ncx - 1)
+    columns = np.clip(np.searchsorted(meta.cell_origin[axis] + np.arange(1, ncx) * meta.cell_size,
+                                      boundaries), 0, ncx - 1)
     cut = np.count_nonzero(counts[:, columns], axis=0) * meta.cell_size / cell
     sides = [(cut[i - 1] if i > 0 else 0.0) + (cut[i] if i < slabs - 1 else 0.0)
              for i in range(slabs)]
@@ -228,18 +237,21 @@ def slab_counts(args) -> list[dict]:
 
 
 def weak(args) -> list[dict]:
-    """K copies of the example on K ranks, two copies wide or as ``--ks`` says (K:C, C wide),
-    on a grid Kx2 (so that each slab holds about the points of one of K=1's): each process
-    kind's peak against K=1's, the client model's prediction beside it, and what the client
-    of the largest slab logged of its own points, its padding's and its octree
+    """K copies of the example on K ranks, two copies wide or as ``--ks`` says (K:C, C wide;
+    K:C:A, the slabs along A, --solver-axis), on a grid Kx2 or 2xK (_weak_grid; each slab
+    holds about the points of one of K=1's): each process kind's peak against K=1's, the
+    client model's prediction beside it, the client's own peak in each step, and what the
+    client of the largest slab logged of its own points, its padding's and its octree
     (phases.client_slabs)."""
     rows = []
     for case in args.ks.split(","):
-        k, columns = (int(v) for v in (case.split(":") + ["2"])[:2])
+        k, columns, axis = (case.split(":") + ["2", "auto"][len(case.split(":")) - 1:])[:3]
+        k, columns = int(k), int(columns)
         work = tempfile.mkdtemp(prefix=f"mpirecon-weak{k}-")
         try:
-            store, total = ingest_city(work, k, columns, min(k, 2))
-            row = run_case(store, work, f"weak-K{k}", k, f"{k}x2", args.resolution)
+            store, total = ingest_city(work, k, columns, min(k, 2), mirrored=True)
+            row = run_case(store, work, f"weak-K{k}", k, _weak_grid(store, k, axis),
+                           args.resolution, extra=("--solver-axis", axis))
             row["points"], row["K"], row["columns"] = total, k, min(columns, k)
             kinds = {"client": "PoissonReconCli", "server": "PoissonReconSer",
                      "rank": "python"}
@@ -248,7 +260,18 @@ def weak(args) -> list[dict]:
                                                 default=0)
             row["largest_process_mb"] = max(p for _, p in row["processes_mb"])
             report = json.load(open(os.path.join(work, f"weak-K{k}.json")))
-            row["client_slabs"] = report["resolved"]["distributed_solve"].get("client_slabs", [])
+            solve = report["resolved"]["distributed_solve"]
+            row["slab_axis"] = solve["slab_axis"]
+            if axis != "auto" and _weak_grid(store, k, "auto") != _weak_grid(store, k, axis):
+                # a layout the plan never chooses, which the memory model does not cover
+                row["held_out"] = ("slabs forced across the longer side (--solver-axis): the "
+                                   "client model has no term for the cuts' length")
+            row["client_slabs"] = solve["client_slabs"]
+            # the largest client's own peak in each of its steps
+            steps = solve["client_step_peak_bytes"]
+            biggest = max(range(len(steps)), key=lambda r: max(steps[r].values(), default=0))
+            row["largest_client_step_peaks_mb"] = {
+                name: round(b / MB) for name, b in steps[biggest].items()}
             rows.append(row)
             print_row(row)
         finally:
@@ -258,17 +281,31 @@ def weak(args) -> list[dict]:
         for kind in ("process", "rank", "client", "server"):
             row[f"{kind}_vs_K1"] = round(row[f"largest_{kind}_mb"]
                                          / first[f"largest_{kind}_mb"], 3)
-    print_table(["K", "columns", "points", "slabs (p)", "wall_s", "rank_MB", "vs_K1",
+    print_table(["K", "columns", "axis", "points", "slabs (p)", "wall_s", "rank_MB", "vs_K1",
                  "client_MB", "vs_K1", "model_MB", "server_MB", "vs_K1"],
-                [[r["K"], r["columns"], r["points"],
+                [[r["K"], r["columns"], r["slab_axis"], r["points"],
                   f"{r.get('slabs', '-')} ({r.get('partition_depth', '-')})", r["wall_s"],
                   r["largest_rank_mb"], r["rank_vs_K1"], r["largest_client_mb"],
                   r["client_vs_K1"], r.get("predicted_client_mb", "-"),
                   r["largest_server_mb"], r["server_vs_K1"]] for r in rows])
+    steps = list(rows[0]["largest_client_step_peaks_mb"])
+    print("\nthe largest client's own peak in each step (MB), per run (its log):")
+    print_table(["K", "columns", "axis"] + [s.split(": ")[-1][:10] for s in steps],
+                [[r["K"], r["columns"], r["slab_axis"]]
+                 + [r["largest_client_step_peaks_mb"].get(s, "-") for s in steps] for r in rows])
     print("\nthe largest slab by octree nodes, per run (its client's log):")
     print_table(["K", "slab", "points", "padding", "nodes", "cut_cells"],
                 [_largest_slab(r) for r in rows])
     return rows
+
+
+def _weak_grid(store: str, k: int, axis: str) -> str:
+    """Kx2 chunks, K across the slabs (2xK where they follow y: slabs.slab_axis), so that
+    each rank's chunks lie side by side along the slabs, as at K=1."""
+    from mpirecon.poissonrecon.slabs import slab_axis
+    from mpirecon.store.format import read_meta
+
+    return f"{k}x2" if slab_axis(read_meta(store).bbox, axis) == 0 else f"2x{k}"
 
 
 def _largest_slab(row: dict) -> list:
@@ -389,7 +426,7 @@ def main(argv=None):
     sl.add_argument("--grid", default="4x4")
     sl.add_argument("--json", default=None)
     w = sub.add_parser("weak")
-    w.add_argument("--ks", default="1,2,4,8,8:8")
+    w.add_argument("--ks", default="1,2,4,8,8:2:x,8:8,8:1:x,8:1")
     w.add_argument("--resolution", type=float, default=0.2)
     w.add_argument("--json", default=None)
     e = sub.add_parser("example")
