@@ -238,20 +238,27 @@ def slab_counts(args) -> list[dict]:
 
 def weak(args) -> list[dict]:
     """K copies of the example on K ranks, two copies wide or as ``--ks`` says (K:C, C wide;
-    K:C:A, the slabs along A, --solver-axis), on a grid Kx2 or 2xK (_weak_grid; each slab
-    holds about the points of one of K=1's): each process kind's peak against K=1's, the
-    client model's prediction beside it, the client's own peak in each step, and what the
-    client of the largest slab logged of its own points, its padding's and its octree
-    (phases.client_slabs)."""
+    K:C:A, the slabs along A, --solver-axis), on a grid Kx2 or 2xK (each slab holds about the
+    points of one of K=1's): each process kind's peak against K=1's, the client model's
+    prediction beside it, the client's own peak in each step, and what the client of the
+    largest slab logged of its own points, its padding's and its octree (phases.client_slabs)."""
+    from mpirecon.poissonrecon.slabs import slab_axis
+    from mpirecon.store.format import read_meta
+
     rows = []
+
     for case in args.ks.split(","):
-        k, columns, axis = (case.split(":") + ["2", "auto"][len(case.split(":")) - 1:])[:3]
-        k, columns = int(k), int(columns)
+        k, columns, axis = _weak_case(case)
         work = tempfile.mkdtemp(prefix=f"mpirecon-weak{k}-")
         try:
             store, total = ingest_city(work, k, columns, min(k, 2), mirrored=True)
-            row = run_case(store, work, f"weak-K{k}", k, _weak_grid(store, k, axis),
-                           args.resolution, extra=("--solver-axis", axis))
+            bbox = read_meta(store).bbox
+            along = slab_axis(bbox, axis)
+            # Kx2 chunks, K across the slabs (2xK where they follow y), so that each rank's
+            # chunks lie side by side along the slabs, as at K=1
+            grid = f"{k}x2" if along == 0 else f"2x{k}"
+            row = run_case(store, work, f"weak-K{k}", k, grid, args.resolution,
+                           extra=("--solver-axis", axis))
             row["points"], row["K"], row["columns"] = total, k, min(columns, k)
             kinds = {"client": "PoissonReconCli", "server": "PoissonReconSer",
                      "rank": "python"}
@@ -262,7 +269,7 @@ def weak(args) -> list[dict]:
             report = json.load(open(os.path.join(work, f"weak-K{k}.json")))
             solve = report["resolved"]["distributed_solve"]
             row["slab_axis"] = solve["slab_axis"]
-            if axis != "auto" and _weak_grid(store, k, "auto") != _weak_grid(store, k, axis):
+            if along != slab_axis(bbox):
                 # a layout the plan never chooses, which the memory model does not cover
                 row["held_out"] = ("slabs forced across the longer side (--solver-axis): the "
                                    "client model has no term for the cuts' length")
@@ -299,13 +306,11 @@ def weak(args) -> list[dict]:
     return rows
 
 
-def _weak_grid(store: str, k: int, axis: str) -> str:
-    """Kx2 chunks, K across the slabs (2xK where they follow y: slabs.slab_axis), so that
-    each rank's chunks lie side by side along the slabs, as at K=1."""
-    from mpirecon.poissonrecon.slabs import slab_axis
-    from mpirecon.store.format import read_meta
-
-    return f"{k}x2" if slab_axis(read_meta(store).bbox, axis) == 0 else f"2x{k}"
+def _weak_case(case: str) -> tuple[int, int, str]:
+    """K[:C[:A]] of --ks: K copies, C wide (default 2), slabs along A (default auto)."""
+    parts = case.split(":")
+    return (int(parts[0]), int(parts[1]) if len(parts) > 1 else 2,
+            parts[2] if len(parts) > 2 else "auto")
 
 
 def _largest_slab(row: dict) -> list:

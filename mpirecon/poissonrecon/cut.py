@@ -22,24 +22,22 @@ from ..surface.chunk import ChunkResult, ChunkSurface, colours_of
 from ..surface.coverage import area_probes, chunk_coverage, probe_points
 from ..surface.trim import support_mask
 from .slabmesh import SlabCut, cut_slabs, slab_offsets, slabs_reaching
-from .slabs import slab_axis
 
 log = logging.getLogger(__name__)
 
 
-def cut_surfaces(ctx: RunContext, slab_files, ranges, reader, chunks, lattice, progress,
-                 merged, solve_notes: dict, wait=None):
-    """Each chunk's surface: the solver's mesh (``slab_files``: its slabs' headers, slab i
-    covering ``ranges[i]`` along the slabs' axis (slabs.slab_axis), relative to the solver's
-    cube ``lattice``) cut to its padded box, read from the slab files that reach this rank's chunks only (vertex order
-    kept, so two chunks cut an edge they share alike), with its densities, the vertices within
-    the support radius of its points, and the colours of the nearest points. ``merged``: the
-    duplicates each chunk left out of the solve; ``solve_notes`` receives which slabs this
-    rank read (slabs_read, for the report); ``wait(surface)``, where given, is what each
-    surface becomes until the density threshold is agreed (run/waiting.py), so
-    that the rank does not hold all its surfaces at once."""
+def cut_surfaces(ctx: RunContext, slab_files, ranges, axis: int, reader, chunks, lattice,
+                 progress, merged, solve_notes: dict, wait=None):
+    """Each chunk's surface: the solver's mesh (``slab_files``: its slabs' headers, slab i covering
+    ``ranges[i]`` along ``axis``, the slabs' (slabs.slab_axis), relative to the solver's cube
+    ``lattice``) cut to its padded box, read from the slab files that reach this rank's chunks only
+    (vertex order kept, so two chunks cut an edge they share alike), with its densities, the
+    vertices within the support radius of its points, and the colours of the nearest points.
+    ``merged``: the duplicates each chunk left out of the solve; ``solve_notes`` receives which
+    slabs this rank read (slabs_read, for the report); ``wait(surface)``, where given, is what each
+    surface becomes until the density threshold is agreed (run/waiting.py), so that the rank does
+    not hold all its surfaces at once."""
     corner = np.asarray(lattice.corner)
-    axis = slab_axis(ctx.meta.bbox, ctx.config.poisson.slab_axis)
     out, read = [], set()
     # a column of chunks at a time (a row, where the slabs follow y): the slab files that
     # reach it are read once for all its chunks, and the rank holds one column's cuts, not

@@ -5,9 +5,9 @@ partition depth, how many slabs each rank's client solves, where the slab bounda
 where each chunk's points go in the points file. No MPI, no processes: the plan (planning/) uses
 these too.
 
-The solver cuts its cube along that axis into 2^p partitions (p: its --pDepth) and gives each slab a
-run of them balanced by points; a slab's client holds one slab in memory at a time, whatever
-number of slabs it solves (--multi). More slabs cost time (a boundary plane each) and less
+The solver cuts its cube along that axis into 2^p partitions (p: its --pDepth) and gives each
+slab a run of them balanced by points; a slab's client holds one slab in memory at a time,
+whatever number of slabs it solves (--multi). More slabs cost time (a boundary plane each) and less
 memory per slab: measured on the example block at 0.2 m with one client, 1, 2, 4, 8, 16 slabs
 took 35.0, 35.9, 38.3, 43.2, 48.1 s and 767, 547, 449, 374, 349 MB (docs/performance.md).
 The plan picks the count from the surface's size and the memory a slab may take
@@ -55,9 +55,9 @@ def slab_axis(bbox, asked: str = "auto") -> int:
     """The axis the slabs follow (0: x, 1: y; the solver's --alignDir): ``asked``
     (--solver-axis x or y), or by default the data's longer horizontal side, so that every
     cut between two slabs runs across the shorter one. A slab's padding grows with its cuts'
-    length, not with its width: eight copies of the example two wide and four long, cut
-    along x, gave clients 1.27x K=1's; eight in a row, 1.09x (docs/performance.md, "Weak
-    scaling of memory")."""
+    length, not with its width: eight copies of the example in a corridor 150 m by 800 m,
+    cut across it, gave clients 1.46x K=1's memory and the server 2.08x; cut along it, 1.11x
+    and 1.04x (docs/performance.md, "Weak scaling of memory")."""
     if asked in ("x", "y"):
         return "xy".index(asked)
     return 0 if bbox[3] - bbox[0] >= bbox[4] - bbox[1] else 1

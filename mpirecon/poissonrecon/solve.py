@@ -190,8 +190,8 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
                                      points_seconds, solve_seconds, axis)
         ctx.record.distributed_solve = solve_notes
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
-            surfaces, error = _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo,
-                                   lattice, merged, solve_notes, wait)
+            surfaces, error = _cut(ctx, out, slabs, ranges, axis, reader, my_chunks, empty,
+                                   todo, lattice, merged, solve_notes, wait)
         raise_if_any(comm, error)
         # which slab files each rank read
         solve_notes["slabs_read_per_rank"] = comm.allgather(solve_notes.pop("slabs_read", []))
@@ -233,7 +233,7 @@ def _solve_figures(comm, run, total, lattice, slabs, depth, ranges, points_secon
             **run.as_dict()}
 
 
-def _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo, lattice, merged,
+def _cut(ctx, out, slabs, ranges, axis, reader, my_chunks, empty, todo, lattice, merged,
          solve_notes, wait):
     """Collective: the slab files' headers, then this rank's chunks cut from them, with the
     progress of all chunks (the empty ones count as done); (surfaces, this rank's error or
@@ -245,8 +245,8 @@ def _cut(ctx, out, slabs, ranges, reader, my_chunks, empty, todo, lattice, merge
     for _ in empty:
         progress.chunk_done(0)
     try:
-        surfaces = cut_surfaces(ctx, slab_files, ranges, reader, todo, lattice, progress,
-                                merged, solve_notes, wait)
+        surfaces = cut_surfaces(ctx, slab_files, ranges, axis, reader, todo, lattice,
+                                progress, merged, solve_notes, wait)
     except Exception as exc:  # noqa: BLE001 - agreed on by the caller
         error = exc
     finally:
