@@ -73,7 +73,7 @@ def fit(args) -> dict:
         fitted = base + per_point * p + per_cell * c
         # the server's model needs the octree's depth (recorded since 2026-12-20)
         server = (costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
-                                              r["partition_depth"], r["slabs"])
+                                              r["partition_depth"], r["slabs"], r["points"])
                   if "lattice_depth" in r else math.nan)
         error = model / yi - 1
         worst = max(worst, abs(error))
@@ -400,7 +400,7 @@ def project(runs, server_memory=None) -> list[dict]:
     def depth_for(n):
         depth = min(MAX_PARTITION_DEPTH, math.ceil(math.log2(PARTITIONS_PER_SLAB * n)))
         while depth > 1 and costmodel.solve_server_peak(
-                cells, lattice_depth, depth, min(n, spanned(depth))) > server_memory:
+                cells, lattice_depth, depth, min(n, spanned(depth)), points) > server_memory:
             depth -= 1
         return depth
 
@@ -410,7 +410,7 @@ def project(runs, server_memory=None) -> list[dict]:
     depth = depth_for(slabs)
     # whole partitions: at most one slab each of those the data spans
     slabs = min(slabs, spanned(depth))
-    server = costmodel.solve_server_peak(cells, lattice_depth, depth, slabs)
+    server = costmodel.solve_server_peak(cells, lattice_depth, depth, slabs, points)
     for nodes in (30, 300):
         ranks = 16 * nodes
         busy = min(ranks, slabs)  # ranks past the slabs run no client
@@ -473,7 +473,7 @@ def check_held_out(runs) -> list[list]:
                     costmodel.solve_client_peak(r["surface_cells"], r["points"], r["slabs"])),
                    ("server", r["server_peak_mb"],
                     costmodel.solve_server_peak(r["surface_cells"], r["lattice_depth"],
-                                                r["partition_depth"], r["slabs"]))]
+                                                r["partition_depth"], r["slabs"], r["points"]))]
         for rank, peak in enumerate(r["rank_peaks_mb"]):
             mine = rank_figures(r, rank)
             if mine is not None:

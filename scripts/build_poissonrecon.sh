@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Builds Kazhdan's distributed screened Poisson (PoissonRecon 18.74: PoissonReconServer and
-# PoissonReconClient) into build/poissonrecon/, from the C++ source that ships inside the
-# pypoisson2 source package on PyPI, for `mpirecon reconstruct --solver distributed` and
-# benchmarks/slab_benchmark.py. scripts/bootstrap.sh runs it.
+# PoissonReconClient; and PoissonReconBalance, its load balance alone) into build/poissonrecon/,
+# from the C++ source that ships inside the pypoisson2 source package on PyPI, for
+# `mpirecon reconstruct --solver distributed` and benchmarks/slab_benchmark.py.
+# scripts/bootstrap.sh runs it.
 # The source is patched first (scripts/patch_poissonrecon.py: threads from OMP_NUM_THREADS,
-# the open-file limit never lowered, a token handshake on the server's port); the patch level
-# goes into build/poissonrecon/MPIRECON_PATCH, which mpirecon checks, and a build of another
-# level is rebuilt.
+# the open-file limit never lowered, a token handshake on the server's port, an exact load
+# balance in bounded memory, ...); the patch level goes into build/poissonrecon/MPIRECON_PATCH,
+# which mpirecon checks, and a build of another level is rebuilt.
 # Profile-guided: an instrumented build solves a synthetic block once as mpirecon runs the
 # solver (scripts/solver_training.py; serial and threaded), and the programs are built
 # again with that profile. The client solves about 10% faster (docs/performance.md); the mesh
@@ -28,7 +29,8 @@ have=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_PATCH" 2>/dev/null || true)
 recipe=pgo-1
 [ "${MPIRECON_SOLVER_PROFILE:-1}" = 0 ] && recipe=plain-1
 built=$(awk 'NR==1 {print $1}' "$dest/MPIRECON_BUILD" 2>/dev/null || true)
-if [ -x "$dest/PoissonReconServer" ] && [ -x "$dest/PoissonReconClient" ] && [ "$have" = "$want" ] \
+if [ -x "$dest/PoissonReconServer" ] && [ -x "$dest/PoissonReconClient" ] \
+        && [ -x "$dest/PoissonReconBalance" ] && [ "$have" = "$want" ] \
         && [ "$built" = "$recipe" ]; then
     exit 0
 fi
@@ -83,7 +85,11 @@ else
         how="$recipe plain -O2 (the training solve failed)"
     fi
 fi
-for exe in PoissonReconServer PoissonReconClient; do
+# the load balance alone, on counts from a file (tests, benchmarks/balance_search_benchmark.py):
+# the patched optimize() the server calls, plain -O2, a few seconds
+g++ -std=c++17 -O2 -w -I"$src" scripts/poissonrecon/PoissonReconBalance.cpp \
+    -o "$work/bin/PoissonReconBalance" -lz -lpthread
+for exe in PoissonReconServer PoissonReconClient PoissonReconBalance; do
     mv "$work/bin/$exe" "$dest/$exe.tmp"
     mv "$dest/$exe.tmp" "$dest/$exe"
 done

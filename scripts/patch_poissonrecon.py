@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Five changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Six changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -38,6 +38,16 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    and comes back, renumbered, for that slab alone. The partition and the system solved are
    the same, and so is the mesh, to the byte (benchmarks/server_memory_benchmark.py
    --against an earlier build).
+6. An exact load balance in bounded memory. Upstream's search (5a) still keeps, for every state
+   it visits, a vector of slabs+1 doubles, and first builds a partitions x partitions table of
+   energies: at 2^11 partitions and 1,309 slabs, minutes and gigabytes, serial, before any
+   client starts. Here the server calls mpirecon's search (scripts/poissonrecon/
+   MpireconBalance.inl, copied beside PointPartition.inl): the same cuts, from the least
+   possible largest slab, one interval of starts per level, divide and conquer over them, and
+   each state's sorted counts shared in a persistent trie (the file says why each is exact).
+   Upstream's search stays, for the tests, with MPIRECON_LOAD_BALANCE=upstream; the server's
+   log says which ran, its time and the bytes it held. scripts/poissonrecon/
+   PoissonReconBalance.cpp runs the same optimize() alone, on counts from a file.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -45,13 +55,15 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "3"
+PATCH_LEVEL = "4"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
-               "triangles, the server's memory independent of the slabs (load balance, coarse maps)")
+               "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
+               "an exact load balance in bounded memory")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -210,6 +222,35 @@ BALANCE_CHECKED_NEW = BALANCE_CHECKED_OLD + "\t\tif( end!=_end ) MK_THROW( \"mpi
 BALANCE_ENTRY_OLD = "_solutions[start][end][interiorBoundaries]"  # its eight uses: each a range that ends at _end
 BALANCE_ENTRY_NEW = "_solutions[start][interiorBoundaries]"
 BALANCE_ENTRY_USES = 8
+# the server's call of the load balance (PointPartition.inl, Partition::optimize): mpirecon's
+# search by default, upstream's on request; either way a line in the server's log
+BALANCE_CALL_OLD = "\tif( useMax ) _starts = _DynamicProgrammingPartition< MaxEnergy >::Partition( maxEnergy , maxMerge , (unsigned)_slabSizes.size() , (unsigned int)_starts.size() ).second;\n"
+BALANCE_CALL_NEW = """\t// mpirecon (scripts/patch_poissonrecon.py): the same cuts by an exact search in bounded memory
+\t// (MpireconBalance.inl); upstream's with MPIRECON_LOAD_BALANCE=upstream, for the tests
+\tconst char *_mpireconSearch = getenv( "MPIRECON_LOAD_BALANCE" );
+\tconst std::string _mpireconSearchName = _mpireconSearch ? std::string( _mpireconSearch ) : std::string( "exact" );
+\tif( _mpireconSearchName!="exact" && _mpireconSearchName!="upstream" ) MK_THROW( "MPIRECON_LOAD_BALANCE must be exact or upstream, not " , _mpireconSearchName );
+\tif( useMax && _mpireconSearchName=="exact" )
+\t{
+\t\tMpireconBalanceStats stats;
+\t\t_starts = MpireconBalance::Cuts( _slabSizes , (unsigned int)_starts.size()+1 , stats );
+\t\t// (mpirecon reads this line in the server's log)
+\t\tstd::cout << "mpirecon: load balance (exact search): " << _slabSizes.size() << " partitions into " << _starts.size()+1 << " slabs, largest " << stats.largest << " points, " << stats.states << " states, " << stats.comparisons << " comparisons, " << stats.peakBytes << " B at most, " << stats.seconds << " s" << std::endl;
+\t}
+\telse if( useMax )
+\t{
+\t\tauto _mpireconStart = std::chrono::steady_clock::now();
+\t\t_starts = _DynamicProgrammingPartition< MaxEnergy >::Partition( maxEnergy , maxMerge , (unsigned)_slabSizes.size() , (unsigned int)_starts.size() ).second;
+\t\tstd::cout << "mpirecon: load balance (upstream's search): " << _slabSizes.size() << " partitions into " << _starts.size()+1 << " slabs, " << std::chrono::duration< double >( std::chrono::steady_clock::now()-_mpireconStart ).count() << " s" << std::endl;
+\t}
+"""
+# mpirecon's search, inside namespace PointPartition (as PointPartition.inl is), before its use
+BALANCE_INCLUDED_OLD = "///////////////\n// Partition //\n///////////////\n"
+BALANCE_INCLUDED_NEW = BALANCE_INCLUDED_OLD + '#include "MpireconBalance.inl"  // mpirecon (scripts/patch_poissonrecon.py)\n'
+BALANCE_HEADERS_OLD = '#include "PointExtent.h"\n'
+BALANCE_HEADERS_NEW = BALANCE_HEADERS_OLD + "#include <algorithm>\n#include <chrono>\n#include <cstdint>\n#include <cstdlib>\n#include <functional>\n#include <vector>\n"
+BALANCE_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
+                              "MpireconBalance.inl")
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
 INCLUDES_NEW = ("#include <boost/asio.hpp>\n#include <poll.h>\n#include <sys/socket.h>\n"
                 "#include <cerrno>\n#include <chrono>\n#include <cstdlib>\n")
@@ -257,6 +298,12 @@ def main(src: str) -> None:
                      (BALANCE_CHECKED_OLD, BALANCE_CHECKED_NEW)):
         replace_once(partition, old, new)
     replace_all(partition, BALANCE_ENTRY_OLD, BALANCE_ENTRY_NEW, BALANCE_ENTRY_USES)
+    replace_once(partition, BALANCE_CALL_OLD, BALANCE_CALL_NEW)
+    replace_once(partition, BALANCE_INCLUDED_OLD, BALANCE_INCLUDED_NEW)
+    replace_once(os.path.join(src, "PointPartition.h"), BALANCE_HEADERS_OLD, BALANCE_HEADERS_NEW)
+    if os.path.exists(os.path.join(src, "MpireconBalance.inl")):
+        sys.exit("patch_poissonrecon: MpireconBalance.inl is already in the source (patched twice?)")
+    shutil.copyfile(BALANCE_SOURCE, os.path.join(src, "MpireconBalance.inl"))
 
 
 if __name__ == "__main__":

@@ -58,3 +58,32 @@ def with_duplicates(xyz: np.ndarray, share: float, kind: str, seed=1, step=0.01)
         raise ValueError(kind)
     out = np.concatenate([xyz, extra])
     return out[rng.permutation(len(out))]
+
+
+def partition_counts(kind: str, partitions: int, points: float = 1.18e9,
+                     seed: int = 0) -> np.ndarray:
+    """Points per partition along the solver's slab axis, as its server's load balance sees
+    them, for ``points`` in all: ``smooth`` (a survey that fills the cube's width, its
+    density rolling by 30%), ``gapped`` (30% of the width covered, in runs of 16 partitions:
+    the rest is the cube's padding and water), ``city`` (blocks of 32 partitions of
+    log-normal density, one in ten empty: streets of towers, parks and a river), ``random``
+    (uniform small counts) or ``tied`` (three values: many equal slabs)."""
+    rng = np.random.default_rng(seed)
+    x = np.arange(partitions)
+    if kind == "random":
+        return rng.integers(0, 21, partitions)
+    if kind == "tied":
+        return rng.choice([0, 3, 3, 6], partitions)
+    if kind == "smooth":
+        weight = 1 + 0.3 * np.sin(x / partitions * 6 * np.pi)
+    elif kind == "gapped":
+        covered = np.repeat(rng.random(-(-partitions // 16)) < 0.3, 16)[:partitions]
+        weight = covered * (1 + 0.3 * rng.random(partitions))
+    elif kind == "city":
+        blocks = np.repeat(rng.random(-(-partitions // 32)) < 0.9, 32)[:partitions]
+        weight = blocks * np.exp(rng.normal(0, 0.6, partitions))
+    else:
+        raise ValueError(f"no such kind of counts: {kind}")
+    if not weight.any():
+        weight[partitions // 2] = 1.0
+    return np.floor(weight / weight.sum() * points).astype(np.int64)

@@ -393,16 +393,18 @@ def test_the_servers_memory_stops_the_partitions_deepening():
     bbox = (0.0, 0.0, 0.0, 4000.0, 4000.0, 50.0)                 # a city at 0.25 m: depth 14
     lattice = solver_lattice(bbox, 0.25, (0.0, 0.0, 0.0))
     surface = (4000 / 0.25) ** 2
+    points = 16 * 4000.0 ** 2                                    # 16 points a square metre
     assert partition_cells(surface, 14, 14) == surface
     assert partition_cells(surface, 14, 10) == surface / 4 ** 4
-    grows = [solve_server_peak(surface, lattice.depth, d, 64) - SERVER_BASE for d in (8, 9, 10)]
+    grows = [solve_server_peak(surface, lattice.depth, d, 64, points) - SERVER_BASE
+             for d in (8, 9, 10)]
     assert grows[1] == pytest.approx(4 * grows[0]) and grows[2] == pytest.approx(4 * grows[1])
     # more slabs never cost the server more (its memory is free of them: patch level 3)
-    assert solve_server_peak(surface, lattice.depth, 10, 512) <= \
-        solve_server_peak(surface, lattice.depth, 10, 64)
+    assert solve_server_peak(surface, lattice.depth, 10, 512, points) <= \
+        solve_server_peak(surface, lattice.depth, 10, 64, points)
 
     def fits(depth, slabs):
-        return solve_server_peak(surface, lattice.depth, depth, slabs) <= SERVER_MEMORY
+        return solve_server_peak(surface, lattice.depth, depth, slabs, points) <= SERVER_MEMORY
 
     free = slab_layout(1024, bbox, lattice)
     slabs, depth = slab_layout(1024, bbox, lattice, server_fits=fits)
@@ -415,7 +417,8 @@ def test_the_servers_memory_stops_the_partitions_deepening():
     small_lattice = solver_lattice(small, 0.25, (0.0, 0.0, 0.0))
 
     def small_fits(depth, slabs):
-        return solve_server_peak(400.0 ** 2, small_lattice.depth, depth, slabs) <= SERVER_MEMORY
+        return solve_server_peak(400.0 ** 2, small_lattice.depth, depth, slabs,
+                                 400.0 ** 2) <= SERVER_MEMORY
 
     assert slab_layout(40, small, small_lattice, server_fits=small_fits) == \
         slab_layout(40, small, small_lattice)

@@ -103,6 +103,13 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
         assert all(a["partitions"][1] == b["partitions"][0] for a, b in zip(slabs, slabs[1:]))
         assert 0.999 * solve["points"] <= sum(s["points"] for s in slabs) <= solve["points"] + 2
         assert all(s["nodes"] > 0 and s["padding_points"] > 0 for s in slabs)
+        # the server's load balance (mpirecon's exact search) said what it did: its largest
+        # slab is the largest slab its clients read, and it held far less than the server
+        balance = solve["server_load_balance"]
+        assert balance["partitions"] == 2 ** solve["partition_depth"] and balance["slabs"] == 40
+        largest = max(s["points"] for s in slabs)
+        assert 0.99 * largest <= balance["largest_slab_points"] <= 1.01 * largest + 2, balance
+        assert 0 < balance["peak_bytes"] < 0.1 * solve["server_peak_rss_bytes"], balance
         # each rank's client solved its share of them, and logged its peak in each step
         assert [sum(s["rank"] == r for s in slabs) for r in range(n)] == solve["slabs_per_rank"]
         # at most its peak as the rank sampled it (the kernel's high-water mark, whose counters

@@ -3,8 +3,8 @@ scripts/patch_poissonrecon.py) on a small synthetic survey, outside a run: the s
 the one merged mesh, to the bit; a box is cut from the slab files that reach it alone; a
 stranger on the server's port is refused, never waited for, and changes nothing; many threads
 under the open-file limit the client used to set itself; the threads a client is given; the
-server's memory free of the slabs and its coarse maps one at a time; a build trained on its
-profile, and the points it trained on."""
+server's memory free of the slabs and its coarse maps one at a time; its load balance the same
+as upstream's; a build trained on its profile, and the points it trained on."""
 
 import builtins
 import os
@@ -24,12 +24,14 @@ from mpirecon.config import ReconstructionConfig
 from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
+from mpirecon.poissonrecon.balance import SEARCH_ENV
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
     POINT_DTYPE,
     TOKEN_ENV,
     client_command,
     find_programs,
+    load_balance_said,
     point_records,
     points_header,
     server_address,
@@ -170,6 +172,23 @@ def test_the_server_holds_one_slabs_coarse_map_at_a_time(clean):
     assert said, "the server did not hold its coarse maps one at a time"
     assert int(said[1]) == SLABS and int(said[2]) > 0
     assert not [n for n in os.listdir(work) if n.startswith("mpirecon_coarse_maps")]
+
+
+def test_the_servers_load_balance_cuts_as_upstreams_does(problem, clean, tmp_path, monkeypatch):
+    """The patched server cuts the partitions into slabs by mpirecon's exact search (patch
+    level 4) and says so in its log; with upstream's search (MPIRECON_LOAD_BALANCE=upstream)
+    it cuts the same slabs, and they are the same meshes, byte for byte."""
+    out, run, meshes = clean
+    with open(os.path.join(os.path.dirname(out), "server.log")) as fh:
+        said = load_balance_said(fh.read())
+    assert said and said["slabs"] == SLABS and said["partitions"] == 2 ** problem[2]
+    monkeypatch.setenv(SEARCH_ENV, "upstream")
+    upstream, upstream_run = run_solve(problem, tmp_path / "upstream")
+    with open(tmp_path / "upstream" / "server.log") as fh:
+        log = fh.read()
+    assert "load balance (upstream's search)" in log and load_balance_said(log) is None
+    assert upstream_run.slab_ranges == run.slab_ranges
+    assert [open(slab_path(upstream, i), "rb").read() for i in range(SLABS)] == meshes
 
 
 def test_the_servers_memory_does_not_grow_with_the_slabs(tmp_path):

@@ -73,6 +73,14 @@ SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: 
 SERVER_BASE = 96.15e6              # bytes: the server with almost nothing to share
 SERVER_PER_COVERED_CELL = 827.7    # bytes per covered x-y cell of depth p
 SERVER_PER_SLAB_CELL = 287.0       # bytes per covered x-y cell of depth p, over the slabs
+# Before all that, with little else held, the server's load balance (scripts/poissonrecon/
+# MpireconBalance.inl, patch level 4) holds at most a trie path of bits+1 nodes per state it
+# looks at (16 B a node, up to twice that while a vector grows, and 5 B more while it compacts)
+# and 4 B per state, where bits is the bit length of the largest slab's points and the states
+# are at most slabs x (partitions - slabs + 1). A bound: benchmarks/balance_search_benchmark.py
+# measures 0.1-0.2 of it at 2^11 partitions and 1,309 slabs.
+BALANCE_BYTES_PER_NODE = 2 * 16 + 5
+BALANCE_BYTES_PER_STATE = 4
 SERVER_PEAK = SERVER_BASE     # what rank 0 sets aside for it before the layout is known
 SERVER_MEMORY = 1e9           # bytes the server may take: the partitions stop deepening there
 SLAB_MEMORY = 1e9             # bytes a client may take for one slab: --solver-slab-memory
@@ -224,11 +232,22 @@ def partition_cells(surface_cells: float, lattice_depth: int, partition_depth: i
 
 
 def solve_server_peak(surface_cells: float, lattice_depth: int, partition_depth: int,
-                      slabs: int) -> float:
+                      slabs: int, points: float) -> float:
     """Predicted peak of the distributed solve's server (SERVER_* above) for ``slabs`` slabs
-    over 2^``partition_depth`` partitions of the octree of ``lattice_depth``."""
-    return server_peak_of_cells(partition_cells(surface_cells, lattice_depth, partition_depth),
-                                partition_depth, slabs)
+    of ``points`` over 2^``partition_depth`` partitions of the octree of ``lattice_depth``:
+    its coarse solve's, or its load balance's where that is more."""
+    coarse = server_peak_of_cells(partition_cells(surface_cells, lattice_depth,
+                                                  partition_depth), partition_depth, slabs)
+    largest = SLAB_IMBALANCE * points / max(slabs, 1)
+    return max(coarse, SERVER_BASE + load_balance_peak(2 ** partition_depth, slabs, largest))
+
+
+def load_balance_peak(partitions: int, slabs: int, largest_slab_points: float) -> float:
+    """The bytes the server's load balance holds at most (BALANCE_* above): a bound."""
+    slabs = min(max(slabs, 1), partitions)
+    states = slabs * (partitions - slabs + 1)
+    bits = max(int(math.ceil(largest_slab_points)).bit_length(), 1)
+    return states * ((bits + 1) * BALANCE_BYTES_PER_NODE + BALANCE_BYTES_PER_STATE)
 
 
 def server_peak_of_cells(covered_cells: float, partition_depth: int, slabs: int) -> float:

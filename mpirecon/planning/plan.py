@@ -206,7 +206,8 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     server_memory = config.poisson.server_memory or SERVER_MEMORY
 
     def server_fits(depth: int, slabs: int) -> bool:  # the partitions deepen no further
-        return solve_server_peak(surface, lattice.depth, depth, slabs) <= server_memory
+        return (solve_server_peak(surface, lattice.depth, depth, slabs, meta.point_count)
+                <= server_memory)
 
     # enough slabs for the memory; more for many ranks, as far as the solver's partition
     # files allow (never counted from the ranks: the mesh must not depend on them)
@@ -217,7 +218,7 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
                                  axis=axis)))
     slabs, depth = slab_layout(wanted, meta.bbox, lattice, base_depth, server_fits, axis)
     client = solve_client_peak(surface, meta.point_count, slabs)
-    server = solve_server_peak(surface, lattice.depth, depth, slabs)
+    server = solve_server_peak(surface, lattice.depth, depth, slabs, meta.point_count)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client, server)
     return (distributed_rank_peaks(peaks, solving),

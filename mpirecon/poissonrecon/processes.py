@@ -27,6 +27,7 @@ from .programs import (
     REFUSED,
     TOKEN_ENV,
     client_command,
+    load_balance_said,
     server_address,
     server_command,
     slab_ranges,
@@ -156,12 +157,14 @@ class SolveRun:
     server_peak: int
     client_slabs: list[dict] = field(default_factory=list)
     client_step_peaks: list[dict] = field(default_factory=list)
+    load_balance: dict | None = None  # programs.load_balance_said of the server's log
 
     def as_dict(self) -> dict:
         return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
                 "client_threads": self.client_threads, "server_peak_rss_bytes": self.server_peak,
                 "connections_refused": self.refused, "client_slabs": self.client_slabs,
-                "client_step_peak_bytes": self.client_step_peaks}
+                "client_step_peak_bytes": self.client_step_peaks,
+                "server_load_balance": self.load_balance}
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
@@ -278,12 +281,13 @@ def _finished(comm, server, client, mine, server_log, out, work, slabs) -> Solve
     """Collective: what the finished solve did (its slab ranges, each rank's slabs, peaks and
     threads), once rank 0 has checked that every slab's mesh is there."""
     rank = comm.Get_rank()
-    ranges, refused, text = comm.bcast(_read_log(server_log) if rank == 0 else None, root=0)
+    ranges, refused, text, balance = comm.bcast(_read_log(server_log) if rank == 0 else None,
+                                                root=0)
     mine_done = comm.allgather((mine, client.peak if client else 0,
                                 client.threads if client else 0))
     run = SolveRun(ranges, text, refused, [m for m, _, _ in mine_done],
                    [p for _, p, _ in mine_done], [t for _, _, t in mine_done],
-                   comm.bcast(server.peak if server else 0, root=0))
+                   comm.bcast(server.peak if server else 0, root=0), load_balance=balance)
     missing = comm.bcast([i for i in range(slabs) if not os.path.exists(slab_path(out, i))]
                          if rank == 0 else None, root=0)
     if missing:
@@ -292,15 +296,16 @@ def _finished(comm, server, client, mine, server_log, out, work, slabs) -> Solve
     return run
 
 
-def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str]:
-    """Rank 0: the slab ranges and refused connections from the server's whole log (the
-    partition is near its start, and the log grows with the slabs), and its end."""
+def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str, dict | None]:
+    """Rank 0: the slab ranges, refused connections and what it said of its load balance,
+    from the server's whole log (the partition is near its start, and the log grows with the
+    slabs), and its end."""
     try:
         with open(path, "rb") as fh:
             text = fh.read().decode("utf-8", "replace")
     except OSError:
         text = ""
-    return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):]
+    return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):], load_balance_said(text)
 
 
 def _files_refusal(partition_depth: int, threads: int) -> SolveFailed | None:

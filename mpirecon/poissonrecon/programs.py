@@ -33,7 +33,7 @@ REFUSED = "refused a connection"  # what the patched server logs for a connectio
 # any connection, size their threads by the node, lower their open-file limit, and have a
 # server that grows as slabs x 4^pDepth
 PATCH_STAMP = "MPIRECON_PATCH"
-PATCH_LEVEL = "3"
+PATCH_LEVEL = "4"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"
@@ -151,6 +151,25 @@ def server_address(log: str) -> tuple[str, int] | None:
     """(host, port) from the line the server prints once it listens, or None before that."""
     found = _ADDRESS.search(log)
     return (found.group(1), int(found.group(2))) if found else None
+
+
+_BALANCE = re.compile(r"mpirecon: load balance \(exact search\): (\d+) partitions into (\d+) "
+                      r"slabs, largest (\d+) points, (\d+) states, (\d+) comparisons, (\d+) B at "
+                      r"most, ([0-9.eE+-]+) s")
+
+
+def load_balance_said(log: str) -> dict | None:
+    """What the patched server says of its load balance (scripts/poissonrecon/
+    MpireconBalance.inl): the partitions, slabs, the largest slab's points, the states it
+    looked at, the bytes it held at most and its seconds; None when the log has no such line
+    (upstream's search, or the server has not partitioned yet)."""
+    found = _BALANCE.search(log)
+    if not found:
+        return None
+    keys = ("partitions", "slabs", "largest_slab_points", "states", "comparisons", "peak_bytes")
+    said = {key: int(value) for key, value in zip(keys, found.groups())}
+    said["seconds"] = float(found.group(7))
+    return said
 
 
 def slab_ranges(log: str) -> list[tuple[int, int]]:
