@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Six changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Seven changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -48,6 +48,15 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    Upstream's search stays, for the tests, with MPIRECON_LOAD_BALANCE=upstream; the server's
    log says which ran, its time and the bytes it held. scripts/poissonrecon/
    PoissonReconBalance.cpp runs the same optimize() alone, on counts from a file.
+7. Partition files bounded. Upstream's client opens a file for every one of the 2^p partitions
+   per slab's connection, all at once, and its merge opens every connection's file of every
+   partition: slabs x 2^p files made and opened (2.7 million at 2^11 with 1,309 slabs), most
+   empty. Here (scripts/poissonrecon/MpireconPartitionFiles.inl) a connection's file of a
+   partition is made when its first points are written, and open only while a buffer is
+   written; the server tells each merge which connections have points in its partitions and
+   each partition's count, which the merge checks. The same points in the same order, the
+   same mesh to the byte (MPIRECON_PARTITION_FILES=upstream keeps upstream's files, for the
+   tests); the clients' logs say how many files they made.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -60,10 +69,10 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "4"
+PATCH_LEVEL = "5"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
                "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
-               "an exact load balance in bounded memory")
+               "an exact load balance in bounded memory, partition files bounded")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -251,6 +260,52 @@ BALANCE_HEADERS_OLD = '#include "PointExtent.h"\n'
 BALANCE_HEADERS_NEW = BALANCE_HEADERS_OLD + "#include <algorithm>\n#include <chrono>\n#include <cstdint>\n#include <cstdlib>\n#include <functional>\n#include <vector>\n"
 BALANCE_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                               "MpireconBalance.inl")
+# the clients' partition phase (PointPartitionClientServer.inl): mpirecon's files
+# (MpireconPartitionFiles.inl) unless MPIRECON_PARTITION_FILES=upstream
+FILES_INCLUDED_OLD = "template< typename Real , unsigned int Dim , typename Factory >\nvoid _MergeSlabs("
+FILES_INCLUDED_NEW = '#include "MpireconPartitionFiles.inl"  // mpirecon (scripts/patch_poissonrecon.py)\n\n' + FILES_INCLUDED_OLD
+FILES_OPENED_OLD = "\tstd::vector< OutputPointStream * > outStreams( slabs );\n\tfor( unsigned int s=0 ; s<slabs ; s++ )\n"
+FILES_OPENED_NEW = """\t// mpirecon (scripts/patch_poissonrecon.py): upstream's streams, every partition's file open
+\t// at once, only when asked; else each file made with its first points
+\tconst bool _mpireconUpstream = _MpireconUpstreamPartitionFiles();
+\t_MpireconPartitionWriter< Factory > _mpireconWriter( dir , header , clientIndex , slabs , filesPerDir , factory , bufferSize );
+\tstd::vector< OutputPointStream * > outStreams( _mpireconUpstream ? slabs : 0 );
+\tfor( unsigned int s=0 ; s<outStreams.size() ; s++ )
+"""
+FILES_WRITTEN_OLD = "\t\t\toutStreams[slab]->write( v );\n"
+FILES_WRITTEN_NEW = "\t\t\tif( _mpireconUpstream ) outStreams[slab]->write( v );\n\t\t\telse _mpireconWriter.write( slab , v );\n"
+FILES_CLOSED_OLD = "\tfor( unsigned int i=0 ; i<slabs ; i++ ) delete outStreams[i];\n"
+FILES_CLOSED_NEW = """\tfor( unsigned int i=0 ; i<outStreams.size() ; i++ ) delete outStreams[i];
+\t_mpireconWriter.finish();
+\t// (mpirecon reads this line in the clients' logs)
+\tif( !_mpireconUpstream ) std::cout << "mpirecon: partitioned " << _mpireconWriter.points() << " points of connection " << clientIndex << " into " << _mpireconWriter.files() << " files of " << slabs << " partitions (" << _mpireconWriter.writes() << " writes, one file open at a time, at most " << _mpireconWriter.mostBuffered() << " B buffered)" << std::endl;
+"""
+HOLDERS_DECLARED_OLD = "\tpointSetInfo.pointsPerSlab.resize( clientPartitionInfo.slabs , 0 );\n"
+HOLDERS_DECLARED_NEW = HOLDERS_DECLARED_OLD + "\tstd::vector< std::vector< unsigned int > > _mpireconHolders( clientPartitionInfo.slabs );  // mpirecon: the connections with points in each partition\n"
+HOLDERS_MADE_OLD = "\t\tfor( unsigned int i=0 ; i<clientPartitionInfo.slabs ; i++ ) pointSetInfo.pointsPerSlab[i] += slabSizes[i];\n"
+HOLDERS_MADE_NEW = HOLDERS_MADE_OLD + "\t\tfor( unsigned int i=0 ; i<clientPartitionInfo.slabs ; i++ ) if( slabSizes[i] ) _mpireconHolders[i].push_back( c );\n"
+HOLDERS_SENT_OLD = "\t\tSocketStream( clientSockets[c] ).write( range );\n"
+HOLDERS_SENT_NEW = HOLDERS_SENT_OLD + """\t\t// mpirecon: the connections with points in the range (in order), and each partition's points
+\t\tstd::vector< unsigned int > _mpireconFrom;
+\t\tfor( unsigned int s=range.first ; s<range.second ; s++ ) _mpireconFrom.insert( _mpireconFrom.end() , _mpireconHolders[s].begin() , _mpireconHolders[s].end() );
+\t\tstd::sort( _mpireconFrom.begin() , _mpireconFrom.end() );
+\t\t_mpireconFrom.erase( std::unique( _mpireconFrom.begin() , _mpireconFrom.end() ) , _mpireconFrom.end() );
+\t\tstd::vector< size_t > _mpireconCounts( pointSetInfo.pointsPerSlab.begin()+range.first , pointSetInfo.pointsPerSlab.begin()+range.second );
+\t\tSocketStream( clientSockets[c] ).write( _mpireconFrom );
+\t\tSocketStream( clientSockets[c] ).write( _mpireconCounts );
+"""
+MERGE_CALLED_OLD = "\t\t_MergeSlabs< Real , Dim >( clientPartitionInfo.tempDir , clientPartitionInfo.outDir , clientPartitionInfo.outHeader , clientPartitionInfo.clientCount , slabRange , clientPartitionInfo.slabs , clientPartitionInfo.filesPerDir , factory , clientPartitionInfo.bufferSize );\n"
+MERGE_CALLED_NEW = """\t\t// mpirecon (scripts/patch_poissonrecon.py): the connections with points there, each
+\t\t// partition's points; upstream's merge of every connection's file only when asked
+\t\tstd::vector< unsigned int > _mpireconFrom;
+\t\tstd::vector< size_t > _mpireconCounts;
+\t\tSocketStream( serverSockets[i] ).read( _mpireconFrom );
+\t\tSocketStream( serverSockets[i] ).read( _mpireconCounts );
+\t\tif( _MpireconUpstreamPartitionFiles() )
+""" + "\t" + MERGE_CALLED_OLD + """\t\telse _MpireconMergeSlabs< Real , Dim >( clientPartitionInfo.tempDir , clientPartitionInfo.outDir , clientPartitionInfo.outHeader , _mpireconFrom , _mpireconCounts , slabRange , clientPartitionInfo.slabs , clientPartitionInfo.filesPerDir , factory , clientPartitionInfo.bufferSize );
+"""
+FILES_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
+                            "MpireconPartitionFiles.inl")
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
 INCLUDES_NEW = ("#include <boost/asio.hpp>\n#include <poll.h>\n#include <sys/socket.h>\n"
                 "#include <cerrno>\n#include <chrono>\n#include <cstdlib>\n")
@@ -301,9 +356,19 @@ def main(src: str) -> None:
     replace_once(partition, BALANCE_CALL_OLD, BALANCE_CALL_NEW)
     replace_once(partition, BALANCE_INCLUDED_OLD, BALANCE_INCLUDED_NEW)
     replace_once(os.path.join(src, "PointPartition.h"), BALANCE_HEADERS_OLD, BALANCE_HEADERS_NEW)
-    if os.path.exists(os.path.join(src, "MpireconBalance.inl")):
-        sys.exit("patch_poissonrecon: MpireconBalance.inl is already in the source (patched twice?)")
-    shutil.copyfile(BALANCE_SOURCE, os.path.join(src, "MpireconBalance.inl"))
+    partitioning = os.path.join(src, "PointPartitionClientServer.inl")
+    for old, new in ((FILES_INCLUDED_OLD, FILES_INCLUDED_NEW), (FILES_OPENED_OLD, FILES_OPENED_NEW),
+                     (FILES_WRITTEN_OLD, FILES_WRITTEN_NEW), (FILES_CLOSED_OLD, FILES_CLOSED_NEW),
+                     (HOLDERS_DECLARED_OLD, HOLDERS_DECLARED_NEW),
+                     (HOLDERS_MADE_OLD, HOLDERS_MADE_NEW), (HOLDERS_SENT_OLD, HOLDERS_SENT_NEW),
+                     (MERGE_CALLED_OLD, MERGE_CALLED_NEW)):
+        replace_once(partitioning, old, new)
+    for source in (BALANCE_SOURCE, FILES_SOURCE):
+        copy = os.path.join(src, os.path.basename(source))
+        if os.path.exists(copy):
+            sys.exit(f"patch_poissonrecon: {os.path.basename(source)} is already in the source "
+                     "(patched twice?)")
+        shutil.copyfile(source, copy)
 
 
 if __name__ == "__main__":

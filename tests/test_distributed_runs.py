@@ -110,6 +110,11 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
         largest = max(s["points"] for s in slabs)
         assert 0.99 * largest <= balance["largest_slab_points"] <= 1.01 * largest + 2, balance
         assert 0 < balance["peak_bytes"] < 0.1 * solve["server_peak_rss_bytes"], balance
+        # the slabs' connections made partition files only where they had points (patch
+        # level 5: the points file sorted along the slabs' axis within each chunk), and the
+        # merges read each once; upstream's made 40 x 2^p
+        assert 40 <= solve["partition_files_made"] == solve["partition_files_read"]
+        assert solve["partition_files_made"] <= 0.1 * solve["partition_files"], solve
         # each rank's client solved its share of them, and logged its peak in each step
         assert [sum(s["rank"] == r for s in slabs) for r in range(n)] == solve["slabs_per_rank"]
         # at most its peak as the rank sampled it (the kernel's high-water mark, whose counters

@@ -25,6 +25,7 @@ from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
 from mpirecon.poissonrecon.balance import SEARCH_ENV
+from mpirecon.poissonrecon.programs import FILES_ENV
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
     POINT_DTYPE,
@@ -191,6 +192,73 @@ def test_the_servers_load_balance_cuts_as_upstreams_does(problem, clean, tmp_pat
     assert [open(slab_path(upstream, i), "rb").read() for i in range(SLABS)] == meshes
 
 
+PARTITIONED = re.compile(r"mpirecon: partitioned (\d+) points of connection (\d+) into (\d+) "
+                         r"files of (\d+) partitions")
+MERGED = re.compile(r"mpirecon: merged partitions \[ (\d+) , (\d+) \) from (\d+) files")
+
+
+def test_partition_files_are_made_only_where_there_are_points(problem, clean, tmp_path,
+                                                             monkeypatch):
+    """Upstream's client makes a file for every partition of every slab's connection
+    (SLABS x 2^p) and its merges open them all. Patched (level 5), a connection's file of a
+    partition is made with its first points, every file made is read once, by the merge of
+    the slab it falls in, and nothing else is opened; with buffers so small that every file is
+    appended to many times, and with upstream's files (MPIRECON_PARTITION_FILES=upstream), the
+    same slab meshes, byte for byte."""
+    out, run, meshes = clean
+    points, _, depth, _ = problem
+    with open(os.path.join(os.path.dirname(out), "client-0.log")) as fh:
+        log = fh.read()
+    parts, merges = PARTITIONED.findall(log), MERGED.findall(log)
+    assert sorted(int(p[1]) for p in parts) == list(range(SLABS))
+    assert all(int(p[3]) == 2 ** depth for p in parts)
+    with open(points, "rb") as fh:  # every record of the points file, the anchors too
+        records = int(re.search(rb"element vertex (\d+)", fh.read(4096))[1])
+    # (upstream's partition leaves out a point on the cube's far face, and says so)
+    outside = sum(int(n) for n in re.findall(r"Out of range count: (\d+)", log))
+    assert sum(int(p[0]) for p in parts) + outside == records and outside <= 2
+    made = sum(int(p[2]) for p in parts)
+    assert SLABS <= made <= SLABS * 2 ** depth // 3  # 65 of 256 when measured
+    assert [(int(a), int(b)) for a, b, _ in merges] == run.slab_ranges
+    assert sum(int(m[2]) for m in merges) == made
+    # buffers of 2 kB in all: each file written many times over, appended to
+    monkeypatch.setenv("MPIRECON_PARTITION_BUFFER_BYTES", "2048")
+    appended, _ = run_solve(problem, tmp_path / "appended")
+    with open(tmp_path / "appended" / "client-0.log") as fh:
+        writes = [int(n) for n in re.findall(r"files of \d+ partitions \((\d+) writes", fh.read())]
+    assert sum(writes) > 10 * made
+    assert [open(slab_path(appended, i), "rb").read() for i in range(SLABS)] == meshes
+    monkeypatch.delenv("MPIRECON_PARTITION_BUFFER_BYTES")
+    monkeypatch.setenv(FILES_ENV, "upstream")
+    upstream, _ = run_solve(problem, tmp_path / "upstream")
+    with open(tmp_path / "upstream" / "client-0.log") as fh:
+        assert not PARTITIONED.search(fh.read())
+    assert [open(slab_path(upstream, i), "rb").read() for i in range(SLABS)] == meshes
+
+
+@pytest.mark.parametrize("files", ["bounded", "upstream"])
+def test_a_client_partitions_under_an_open_file_limit_below_the_partitions(problem, tmp_path,
+                                                                          monkeypatch, files):
+    """2^6 partitions under a hard limit of 60 open files: upstream's client opens a file for
+    every partition at once (64, beside its sockets) and fails; the patched one, one at a
+    time, solves (its solve still opens its largest slab's padded partitions together: 42
+    here, the last slab's 38 mostly empty partitions and 4 of padding)."""
+    token = "f" * 32
+    monkeypatch.setenv(FILES_ENV, files)
+    server, _, _, address = start_server(problem, tmp_path / files, token)
+    client = start_client(address, token, preexec=lower_soft_limit(60, hard=True),
+                          log_path=str(tmp_path / f"{files}.log"))
+    client_code = client.wait(timeout=120)
+    if client_code != 0:
+        server.kill()
+    server_code = server.wait(timeout=60)
+    said = open(tmp_path / f"{files}.log").read()
+    if files == "upstream":
+        assert client_code != 0 and "Could not open file for writing" in said
+    else:
+        assert client_code == 0 and server_code == 0, said[-2000:]
+
+
 def test_the_servers_memory_does_not_grow_with_the_slabs(tmp_path):
     """Upstream's server grew as slabs x 4^pDepth (its load balance's table of every range of
     partitions, and every slab's coarse map): on this survey over 2^9 partitions it took 129
@@ -288,10 +356,12 @@ def test_strangers_during_a_run_change_nothing(problem, clean, tmp_path):
     assert [open(slab_path(out, i), "rb").read() for i in range(SLABS)] == clean[2]
 
 
-def lower_soft_limit(files):
+def lower_soft_limit(files, hard=False):
+    """A preexec_fn: the soft open-file limit (and the hard one too, with ``hard``) set to
+    ``files``."""
     def limit():
-        resource.setrlimit(resource.RLIMIT_NOFILE,
-                           (files, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+        top = files if hard else resource.getrlimit(resource.RLIMIT_NOFILE)[1]
+        resource.setrlimit(resource.RLIMIT_NOFILE, (files, top))
     return limit
 
 

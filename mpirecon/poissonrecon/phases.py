@@ -73,3 +73,16 @@ def client_step_peaks(log: str) -> dict[str, int]:
         name = PHASES.get(int(step), f"solver: step {step}")
         peaks[name] = max(peaks.get(name, 0), round(float(mib) * (1 << 20)))
     return peaks
+
+
+# what the patched client says of its partition files (scripts/poissonrecon/
+# MpireconPartitionFiles.inl, patch level 5): a line per slab's connection, and per merge
+_PARTITIONED = re.compile(r"^mpirecon: partitioned \d+ points of connection \d+ into (\d+) files",
+                          re.M)
+_MERGED = re.compile(r"^mpirecon: merged partitions \[ \d+ , \d+ \) from (\d+) files", re.M)
+
+
+def client_partition_files(log: str) -> tuple[int, int]:
+    """The partition files the client's connections made, and those its merges read."""
+    return (sum(int(n) for n in _PARTITIONED.findall(log)),
+            sum(int(n) for n in _MERGED.findall(log)))

@@ -21,7 +21,7 @@ from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
-from .phases import client_phases, client_slabs, client_step_peaks
+from .phases import client_partition_files, client_phases, client_slabs, client_step_peaks
 from .programs import (
     PREFIX_ENV,
     REFUSED,
@@ -145,8 +145,9 @@ class SolveRun:
     log), the log's end, the connections the server refused, and per rank its client's slabs,
     peak memory (bytes) and busy threads, the server's peak (rank 0), what each slab's
     client logged of it (phases.client_slabs: its own and its padding's points, its nodes,
-    and the rank whose client solved it) and per rank its client's own peak in each of its
-    steps (phases.client_step_peaks)."""
+    and the rank whose client solved it), per rank its client's own peak in each of its
+    steps (phases.client_step_peaks), what the server said of its load balance, and the
+    partition files all the clients made and read (phases.client_partition_files)."""
 
     slab_ranges: list[tuple[int, int]]
     server_log: str
@@ -158,13 +159,17 @@ class SolveRun:
     client_slabs: list[dict] = field(default_factory=list)
     client_step_peaks: list[dict] = field(default_factory=list)
     load_balance: dict | None = None  # programs.load_balance_said of the server's log
+    partition_files_made: int = 0  # by all the clients' connections (phases.client_partition_files)
+    partition_files_read: int = 0  # ... and read by their merges
 
     def as_dict(self) -> dict:
         return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
                 "client_threads": self.client_threads, "server_peak_rss_bytes": self.server_peak,
                 "connections_refused": self.refused, "client_slabs": self.client_slabs,
                 "client_step_peak_bytes": self.client_step_peaks,
-                "server_load_balance": self.load_balance}
+                "server_load_balance": self.load_balance,
+                "partition_files_made": self.partition_files_made,
+                "partition_files_read": self.partition_files_read}
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
@@ -212,6 +217,8 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     run.client_slabs = sorted((s for part in comm.allgather(mine_logged) for s in part),
                               key=lambda s: s["slab"])
     run.client_step_peaks = comm.allgather(client_step_peaks(client_text))
+    made, read = client_partition_files(client_text)
+    run.partition_files_made, run.partition_files_read = comm.allreduce(made), comm.allreduce(read)
     return run
 
 

@@ -28,12 +28,15 @@ REPO_BUILD = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))), "build", "poissonrecon")
 TOKEN_ENV = "MPIRECON_SOLVER_TOKEN"  # the run's secret, which every connection must send first
 REFUSED = "refused a connection"  # what the patched server logs for a connection it drops
+# upstream's partition files (a file per partition per slab, all open at once) for the tests;
+# bounded (patch level 5) by default
+FILES_ENV = "MPIRECON_PARTITION_FILES"
 # scripts/build_poissonrecon.sh writes this file beside the programs it builds, with the
 # patch level of scripts/patch_poissonrecon.py: programs without it (an upstream build) take
 # any connection, size their threads by the node, lower their open-file limit, and have a
 # server that grows as slabs x 4^pDepth
 PATCH_STAMP = "MPIRECON_PATCH"
-PATCH_LEVEL = "4"
+PATCH_LEVEL = "5"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"

@@ -11,9 +11,9 @@ whatever number of slabs it solves (--multi). More slabs cost time (a boundary p
 memory per slab: measured on the example block at 0.2 m with one client, 1, 2, 4, 8, 16 slabs
 took 35.0, 35.9, 38.3, 43.2, 48.1 s and 767, 547, 449, 374, 349 MB (docs/performance.md).
 The plan picks the count from the surface's size and the memory a slab may take
-(planning/costmodel.py); the solver's partition phase writes slabs x 2^p files into its
-temporary directory, and a client holds 2 x 2^p + 3 of them open at once, which bound the count
-in practice (MAX_PARTITION_DEPTH).
+(planning/costmodel.py); the solver's partition phase writes files into its temporary
+directory: upstream's slabs x 2^p (MAX_PARTITION_FILES bounds that), patched (level 5) only
+where a slab's share of the points has points, one open at a time.
 """
 
 from __future__ import annotations
@@ -30,8 +30,10 @@ MAX_SLABS = 4096           # slabs, at most (--solver-slabs too)
 # finer partitions pad less space (the example block on 2 clients, 2 slabs, 3 rounds
 # alternating: 2^6 took 0.78-0.93x the time of the solver's default 2^5; docs/performance.md)
 PARTITION_DEPTH = 6
-MAX_PARTITION_DEPTH = 12   # 4096 partitions: a client holds 2 x 2^p + 3 files open at once
-MAX_PARTITION_FILES = 1 << 20  # slabs x 2^p files in the solve's temporary directory
+MAX_PARTITION_DEPTH = 12   # 4096 partitions
+# slabs x 2^p files in the solve's temporary directory: what upstream's partition makes, and
+# the patched one's worst case (every slab's share of the points in every partition)
+MAX_PARTITION_FILES = 1 << 20
 PARTITIONS_PER_SLAB = 4    # partitions with data per slab: the granularity of the balance
 
 
@@ -115,8 +117,9 @@ def most_slabs_for_files(bbox, lattice: Lattice, base_depth: int = 0,
 
 
 def partition_files(slabs: int, depth: int) -> int:
-    """How many files the solver's partition phase writes into its temporary directory:
-    each slab's client splits its share of the points into every partition."""
+    """How many files the solver's partition phase writes into its temporary directory at
+    most: each slab's connection splits its share of the points into every partition
+    (upstream's always; patched, into those where the share has points)."""
     return slabs * 2 ** depth
 
 

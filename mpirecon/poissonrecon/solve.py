@@ -56,7 +56,7 @@ from ..surface.engine import EXTRA, open3d_installed, open3d_problem, refuse_wit
 from ..surface.lattice import Lattice
 from .cut import cut_surfaces
 from .processes import disk_note, solve
-from .programs import POINT_DTYPE, find_programs, points_header
+from .programs import POINT_DTYPE, POINT_FIELDS, find_programs, points_header
 from .slabmesh import read_slab_header, slab_path
 from .slabs import (
     anchor_records,
@@ -166,8 +166,9 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
     work = _shared_temp_dir(comm, scratch)
     try:
         points = os.path.join(work, "points.ply")
+        axis = slab_axis(ctx.meta.bbox, config.poisson.slab_axis)
         with ctx.timeline.stage("points file"):
-            total = _write_points(comm, points, records, lattice)
+            total = _write_points(comm, points, records, lattice, axis)
         records.clear()  # the points are in the file
         slabs, depth = ctx.geometry.solve_layout
         points_seconds = time.perf_counter() - started
@@ -177,7 +178,6 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
             return empty, []
         out = os.path.join(work, "mesh.ply")
         solve_start = time.perf_counter()
-        axis = slab_axis(ctx.meta.bbox, config.poisson.slab_axis)
         with ctx.timeline.stage("solve"):
             run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
                         depth, ctx.timeline, axis)
@@ -294,9 +294,24 @@ def _shared_temp_dir(comm, scratch: str) -> str:
     return made
 
 
-def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:
+def _along(coordinate: np.ndarray) -> np.ndarray:
+    """The order of a chunk's records along the slabs' axis, in 65,536 bins of its extent
+    there (a radix sort), ties in the order they came: a few ms a million records."""
+    if len(coordinate) == 0:
+        return np.zeros(0, np.int64)
+    values = coordinate.astype(np.float64)
+    low, span = float(values.min()), float(values.max() - values.min())
+    scaled = (values - low) * (65535.0 / span if span > 0 else 0.0)
+    return np.argsort(np.clip(scaled, 0, 65535).astype(np.uint16), kind="stable")
+
+
+def _write_points(comm, path: str, records: dict, lattice: Lattice, axis: int) -> int:
     """Collective: every rank's records into one PLY, the anchors then each chunk's in id
-    order (point_offsets), by MPI-IO. Returns the number of data points."""
+    order (point_offsets), each chunk's sorted along the slabs' ``axis``, by MPI-IO. Returns
+    the number of data points. The solver hands each slab's connection an even share of the
+    file to partition: sorted, a share falls in a narrow band of its chunk, and its
+    connection makes files for the few partitions there (patch level 5), not for all of
+    them. The order depends on the chunks alone: the same file on any number of ranks."""
     from mpi4py import MPI
 
     counts = {}
@@ -323,6 +338,8 @@ def _write_points(comm, path: str, records: dict, lattice: Lattice) -> int:
         if comm.Get_rank() == 0:
             write_at(0, np.frombuffer(header, np.uint8))
         for first, part in pieces:
+            if first > 0:  # a chunk's records (the anchors come first, at 0)
+                part = part[_along(part[POINT_FIELDS[axis]])]
             raw = np.ascontiguousarray(part).view(np.uint8).reshape(-1)
             offset = len(header) + first * size
             for start in range(0, len(raw), WRITE_PIECE):
