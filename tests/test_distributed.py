@@ -428,9 +428,13 @@ def test_the_servers_memory_stops_the_partitions_deepening():
 
 
 def test_a_client_never_needs_more_files_than_its_partitions_and_threads_open():
-    assert open_files_needed(5, 1) == 2 * 32 + 3 + 32
-    assert open_files_needed(5, 128) == 2 * 128 + 8 + 32   # a big node's threads
-    assert open_files_needed(12, 64) == 2 * 4096 + 3 + 32
+    """A slab's padded partitions at once (at most all of them), two temporary files per
+    thread, a socket per slab: the reference job's 2^11 partitions fit a hard limit of 4,096
+    (upstream's client, 2 x 2^p + 3 while it partitioned, did not)."""
+    assert open_files_needed(5, 1) == 32 + 2 + 1 + 32
+    assert open_files_needed(5, 128, 3) == 32 + 256 + 3 + 32   # a big node's threads
+    assert open_files_needed(12, 64) == 4096 + 128 + 1 + 32
+    assert open_files_needed(11, 1, 3) < 4096
 
 
 @pytest.mark.parametrize("size", [1, 2, 3, 5, 40])

@@ -392,10 +392,10 @@ def test_many_threads_under_the_limit_the_client_used_to_set(problem, tmp_path):
 
 def test_a_node_whose_hard_limit_is_too_low_is_refused_before_anything_starts(monkeypatch):
     monkeypatch.setattr(processes.resource, "getrlimit", lambda _: (64, 64))
-    refusal = processes._files_refusal(12, 1)
-    assert refusal is not None and "ulimit -Hn" in str(refusal) and "8227" in str(refusal)
+    refusal = processes._files_refusal(12, 1, 1)
+    assert refusal is not None and "ulimit -Hn" in str(refusal) and "4131" in str(refusal)
     monkeypatch.setattr(processes.resource, "getrlimit", lambda _: (64, 1 << 20))
-    assert processes._files_refusal(12, 128) is None
+    assert processes._files_refusal(12, 128, 4) is None
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -6,8 +6,8 @@ What it does before the program runs, which a rank cannot do for its child witho
 in a forked copy of itself:
 - the process is killed when the rank dies (PR_SET_PDEATHSIG, kept across exec), and is never
   started at all when the rank died before (its parent is no longer PARENT_PID);
-- the soft open-file limit is raised to the hard one (the solver's client opens 2 x 2^pDepth
-  + 3 files, and two per thread);
+- the soft open-file limit is raised to the hard one (the solver's client opens up to a
+  slab's padded partitions at once, and two files per thread);
 - the signals that Python ignores (SIGPIPE, SIGXFSZ) get their default action back, as a
   program started from a shell has them;
 - every file descriptor past stderr is closed: the rank's network and shared-memory

@@ -184,7 +184,8 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     solve past --solve-timeout) stops every process on every rank and fails the run everywhere."""
     server_exe, client_exe = programs
     rank, size = comm.Get_rank(), comm.Get_size()
-    raise_if_any(comm, _files_refusal(partition_depth, threads))
+    raise_if_any(comm, _files_refusal(partition_depth, threads,
+                                      clients_of_rank(slabs, rank, size)))
     server_log = os.path.join(work, "server.log")
     server, address, token = _start_server(comm, server_exe, points, work, out, server_log,
                                            lattice, config.poisson, threads, slabs,
@@ -315,10 +316,11 @@ def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str, dict | None]:
     return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):], load_balance_said(text)
 
 
-def _files_refusal(partition_depth: int, threads: int) -> SolveFailed | None:
+def _files_refusal(partition_depth: int, threads: int, connections: int) -> SolveFailed | None:
     """A clear error, before anything starts, where this node's hard open-file limit is below
-    what a client needs (slabs.open_files_needed): the solver would fail half-way."""
-    needed = open_files_needed(partition_depth, threads)
+    what a client of ``connections`` slabs needs (slabs.open_files_needed): the solver would
+    fail half-way."""
+    needed = open_files_needed(partition_depth, threads, connections)
     _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     if hard == resource.RLIM_INFINITY or hard >= needed:
         return None

@@ -123,11 +123,13 @@ def partition_files(slabs: int, depth: int) -> int:
     return slabs * 2 ** depth
 
 
-def open_files_needed(depth: int, threads: int) -> int:
-    """The open files a client needs at once: 2 x 2^depth + 3 while it partitions (the
-    solver's own count), two temporary files per thread while it extracts the surface, and
-    some to spare."""
-    return max(2 * 2 ** depth + 3, 2 * threads + 8) + 32
+def open_files_needed(depth: int, threads: int, connections: int = 1) -> int:
+    """The open files a client of ``connections`` slabs needs at once, at most: its largest
+    slab's padded partitions while it solves (at most 2^depth), two temporary files per
+    thread while it extracts the surface, a socket per slab, and some to spare. (Upstream's
+    client held 2 x 2^depth + 3 while it partitioned; patched, level 5, one partition file at a
+    time.)"""
+    return 2 ** depth + 2 * threads + connections + 32
 
 
 def clients_of_rank(slabs: int, rank: int, size: int) -> int:
