@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Seven changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Eight changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -57,6 +57,15 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    each partition's count, which the merge checks. The same points in the same order, the
    same mesh to the byte (MPIRECON_PARTITION_FILES=upstream keeps upstream's files, for the
    tests); the clients' logs say how many files they made.
+8. No process handles every triangle. With --keepSeparate upstream's merge still passes the
+   whole mesh through the server: each client rewrites its slab's polygons to a temporary
+   file, and the server reads every slab's vertices and copies every slab's polygons into the
+   slab files (at the reference scale a 700-million-vertex mesh through one process). Here
+   (scripts/poissonrecon/MpireconSlabFiles.inl) the server reads only the slabs' headers and
+   sends each client its slab file's name, header and neighbours; the client writes the file,
+   the shared vertices averaged as the server averages them: the same bytes
+   (MPIRECON_SLAB_FILES=upstream keeps upstream's merge, for the tests). The server's log
+   says who wrote them.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -69,10 +78,11 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "5"
+PATCH_LEVEL = "6"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
                "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
-               "an exact load balance in bounded memory, partition files bounded")
+               "an exact load balance in bounded memory, partition files bounded, "
+               "slab files written by their clients")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -306,6 +316,45 @@ MERGE_CALLED_NEW = """\t\t// mpirecon (scripts/patch_poissonrecon.py): the conne
 """
 FILES_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                             "MpireconPartitionFiles.inl")
+# the merge (MergePlyClientServer.inl): each client writes its own slab's file
+# (MpireconSlabFiles.inl) unless MPIRECON_SLAB_FILES=upstream
+SLABS_INCLUDED_OLD = "template< typename Real , unsigned int Dim , typename Factory >\nvoid _RunServer\n"
+SLABS_INCLUDED_NEW = '#include "MpireconSlabFiles.inl"  // mpirecon (scripts/patch_poissonrecon.py)\n\n' + SLABS_INCLUDED_OLD
+SLABS_ASKED_OLD = '\tif( clientMergePlyInfo.verbose ) std::cout << "Got mesh info: " << profiler(true) << std::endl;\n'
+SLABS_ASKED_NEW = SLABS_ASKED_OLD + "\t// mpirecon (scripts/patch_poissonrecon.py): separate slabs' files written by their clients\n\tconst bool _mpireconClientsWrite = clientMergePlyInfo.keepSeparate && _MpireconClientsWriteSlabs();\n"
+SLABS_SENT_OLD = "\t\tclientStream.write( offsets[i] );\n"
+SLABS_SENT_NEW = SLABS_SENT_OLD + """\t\t_MpireconSlabJob _mpireconJob;
+\t\t_mpireconJob.write = _mpireconClientsWrite;
+\t\tif( _mpireconClientsWrite )
+\t\t{
+\t\t\t_mpireconJob.out = out + std::string( "." ) + std::to_string(i) + std::string( ".ply" );
+\t\t\t_mpireconJob.previous = i>0 ? InFile(i-1) : std::string();
+\t\t\t_mpireconJob.next = i<sharedVertexCounts.size() ? InFile(i+1) : std::string();
+\t\t\t_mpireconJob.before = i>0                         ? sharedVertexCounts[i-1] : 0;
+\t\t\t_mpireconJob.after  = i<sharedVertexCounts.size() ? sharedVertexCounts[i  ] : 0;
+\t\t\t_mpireconJob.vertices = vNum[i] , _mpireconJob.faces = fNum[i];
+\t\t\t_mpireconJob.comments.push_back( std::string( "Shared: " ) + std::to_string( _mpireconJob.before ) + std::string( "|" ) + std::to_string( _mpireconJob.after ) );
+\t\t\tstd::vector< std::string > _comments = commentFunctor( i );
+\t\t\t_mpireconJob.comments.insert( _mpireconJob.comments.end() , _comments.begin() , _comments.end() );
+\t\t}
+\t\t_mpireconJob.send( clientStream );
+"""
+SLABS_DONE_OLD = "\t\tunsigned char done;\n\t\tSocketStream clientStream( clientSockets[i] );\n\t\tclientStream.read( done );\n\t}\n"
+SLABS_DONE_NEW = SLABS_DONE_OLD + """\t// mpirecon: the clients have written the slabs' files (mpirecon reads this line)
+\tsize_t _mpireconVertices = 0 , _mpireconFaces = 0;
+\tfor( unsigned int i=0 ; i<vNum.size() ; i++ ) _mpireconVertices += vNum[i] , _mpireconFaces += fNum[i];
+\tstd::cout << "mpirecon: slab files written by " << ( _mpireconClientsWrite ? "their clients" : "the server" ) << ": " << vNum.size() << " slabs, " << _mpireconVertices << " vertices, " << _mpireconFaces << " faces" << std::endl;
+\tif( _mpireconClientsWrite ) return;
+"""
+SLABS_WRITTEN_OLD = "\t\tsocketStream.read( offset );\n"
+SLABS_WRITTEN_NEW = SLABS_WRITTEN_OLD + """\t\t// mpirecon (scripts/patch_poissonrecon.py): the slab's file written here where the server asks
+\t\t_MpireconSlabJob _mpireconJob;
+\t\t_mpireconJob.receive( socketStream );
+\t\tif( _mpireconJob.write ) _MpireconWriteSlabFile< Real >( factory , in , idxType , _mpireconJob , clientMergePlyInfo.bufferSize );
+\t\telse
+"""
+SLABS_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
+                            "MpireconSlabFiles.inl")
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
 INCLUDES_NEW = ("#include <boost/asio.hpp>\n#include <poll.h>\n#include <sys/socket.h>\n"
                 "#include <cerrno>\n#include <chrono>\n#include <cstdlib>\n")
@@ -363,7 +412,12 @@ def main(src: str) -> None:
                      (HOLDERS_MADE_OLD, HOLDERS_MADE_NEW), (HOLDERS_SENT_OLD, HOLDERS_SENT_NEW),
                      (MERGE_CALLED_OLD, MERGE_CALLED_NEW)):
         replace_once(partitioning, old, new)
-    for source in (BALANCE_SOURCE, FILES_SOURCE):
+    merge = os.path.join(src, "MergePlyClientServer.inl")
+    for old, new in ((SLABS_INCLUDED_OLD, SLABS_INCLUDED_NEW), (SLABS_ASKED_OLD, SLABS_ASKED_NEW),
+                     (SLABS_SENT_OLD, SLABS_SENT_NEW), (SLABS_DONE_OLD, SLABS_DONE_NEW),
+                     (SLABS_WRITTEN_OLD, SLABS_WRITTEN_NEW)):
+        replace_once(merge, old, new)
+    for source in (BALANCE_SOURCE, FILES_SOURCE, SLABS_SOURCE):
         copy = os.path.join(src, os.path.basename(source))
         if os.path.exists(copy):
             sys.exit(f"patch_poissonrecon: {os.path.basename(source)} is already in the source "

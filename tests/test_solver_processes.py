@@ -25,7 +25,7 @@ from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
 from mpirecon.poissonrecon.balance import SEARCH_ENV
-from mpirecon.poissonrecon.programs import FILES_ENV
+from mpirecon.poissonrecon.programs import FILES_ENV, SLAB_FILES_ENV
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
     POINT_DTYPE,
@@ -234,6 +234,73 @@ def test_partition_files_are_made_only_where_there_are_points(problem, clean, tm
     with open(tmp_path / "upstream" / "client-0.log") as fh:
         assert not PARTITIONED.search(fh.read())
     assert [open(slab_path(upstream, i), "rb").read() for i in range(SLABS)] == meshes
+
+
+def test_the_servers_phases_are_read_from_its_log(clean):
+    """The server logs each stage (partition, reconstruction, merge) with its wall time and
+    the peaks so far, and each step of the reconstruction (its wait for the clients, its own
+    work, its send): the run keeps them in order, a stage no shorter than its steps, the
+    server's peak never falling."""
+    _, run, _ = clean
+    names = [p["name"] for p in run.server_phases]
+    assert names[0] == "partition" and names[-1] == "merge" and "reconstruction" in names
+    for step in ("coarse solve: wait for the clients", "coarse solve", "coarse solve: send",
+                 "boundary trees: wait for the clients", "point weights"):
+        assert step in names
+    stages = {p["name"]: p for p in run.server_phases if "client_peak_bytes" in p}
+    steps = run.server_phases[1:names.index("reconstruction")]
+    assert stages["reconstruction"]["seconds"] >= sum(p["seconds"] for p in steps) - 0.5
+    peaks = [p["server_peak_bytes"] for p in run.server_phases if "server_peak_bytes" in p]
+    # (the stages give whole MB, the steps tenths)
+    assert peaks[0] > 0 and all(b >= a - (1 << 20) for a, b in zip(peaks, peaks[1:]))
+    # its resident set in a step, sampled by the server, within the peak its rank sampled
+    sampled = [p["server_rss_bytes"] for p in run.server_phases if "server_rss_bytes" in p]
+    assert 0 < max(sampled) <= run.server_peak * 1.05 + (2 << 20)
+    assert all(p["seconds"] >= 0 for p in run.server_phases)
+    assert stages["partition"]["client_peak_bytes"] > 0
+    assert any(p.get("bytes", 0) > 1 << 20 for p in run.server_phases)  # the coarse system
+    assert run.slab_files == {"written_by": "their clients", "slabs": SLABS,
+                              "vertices": run.slab_files["vertices"],
+                              "faces": run.slab_files["faces"]}
+
+
+SLAB_FILES = re.compile(r"mpirecon: slab files written by (their clients|the server): (\d+) "
+                        r"slabs, (\d+) vertices, (\d+) faces")
+
+
+@pytest.mark.parametrize("slabs", [SLABS, 1])
+def test_each_client_writes_its_own_slabs_file(problem, clean, tmp_path, monkeypatch, slabs):
+    """Upstream's merge passes every slab's mesh through the server, which writes the slab
+    files. Patched (level 6), the server reads only the slabs' headers and each client writes
+    its own slab's file, the vertices it shares with its neighbours averaged as the server
+    averages them: the same files, byte for byte, as upstream's merge
+    (MPIRECON_SLAB_FILES=upstream) writes, with shared vertices between slabs and with one
+    slab alone; and no temporary polygon files."""
+    points, lattice, depth, _ = problem
+
+    def solved(how):
+        work = tmp_path / f"{how}-{slabs}"
+        os.makedirs(work)
+        monkeypatch.setenv(SLAB_FILES_ENV, how)
+        out = str(work / "mesh.ply")
+        solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
+              ReconstructionConfig(), 1, slabs, depth)
+        with open(work / "server.log") as fh:
+            said = SLAB_FILES.search(fh.read())
+        return [open(slab_path(out, i), "rb").read() for i in range(slabs)], said, work
+
+    mine, said, work = solved("clients")
+    theirs, upstream_said, _ = solved("upstream")
+    assert said[1] == "their clients" and upstream_said[1] == "the server"
+    assert said.groups()[1:] == upstream_said.groups()[1:] and int(said[2]) == slabs
+    assert mine == theirs
+    headers = [read_slab_header(slab_path(str(work / "mesh.ply"), i)) for i in range(slabs)]
+    assert sum(h.vertices for h in headers) == int(said[3])
+    assert sum(h.faces for h in headers) == int(said[4]) > 1000
+    if slabs > 1:
+        assert all(h.shared_after > 0 for h in headers[:-1])
+        assert mine == clean[2]
+    assert not [n for n in os.listdir(work) if "polygons" in n]
 
 
 @pytest.mark.parametrize("files", ["bounded", "upstream"])

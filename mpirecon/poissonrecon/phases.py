@@ -2,7 +2,7 @@
 the server as '[RECEIVE k] ...: S (s)', the wait for the server's message, then
 '[PROCESS k] : S (s), ...', its work on it): laid end to end from the client's start, as
 timeline spans ("solver: ..."). A client that solves several slabs (--multi) logs the same
-steps once per slab."""
+steps once per slab. And the server's stages and steps, from its own log (server_phases)."""
 
 from __future__ import annotations
 
@@ -86,3 +86,50 @@ def client_partition_files(log: str) -> tuple[int, int]:
     """The partition files the client's connections made, and those its merges read."""
     return (sum(int(n) for n in _PARTITIONED.findall(log)),
             sum(int(n) for n in _MERGED.findall(log)))
+
+
+# what the server logs of its own steps (PoissonRecon 18.75, PoissonRecon.server.inl, with
+# --verbose and --performance): per step k, '[RECEIVE k] N B: S (s)', its wait for every
+# client's message (a barrier: the slowest client decides it), '[PROCESS k] : S (s), L (MB) /
+# G (MB)', its own work on them (G: its peak so far), '[SEND k] N B: S (s)'; and per stage
+# (the partition, the reconstruction, the merge) its wall time and the peaks so far. L is the
+# server's resident set sampled through the step; G and the stages' peaks are ru_maxrss, which
+# may carry what its process inherited when it started (client_step_peaks)
+SERVER_STEPS = {0: "start", 2: "point weights", 4: "coarse solve", 6: "boundary trees"}
+_SERVER_STEP = re.compile(r"^\[(RECEIVE|PROCESS|SEND) +(\d+)\] *([^:]*): ([\d.]+) \(s\)"
+                          r"(?:, ([\d.]+) \(MB\) / ([\d.]+) \(MB\))?", re.M)
+_STAGE = re.compile(r"^(Partition|Reconstruction|Merge) performance:\s*\n\s*Peak client memory: "
+                    r"(\d+) \(MB\)\s*\n\s*Peak server memory: (\d+) \(MB\)\s*\n\s*Server Time: "
+                    r"([\d.]+) \(s\)", re.M)
+_SIZE = re.compile(r"([\d.]+)\s*(B|KiB|MiB|GiB)")
+_UNITS = {"B": 1, "KiB": 1 << 10, "MiB": 1 << 20, "GiB": 1 << 30}
+
+
+def server_phases(log: str) -> list[dict]:
+    """The server's stages and steps in the order it logged them: each a dict of ``name``
+    (e.g. "partition", "coarse solve: wait for the clients", "coarse solve", "merge"),
+    ``seconds``, and where the log has them ``server_rss_bytes`` (its resident set at most
+    in the step), ``server_peak_bytes`` (its peak so far), ``client_peak_bytes`` (the
+    clients' largest, per stage) and ``bytes`` (sent or received). A stage's seconds include
+    its steps'."""
+    rows = []
+    events = [(m.start(), "step", m) for m in _SERVER_STEP.finditer(log)]
+    events += [(m.start(), "stage", m) for m in _STAGE.finditer(log)]
+    for _, kind, m in sorted(events, key=lambda e: e[0]):
+        if kind == "stage":
+            rows.append({"name": m[1].lower(), "seconds": float(m[4]),
+                         "client_peak_bytes": int(m[2]) << 20,
+                         "server_peak_bytes": int(m[3]) << 20})
+            continue
+        what = SERVER_STEPS.get(int(m[2]), f"step {m[2]}")
+        name = {"RECEIVE": f"{what}: wait for the clients", "PROCESS": what,
+                "SEND": f"{what}: send"}[m[1]]
+        row = {"name": name, "seconds": float(m[4])}
+        if m[5]:
+            row["server_rss_bytes"] = round(float(m[5]) * (1 << 20))
+            row["server_peak_bytes"] = round(float(m[6]) * (1 << 20))
+        size = _SIZE.search(m[3])
+        if size:
+            row["bytes"] = round(float(size[1]) * _UNITS[size[2]])
+        rows.append(row)
+    return rows

@@ -21,7 +21,13 @@ from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
-from .phases import client_partition_files, client_phases, client_slabs, client_step_peaks
+from .phases import (
+    client_partition_files,
+    client_phases,
+    client_slabs,
+    client_step_peaks,
+    server_phases,
+)
 from .programs import (
     PREFIX_ENV,
     REFUSED,
@@ -30,6 +36,7 @@ from .programs import (
     load_balance_said,
     server_address,
     server_command,
+    slab_files_said,
     slab_ranges,
 )
 from .slabmesh import slab_path
@@ -146,8 +153,9 @@ class SolveRun:
     peak memory (bytes) and busy threads, the server's peak (rank 0), what each slab's
     client logged of it (phases.client_slabs: its own and its padding's points, its nodes,
     and the rank whose client solved it), per rank its client's own peak in each of its
-    steps (phases.client_step_peaks), what the server said of its load balance, and the
-    partition files all the clients made and read (phases.client_partition_files)."""
+    steps (phases.client_step_peaks), what the server said of its load balance, the
+    partition files all the clients made and read (phases.client_partition_files), the
+    server's stages and steps (phases.server_phases) and who wrote the slab files."""
 
     slab_ranges: list[tuple[int, int]]
     server_log: str
@@ -161,6 +169,8 @@ class SolveRun:
     load_balance: dict | None = None  # programs.load_balance_said of the server's log
     partition_files_made: int = 0  # by all the clients' connections (phases.client_partition_files)
     partition_files_read: int = 0  # ... and read by their merges
+    server_phases: list[dict] = field(default_factory=list)  # phases.server_phases of its log
+    slab_files: dict | None = None  # programs.slab_files_said: who wrote the slab files
 
     def as_dict(self) -> dict:
         return {"slabs_per_rank": self.slabs_per_rank, "client_peak_rss_bytes": self.client_peaks,
@@ -169,7 +179,8 @@ class SolveRun:
                 "client_step_peak_bytes": self.client_step_peaks,
                 "server_load_balance": self.load_balance,
                 "partition_files_made": self.partition_files_made,
-                "partition_files_read": self.partition_files_read}
+                "partition_files_read": self.partition_files_read,
+                "server_phases": self.server_phases, "slab_files": self.slab_files}
 
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
@@ -177,7 +188,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
           axis: int = 0) -> SolveRun:
     """Collective: the server on rank 0 and one client per rank that solves its share of the
     ``slabs`` along ``axis`` (slabs.slab_axis; clients_of_rank; none on ranks past the slabs), one
-    after the other, with the rank's threads, until the server has written each slab's mesh
+    after the other, with the rank's threads, until each slab's mesh is written
     (slabmesh.slab_path). Every connection sends the run's token first (a random secret that rank 0
     makes and sends the ranks over MPI): the server drops any other and goes on waiting. The ranks
     agree every POLL_SECONDS on the state of their processes, so a client or server that fails (or a
@@ -289,13 +300,13 @@ def _finished(comm, server, client, mine, server_log, out, work, slabs) -> Solve
     """Collective: what the finished solve did (its slab ranges, each rank's slabs, peaks and
     threads), once rank 0 has checked that every slab's mesh is there."""
     rank = comm.Get_rank()
-    ranges, refused, text, balance = comm.bcast(_read_log(server_log) if rank == 0 else None,
-                                                root=0)
+    ranges, refused, text, said = comm.bcast(_read_log(server_log) if rank == 0 else None,
+                                             root=0)
     mine_done = comm.allgather((mine, client.peak if client else 0,
                                 client.threads if client else 0))
     run = SolveRun(ranges, text, refused, [m for m, _, _ in mine_done],
                    [p for _, p, _ in mine_done], [t for _, _, t in mine_done],
-                   comm.bcast(server.peak if server else 0, root=0), load_balance=balance)
+                   comm.bcast(server.peak if server else 0, root=0), **said)
     missing = comm.bcast([i for i in range(slabs) if not os.path.exists(slab_path(out, i))]
                          if rank == 0 else None, root=0)
     if missing:
@@ -304,16 +315,18 @@ def _finished(comm, server, client, mine, server_log, out, work, slabs) -> Solve
     return run
 
 
-def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str, dict | None]:
-    """Rank 0: the slab ranges, refused connections and what it said of its load balance,
-    from the server's whole log (the partition is near its start, and the log grows with the
-    slabs), and its end."""
+def _read_log(path: str) -> tuple[list[tuple[int, int]], int, str, dict]:
+    """Rank 0: the slab ranges, refused connections, its log's end and what it said of its
+    load balance, its phases and the slab files (SolveRun's fields), from the server's whole
+    log (the partition is near its start, and the log grows with the slabs)."""
     try:
         with open(path, "rb") as fh:
             text = fh.read().decode("utf-8", "replace")
     except OSError:
         text = ""
-    return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):], load_balance_said(text)
+    said = {"load_balance": load_balance_said(text), "server_phases": server_phases(text),
+            "slab_files": slab_files_said(text)}
+    return slab_ranges(text), text.count(REFUSED), text[-(1 << 16):], said
 
 
 def _files_refusal(partition_depth: int, threads: int, connections: int) -> SolveFailed | None:

@@ -31,12 +31,15 @@ REFUSED = "refused a connection"  # what the patched server logs for a connectio
 # upstream's partition files (a file per partition per slab, all open at once) for the tests;
 # bounded (patch level 5) by default
 FILES_ENV = "MPIRECON_PARTITION_FILES"
+# upstream's merge (the server reads every slab's mesh and writes every slab file) for the
+# tests; each client writes its own slab's file (patch level 6) by default
+SLAB_FILES_ENV = "MPIRECON_SLAB_FILES"
 # scripts/build_poissonrecon.sh writes this file beside the programs it builds, with the
 # patch level of scripts/patch_poissonrecon.py: programs without it (an upstream build) take
 # any connection, size their threads by the node, lower their open-file limit, and have a
 # server that grows as slabs x 4^pDepth
 PATCH_STAMP = "MPIRECON_PATCH"
-PATCH_LEVEL = "5"
+PATCH_LEVEL = "6"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"
@@ -124,6 +127,8 @@ def server_command(server: str, points: str, temp_dir: str, out: str, clients: i
            "--scale", repr(float(scale)), "--samplesPerNode", repr(float(samples_per_node)),
            "--pointWeight", repr(float(point_weight)), "--baseDepth", str(base_depth),
            "--alignDir", str(axis), "--density", "--verbose", "2",
+           # each stage's wall time and peaks (phases.server_phases reads them)
+           "--performance",
            # the partition's files spread over folders of at most this many
            "--filesPerDir", str(FILES_PER_DIR)]
     if keep_separate:
@@ -173,6 +178,21 @@ def load_balance_said(log: str) -> dict | None:
     said = {key: int(value) for key, value in zip(keys, found.groups())}
     said["seconds"] = float(found.group(7))
     return said
+
+
+_SLAB_FILES = re.compile(r"mpirecon: slab files written by (their clients|the server): (\d+) "
+                         r"slabs, (\d+) vertices, (\d+) faces")
+
+
+def slab_files_said(log: str) -> dict | None:
+    """Who wrote the slab files (scripts/poissonrecon/MpireconSlabFiles.inl, patch level 6:
+    "their clients", or with MPIRECON_SLAB_FILES=upstream "the server"), and their slabs,
+    vertices and faces; None before the merge."""
+    found = _SLAB_FILES.search(log)
+    if not found:
+        return None
+    return {"written_by": found[1], "slabs": int(found[2]), "vertices": int(found[3]),
+            "faces": int(found[4])}
 
 
 def slab_ranges(log: str) -> list[tuple[int, int]]:

@@ -1,12 +1,13 @@
 """The distributed solve's mesh, one PLY per slab (the server's --keepSeparate), read a slab and
 a block at a time: no process ever holds the whole mesh, nor a whole slab.
 
-The server writes slab i as MESH.ply.i.ply: float32 x, y, z and density per vertex, then its
-polygons in local indices (int32, or uint32 / int64 once a slab passes 2^31 vertices). Its
-first ``shared_before`` vertices are the previous slab's last ``shared_after`` ones, the same
-vertices (the server averages the two sides and writes the result into both), in the same
-order; the header says so in a comment ``Shared: before|after``. Numbering every slab's
-vertices from ``offset = sum over the earlier slabs of (vertices - shared_after)`` gives each
+Slab i's client writes it as MESH.ply.i.ply (solver patch level 6; upstream's server wrote
+every slab's file itself): float32 x, y, z and density per vertex, then its polygons in local
+indices (int32, or uint32 / int64 once a slab passes 2^31 vertices). Its first
+``shared_before`` vertices are the previous slab's last ``shared_after`` ones, the same
+vertices (the two sides averaged, the result written into both), in the same order; the
+header says so in a comment ``Shared: before|after``. Numbering every slab's vertices from
+``offset = sum over the earlier slabs of (vertices - shared_after)`` gives each
 vertex one global id, the id it would have in the one merged mesh the server can also write:
 so the weld by identity (merge/weld.shared_vertex_reps) works across slabs unchanged.
 
@@ -53,7 +54,7 @@ class SlabFile:
 
 
 def slab_path(mesh: str, slab: int) -> str:
-    """Where the server writes slab ``slab`` of the mesh ``mesh`` (--keepSeparate)."""
+    """Where slab ``slab`` of the mesh ``mesh`` is written (--keepSeparate)."""
     return f"{mesh}.{slab}.ply"
 
 
