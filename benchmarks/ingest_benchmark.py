@@ -26,13 +26,15 @@ from benchlib import EXAMPLE_TILES, REPO, run_mpirecon
 
 
 def make_input(folder: str, copies: int, columns: int | None = None,
-               mirrored: bool = False) -> tuple[list[str], int]:
+               mirrored: bool = False, keep: float = 1.0) -> tuple[list[str], int]:
     """One LAZ per copy of the block: copy k sits (k mod columns) blocks east and
     (k // columns) blocks north (by default one row: a city a block wide and `copies` blocks
     long), jittered by 1 cm, with the source tiles' attributes and CRS. ``mirrored``: every
     other column and row turned over, so that neighbouring copies meet edge to its own edge
     and the city has no seams between copies (where unlike edges meet, the surface steps,
-    and a slab that holds such a seam holds more surface than its points say)."""
+    and a slab that holds such a seam holds more surface than its points say). ``keep``: the
+    share of the block's points each copy keeps (a random one, the same in every copy): a
+    sparser survey."""
     import laspy
 
     blocks = [laspy.read(t) for t in EXAMPLE_TILES]
@@ -45,6 +47,9 @@ def make_input(folder: str, copies: int, columns: int | None = None,
     width, height = float(x.max() - x.min()), float(y.max() - y.min())
     columns = columns or copies
     rng = np.random.default_rng(0)
+    if keep < 1.0:
+        kept = np.sort(rng.choice(len(x), size=max(1, round(keep * len(x))), replace=False))
+        x, y, z, data = x[kept], y[kept], z[kept], {f: v[kept] for f, v in data.items()}
     paths = []
     for k in range(copies):
         dx, dy = (k % columns) * width, (k // columns) * height

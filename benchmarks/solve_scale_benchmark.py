@@ -58,8 +58,8 @@ MB = 1e6
 
 
 def ingest_city(work: str, copies: int, columns: int, ranks: int,
-                mirrored: bool = False) -> tuple[str, int]:
-    paths, total = make_input(work, copies, columns, mirrored)
+                mirrored: bool = False, keep: float = 1.0) -> tuple[str, int]:
+    paths, total = make_input(work, copies, columns, mirrored, keep)
     store = os.path.join(work, "city.h5")
     proc = run_mpirecon(ranks, "ingest", *paths, "-o", store, capture_output=True, text=True)
     if proc.returncode != 0:
