@@ -12,9 +12,9 @@ surface cells per point and the ranks' seconds outside the solve) and cost_model
 
 The clients' time: a client solves its slabs one after the other, each in ``a + b x padded
 cells`` seconds (one thread), a and b fitted exactly to the rehearsal's two runs: a slab
-reads its own partitions and 4 on each side, so its padded cells are its own times (w + 8) /
-w for a slab of w partitions (the rehearsal measured 8.96 for w of about 1, and 1.59 for its
-4 slabs). The fit is checked on the 50 M city, a denser survey, and its error printed.
+reads its own partitions and 4 on each side that has a neighbour (slabs.padded_over_own:
+8.98 for the rehearsal's 1,309 slabs, whose clients logged 8.96, and 1.59 for its 4 slabs, as
+logged). The fit is checked on the 50 M city, a denser survey, and its error printed.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ from benchlib import REPO, print_table, write_json
 
 sys.path.insert(0, REPO)
 
+from mpirecon.poissonrecon.slabs import padded_over_own  # noqa: E402
+
 RESULTS = os.path.join(REPO, "benchmarks", "results")
-PADDING = 4          # partitions each slab's client reads on each side (the solver's padSize)
 RANKS_PER_NODE = 16
 POINTS = 1.18e9
 
@@ -62,18 +63,13 @@ def client_rates(rehearsal: dict) -> tuple[float, float]:
     return (t1 - b * c1) / s1, b
 
 
-def padded_ratio(partitions_spanned: float, slabs: int) -> float:
-    width = partitions_spanned / slabs
-    return (width + 2 * PADDING) / width
-
-
 def city_check(a: float, b: float, city: dict) -> dict:
     """The client rates against the 50 M city's solve (its slabs' padding from its layout)."""
     clients = sum(1 for n in city["slabs_per_rank"] if n)
     # the city's extent along its slabs' axis, in partitions, from its slabs' own points
     # (slab_measures) is not kept; its layout: the cube a tenth wider than the data
     spanned = 2 ** city["partition_depth"] / 1.1
-    cells = city["surface_cells"] * padded_ratio(spanned, city["slabs"]) / clients
+    cells = city["surface_cells"] * padded_over_own(spanned, city["slabs"]) / clients
     predicted = max(city["slabs_per_rank"]) * a + b * cells
     return {"measured_s": city["seconds_solve"], "predicted_s": round(predicted, 1),
             "error": round(predicted / city["seconds_solve"] - 1, 3)}
@@ -89,7 +85,7 @@ def phases(nodes: int, a: float, b: float, inputs: dict) -> list[tuple[str, floa
     cells = layout["surface_cells"]
     clients = min(ranks, slabs)
     per_client = math.ceil(slabs / clients)
-    ratio = padded_ratio(2 ** depth / 1.1, slabs)
+    ratio = padded_over_own(2 ** depth / 1.1, slabs)
     slab_seconds = a + b * cells * ratio / slabs
     # the ranks' own stages per point (read, normals, points file, cut, trim, write), from the
     # 50 M city's fastest run: its wall less its solve, over its points per rank
@@ -128,7 +124,7 @@ def memory_per_node(layout: dict) -> dict:
     rank 0's node with the server."""
     from mpirecon.planning import costmodel
 
-    ratio = padded_ratio(2 ** layout["partition_depth"] / 1.1, layout["slabs"])
+    ratio = padded_over_own(2 ** layout["partition_depth"] / 1.1, layout["slabs"])
     share = costmodel.SLAB_IMBALANCE / layout["slabs"]
     client = costmodel.solve_client_peak(layout["surface_cells"], POINTS, layout["slabs"])
     padded = (costmodel.CLIENT_BASE + (costmodel.CLIENT_PER_POINT * POINTS

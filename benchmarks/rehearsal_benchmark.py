@@ -9,7 +9,7 @@ meshes compared.
 
 The survey: ``copies`` mirrored copies of the example block in one row (ingest_benchmark.
 make_input), each keeping a share ``keep`` of the block's points: 4,200 m by 100 m and 1.1 M
-points by default. At 0.8 m the solver's cube is 2^13 cells a side and the data spans 1,312 of
+points by default. At 0.8 m the solver's cube is 2^13 cells a side and the data spans 1,314 of
 its 2^11 partitions, so --solver-slabs 1309 makes the plan choose 2^11 partitions, as it does
 for the reference job (docs/performance.md, "Projection to 1.18 billion points"), and leaves
 the clients two levels of the octree below them (the reference job: about four). On 2 ranks

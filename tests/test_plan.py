@@ -473,3 +473,39 @@ def test_a_report_of_480_ranks_is_summarised_unless_full(tmp_path, capsys):
     assert len(capsys.readouterr().out.splitlines()) == 1 + 30 + 480
     proc = run_mpirecon(["report", str(path), "--full"], timeout=120)  # the flag, as typed
     assert proc.returncode == 0 and len(proc.stdout.splitlines()) == 1 + 30 + 480
+
+
+def test_a_plan_of_thin_slabs_says_how_much_their_padding_reads(montpellier_store, caplog):
+    """Each client reads its slab and 4 partitions on each side: the plan says how many times
+    the survey's points the clients read (slabs.padded_over_own, within 1% of what the
+    rehearsal's clients logged, tests/test_reference_projection.py), and warns where thin
+    slabs make that more than PADDED_WARNING, since its models count a slab's own points."""
+    from mpirecon.planning.plan import PADDED_WARNING, make_plan
+    from mpirecon.poissonrecon.slabs import (
+        padded_over_own,
+        slab_axis,
+        solver_lattice,
+        spanned_partitions,
+    )
+
+    meta = read_meta(montpellier_store)
+
+    def plan(slabs=None):
+        config = ReconstructionConfig(grid=(2, 2), poisson=PoissonConfig(
+            resolution=0.2, solver="distributed", slabs=slabs)).validate()
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
+            return make_plan(meta, config, 2).solve
+
+    default, thin = plan(), plan(400)
+    lattice = solver_lattice(meta.bbox, 0.2, tuple(meta.bbox[:3]))
+    for solve in (default, thin):
+        spanned = spanned_partitions(meta.bbox, lattice, solve["partition_depth"],
+                                     slab_axis(meta.bbox))
+        assert solve["padded_over_own"] == pytest.approx(
+            padded_over_own(spanned, solve["slabs"]), abs=1e-3)
+    assert default["padded_over_own"] < PADDED_WARNING < thin["padded_over_own"]
+    assert f"the {thin['slabs']} slabs are thin" in caplog.text
+    assert f"{thin['padded_over_own']:.1f} times the survey's points" in caplog.text
+    plan()
+    assert "are thin" not in caplog.text

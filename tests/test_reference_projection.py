@@ -13,6 +13,8 @@ sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
 import reference_projection as projection  # noqa: E402
 
+from mpirecon.poissonrecon.slabs import padded_over_own  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def rehearsal():
@@ -21,12 +23,13 @@ def rehearsal():
 
 
 def test_the_padding_rule_matches_what_the_rehearsals_clients_read(rehearsal):
-    """A slab of w partitions reads w + 8 (4 a side): at the rehearsal's layout, 1,312
-    partitions spanned by 1,309 slabs, that is within 1% of the points its clients logged
-    reading (own and padding)."""
-    run = rehearsal["runs"][0]
-    assert run["slabs"] == 1309 and run["partition_depth"] == 11
-    assert run["padded_over_own"] == pytest.approx(projection.padded_ratio(1312, 1309), rel=0.01)
+    """A slab reads its own partitions and 4 more on each side that has a neighbour: at the
+    rehearsal's two layouts (1,314 partitions spanned by 1,309 slabs; 42 by 4) that is within
+    1% of the points its clients logged reading (own and padding)."""
+    thin, wide = rehearsal["runs"]
+    assert (thin["slabs"], thin["partition_depth"], wide["slabs"]) == (1309, 11, 4)
+    assert thin["padded_over_own"] == pytest.approx(padded_over_own(1314, 1309), rel=0.01)
+    assert wide["padded_over_own"] == pytest.approx(padded_over_own(42, 4), rel=0.01)
 
 
 def test_the_client_rates_reproduce_the_runs_they_come_from(rehearsal):

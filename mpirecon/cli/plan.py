@@ -59,7 +59,8 @@ def format_plan(plan: RunPlan, config: ReconstructionConfig, limit: float | None
                      f"and its processes together up to "
                      f"{solve['solving_peak_bytes'] / 1e6:.0f} MB while solving")
         lines.append("  the chunks' peaks and seconds are Open3D's (the cut, from the slab "
-                     "files that reach a rank's chunks, stays below those peaks)")
+                     "files that reach a rank's chunks, stays below those peaks); with their "
+                     f"padding the clients read x{solve['padded_over_own']:.2f} the points")
     else:
         lines.append("chunk by chunk (Open3D's Poisson)" if config.method == "poisson"
                      else f"chunk by chunk ({config.method})")

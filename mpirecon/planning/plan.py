@@ -29,10 +29,12 @@ from ..poissonrecon.slabs import (
     MAX_PARTITION_DEPTH,
     clients_of_rank,
     most_slabs_for_files,
+    padded_over_own,
     partition_files,
     slab_axis,
     slab_layout,
     solver_lattice,
+    spanned_partitions,
 )
 from ..store.filters import duplicate_tolerance
 from ..store.format import read_cell_offsets
@@ -62,6 +64,10 @@ from .costmodel import (
 )
 
 log = logging.getLogger(__name__)
+
+# the clients reading more than this many times the survey's points (their slabs' padding):
+# the plan warns that its models, which count a slab's own points, do not see it
+PADDED_WARNING = 3.0
 
 
 @dataclass
@@ -121,6 +127,12 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
         log.warning("each of the distributed solve's clients may take %.2f GB, more than the "
                     "%.2f GB a slab may take: %s", plan.solve["client_peak_bytes"] / 1e9,
                     plan.solve["slab_memory_bytes"] / 1e9, _why_slabs_too_few(plan, config))
+    if plan.solve and plan.solve["padded_over_own"] > PADDED_WARNING:
+        log.warning("the %d slabs are thin: with the 4 partitions each client reads on each "
+                    "side, the clients read %.1f times the survey's points, which the time and "
+                    "memory predicted here do not count (docs/limitations.md); fewer slabs "
+                    "(--solver-slabs, a larger --solver-slab-memory) pad less",
+                    plan.solve["slabs"], plan.solve["padded_over_own"])
     if plan.solve and plan.solve["server_peak_bytes"] > plan.solve["server_memory_bytes"]:
         log.warning("the distributed solve's server may take %.2f GB, more than the %.2f GB "
                     "it may take (--solver-server-memory): %d slabs over 2^%d partitions cost "
@@ -224,6 +236,8 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     return (distributed_rank_peaks(peaks, solving),
             {"slabs": slabs, "partition_depth": depth, "slab_axis": "xy"[axis],
              "partition_files": partition_files(slabs, depth),
+             "padded_over_own": round(padded_over_own(
+                 spanned_partitions(meta.bbox, lattice, depth, axis), slabs), 3),
              "surface_cells": round(surface), "slabs_per_rank": clients,
              "slab_memory_bytes": round(budget), "server_memory_bytes": round(server_memory),
              "client_peak_bytes": round(client), "server_peak_bytes": round(server),

@@ -35,6 +35,7 @@ MAX_PARTITION_DEPTH = 12   # 4096 partitions
 # the patched one's worst case (every slab's share of the points in every partition)
 MAX_PARTITION_FILES = 1 << 20
 PARTITIONS_PER_SLAB = 4    # partitions with data per slab: the granularity of the balance
+SLAB_PADDING = 4           # partitions a slab's client reads on each side (the solver's padSize)
 
 
 def solver_lattice(bbox, cell: float, origin, scale: float = DEFAULT_SCALE) -> Lattice:
@@ -97,6 +98,17 @@ def slab_layout(wanted: int, bbox, lattice: Lattice, base_depth: int = 0,
         depth += 1
     # a slab is a whole number of partitions: never more slabs than the data spans
     return min(wanted, spanned_partitions(bbox, lattice, depth, axis)), depth
+
+
+def padded_over_own(spanned: int, slabs: int) -> float:
+    """The points the clients read over the survey's, for ``slabs`` even slabs over the
+    ``spanned`` partitions the data reaches: each slab its own partitions and SLAB_PADDING
+    more on each side that has a neighbour. Thin slabs read many times their own: 8.96 for
+    1,309 slabs over 1,314 partitions, as the rehearsal's clients logged; 1.57 for its 4 slabs
+    over 42, where they logged 1.59 (docs/performance.md, "The rehearsal at the reference
+    layout"). The plan's time and memory models count a slab's own points."""
+    spanned, slabs = max(int(spanned), 1), max(int(slabs), 1)
+    return (spanned + 2 * SLAB_PADDING * (slabs - 1)) / spanned
 
 
 def most_slabs_for_files(bbox, lattice: Lattice, base_depth: int = 0,
