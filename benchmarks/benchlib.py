@@ -40,24 +40,35 @@ def example_store(folder: str) -> str:
     return store
 
 
-def seam_comparison(mesh, reference, seams, cell: float) -> tuple[dict, dict, dict]:
-    """``mesh`` against ``reference`` near the seam lines: both meshes' seam_figures, and the
-    near-seam ratio with the distance between the two (both ways, the larger) in cells."""
+def mesh_distances(mesh, reference, cell: float, digits: int = 3) -> dict:
+    """Each mesh's vertices to the other's surface, both ways, in cells: the larger mean, 95th
+    percentile and maximum of the two directions."""
     import numpy as np
 
     sys.path.insert(0, REPO)
     from mpirecon.geometry.distance import mesh_to_mesh
+
+    d_ab = mesh_to_mesh(mesh, reference) / cell
+    d_ba = mesh_to_mesh(reference, mesh) / cell
+    return {"distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), digits),
+            "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
+                                                  np.quantile(d_ba, 0.95))), digits),
+            "distance_max_cells": round(float(max(d_ab.max(), d_ba.max())), digits)}
+
+
+def seam_comparison(mesh, reference, seams, cell: float) -> tuple[dict, dict, dict]:
+    """``mesh`` against ``reference`` near the seam lines: both meshes' seam_figures, and the
+    near-seam ratio with the distance between the two (both ways, the larger) in cells."""
+    sys.path.insert(0, REPO)
     from mpirecon.merge.quality import seam_figures
 
     fig, ref = seam_figures(mesh, seams), seam_figures(reference, seams)
-    d_ab = mesh_to_mesh(mesh, reference) / cell
-    d_ba = mesh_to_mesh(reference, mesh) / cell
+    distances = mesh_distances(mesh, reference, cell)
     compared = {
         "near_seam_ratio": round(fig["boundary_edges_near_seams"]
                                  / max(ref["boundary_edges_near_seams"], 1), 3),
-        "distance_mean_cells": round(float(max(d_ab.mean(), d_ba.mean())), 3),
-        "distance_p95_cells": round(float(max(np.quantile(d_ab, 0.95),
-                                              np.quantile(d_ba, 0.95))), 3),
+        "distance_mean_cells": distances["distance_mean_cells"],
+        "distance_p95_cells": distances["distance_p95_cells"],
     }
     return fig, ref, compared
 

@@ -36,6 +36,16 @@ RANKS_PER_NODE = 16
 POINTS = 1.18e9
 
 
+def spanned(depth: int) -> float:
+    """The partitions a survey spans at ``depth`` when its cube is a tenth wider than it (the
+    plan's lattice margin; the 50 M city's extent in partitions is not kept)."""
+    return 2 ** depth / 1.1
+
+
+def busy_clients(run: dict) -> int:
+    return sum(1 for n in run["slabs_per_rank"] if n)
+
+
 def _load(name: str):
     with open(os.path.join(RESULTS, name)) as fh:
         return json.load(fh)
@@ -54,10 +64,9 @@ def client_rates(rehearsal: dict) -> tuple[float, float]:
     serial work) for its slabs and their padded cells."""
     rows = []
     for run in rehearsal["runs"]:
-        clients = sum(1 for n in run["slabs_per_rank"] if n)
         busy = run["seconds_solve"] - server_serial(run)
         rows.append((max(run["slabs_per_rank"]),
-                     run["surface_cells"] * run["padded_over_own"] / clients, busy))
+                     run["surface_cells"] * run["padded_over_own"] / busy_clients(run), busy))
     (s1, c1, t1), (s2, c2, t2) = rows
     b = (t1 * s2 - t2 * s1) / (c1 * s2 - c2 * s1)
     return (t1 - b * c1) / s1, b
@@ -65,27 +74,25 @@ def client_rates(rehearsal: dict) -> tuple[float, float]:
 
 def city_check(a: float, b: float, city: dict) -> dict:
     """The client rates against the 50 M city's solve (its slabs' padding from its layout)."""
-    clients = sum(1 for n in city["slabs_per_rank"] if n)
-    # the city's extent along its slabs' axis, in partitions, from its slabs' own points
-    # (slab_measures) is not kept; its layout: the cube a tenth wider than the data
-    spanned = 2 ** city["partition_depth"] / 1.1
-    cells = city["surface_cells"] * padded_over_own(spanned, city["slabs"]) / clients
+    cells = (city["surface_cells"] * padded_over_own(spanned(city["partition_depth"]),
+                                                     city["slabs"]) / busy_clients(city))
     predicted = max(city["slabs_per_rank"]) * a + b * cells
     return {"measured_s": city["seconds_solve"], "predicted_s": round(predicted, 1),
             "error": round(predicted / city["seconds_solve"] - 1, 3)}
 
 
-def phases(nodes: int, a: float, b: float, inputs: dict) -> list[tuple[str, float, str]]:
-    """(phase, seconds, where the rate comes from) of the reference job on ``nodes``; the
-    clients' twice: at the rehearsal's rates, and scaled by their error on the 50 M city
-    (a denser survey), which counts instead in the total."""
+def phases(nodes: int, a: float, b: float, inputs: dict) -> list[tuple[str, float, str, bool]]:
+    """(phase, seconds, where the rate comes from, counted in the total) of the reference job
+    on ``nodes``; the clients' twice: at the rehearsal's rates (not counted), and scaled by
+    their error on the 50 M city (a denser survey), which counts instead. An unmeasured phase
+    has NaN seconds and is not counted."""
     layout, rehearsal_run, city = inputs["layout"], inputs["rehearsal_run"], inputs["city"]
     ranks = nodes * RANKS_PER_NODE
     slabs, depth = layout["slabs"], layout["partition_depth"]
     cells = layout["surface_cells"]
     clients = min(ranks, slabs)
     per_client = math.ceil(slabs / clients)
-    ratio = padded_over_own(2 ** depth / 1.1, slabs)
+    ratio = padded_over_own(spanned(depth), slabs)
     slab_seconds = a + b * cells * ratio / slabs
     # the ranks' own stages per point (read, normals, points file, cut, trim, write), from the
     # 50 M city's fastest run: its wall less its solve, over its points per rank
@@ -96,12 +103,12 @@ def phases(nodes: int, a: float, b: float, inputs: dict) -> list[tuple[str, floa
     # surface cells over 4^(its depth - p), against the rehearsal's over 4^(13 - 11)
     coarse_scale = (cells / 4 ** (layout["lattice_depth"] - depth)) / (
         rehearsal_run["surface_cells"] / 4 ** (rehearsal_run["lattice_depth"] - depth))
-    return [
+    rows = [
         ("ranks: read, normals, points file, cut, trim, write", own_rate * POINTS / ranks,
          "50 M city, wall less solve, per point per rank"),
         ("server: load balance", inputs["balance_s"],
          "balance_search.json, city-like counts at 2^11 x 1,309"),
-        ("clients at the rehearsal's rates (not counted)", -per_client * slab_seconds,
+        ("clients at the rehearsal's rates (not counted)", per_client * slab_seconds,
          f"{per_client} slabs of {slab_seconds:.0f} s (a + b x padded cells, padding "
          f"x{ratio:.2f})"),
         ("clients, scaled by the 50 M city's check", per_client * slab_seconds
@@ -116,6 +123,7 @@ def phases(nodes: int, a: float, b: float, inputs: dict) -> list[tuple[str, floa
         ("server: merge (the clients write the slab files)", said["merge"],
          "rehearsal's, at 1,309 slabs"),
         ("3D Tiles", math.nan, "not measured at scale: not counted")]
+    return [(p, s, f, "not counted" not in p and not math.isnan(s)) for p, s, f in rows]
 
 
 def memory_per_node(layout: dict) -> dict:
@@ -124,7 +132,7 @@ def memory_per_node(layout: dict) -> dict:
     rank 0's node with the server."""
     from mpirecon.planning import costmodel
 
-    ratio = padded_over_own(2 ** layout["partition_depth"] / 1.1, layout["slabs"])
+    ratio = padded_over_own(spanned(layout["partition_depth"]), layout["slabs"])
     share = costmodel.SLAB_IMBALANCE / layout["slabs"]
     client = costmodel.solve_client_peak(layout["surface_cells"], POINTS, layout["slabs"])
     padded = (costmodel.CLIENT_BASE + (costmodel.CLIENT_PER_POINT * POINTS
@@ -166,14 +174,14 @@ def main(argv=None) -> None:
           f"on the 50 M city's solve: {out['check_on_the_50m_city']}")
     for nodes in (15, 30):
         rows = phases(nodes, a, b, inputs)
-        total = sum(s for _, s, _ in rows if not math.isnan(s) and s > 0)
+        total = sum(s for _, s, _, counted in rows if counted)
         out["nodes"][nodes] = {"phases": [{"phase": p, "from": f,
-                                           "seconds": None if math.isnan(s) else round(abs(s), 1)}
-                                          for p, s, f in rows], "seconds": round(total)}
+                                           "seconds": None if math.isnan(s) else round(s, 1)}
+                                          for p, s, f, _ in rows], "seconds": round(total)}
         print(f"\n{nodes} nodes, {nodes * RANKS_PER_NODE} ranks, {layout['slabs']} slabs over "
               f"2^{layout['partition_depth']}: {total:.0f} s")
         print_table(["phase", "seconds", "from"],
-                    [[p, "-" if math.isnan(s) else round(abs(s), 1), f] for p, s, f in rows])
+                    [[p, "-" if math.isnan(s) else round(s, 1), f] for p, s, f, _ in rows])
     print("\nmemory (16 ranks a node, each with its client; the server beside rank 0):")
     print(json.dumps(out["memory"], indent=1))
     write_json(args.json, out)

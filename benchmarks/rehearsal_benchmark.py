@@ -33,8 +33,7 @@ import shutil
 import sys
 import tempfile
 
-import numpy as np
-from benchlib import REPO, print_table, write_json
+from benchlib import REPO, mesh_distances, print_table, write_json
 from solve_scale_benchmark import ingest_city, run_case
 
 sys.path.insert(0, REPO)
@@ -85,18 +84,12 @@ def padding_figures(solve: dict) -> dict:
 
 
 def compared(a: dict, b: dict, store: str, cell: float) -> dict:
-    """The two meshes against each other (each one's vertices to the other's surface, both
-    ways: the larger mean and 95th percentile, in cells) and against the survey's points."""
+    """The two meshes against each other (benchlib.mesh_distances) and against the survey's
+    points."""
     from mpirecon.cli.evaluate import evaluate_cli
-    from mpirecon.geometry.distance import mesh_to_mesh
     from mpirecon.output.read import read_mesh
 
-    ma, mb = read_mesh(a["mesh"]), read_mesh(b["mesh"])
-    ab, ba = mesh_to_mesh(ma, mb) / cell, mesh_to_mesh(mb, ma) / cell
-    return {"distance_mean_cells": round(float(max(ab.mean(), ba.mean())), 4),
-            "distance_p95_cells": round(float(max(np.quantile(ab, 0.95),
-                                                  np.quantile(ba, 0.95))), 4),
-            "distance_max_cells": round(float(max(ab.max(), ba.max())), 3),
+    return {**mesh_distances(read_mesh(a["mesh"]), read_mesh(b["mesh"]), cell, digits=4),
             "accuracy": {a["label"]: evaluate_cli(a["mesh"], store, 200_000),
                          b["label"]: evaluate_cli(b["mesh"], store, 200_000)}}
 

@@ -27,6 +27,7 @@ from ..geometry.grid import (
 )
 from ..poissonrecon.slabs import (
     MAX_PARTITION_DEPTH,
+    SLAB_PADDING,
     clients_of_rank,
     most_slabs_for_files,
     padded_over_own,
@@ -128,11 +129,11 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
                     "%.2f GB a slab may take: %s", plan.solve["client_peak_bytes"] / 1e9,
                     plan.solve["slab_memory_bytes"] / 1e9, _why_slabs_too_few(plan, config))
     if plan.solve and plan.solve["padded_over_own"] > PADDED_WARNING:
-        log.warning("the %d slabs are thin: with the 4 partitions each client reads on each "
+        log.warning("the %d slabs are thin: with the %d partitions each client reads on each "
                     "side, the clients read %.1f times the survey's points, which the time and "
                     "memory predicted here do not count (docs/limitations.md); fewer slabs "
                     "(--solver-slabs, a larger --solver-slab-memory) pad less",
-                    plan.solve["slabs"], plan.solve["padded_over_own"])
+                    plan.solve["slabs"], SLAB_PADDING, plan.solve["padded_over_own"])
     if plan.solve and plan.solve["server_peak_bytes"] > plan.solve["server_memory_bytes"]:
         log.warning("the distributed solve's server may take %.2f GB, more than the %.2f GB "
                     "it may take (--solver-server-memory): %d slabs over 2^%d partitions cost "
