@@ -445,11 +445,14 @@ def rank_figures(r: dict, rank: int):
 
 
 def load_runs(paths: list[str]) -> list[dict]:
-    """The distributed runs (those with slabs) of solve_scale_benchmark.py's result files."""
+    """The distributed runs (those with slabs and their processes' peaks) of
+    solve_scale_benchmark.py's result files (its `threads` mode keeps neither: it compares
+    meshes and times)."""
     runs = []
     for path in paths:
         data = json.load(open(path))
-        runs += [r for r in (data["runs"] if isinstance(data, dict) else data) if "slabs" in r]
+        runs += [r for r in (data["runs"] if isinstance(data, dict) else data)
+                 if "slabs" in r and "client_peaks_mb" in r]
     return runs
 
 

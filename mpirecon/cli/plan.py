@@ -6,14 +6,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import textwrap
 
 from ..config import PoissonConfig, ReconstructionConfig
+from ..errors import ConfigError
 from ..geometry.grid import parse_grid
+from ..planning.nodes import Nodes, plan_for_nodes
 from ..planning.plan import RunPlan, choose_grid, make_plan
 from ..store.filters import without_z_outliers
-from ..store.format import read_meta
-from .args import memory, positive_int
+from ..store.format import read_cell_offsets, read_meta
+from ..store.tiled import tiled_survey
+from .args import memory, number, positive_int
 from .flags import add_config_flags
 from .summary import LISTED_RANKS, LISTED_ROWS, WIDTH, figures, rows_to_show
 
@@ -103,21 +107,46 @@ def plan_cli(args) -> None:
                               slab_memory=args.solver_slab_memory,
                               server_memory=args.solver_server_memory)).validate()
     meta, _ = without_z_outliers(meta, config.filters)  # as reconstruct plans it, by default
+    survey = None
+    if args.tile_to is not None and args.plot:
+        raise ConfigError("--plot draws the store's own points: not with --tile-to")
+    if args.tile_to is not None:
+        survey = tiled_survey(meta, read_cell_offsets(meta), args.tile_to)
+        print(format_survey(survey, meta))
+    if args.nodes is not None:
+        node_plan = plan_for_nodes(meta, config, node_budget(args, solver), survey,
+                                   kept=args.with_workdir)
+        config = dataclasses.replace(config, grid=node_plan.grid, threads=node_plan.threads)
+        print(format_node_plan(node_plan, args.resolution))
+        _outputs(args, meta, config, node_plan.plan, solver, node_plan)
+        return
     limit = args.max_memory_per_rank
     if limit is not None:
-        grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir)
+        grid, plan = choose_grid(meta, config, args.ranks, limit, kept=args.with_workdir,
+                                 survey=survey)
         config = dataclasses.replace(config, grid=grid)
         print(f"chosen: --grid {grid[0]}x{grid[1]} (the fewest chunks that fit "
               f"{limit / 1e9:.2f} GB per rank on {args.ranks} ranks)")
     else:
-        plan = make_plan(meta, config, args.ranks, kept=args.with_workdir)
+        plan = make_plan(meta, config, args.ranks, kept=args.with_workdir, survey=survey)
     print(format_plan(plan, config, limit, full=args.full))
+    _outputs(args, meta if survey is None else survey.meta, config, plan, solver)
+
+
+def _outputs(args, meta, config, plan: RunPlan, solver: str, node_plan=None) -> None:
+    """The plan's JSON and picture, where asked for."""
     if args.json:
+        nodes = None if node_plan is None else {
+            "nodes": node_plan.nodes.count, "memory_per_node": node_plan.nodes.memory,
+            "cores_per_node": node_plan.nodes.cores,
+            "ranks_per_node": node_plan.ranks_per_node, "threads": node_plan.threads,
+            "node_peaks": node_plan.node_peaks, "seconds": node_plan.seconds,
+            "tried": node_plan.tried}
         with open(args.json, "w") as fh:
-            json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": args.ranks,
+            json.dump({"grid": f"{config.grid[0]}x{config.grid[1]}", "ranks": plan.n_ranks,
                        "cell": plan.cell, "rank_peaks": plan.rank_peaks,
                        "rank_busy_seconds": plan.busy_seconds,
-                       "solver": solver, "distributed_solve": plan.solve,
+                       "solver": solver, "distributed_solve": plan.solve, "per_node": nodes,
                        "chunks": [dict(id=c.id, ix=c.ix, iy=c.iy, rank=o, **cost.as_dict())
                                   for c, o, cost in zip(plan.chunks, plan.owners,
                                                         plan.costs)]}, fh, indent=1)
@@ -126,6 +155,65 @@ def plan_cli(args) -> None:
 
         plot_plan(meta, plan, args.plot)
         print(f"wrote {args.plot}")
+
+
+def node_budget(args, solver: str) -> Nodes:
+    """The nodes of ``--nodes``: their memory and cores, checked."""
+    if solver != "distributed":
+        raise ConfigError("--nodes plans the distributed solve (--solver distributed or auto, "
+                          "without --with-workdir)")
+    if args.memory_per_node is None:
+        raise ConfigError("--nodes needs --memory-per-node (each node's memory, 17GB)")
+    if args.resolution is None:  # with --depth the cell would follow each layout's chunks
+        raise ConfigError("--nodes compares layouts at one finest cell: give --resolution")
+    cores = args.cores_per_node or os.cpu_count() or 1
+    if args.nodes < 1 or cores < 1 or not args.memory_per_node > 0:
+        raise ConfigError("--nodes, --cores-per-node and --memory-per-node must be positive")
+    return Nodes(args.nodes, args.memory_per_node, cores)
+
+
+def format_survey(survey, store) -> str:
+    nx, ny = survey.copies
+    meta = survey.meta
+    return wrapped(f"planned: {meta.point_count:,} points, {nx}x{ny} mirrored copies of the "
+                   f"store's {store.point_count:,} ({meta.bbox[3] - meta.bbox[0]:.0f} m by "
+                   f"{meta.bbox[4] - meta.bbox[1]:.0f} m), indexed in cells of "
+                   f"{meta.cell_size:.3g} m ({survey.merge} x {survey.merge} of the store's: "
+                   f"they cover x{survey.covered_ratio:.3f} its ground)")
+
+
+def format_node_plan(node_plan, resolution: float) -> str:
+    """The layouts tried, the one chosen, each node's memory and the time, phase by phase."""
+    nodes, seconds, solve = node_plan.nodes, node_plan.seconds, node_plan.plan.solve
+    lines = [f"{nodes.count} nodes of {nodes.cores} cores and {nodes.memory / 1e9:.2f} GB: "
+             "the layouts tried (each client given what its node leaves it)",
+             f"{'ranks/node':>10} {'threads':>7} {'grid':>7} {'slabs':>5} {'2^p':>3} "
+             f"{'client MB':>9} {'node GB':>8} {'seconds':>7} fits"]
+    for t in node_plan.tried:
+        if "grid" not in t:
+            lines.append(f"{t['ranks_per_node']:>10} {t['threads']:>7}  {t['why']}")
+            continue
+        lines.append(f"{t['ranks_per_node']:>10} {t['threads']:>7} {t['grid']:>7} "
+                     f"{t['slabs']:>5} {t['partition_depth']:>3} {t['client_mb']:>9} "
+                     f"{t['largest_node_gb']:>8.2f} {t['seconds']:>7} "
+                     f"{'yes' if t['fits'] else 'no'}")
+    peaks = node_plan.node_peaks
+    rest = peaks[1:] or peaks
+    lines += [f"chosen: {node_plan.ranks_per_node} ranks a node ({node_plan.plan.n_ranks} "
+              f"ranks), --threads {node_plan.threads}, --grid {node_plan.grid[0]}x"
+              f"{node_plan.grid[1]}; {solve['slabs']} slabs over 2^{solve['partition_depth']} "
+              f"partitions, {seconds['busy_clients']} clients busy",
+              f"memory per node: the first (with the server) {peaks[0] / 1e9:.2f} GB, the "
+              f"others up to {max(rest) / 1e9:.2f} GB, of {nodes.memory / 1e9:.2f} GB",
+              f"time, predicted: the ranks' own stages {seconds['ranks']:.0f} s (one thread) + "
+              f"the busiest client {seconds['clients']:.0f} s ({max(solve['slabs_per_rank'])} "
+              f"slabs at {node_plan.threads} threads) + the server's serial work "
+              f"{seconds['server']:.0f} s = {seconds['total']:.0f} s (3D Tiles not counted)",
+              f"run it: mpirun -n {node_plan.plan.n_ranks} --map-by "
+              f"ppr:{node_plan.ranks_per_node}:node mpirecon reconstruct STORE -o MESH "
+              f"--grid {node_plan.grid[0]}x{node_plan.grid[1]} --threads {node_plan.threads} "
+              f"--resolution {resolution:g} --solver-slabs {solve['slabs']}"]
+    return "\n".join(wrapped(line) for line in lines)
 
 
 def add_parser(sub, common) -> None:
@@ -146,6 +234,16 @@ def add_parser(sub, common) -> None:
                           "rank needs its largest chunk's memory, not the sum)")
     add_config_flags(pla, ("--solver", "--solver-slabs", "--solver-slab-memory",
                            "--solver-server-memory", "--solver-axis"))
+    where.add_argument("--nodes", type=positive_int, default=None,
+                       help="plan per node: choose the ranks a node runs, their threads, the "
+                            "grid and the slabs so that every node fits --memory-per-node")
+    pla.add_argument("--memory-per-node", type=memory, default=None, metavar="SIZE",
+                     help="with --nodes: each node's memory for the job (17GB)")
+    pla.add_argument("--cores-per-node", type=positive_int, default=None,
+                     help="with --nodes: each node's cores (default: this machine's)")
+    pla.add_argument("--tile-to", type=number, default=None, metavar="POINTS",
+                     help="plan a survey like the store's, tiled in mirrored copies to this "
+                          "many points (1.18e9: the reference job), before any exists")
     pla.add_argument("--json", default=None,
                      help="also write the plan as JSON here (every chunk and rank)")
     pla.add_argument("--full", action="store_true",

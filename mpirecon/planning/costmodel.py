@@ -110,6 +110,27 @@ DIST_CONSTANTS = (DIST_RSS_BASE, DIST_BYTES_PER_POINT, DIST_NORMALS_BYTES_PER_PO
                   DIST_AFTER_READ_BASE, DIST_BYTES_PER_SURFACE_CELL,
                   DIST_CUT_BYTES_PER_CHUNK_CELL,
                   DIST_FINISH_BYTES_PER_SURFACE_CELL)  # in distributed_own_peak's order
+# The distributed solve's time, one thread unless said. A client solves its slabs one after
+# the other, each in a fixed part and a part per surface cell and per point it reads, its
+# padding's included (slabs.padded_over_own). Fitted by benchmarks/fit_time_model.py (the
+# least worst relative error) to every one-thread solve on at most 2 ranks of
+# benchmarks/results (the rehearsal's 1,309 and 4 slabs, the 50 M city, the example block);
+# benchmarks/results/time_model_fit.json has each run against it. With t threads a client's
+# time is (f + (1 - f) / t) of one thread's, f fitted to one client at 1 and 2 threads on this
+# 2-core machine (more threads than 2: an extrapolation). The server's serial work, while
+# every client waits: its coarse solve per covered x-y cell of the partition depth, and the
+# trees it merges per boundary between slabs (the rehearsal's, at 2^11 and 1,309 slabs). The
+# ranks' own stages (read, normals, points file, cut, trim, write) per point of a rank, one
+# thread (the 50 M city's wall less its solve; their threads are not measured).
+# Fitted on 2026-12-25: every run within 31.2% (the rehearsal's 1,309 slabs -31%, the 50 M
+# city +31%); one client at 2 threads 1.415x one thread (39.2 s against 27.7 s).
+CLIENT_SECONDS_PER_SLAB = 0.1701
+CLIENT_SECONDS_PER_PADDED_CELL = 46.33e-6
+CLIENT_SECONDS_PER_PADDED_POINT = 15.26e-6
+CLIENT_SERIAL_FRACTION = 0.414
+SERVER_SECONDS_PER_COVERED_CELL = 100.6e-6
+SERVER_SECONDS_PER_BOUNDARY = 36.85e-3
+DIST_SECONDS_PER_POINT = 9.584e-6
 # A finished chunk waits for the merge as its untrimmed surface: per triangle about half a
 # vertex (3 float64 + a float64 density + a bool + 3 uint8 colours) and 3 int64 indices; with
 # a work directory only its densities wait in memory (half a vertex's float64).
@@ -320,3 +341,25 @@ def rank_peaks(costs: list[ChunkCost], owners: list[int], n_ranks: int,
         peaks[r] = max(peaks[r], costs[i].peak_rss + held[r])
         held[r] += held_per_triangle * costs[i].triangles
     return peaks
+
+
+def thread_factor(threads: int) -> float:
+    """A client's time at ``threads`` over its time at one (Amdahl's, CLIENT_SERIAL_FRACTION)."""
+    f = CLIENT_SERIAL_FRACTION
+    return f + (1.0 - f) / max(threads, 1)
+
+
+def client_seconds(slabs: int, padded_cells: float, padded_points: float,
+                   threads: int = 1) -> float:
+    """A client's predicted seconds for ``slabs`` slabs that read ``padded_cells`` surface cells
+    and ``padded_points`` points in all (their padding's included)."""
+    one = (CLIENT_SECONDS_PER_SLAB * slabs + CLIENT_SECONDS_PER_PADDED_CELL * padded_cells
+           + CLIENT_SECONDS_PER_PADDED_POINT * padded_points)
+    return one * thread_factor(threads)
+
+
+def server_serial_seconds(covered_cells: float, slabs: int) -> float:
+    """The server's predicted work while every client waits: its coarse solve over
+    ``covered_cells`` x-y cells of the partition depth, and the boundaries' trees."""
+    return (SERVER_SECONDS_PER_COVERED_CELL * covered_cells
+            + SERVER_SECONDS_PER_BOUNDARY * max(slabs - 1, 0))

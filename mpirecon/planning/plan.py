@@ -86,6 +86,10 @@ class RunPlan:
     lines: tuple                 # the grid lines (xs, ys), borders included; ys 2-D for k-d
     solve: dict | None = None    # the distributed solve: its slabs, a client's predicted peak
     duplicates: float = 0.0      # points closer than this to an earlier one are left out
+    # the distributed solve's ranks apart: each one's own process (its read, cut and finish)
+    # and each one with its solver processes while they solve (these are not at once)
+    own_peaks: list[float] | None = None
+    solving_peaks: list[float] | None = None
 
     def per_rank(self) -> list[list[Chunk]]:
         return [[c for c, o in zip(self.chunks, self.owners) if o == r]
@@ -111,13 +115,25 @@ class RunPlan:
 
 def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
               memory_limit: float | None = None, force: bool = False,
-              kept: bool = False) -> RunPlan:
+              kept: bool = False, survey=None) -> RunPlan:
     """The plan for ``n_ranks``; with ``selected`` (chunk ids) only those chunks; ``kept``: the
     run has a work directory (finished surfaces wait there, not in memory). With
     ``memory_limit`` (bytes per rank) a Poisson plan that does not fit is refused (check_memory)
-    from the cell index alone, before the point spacing is sampled from the store."""
-    plan = _index_plan(meta, config, n_ranks, read_cell_offsets(meta), selected, kept,
-                       memory_limit)
+    from the cell index alone, before the point spacing is sampled from the store. ``survey``:
+    a store.tiled.TiledSurvey planned instead of ``meta``'s store (its spacing is the store's).
+    """
+    planned, offsets = planned_survey(meta, survey)
+    plan = index_plan(planned, config, n_ranks, offsets, selected, kept, memory_limit)
+    warn_about_the_solve(plan, config, memory_limit)
+    if memory_limit is not None:
+        check_memory(plan, memory_limit, force, config.method)
+    return with_support(plan, meta, config)
+
+
+def warn_about_the_solve(plan: RunPlan, config: ReconstructionConfig,
+                         memory_limit: float | None = None) -> None:
+    """Warn where the distributed solve's layout leaves a process more than it may take, or
+    its slabs so thin that their padding reads many times the survey."""
     if (plan.solve and config.poisson.slabs is None and config.poisson.slab_memory is None
             and plan.solve["slab_memory_bytes"] < SLAB_MEMORY):
         log.warning("a slab may take %.2f GB, not %.2f GB: what %.2f GB per rank leaves beside "
@@ -130,8 +146,8 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
                     plan.solve["slab_memory_bytes"] / 1e9, _why_slabs_too_few(plan, config))
     if plan.solve and plan.solve["padded_over_own"] > PADDED_WARNING:
         log.warning("the %d slabs are thin: with the %d partitions each client reads on each "
-                    "side, the clients read %.1f times the survey's points, which the time and "
-                    "memory predicted here do not count (docs/limitations.md); fewer slabs "
+                    "side, the clients read %.1f times the survey's points, which the clients' "
+                    "memory predicted here does not count (docs/limitations.md); fewer slabs "
                     "(--solver-slabs, a larger --solver-slab-memory) pad less",
                     plan.solve["slabs"], SLAB_PADDING, plan.solve["padded_over_own"])
     if plan.solve and plan.solve["server_peak_bytes"] > plan.solve["server_memory_bytes"]:
@@ -141,9 +157,13 @@ def make_plan(meta, config: ReconstructionConfig, n_ranks: int, selected=None,
                     plan.solve["server_peak_bytes"] / 1e9,
                     plan.solve["server_memory_bytes"] / 1e9, plan.solve["slabs"],
                     plan.solve["partition_depth"])
-    if memory_limit is not None:
-        check_memory(plan, memory_limit, force, config.method)
-    return _with_support(plan, meta, config)
+
+
+def planned_survey(meta, survey):
+    """(meta, cell index) of the survey planned: the store's, or the tiled one's."""
+    if survey is None:
+        return meta, read_cell_offsets(meta)
+    return survey.meta, survey.offsets
 
 
 def _why_slabs_too_few(plan: RunPlan, config: ReconstructionConfig) -> str:
@@ -164,7 +184,7 @@ def _why_slabs_too_few(plan: RunPlan, config: ReconstructionConfig) -> str:
             "billion points\")")
 
 
-def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
+def index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
                 memory_limit=None) -> RunPlan:
     """The plan from the cell index: chunks, cell, costs, owners, peaks (no support radius).
     ``memory_limit``: bytes per rank, which bounds the distributed solve's slabs."""
@@ -192,19 +212,19 @@ def _index_plan(meta, config, n_ranks, offsets, selected=None, kept=False,
     held = HELD_BYTES_PER_TRIANGLE_KEPT if kept else HELD_BYTES_PER_TRIANGLE
     peaks = rank_peaks(costs, owners, n_ranks, held)
     origin = (meta.bbox[0], meta.bbox[1], meta.bbox[2])
-    solve = None
+    solve = own = solving = None
     if distributed:
         own = distributed_chunk_peaks(costs, owners, n_ranks,
                                       [chunk_line(c, axis) for c in mine])
-        peaks, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, own,
-                                          memory_limit, axis)
+        solving, solve = _distributed_peaks(meta, config, n_ranks, offsets, cell, origin,
+                                            memory_limit, axis)
+        peaks = distributed_rank_peaks(own, solving)
     return RunPlan(mine, owners, costs, peaks, n_ranks, cell, origin, 0.0, spacing, 0.0, lines,
-                   solve)
+                   solve, own_peaks=own, solving_peaks=solving)
 
 
-def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memory_limit,
-                       axis):
-    """The ranks' peaks with the distributed solve's processes, and the solve's layout: its
+def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, memory_limit, axis):
+    """The ranks' peaks while the distributed solve's processes run, and its layout: its
     slabs (--solver-slabs, or from the surface's cells and the memory a slab may take: never
     from the ranks) along ``axis`` (slabs.slab_axis), partition depth, each rank's share, what
     each process is predicted to hold."""
@@ -234,8 +254,9 @@ def _distributed_peaks(meta, config, n_ranks, offsets, cell, origin, peaks, memo
     server = solve_server_peak(surface, lattice.depth, depth, slabs, meta.point_count)
     clients = [clients_of_rank(slabs, r, n_ranks) for r in range(n_ranks)]
     solving = solving_rank_peaks(clients, client, server)
-    return (distributed_rank_peaks(peaks, solving),
-            {"slabs": slabs, "partition_depth": depth, "slab_axis": "xy"[axis],
+    return (solving,
+            {"slabs": slabs, "partition_depth": depth, "lattice_depth": lattice.depth,
+             "slab_axis": "xy"[axis],
              "partition_files": partition_files(slabs, depth),
              "padded_over_own": round(padded_over_own(
                  spanned_partitions(meta.bbox, lattice, depth, axis), slabs), 3),
@@ -257,9 +278,9 @@ def slab_memory(asked: float | None, memory_limit: float | None) -> float:
     return min(SLAB_MEMORY, memory_limit - RSS_BASE - SERVER_PEAK)
 
 
-def _with_support(plan: RunPlan, meta, config) -> RunPlan:
-    """The plan with the store's point spacing sampled, and the one support radius and
-    duplicate tolerance set."""
+def with_support(plan: RunPlan, meta, config) -> RunPlan:
+    """The plan with the store's point spacing sampled (a tiled survey's is its store's), and
+    the one support radius and duplicate tolerance set."""
     plan.spacing_xy = sample_spacing(meta)
     plan.duplicates = duplicate_tolerance(config.filters, plan.spacing_xy)
     support = config.poisson.support_radius
@@ -355,15 +376,15 @@ def parse_memory(text: str) -> float:
 
 
 def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
-                largest: int = 64, kept: bool = False):
+                largest: int = 64, kept: bool = False, survey=None):
     """The grid with the fewest chunks (at least one per rank, cells of about square chunks)
     whose plan fits ``limit`` bytes per rank; (grid, plan), or ConfigError when none up to
-    ``largest`` across does."""
+    ``largest`` across does. ``survey``: as make_plan's."""
     import dataclasses
 
+    store, (meta, offsets) = meta, planned_survey(meta, survey)  # the index once for all grids
     width, height = meta.bbox_xy[2] - meta.bbox_xy[0], meta.bbox_xy[3] - meta.bbox_xy[1]
     aspect = width / height if height > 0 else 1.0
-    offsets = read_cell_offsets(meta)  # once for all the grids tried
     tried = set()
     for n in range(1, largest * largest + 1):  # n: chunks wanted
         nx = max(1, round(math.sqrt(n * aspect)))
@@ -372,11 +393,11 @@ def choose_grid(meta, config: ReconstructionConfig, n_ranks: int, limit: float,
             continue
         tried.add((nx, ny))
         candidate = dataclasses.replace(config, grid=(nx, ny))
-        plan = _index_plan(meta, candidate, n_ranks, offsets, kept=kept, memory_limit=limit)
+        plan = index_plan(meta, candidate, n_ranks, offsets, kept=kept, memory_limit=limit)
         if plan.solve is not None and plan.solve["solving_peak_bytes"] > limit:
             raise ConfigError(_solving_too_big(plan, limit))
         if plan.largest_peak <= limit:
-            return (nx, ny), _with_support(plan, meta, candidate)
+            return (nx, ny), with_support(plan, store, candidate)
     depth_note = (" (with --depth the cell shrinks with the chunks, so a finer grid needs as "
                   "much memory per chunk: give --resolution)" if config.poisson.resolution
                   is None else "")
