@@ -13,10 +13,10 @@ the seams, weak scaling; the runs that benchmarks/fit_cost_model.py fits the mem
         the city's default on its 4x4 grid with each given number of slabs (--solver-slabs),
         alternating: what the slabs cost in time (their padding) against what they save in
         each client's memory
-    python benchmarks/solve_scale_benchmark.py weak [--ks 1,2,4,8,8:2:x,8:8,8:1:x,8:1]
-        [--resolution 0.2]
+    python benchmarks/solve_scale_benchmark.py weak [--ks 1,2,4,8,16] [--resolution 0.2]
         K mirrored copies on K ranks (make_input(dir, K, 2, mirrored=True): two copies wide,
-        K/2 long, no seams between copies; K:C, C copies wide; K:C:A, slabs along A), grid
+        K/2 long, no seams between copies; K:C, C copies wide; K:C:A, slabs along A, as in
+        --ks 8:2:x,8:8,8:1:x,8:1), grid
         Kx2 (2xK where the slabs follow y), one thread each: the largest rank, client and
         server against K=1's, the client model's prediction, each step's peak of the largest
         client, and the largest slab's own points, padding and octree as its client logged
@@ -431,7 +431,7 @@ def main(argv=None):
     sl.add_argument("--grid", default="4x4")
     sl.add_argument("--json", default=None)
     w = sub.add_parser("weak")
-    w.add_argument("--ks", default="1,2,4,8,8:2:x,8:8,8:1:x,8:1")
+    w.add_argument("--ks", default="1,2,4,8,16")
     w.add_argument("--resolution", type=float, default=0.2)
     w.add_argument("--json", default=None)
     e = sub.add_parser("example")

@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Eight changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Nine changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -66,6 +66,14 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    the shared vertices averaged as the server averages them: the same bytes
    (MPIRECON_SLAB_FILES=upstream keeps upstream's merge, for the tests). The server's log
    says who wrote them.
+9. The load balance weighted by what a slab costs. Upstream cuts the partitions into slabs of
+   even points, but a client's memory and time follow its slab's surface too, and a slab of
+   sparse ground holds more surface for its points (the largest slab of 8 copies of the
+   example two wide: 1.41x the mean slab's surface, its client 1.27x one copy's memory). With
+   MPIRECON_BALANCE_WEIGHTS naming a file of one whole number per partition (scripts/
+   poissonrecon/MpireconBalanceWeights.inl), each partition is balanced as its points plus
+   that number; mpirecon writes each partition's surface cells in points
+   (mpirecon/poissonrecon/weights.py). Only the cuts change; without the variable, nothing.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -78,11 +86,12 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "6"
+PATCH_LEVEL = "7"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
                "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
                "an exact load balance in bounded memory, partition files bounded, "
-               "slab files written by their clients")
+               "slab files written by their clients, the load balance weighted by the slabs' "
+               "surface")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -267,7 +276,7 @@ BALANCE_CALL_NEW = """\t// mpirecon (scripts/patch_poissonrecon.py): the same cu
 BALANCE_INCLUDED_OLD = "///////////////\n// Partition //\n///////////////\n"
 BALANCE_INCLUDED_NEW = BALANCE_INCLUDED_OLD + '#include "MpireconBalance.inl"  // mpirecon (scripts/patch_poissonrecon.py)\n'
 BALANCE_HEADERS_OLD = '#include "PointExtent.h"\n'
-BALANCE_HEADERS_NEW = BALANCE_HEADERS_OLD + "#include <algorithm>\n#include <chrono>\n#include <cstdint>\n#include <cstdlib>\n#include <functional>\n#include <vector>\n"
+BALANCE_HEADERS_NEW = BALANCE_HEADERS_OLD + "#include <algorithm>\n#include <chrono>\n#include <cstdint>\n#include <cstdlib>\n#include <fstream>\n#include <functional>\n#include <vector>\n"
 BALANCE_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                               "MpireconBalance.inl")
 # the clients' partition phase (PointPartitionClientServer.inl): mpirecon's files
@@ -314,6 +323,14 @@ MERGE_CALLED_NEW = """\t\t// mpirecon (scripts/patch_poissonrecon.py): the conne
 \t\tif( _MpireconUpstreamPartitionFiles() )
 """ + "\t" + MERGE_CALLED_OLD + """\t\telse _MpireconMergeSlabs< Real , Dim >( clientPartitionInfo.tempDir , clientPartitionInfo.outDir , clientPartitionInfo.outHeader , _mpireconFrom , _mpireconCounts , slabRange , clientPartitionInfo.slabs , clientPartitionInfo.filesPerDir , factory , clientPartitionInfo.bufferSize );
 """
+# the server's load balance input (PointPartitionClientServer.inl, its phase 3): the partitions'
+# points plus mpirecon's weights (MpireconBalanceWeights.inl) where MPIRECON_BALANCE_WEIGHTS is set
+WEIGHTS_INCLUDED_OLD = FILES_INCLUDED_OLD
+WEIGHTS_INCLUDED_NEW = '#include "MpireconBalanceWeights.inl"  // mpirecon (scripts/patch_poissonrecon.py)\n\n' + WEIGHTS_INCLUDED_OLD
+WEIGHTS_USED_OLD = "\tPointPartition::Partition pointPartition( (unsigned int)clientSockets.size() , pointSetInfo.pointsPerSlab );\n"
+WEIGHTS_USED_NEW = "\t// mpirecon (scripts/patch_poissonrecon.py): balanced by points plus the run's weights, if any\n\tPointPartition::Partition pointPartition( (unsigned int)clientSockets.size() , _MpireconBalanceCounts( pointSetInfo.pointsPerSlab ) );\n"
+WEIGHTS_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
+                              "MpireconBalanceWeights.inl")
 FILES_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                             "MpireconPartitionFiles.inl")
 # the merge (MergePlyClientServer.inl): each client writes its own slab's file
@@ -410,14 +427,16 @@ def main(src: str) -> None:
                      (FILES_WRITTEN_OLD, FILES_WRITTEN_NEW), (FILES_CLOSED_OLD, FILES_CLOSED_NEW),
                      (HOLDERS_DECLARED_OLD, HOLDERS_DECLARED_NEW),
                      (HOLDERS_MADE_OLD, HOLDERS_MADE_NEW), (HOLDERS_SENT_OLD, HOLDERS_SENT_NEW),
-                     (MERGE_CALLED_OLD, MERGE_CALLED_NEW)):
+                     (MERGE_CALLED_OLD, MERGE_CALLED_NEW),
+                     (WEIGHTS_INCLUDED_OLD, WEIGHTS_INCLUDED_NEW),
+                     (WEIGHTS_USED_OLD, WEIGHTS_USED_NEW)):
         replace_once(partitioning, old, new)
     merge = os.path.join(src, "MergePlyClientServer.inl")
     for old, new in ((SLABS_INCLUDED_OLD, SLABS_INCLUDED_NEW), (SLABS_ASKED_OLD, SLABS_ASKED_NEW),
                      (SLABS_SENT_OLD, SLABS_SENT_NEW), (SLABS_DONE_OLD, SLABS_DONE_NEW),
                      (SLABS_WRITTEN_OLD, SLABS_WRITTEN_NEW)):
         replace_once(merge, old, new)
-    for source in (BALANCE_SOURCE, FILES_SOURCE, SLABS_SOURCE):
+    for source in (BALANCE_SOURCE, FILES_SOURCE, SLABS_SOURCE, WEIGHTS_SOURCE):
         copy = os.path.join(src, os.path.basename(source))
         if os.path.exists(copy):
             sys.exit(f"patch_poissonrecon: {os.path.basename(source)} is already in the source "

@@ -104,10 +104,14 @@ def test_more_slabs_than_32_make_the_same_mesh_on_any_number_of_ranks(montpellie
         assert 0.999 * solve["points"] <= sum(s["points"] for s in slabs) <= solve["points"] + 2
         assert all(s["nodes"] > 0 and s["padding_points"] > 0 for s in slabs)
         # the server's load balance (mpirecon's exact search) said what it did: its largest
-        # slab is the largest slab its clients read, and it held far less than the server
+        # slab is the largest its clients read, their points with the weights of their
+        # partitions' surface (patch level 7), and it held far less than the server
         balance = solve["server_load_balance"]
         assert balance["partitions"] == 2 ** solve["partition_depth"] and balance["slabs"] == 40
-        largest = max(s["points"] for s in slabs)
+        weights = solve["slab_balance_weights"]
+        assert len(weights) == 40 and min(weights) > 0
+        assert balance["weights_added"] == pytest.approx(sum(weights), abs=1)
+        largest = max(s["points"] + w for s, w in zip(slabs, weights))
         assert 0.99 * largest <= balance["largest_slab_points"] <= 1.01 * largest + 2, balance
         assert 0 < balance["peak_bytes"] < 0.1 * solve["server_peak_rss_bytes"], balance
         # the slabs' connections made partition files only where they had points (patch

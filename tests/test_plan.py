@@ -94,8 +94,9 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     """The default distributed solve at a cell size (0.25 m) and a slab count (3) that no run
     of the cost model's fit has (benchmarks/results/solve_scale_example.json: 0.15 to 0.4 m,
     1, 2, 5 and 40 slabs): each process against the plan's prediction, within the error of
-    a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py: clients
-    16.9%, server 26.9%, the example block's ranks 21%) and the measured noise (2%)."""
+    a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py as of
+    2026-12-24: clients 16.9%, since 12.6%; server 26.9%, the example block's ranks 21%) and
+    the measured noise (2%)."""
     from mpirecon.planning.costmodel import distributed_chunk_peaks
     from mpirecon.planning.plan import make_plan
 

@@ -21,6 +21,7 @@ from mpi4py import MPI
 from synthetic import survey
 
 from mpirecon.config import ReconstructionConfig
+from mpirecon.errors import SolveFailed
 from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
@@ -41,6 +42,7 @@ from mpirecon.poissonrecon.programs import (
 )
 from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header, slab_path
 from mpirecon.poissonrecon.slabs import anchor_records, slab_layout, slab_extents, solver_lattice
+from mpirecon.poissonrecon.weights import write_weights
 
 SLABS = 4
 CELL = 0.25
@@ -72,14 +74,14 @@ def problem(tmp_path_factory):
     return points, lattice, depth, bbox
 
 
-def run_solve(problem, work, threads=1):
+def run_solve(problem, work, threads=1, weights=None):
     """processes.solve on one rank, as the pipeline runs it: the slab files' prefix and
-    what the processes did."""
+    what the processes did (``weights``: the load balance's weights file, if any)."""
     points, lattice, depth, _ = problem
     os.makedirs(work, exist_ok=True)
     out = os.path.join(work, "mesh.ply")
     run = solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
-                ReconstructionConfig(), threads, SLABS, depth)
+                ReconstructionConfig(), threads, SLABS, depth, weights=weights)
     return out, run
 
 
@@ -190,6 +192,37 @@ def test_the_servers_load_balance_cuts_as_upstreams_does(problem, clean, tmp_pat
     assert "load balance (upstream's search)" in log and load_balance_said(log) is None
     assert upstream_run.slab_ranges == run.slab_ranges
     assert [open(slab_path(upstream, i), "rb").read() for i in range(SLABS)] == meshes
+
+
+def test_the_servers_load_balance_takes_mpirecons_weights(problem, clean, tmp_path):
+    """With a weights file (patch level 7) the server balances each partition's points plus
+    its weight, and says so: weights of zero cut as points alone do, to the same bytes; heavy
+    weights on the first slab's partitions move its cut towards them; a file that does not
+    hold one weight per partition fails the server, saying why."""
+    out, run, meshes = clean
+    _, _, depth, _ = problem
+    partitions = 2 ** depth
+    zero = str(tmp_path / "zero.txt")
+    write_weights(zero, np.zeros(partitions, dtype=np.int64))
+    zero_out, zero_run = run_solve(problem, tmp_path / "zero", weights=zero)
+    log = open(tmp_path / "zero" / "server.log").read()
+    assert f"mpirecon: load balance weighted: 0 added over {partitions} partitions" in log
+    assert zero_run.slab_ranges == run.slab_ranges
+    assert [open(slab_path(zero_out, i), "rb").read() for i in range(SLABS)] == meshes
+    first, end = run.slab_ranges[0]
+    heavy = np.zeros(partitions, dtype=np.int64)
+    heavy[first:end] = 10 ** 6  # far more than the points: the first slab must narrow
+    path = str(tmp_path / "heavy.txt")
+    write_weights(path, heavy)
+    _, heavy_run = run_solve(problem, tmp_path / "heavy", weights=path)
+    said = load_balance_said(open(tmp_path / "heavy" / "server.log").read())
+    assert said["weights_added"] == heavy.sum()
+    assert heavy_run.slab_ranges[0][1] < end
+    assert said["largest_slab_points"] >= 10 ** 6
+    short = str(tmp_path / "short.txt")
+    write_weights(short, np.zeros(partitions - 1, dtype=np.int64))
+    with pytest.raises(SolveFailed, match="load balance weights for"):
+        run_solve(problem, tmp_path / "short", weights=short)
 
 
 PARTITIONED = re.compile(r"mpirecon: partitioned (\d+) points of connection (\d+) into (\d+) "

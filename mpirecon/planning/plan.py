@@ -38,7 +38,7 @@ from ..poissonrecon.slabs import (
     spanned_partitions,
 )
 from ..store.filters import duplicate_tolerance
-from ..store.format import read_cell_offsets
+from ..store.format import read_cell_offsets, run_cell_counts
 from ..store.reader import sample_spacing
 from ..surface.lattice import lattice_cell
 from ..surface.trim import auto_support_radius
@@ -299,16 +299,8 @@ def grid_lines_for(meta, config: ReconstructionConfig, offsets, cell: float):
     nx, ny = config.grid
     if config.split == "uniform":
         return grid_lines(meta.bbox_xy, nx, ny)
-    ncx, ncy = meta.cell_shape
-    counts = np.diff(offsets).reshape(ncy, ncx)
-    (x0, y0), cs = meta.cell_origin, meta.cell_size
-    xmin, ymin, xmax, ymax = meta.bbox_xy
-    # cells whose centre lies outside the extent do not count (a --bbox run)
-    cx = x0 + cs * (np.arange(ncx) + 0.5)
-    cy = y0 + cs * (np.arange(ncy) + 0.5)
-    inside = np.outer((cy >= ymin - cs / 2) & (cy <= ymax + cs / 2),
-                      (cx >= xmin - cs / 2) & (cx <= xmax + cs / 2))
-    weights = np.where(inside, counts, 0)
+    cs = meta.cell_size
+    weights = run_cell_counts(meta, offsets)  # (a --bbox run: the cells outside count none)
     if config.split == "cost":
         weights = cell_seconds(weights, cs, cell)
     return balanced_lines(weights, meta.cell_origin, cs, meta.bbox_xy, nx, ny)

@@ -41,6 +41,7 @@ from .programs import (
 )
 from .slabmesh import slab_path
 from .slabs import clients_of_rank, open_files_needed
+from .weights import WEIGHTS_ENV
 
 log = logging.getLogger(__name__)
 
@@ -59,10 +60,11 @@ SAY_SECONDS = 30       # how often rank 0 logs that the solve is still going
 BUSY_SHARE = 0.1       # a thread with this share of the busiest one's CPU time computes
 
 
-def _start(cmd, log_path: str, threads: int, token: str) -> "_Child":
+def _start(cmd, log_path: str, threads: int, token: str, extra_env=None) -> "_Child":
     """The solver's program, spawned without copying the rank (parallel/spawn.py: it dies with
     the rank and gets the hard open-file limit), its output in ``log_path``."""
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads), **{TOKEN_ENV: token})
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), **{TOKEN_ENV: token},
+               **(extra_env or {}))
     return _Child(spawn(cmd, log_path=log_path, env=env), log_path)
 
 
@@ -185,14 +187,16 @@ class SolveRun:
 
 def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, config,
           threads: int, slabs: int, partition_depth: int, timeline=None,
-          axis: int = 0) -> SolveRun:
+          axis: int = 0, weights: str | None = None) -> SolveRun:
     """Collective: the server on rank 0 and one client per rank that solves its share of the
     ``slabs`` along ``axis`` (slabs.slab_axis; clients_of_rank; none on ranks past the slabs), one
     after the other, with the rank's threads, until each slab's mesh is written
     (slabmesh.slab_path). Every connection sends the run's token first (a random secret that rank 0
     makes and sends the ranks over MPI): the server drops any other and goes on waiting. The ranks
     agree every POLL_SECONDS on the state of their processes, so a client or server that fails (or a
-    solve past --solve-timeout) stops every process on every rank and fails the run everywhere."""
+    solve past --solve-timeout) stops every process on every rank and fails the run everywhere.
+    ``weights``: on rank 0, a file of each partition's load-balance weight (weights.py), or None
+    to balance by points alone."""
     server_exe, client_exe = programs
     rank, size = comm.Get_rank(), comm.Get_size()
     raise_if_any(comm, _files_refusal(partition_depth, threads,
@@ -200,7 +204,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
     server_log = os.path.join(work, "server.log")
     server, address, token = _start_server(comm, server_exe, points, work, out, server_log,
                                            lattice, config.poisson, threads, slabs,
-                                           partition_depth, axis)
+                                           partition_depth, axis, weights)
     mine = clients_of_rank(slabs, rank, size)
     client, cannot = None, ""
     client_log = os.path.join(work, f"client-{rank}.log")
@@ -235,7 +239,7 @@ def solve(comm, programs, points: str, out: str, work: str, lattice: Lattice, co
 
 
 def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, threads,
-                  slabs, partition_depth, axis):
+                  slabs, partition_depth, axis, weights=None):
     """Collective: the server started on rank 0; (its process on rank 0, None elsewhere; its
     address and the run's token, everywhere), or its failure raised on every rank."""
     # one thread: the solver's own serial mode, in which its sums run in one order and two
@@ -249,7 +253,8 @@ def _start_server(comm, server_exe, points, work, out, server_log, lattice, pc, 
                 partition_depth=partition_depth, samples_per_node=pc.samples_per_node,
                 point_weight=pc.point_weight, base_depth=min(pc.full_depth, lattice.depth),
                 linear_fit=pc.linear_fit, serial=threads == 1, axis=axis,
-                address_prefix=os.environ.get(PREFIX_ENV)), server_log, 1, token)
+                address_prefix=os.environ.get(PREFIX_ENV)), server_log, 1, token,
+                {WEIGHTS_ENV: weights} if weights else None)
             address = _wait_for_address(server, server_log)
         except Exception as exc:  # noqa: BLE001 - agreed on below
             error = exc if isinstance(exc, SolveFailed) else SolveFailed(
@@ -477,15 +482,16 @@ def _state(rank, server, server_log, client, deadline) -> str:
     if deadline is not None and time.monotonic() > deadline:
         return "past --solve-timeout"
     code = client.poll() if client is not None else 0
+    scode = server.poll() if server is not None else 0
+    # both failed: the server first (its failure breaks its clients' connections)
+    failed = ([f"the server exited with {scode}: {_tail(server_log)}"]
+              if scode not in (None, 0) else [])
     if code not in (None, 0):
-        return f"the client on rank {rank} exited with {code}: {_tail(client.log_path)}"
-    if server is not None:
-        scode = server.poll()
-        if scode not in (None, 0):
-            return f"the server exited with {scode}: {_tail(server_log)}"
-        if scode is None:
-            return "running"
-    return "running" if code is None else "done"
+        failed.append(f"the client on rank {rank} exited with {code}: "
+                      f"{_tail(client.log_path)}")
+    if failed:
+        return "; ".join(failed)
+    return "running" if code is None or scode is None else "done"
 
 
 def _every_failure(comm, seen: list[str], state) -> list[str]:

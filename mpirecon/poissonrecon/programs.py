@@ -39,7 +39,7 @@ SLAB_FILES_ENV = "MPIRECON_SLAB_FILES"
 # any connection, size their threads by the node, lower their open-file limit, and have a
 # server that grows as slabs x 4^pDepth
 PATCH_STAMP = "MPIRECON_PATCH"
-PATCH_LEVEL = "6"
+PATCH_LEVEL = "7"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"
@@ -168,16 +168,23 @@ _BALANCE = re.compile(r"mpirecon: load balance \(exact search\): (\d+) partition
 
 def load_balance_said(log: str) -> dict | None:
     """What the patched server says of its load balance (scripts/poissonrecon/
-    MpireconBalance.inl): the partitions, slabs, the largest slab's points, the states it
-    looked at, the bytes it held at most and its seconds; None when the log has no such line
-    (upstream's search, or the server has not partitioned yet)."""
+    MpireconBalance.inl): the partitions, slabs, the largest slab's points (with the weights
+    its counts were given, patch level 7: plus those, whose sum is ``weights_added``), the
+    states it looked at, the bytes it held at most and its seconds; None when the log has no
+    such line (upstream's search, or the server has not partitioned yet)."""
     found = _BALANCE.search(log)
     if not found:
         return None
     keys = ("partitions", "slabs", "largest_slab_points", "states", "comparisons", "peak_bytes")
     said = {key: int(value) for key, value in zip(keys, found.groups())}
     said["seconds"] = float(found.group(7))
+    # with mpirecon's weights (patch level 7) the counts balanced are points plus weights
+    weighted = _WEIGHTED.search(log)
+    said["weights_added"] = int(weighted[1]) if weighted else 0
     return said
+
+
+_WEIGHTED = re.compile(r"mpirecon: load balance weighted: (\d+) added over (\d+) partitions")
 
 
 _SLAB_FILES = re.compile(r"mpirecon: slab files written by (their clients|the server): (\d+) "

@@ -51,6 +51,7 @@ from ..errors import ConfigError, InputError, SolveFailed
 from ..parallel import stopping
 from ..parallel.collective import raise_if_any
 from ..parallel.progress import Progress
+from ..store.format import read_cell_offsets, run_cell_counts
 from ..surface.chunk import ChunkResult
 from ..surface.engine import EXTRA, open3d_installed, open3d_problem, refuse_without_open3d
 from ..surface.lattice import Lattice
@@ -66,6 +67,7 @@ from .slabs import (
     slab_extents,
     solver_lattice,
 )
+from .weights import balance_weights, partition_surface_cells, write_weights
 
 log = logging.getLogger(__name__)
 
@@ -177,10 +179,11 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
         if total == 0:  # nothing anywhere: every chunk is empty, no solve
             return empty, []
         out = os.path.join(work, "mesh.ply")
+        weights, weights_path = _balance_weights(ctx, lattice, depth, axis, work)
         solve_start = time.perf_counter()
         with ctx.timeline.stage("solve"):
             run = solve(comm, programs, points, out, work, lattice, config, ctx.threads, slabs,
-                        depth, ctx.timeline, axis)
+                        depth, ctx.timeline, axis, weights_path)
         solve_seconds = time.perf_counter() - solve_start
         ranges = slab_extents(run.slab_ranges, lattice, depth, axis)
         if len(ranges) != slabs:  # the same log on every rank: every rank raises
@@ -188,6 +191,8 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
                               f"{slabs}")
         solve_notes = _solve_figures(comm, run, total, lattice, slabs, depth, ranges,
                                      points_seconds, solve_seconds, axis)
+        solve_notes["slab_balance_weights"] = [int(weights[a:b].sum())
+                                               for a, b in run.slab_ranges]
         ctx.record.distributed_solve = solve_notes
         with ctx.timeline.stage("cut surfaces"):  # one span: the headers and the cut
             surfaces, error = _cut(ctx, out, slabs, ranges, axis, reader, my_chunks, empty,
@@ -205,6 +210,25 @@ def distributed_surfaces(ctx: RunContext, programs, reader, records: dict, empty
             comm.Barrier()  # nobody reads the solver's files any more
             if comm.Get_rank() == 0:
                 shutil.rmtree(work, ignore_errors=True)
+
+
+def _balance_weights(ctx: RunContext, lattice: Lattice, depth: int, axis: int, work: str):
+    """Collective: each partition's load-balance weight (weights.py: its surface cells in
+    points, from the store's cell index within the run's extent), on every rank, and on rank 0
+    the file the server reads them from (None elsewhere)."""
+    weights, path, error = None, None, None
+    if ctx.comm.Get_rank() == 0:
+        meta = ctx.meta
+        try:
+            weights = balance_weights(partition_surface_cells(
+                run_cell_counts(meta, read_cell_offsets(meta)), meta.cell_origin,
+                meta.cell_size, lattice, depth, axis, ctx.geometry.cell))
+            path = os.path.join(work, "balance_weights.txt")
+            write_weights(path, weights)
+        except OSError as exc:  # every rank raises it below, none waits for rank 0
+            error = SolveFailed(f"cannot write the load balance's weights in {work}: {exc}")
+    raise_if_any(ctx.comm, error)
+    return ctx.comm.bcast(weights, root=0), path
 
 
 def cube_of(ctx: RunContext) -> Lattice:

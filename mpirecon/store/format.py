@@ -123,6 +123,20 @@ def cell_block(box: Box, meta: StoreMeta) -> tuple[int, int, int, int] | None:
             index(box.ymin, y0, ncy), index(box.ymax, y0, ncy))
 
 
+def run_cell_counts(meta: StoreMeta, offsets: np.ndarray) -> np.ndarray:
+    """The points per store cell (rows along y), those of cells whose centre lies outside the
+    run's extent (meta.bbox_xy, narrowed by --bbox) counted as none."""
+    ncx, ncy = meta.cell_shape
+    counts = np.diff(offsets).reshape(ncy, ncx)
+    (x0, y0), cs = meta.cell_origin, meta.cell_size
+    xmin, ymin, xmax, ymax = meta.bbox_xy
+    cx = x0 + cs * (np.arange(ncx) + 0.5)
+    cy = y0 + cs * (np.arange(ncy) + 0.5)
+    inside = np.outer((cy >= ymin - cs / 2) & (cy <= ymax + cs / 2),
+                      (cx >= xmin - cs / 2) & (cx <= xmax + cs / 2))
+    return np.where(inside, counts, 0)
+
+
 def row_ranges(box: Box, meta: StoreMeta, offsets: np.ndarray) -> list[tuple[int, int]]:
     """Point index ranges [start, stop) that cover every cell under the box; adjacent ranges are
     merged, so a box as wide as the store is a single range."""
