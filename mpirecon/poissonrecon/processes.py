@@ -483,12 +483,12 @@ def _state(rank, server, server_log, client, deadline) -> str:
         return "past --solve-timeout"
     code = client.poll() if client is not None else 0
     scode = server.poll() if server is not None else 0
-    # both failed: the server first (its failure breaks its clients' connections)
-    failed = ([f"the server exited with {scode}: {_tail(server_log)}"]
-              if scode not in (None, 0) else [])
-    if code not in (None, 0):
-        failed.append(f"the client on rank {rank} exited with {code}: "
-                      f"{_tail(client.log_path)}")
+    # both failed: both said, the client first (a killed client takes the server with it,
+    # and the first line is what a fall-back logs), the server's own words after it
+    failed = ([f"the client on rank {rank} exited with {code}: {_tail(client.log_path)}"]
+              if code not in (None, 0) else [])
+    if scode not in (None, 0):
+        failed.append(f"the server exited with {scode}: {_tail(server_log)}")
     if failed:
         return "; ".join(failed)
     return "running" if code is None or scode is None else "done"
