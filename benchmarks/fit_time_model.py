@@ -27,6 +27,7 @@ import sys
 import numpy as np
 from benchlib import REPO, print_table, write_json
 from fit_cost_model import minimax
+from reference_projection import busy_clients, server_serial, spanned
 
 sys.path.insert(0, REPO)
 
@@ -42,19 +43,12 @@ def _load(name: str) -> list[dict]:
     return data["runs"] if isinstance(data, dict) else data
 
 
-def server_serial(run: dict) -> float:
-    """The seconds the server works while every client waits (its steps' own work and sends;
-    not its waits, nor the stages that hold the steps); 0 where the run has no server log."""
-    return sum(p["seconds"] for p in run.get("server_phases", ())
-               if "wait" not in p["name"] and "client_peak_bytes" not in p)
-
-
 def padding(run: dict) -> float:
     """The points the clients read over the survey's: as logged, else the slabs' rule for a
     survey whose cube is a tenth wider than it (the plan's lattice margin)."""
     if "padded_over_own" in run:
         return run["padded_over_own"]
-    return padded_over_own(2 ** run["partition_depth"] / 1.1, run["slabs"])
+    return padded_over_own(spanned(run["partition_depth"]), run["slabs"])
 
 
 def solves() -> list[dict]:
@@ -73,8 +67,7 @@ def solves() -> list[dict]:
 def inputs(run: dict) -> list[float]:
     """The busiest client's slabs, padded surface cells and padded points (the survey's shared
     by the clients that have slabs)."""
-    busy = sum(1 for n in run["slabs_per_rank"] if n) if "slabs_per_rank" in run else min(
-        run["ranks"], run["slabs"])
+    busy = busy_clients(run) if "slabs_per_rank" in run else min(run["ranks"], run["slabs"])
     ratio = padding(run) / busy
     return [max(run["slabs_per_rank"]) if "slabs_per_rank" in run else -(-run["slabs"] // busy),
             run["surface_cells"] * ratio, run["points"] * ratio]
@@ -91,14 +84,13 @@ def thread_speedup() -> dict:
             "serial_fraction": round(2 / speedup - 1, 3)}
 
 
-def other_rates() -> dict:
+def other_rates(city: dict) -> dict:
     """The server's serial rates (the rehearsal at 1,309 slabs: its coarse solve per covered
     x-y cell of the partition depth, its boundary trees per boundary) and the ranks' own stages
-    per point of a rank (the 50 M city's fastest run: its wall less its solve)."""
+    per point of a rank (``city``: the 50 M city's fastest run, its wall less its solve)."""
     run = _load("rehearsal.json")[0]
     said = {p["name"]: p["seconds"] for p in run["server_phases"]}
     covered = run["surface_cells"] / 4 ** (run["lattice_depth"] - run["partition_depth"])
-    city = solves()[len(_load("rehearsal.json"))]
     return {"server_per_covered_cell_s": said["coarse solve"] / covered,
             "server_per_boundary_s": said["boundary trees"] / (run["slabs"] - 1),
             "rank_per_point_s": (city["wall_s"] - city["seconds_solve"]) * city["ranks"]
@@ -135,7 +127,7 @@ def main(argv=None) -> None:
     print(f"committed: worst error {max(map(abs, errors)):.1%}")
     threads = thread_speedup()
     print(f"threads: {threads}")
-    rates = other_rates()
+    rates = other_rates(next(r for r in runs if r["source"] == "50 M city"))
     print(f"server and ranks: {rates}")
     write_json(args.json, {"rates": rates,
                            "fitted": {"per_slab_s": fitted[0], "per_padded_cell_s": fitted[1],

@@ -53,8 +53,9 @@ def _load(name: str):
 
 def server_serial(run: dict) -> float:
     """The seconds the server works while every client waits: its steps' own work and sends
-    (not its waits for the clients, nor the stages that contain the steps)."""
-    return sum(p["seconds"] for p in run["server_phases"]
+    (not its waits for the clients, nor the stages that contain the steps); 0 for a run whose
+    server was not logged phase by phase."""
+    return sum(p["seconds"] for p in run.get("server_phases", ())
                if "wait" not in p["name"] and "client_peak_bytes" not in p)
 
 
