@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Nine changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Eleven changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -74,6 +74,18 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    poissonrecon/MpireconBalanceWeights.inl), each partition is balanced as its points plus
    that number; mpirecon writes each partition's surface cells in points
    (mpirecon/poissonrecon/weights.py). Only the cuts change; without the variable, nothing.
+10. 32-bit node indices. Upstream's client and server #define BIG_DATA, which makes every octree
+   node index 64-bit (a tree node's index and every sparse field's index table: 8 B a node per
+   field) and turns on 32-bit depths and offsets (USE_DEEP_TREE_NODES: trees deeper than 15).
+   A client's slab never nears 2^31 octree nodes (that would take over 60 GB), so here both
+   programs keep the deep nodes and index with 32-bit integers: the same arithmetic and the
+   same mesh bytes, a client 7-25% smaller and its surface extraction 0.72x the time
+   (docs/performance.md, "Per core"). The two change together: they exchange node indices.
+11. No padded passes for a slab without padding. The client adds the constraints of its
+   padding's points in a second pass over every node of its tree, also when the slab has no
+   padding (one slab, or every point inside it); that pass then adds nothing, and here it is
+   skipped: the same constraints, to the bit (a sum that starts at +0 never becomes -0).
+   MPIRECON_PADDED_PASSES=always runs them anyway, for the tests.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -86,12 +98,12 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "7"
+PATCH_LEVEL = "8"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
                "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
                "an exact load balance in bounded memory, partition files bounded, "
                "slab files written by their clients, the load balance weighted by the slabs' "
-               "surface")
+               "surface, 32-bit node indices, no padded passes without padding")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -370,6 +382,20 @@ SLABS_WRITTEN_NEW = SLABS_WRITTEN_OLD + """\t\t// mpirecon (scripts/patch_poisso
 \t\tif( _mpireconJob.write ) _MpireconWriteSlabFile< Real >( factory , in , idxType , _mpireconJob , clientMergePlyInfo.bufferSize );
 \t\telse
 """
+# both programs' first line (PoissonReconClient.cpp, PoissonReconServer.cpp): 32-bit node
+# indices, the deep tree nodes kept
+INDICES_OLD = "#define BIG_DATA\n#include \"PreProcessor.h\"\n"
+INDICES_NEW = ("// mpirecon (scripts/patch_poissonrecon.py): 32-bit node indices (BIG_DATA off), depths and\n"
+               "// offsets still 32-bit, so trees deeper than 15 remain\n"
+               "#define USE_DEEP_TREE_NODES\n#include \"PreProcessor.h\"\n")
+# the client's second constraint pass, for its padding's points (PoissonRecon.client.inl)
+PADDED_OLD = "\t// Add the FEM constraints for the points in the padding region\n\t{\n"
+PADDED_NEW = ("\t// mpirecon (scripts/patch_poissonrecon.py): a slab without padding adds nothing here\n"
+              "\t// (MPIRECON_PADDED_PASSES=always runs the passes anyway, for the tests)\n"
+              "\tconst char *_mpireconPadded = getenv( \"MPIRECON_PADDED_PASSES\" );\n"
+              "\tif( !_paddedSamples.size() && !( _mpireconPadded && !strcmp( _mpireconPadded , \"always\" ) ) )\n"
+              "\t\tdelete _paddedNormalInfo , _paddedNormalInfo = NULL;\n"
+              "\telse\n" + PADDED_OLD[PADDED_OLD.index("\t{"):])
 SLABS_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                             "MpireconSlabFiles.inl")
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
@@ -407,6 +433,9 @@ def main(src: str) -> None:
     replace_once(os.path.join(src, "Socket.inl"), CONNECT_OLD, CONNECT_NEW)
     append(os.path.join(src, "Socket.inl"), HANDSHAKE)
     replace_once(os.path.join(src, "PoissonRecon.client.inl"), TRIANGLES_OLD, TRIANGLES_NEW)
+    replace_once(os.path.join(src, "PoissonRecon.client.inl"), PADDED_OLD, PADDED_NEW)
+    for program in ("PoissonReconClient.cpp", "PoissonReconServer.cpp"):
+        replace_once(os.path.join(src, program), INDICES_OLD, INDICES_NEW)
     server = os.path.join(src, "PoissonRecon.server.inl")
     for old, new in ((MAPS_DECLARED_OLD, MAPS_DECLARED_NEW), (MAP_MADE_OLD, MAP_MADE_NEW),
                      (MAPS_RENUMBERED_OLD, MAPS_RENUMBERED_NEW), (MAP_USED_OLD, MAP_USED_NEW),

@@ -4,9 +4,11 @@ the one merged mesh, to the bit; a box is cut from the slab files that reach it 
 stranger on the server's port is refused, never waited for, and changes nothing; many threads
 under the open-file limit the client used to set itself; the threads a client is given; the
 server's memory free of the slabs and its coarse maps one at a time; its load balance the same
-as upstream's; a build trained on its profile, and the points it trained on."""
+as upstream's; a build trained on its profile, and the points it trained on; a slab without
+padding spared the padded passes, and 32-bit node indices, both to the same bytes."""
 
 import builtins
+import hashlib
 import os
 import re
 import resource
@@ -26,7 +28,7 @@ from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
 from mpirecon.poissonrecon.balance import SEARCH_ENV
-from mpirecon.poissonrecon.programs import FILES_ENV, SLAB_FILES_ENV
+from mpirecon.poissonrecon.programs import FILES_ENV, PADDED_PASSES_ENV, SLAB_FILES_ENV
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
     POINT_DTYPE,
@@ -334,6 +336,59 @@ def test_each_client_writes_its_own_slabs_file(problem, clean, tmp_path, monkeyp
         assert all(h.shared_after > 0 for h in headers[:-1])
         assert mine == clean[2]
     assert not [n for n in os.listdir(work) if "polygons" in n]
+
+
+PADDED_PASS = "Set padded FEM constraints"
+_PADDED = re.compile(r"^Input Points / Padded Input Points / Samples / Padded Samples: "
+                     r"\d+ / (\d+) / \d+ / \d+", re.M)
+
+
+@pytest.mark.parametrize("slabs", [1, SLABS])
+def test_a_slab_without_padding_skips_the_padded_passes_to_the_same_bytes(
+        problem, tmp_path, monkeypatch, slabs):
+    """Upstream's client makes a second pass over its whole tree for its padding's points,
+    also for a slab that has none (one slab alone), where it adds nothing. Patched (level 8)
+    the client skips it there: the same slab files, byte for byte, as with the passes run
+    anyway (MPIRECON_PADDED_PASSES=always); slabs that have padding still make it, one pass
+    each."""
+    points, lattice, depth, _ = problem
+
+    def solved(how):
+        work = tmp_path / f"{how}-{slabs}"
+        os.makedirs(work)
+        monkeypatch.setenv(PADDED_PASSES_ENV, how)
+        out = str(work / "mesh.ply")
+        solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
+              ReconstructionConfig(), 1, slabs, depth)
+        with open(work / "client-0.log") as fh:
+            log = fh.read()
+        return [open(slab_path(out, i), "rb").read() for i in range(slabs)], log
+
+    skipped, log = solved("when-padded")
+    always, always_log = solved("always")
+    assert skipped == always
+    padded = [int(n) for n in _PADDED.findall(log)]
+    assert len(padded) == slabs and always_log.count(PADDED_PASS) == slabs
+    assert log.count(PADDED_PASS) == sum(n > 0 for n in padded)
+    if slabs == 1:
+        assert padded == [0] and PADDED_PASS not in log
+    else:  # every slab beside another reads its neighbours' points
+        assert all(n > 0 for n in padded)
+
+
+# the synthetic survey's four slab files as solver patch level 7 wrote them (64-bit node
+# indices; benchmarks/engine_benchmark.py compares the levels on the example block too)
+LEVEL_7_SLAB_FILES = "150088c8a4e59c8120e752da795b6134be4a4f1ea297d726f59bf6aea956652d"
+
+
+def test_32_bit_node_indices_solve_to_the_bytes_of_64_bit_ones(clean):
+    """Since patch level 8 the client and server index the octree's nodes with 32-bit
+    integers, where upstream's BIG_DATA made them 64-bit: no arithmetic changes, so the slab
+    files are those level 7 wrote, to the byte."""
+    digest = hashlib.sha256()
+    for data in clean[2]:
+        digest.update(data)
+    assert digest.hexdigest() == LEVEL_7_SLAB_FILES
 
 
 @pytest.mark.parametrize("files", ["bounded", "upstream"])
