@@ -12,8 +12,10 @@ every process measured, the constants a fit by the least worst relative error wo
 criterion the models are held to: every process within 20%), and each process predicted by a fit
 that leaves out its whole group of near-duplicates (the same run measured twice, or a 4x4 and a
 1x1 grid whose slabs are the same: rows whose model inputs agree within 2%), so that a row is
-never predicted from its own twin. Runs marked `held_out` (measured to check a prediction,
-or in a layout the plan never chooses: slabs forced across the longer side) are never fitted:
+never predicted from its own twin. The clients are fitted on the runs of today's solver patch
+level alone (a client of another level holds other bytes a node); the ranks and the server on
+every run. Runs marked `held_out` (measured to check a prediction, or in a layout the plan
+never chooses: slabs forced across the longer side) are never fitted:
 the committed model's error on them is printed apart. Then the projection to the seed's 1.18
 billion points. Takes seconds; the data it reads takes hours to measure (solve_scale_benchmark.py,
 server_memory_benchmark.py).
@@ -56,10 +58,19 @@ def fit(args) -> dict:
     (the slabs' mean times the imbalance), and the plan's form fitted (fit_client_model);
     then the ranks' and the server's models, and the projection."""
     from mpirecon.planning import costmodel
+    from mpirecon.poissonrecon.programs import PATCH_LEVEL
 
     measured = load_runs(args.results)
-    runs = [r for r in measured if not r.get("held_out")]
+    every = [r for r in measured if not r.get("held_out")]
     held_out = [r for r in measured if r.get("held_out")]
+    # the clients of today's solver: a client of another patch level holds other bytes a node
+    # (level 8's 32-bit node indices: about a fifth less), so only the ranks' model, which
+    # the solver does not touch, and the server's take every run
+    runs = [r for r in every if str(r.get("solver_patch_level")) == PATCH_LEVEL]
+    earlier = [r for r in every if str(r.get("solver_patch_level")) != PATCH_LEVEL]
+    if len(runs) < 5:
+        sys.exit(f"{len(runs)} runs of solver patch level {PATCH_LEVEL}, too few for the "
+                 "client's fit: run solve_scale_benchmark.py example and weak first")
     slabs = [largest_slab(r) for r in runs]
     y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
     a = np.array([[1.0, p, c] for p, c, _ in slabs])
@@ -92,17 +103,18 @@ def fit(args) -> dict:
           f"{worst:.0%}; measured imbalance (largest slab / mean, points or cells): "
           f"{max(imbalance, default=math.nan):.2f} at most")
     client = fit_client_model(runs)
-    own = fit_rank_model(runs)
-    server = fit_server_model(runs, args.server)
+    own = fit_rank_model(every)
+    server = fit_server_model(every, args.server)
     result = {"fit_client_base_bytes": round(base), "fit_client_per_point_bytes": round(per_point),
               "fit_client_per_cell_bytes": round(per_cell),
               "worst_client_error": round(worst, 3), "client_model": client,
               "largest_measured_imbalance": round(max(imbalance, default=math.nan), 3),
               "rows": rows, "rank_model": own, "server_model": server,
               "held_out": check_held_out(held_out),
-              "projection": project(runs),
+              "earlier_levels": check_earlier_clients(earlier, PATCH_LEVEL),
+              "projection": project(every),
               # a server allowed more, for the partitions the clients' memory asks
-              "projection_server_16gb": project(runs, server_memory=16e9)}
+              "projection_server_16gb": project(every, server_memory=16e9)}
     return result
 
 
@@ -462,6 +474,25 @@ def run_groups(runs) -> list[int]:
     first: dict = {}
     return [first.setdefault((r["label"], r["points"], r.get("ranks")), i)
             for i, r in enumerate(runs)]
+
+
+def check_earlier_clients(runs, level: str) -> list[list]:
+    """The committed model on the largest client of each run of an earlier solver patch level
+    (not in the client's fit): how much more those clients held."""
+    from mpirecon.planning import costmodel
+
+    rows = [[r["label"], r["points"], r["slabs"], r.get("solver_patch_level", "<3"),
+             max(r["client_peaks_mb"]),
+             round(costmodel.solve_client_peak(r["surface_cells"], r["points"], r["slabs"]) / MB)]
+            for r in runs]
+    for row in rows:
+        row.append(f"{row[5] / row[4] - 1:+.0%}")
+    if rows:
+        print(f"clients of earlier solver patch levels (not fitted), against level {level}'s "
+              "model:")
+        print_table(["run", "points", "slabs", "patch_level", "client_MB", "model_MB", "error"],
+                    rows)
+    return rows
 
 
 def check_held_out(runs) -> list[list]:

@@ -11,10 +11,12 @@ client's, plus the server's work while every client waits (its coarse solve and 
 trees, where the run logged them: `server_phases`). The fit takes the least worst relative
 error (fit_cost_model.minimax) over the runs of benchmarks/results: rehearsal.json (1,309 and 4
 slabs of a 4.2 km strip), solve_scale_size.json (the 50 M city), solve_scale_example.json
-(the example block, the latest run of each case). Runs with more ranks than this machine's 2
-cores are left out (oversubscribed: their time is the machine's). Threads: solve_scale_threads.json's one rank at 1 and at 2 threads, as
-Amdahl's serial fraction (the one measurement this 2-core machine allows: more threads are an
-extrapolation). Takes a second.
+(the example block, the latest measured run of each case: since 2026-12-25 solver patch
+level 8's, while the rehearsal and the city solved at level 7 or before). Runs with more ranks
+than this machine's 2 cores are left out (oversubscribed: their time is the machine's).
+Threads: solve_scale_threads.json's one rank at 1 and at 2 threads, as Amdahl's serial fraction
+(the one measurement this 2-core machine allows: more threads are an extrapolation). Takes a
+second.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def solves() -> list[dict]:
     runs += [dict(min((r for r in _load("solve_scale_size.json") if r["slabs"] == 57),
                       key=lambda r: r["wall_s"]), source="50 M city", label="city-57")]
     latest: dict[str, dict] = {}
-    for r in _load("solve_scale_example.json"):
+    for r in sorted(_load("solve_scale_example.json"), key=lambda r: r.get("measured", "")):
         latest[r["label"]] = dict(r, source="example")
     runs += list(latest.values())
     return [r for r in runs if r["ranks"] <= CORES]

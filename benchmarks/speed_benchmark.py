@@ -7,6 +7,9 @@ best of N, on real blocks of two cities:
     default 2   mpirun -n 2 mpirecon reconstruct --grid 2x2 --depth 9 --threads 1 (the
                 distributed solve)
     default 1   the same on 1 rank (the same slabs: they come from the data)
+    tiles 2     default 2 end to end from the LAZ tiles: the run ingests them first, with its
+                own ranks, into a new store (counted in its time, as the single process
+                counts its reading of the tiles)
     open3d 2    the same on 2 ranks with --solver open3d (each chunk solved alone)
 
 For each run: wall time (the launcher's, start-up included), the whole job's memory (the
@@ -59,6 +62,7 @@ RUNS = {  # name: (ranks, extra arguments); ranks 0: the single process
     "single": (0, ()),
     "default 2": (2, ()),
     "default 1": (1, ()),
+    "tiles 2": (2, ()),
     "open3d 2": (2, ("--solver", "open3d")),
 }
 
@@ -85,8 +89,14 @@ def command(name: str, tiles: list[str], store: str, mesh: str, report: str) -> 
     if ranks == 0:
         return [sys.executable, os.path.join(REPO, "benchmarks", "single_process.py"),
                 *tiles, "-o", mesh, "--depth", "10", "--threads", "2"]
+    inputs = [store]
+    if name == "tiles 2":  # a new store each time: the ingest is part of the run
+        fresh = mesh.replace(".ply", ".store.h5")
+        if os.path.exists(fresh):
+            os.remove(fresh)
+        inputs = [*tiles, "--store", fresh]
     return ["mpirun", "-n", str(ranks), "--bind-to", "none", sys.executable, "-m", "mpirecon",
-            "reconstruct", store, "-o", mesh, *RECONSTRUCT, *extra, "--report", report]
+            "reconstruct", *inputs, "-o", mesh, *RECONSTRUCT, *extra, "--report", report]
 
 
 def solve_seconds(report: str) -> float | None:
@@ -158,6 +168,8 @@ def ratios(rows: list[dict]) -> dict:
                                              / single["largest_process_bytes"]),
            "default_1_over_default_2_wall": by["default 1"]["wall_s"] / two["wall_s"],
            "open3d_2_over_single_wall": by["open3d 2"]["wall_s"] / single["wall_s"]}
+    if "tiles 2" in by:
+        out["tiles_2_over_single_wall"] = by["tiles 2"]["wall_s"] / single["wall_s"]
     if two.get("solve_s") is not None:
         out["default_2_outside_solve_share"] = (two["wall_s"] - two["solve_s"]) / two["wall_s"]
     if OTHER in by:

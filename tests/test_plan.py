@@ -95,8 +95,8 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     of the cost model's fit has (benchmarks/results/solve_scale_example.json: 0.15 to 0.4 m,
     1, 2, 5 and 40 slabs): each process against the plan's prediction, within the error of
     a fit that leaves out a run's near-duplicates (benchmarks/fit_cost_model.py as of
-    2026-12-24: clients 16.9%, since 12.6%; server 26.9%, the example block's ranks 21%) and
-    the measured noise (2%)."""
+    2026-12-25, the clients of solver patch level 8: clients 16.9%; server 26.9%, the example
+    block's ranks 21%) and the measured noise (2%)."""
     from mpirecon.planning.costmodel import distributed_chunk_peaks
     from mpirecon.planning.plan import make_plan
 
@@ -115,7 +115,7 @@ def test_the_solvers_processes_and_the_ranks_are_predicted_on_a_run_left_out_of_
     own = distributed_chunk_peaks(plan.costs, plan.owners, 2, [c.ix for c in plan.chunks])
     for rank, measured in enumerate(x["peak_rss_bytes"] for x in r["ranks"]):
         errors[f"rank {rank}"] = own[rank] / measured
-    # measured 2026-12-24: client +14.8%, server +8.2%, ranks +11.4% and +9.9%
+    # measured 2026-12-25 (level 8): client +2.6%, server +10.7%, ranks +11.7% and +8.1%
     bounds = {"client": 0.19, "server": 0.27, "rank 0": 0.21, "rank 1": 0.21}
     assert all(abs(errors[k] - 1) < bound for k, bound in bounds.items()), errors
 
@@ -368,24 +368,24 @@ def test_a_plan_whose_slabs_cannot_keep_a_client_within_its_memory_says_why(
     # a server allowed just what the shallowest partitions (2^6) need stops them there: the
     # model's own figure for this store (a server allowed nothing gets that layout), not a
     # constant that every refit of the model moves
-    shallowest = plan(320e6, server_memory=1.0).solve
+    shallowest = plan(280e6, server_memory=1.0).solve
     assert shallowest["partition_depth"] == 6
     monkeypatch.setattr(plan_module, "SERVER_MEMORY", shallowest["server_peak_bytes"] * 1.01)
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
-        capped = plan(320e6)
+        capped = plan(280e6)
     assert capped.solve["partition_depth"] == 6
-    assert capped.solve["client_peak_bytes"] > 320e6
-    assert "more than the 0.32 GB a slab may take" in caplog.text
+    assert capped.solve["client_peak_bytes"] > 280e6
+    assert "more than the 0.28 GB a slab may take" in caplog.text
     assert f"{capped.solve['slabs']} slabs over 2^6 partitions" in caplog.text
     assert "--solver-server-memory" in caplog.text
     # a server allowed more lets the partitions deepen, and the slabs follow the memory again
     caplog.clear()
     with caplog.at_level("WARNING", logger="mpirecon.planning.plan"):
-        freed = plan(320e6, server_memory=1e9)
+        freed = plan(280e6, server_memory=1e9)
     assert freed.solve["partition_depth"] > 6 and freed.solve["slabs"] > capped.solve["slabs"]
     assert freed.solve["server_memory_bytes"] == 1e9
-    assert freed.solve["client_peak_bytes"] <= 320e6 and "more than" not in caplog.text
+    assert freed.solve["client_peak_bytes"] <= 280e6 and "more than" not in caplog.text
 
 
 def test_the_server_memory_must_be_a_positive_size():

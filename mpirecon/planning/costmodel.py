@@ -59,9 +59,13 @@ SECONDS_PER_CELL = 1.363e-4
 # largest slab with more surface than its points say (benchmarks/results/solve_scale_weak.json:
 # -9% at 8 copies two wide, -21% for slabs cut across a corridor; docs/performance.md, "Weak
 # scaling of memory"; the slabs follow the data's longer side to keep the cuts short).
-CLIENT_BASE = 310.3e6             # bytes: a client with almost nothing to solve
-CLIENT_PER_POINT = 381.5          # bytes per point of the slab it holds
-CLIENT_PER_SURFACE_CELL = 1011.7  # bytes per surface cell of that slab
+# Fitted on 2026-12-25 to the clients of solver patch level 8 alone (32-bit node indices: a
+# client 7-25% smaller than level 7's for the same slab): the example block at 0.15-0.4 m and
+# 1-40 slabs, and 1-16 copies of it; every client within 7.2%, 16.9% leaving each out; a
+# held-out 20 M-point run (slabs of up to 918,000 points) +12%.
+CLIENT_BASE = 273.5e6             # bytes: a client with almost nothing to solve
+CLIENT_PER_POINT = 237.7          # bytes per point of the slab it holds
+CLIENT_PER_SURFACE_CELL = 731.7   # bytes per surface cell of that slab
 SLAB_IMBALANCE = 1.25         # the largest slab's points and cells / the mean: whole partitions
 # The server (beside rank 0) solves the coarse system that every slab shares, over the whole
 # cube, down to the partition depth p: a fixed part, a part per covered cell of depth p (the
@@ -122,11 +126,13 @@ DIST_CONSTANTS = (DIST_RSS_BASE, DIST_BYTES_PER_POINT, DIST_NORMALS_BYTES_PER_PO
 # trees it merges per boundary between slabs (the rehearsal's, at 2^11 and 1,309 slabs). The
 # ranks' own stages (read, normals, points file, cut, trim, write) per point of a rank, one
 # thread (the 50 M city's wall less its solve; their threads are not measured).
-# Fitted on 2026-12-25: every run within 31.2% (the rehearsal's 1,309 slabs -31%, the 50 M
-# city +31%); one client at 2 threads 1.415x one thread (39.2 s against 27.7 s).
-CLIENT_SECONDS_PER_SLAB = 0.1701
-CLIENT_SECONDS_PER_PADDED_CELL = 46.33e-6
-CLIENT_SECONDS_PER_PADDED_POINT = 15.26e-6
+# Fitted on 2026-12-25: every run within 25.1% (the rehearsal's 1,309 slabs +25%, the example
+# block's one slab at 0.2 m -25%); the rehearsal and the city solved at solver patch level 7 or
+# before, the example block at level 8; one client at 2 threads 1.415x one thread (39.2 s
+# against 27.7 s).
+CLIENT_SECONDS_PER_SLAB = 0.5903
+CLIENT_SECONDS_PER_PADDED_CELL = 49.28e-6
+CLIENT_SECONDS_PER_PADDED_POINT = 13.14e-6
 CLIENT_SERIAL_FRACTION = 0.414
 SERVER_SECONDS_PER_COVERED_CELL = 100.6e-6
 SERVER_SECONDS_PER_BOUNDARY = 36.85e-3

@@ -3,13 +3,14 @@ server's load balance adds to each partition's points (solver patch level 7,
 MPIRECON_BALANCE_WEIGHTS), so that the slabs even out what their clients hold, not only their
 points.
 
-A client's memory follows its slab's points and its surface cells (planning/costmodel.py: about
-381.5 B a point and 1,011.7 B a surface cell), and a slab of sparse ground holds more surface
-for its points; balanced by points alone, the largest slab of 8 copies of the example block two
-wide held 1.41x the mean slab's surface (docs/performance.md, "Weak scaling of memory"). A
-partition's weight is its surface cells in points: the store cells' covered area inside it,
-over the finest cell squared, times POINTS_PER_SURFACE_CELL. A store cell's area is shared by
-the partitions it overlaps in proportion to the overlap. Pure numpy on the cell index; no MPI.
+A client's memory follows its slab's points and its surface cells (planning/costmodel.py: at
+solver patch level 7 about 381.5 B a point and 1,011.7 B a surface cell), and a slab of sparse
+ground holds more surface for its points; balanced by points alone, the largest slab of 8
+copies of the example block two wide held 1.41x the mean slab's surface (docs/performance.md,
+"Weak scaling of memory"). A partition's weight is its surface cells in points: the store
+cells' covered area inside it, over the finest cell squared, times POINTS_PER_SURFACE_CELL. A
+store cell's area is shared by the partitions it overlaps in proportion to the overlap. Pure
+numpy on the cell index; no MPI.
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from ..surface.lattice import Lattice
 
 WEIGHTS_ENV = "MPIRECON_BALANCE_WEIGHTS"
 # a surface cell costs a client the memory of this many points: the client model's
-# CLIENT_PER_SURFACE_CELL / CLIENT_PER_POINT (planning/costmodel.py, a layer above this one;
-# tests/test_balance_weights.py holds the two equal)
+# CLIENT_PER_SURFACE_CELL / CLIENT_PER_POINT as of solver patch level 7 (planning/costmodel.py,
+# a layer above this one), the ratio the balance was measured with; level 8's refit says 3.08,
+# not measured for the cuts yet (tests/test_balance_weights.py holds the two within 20%)
 POINTS_PER_SURFACE_CELL = 1011.7 / 381.5
 
 
