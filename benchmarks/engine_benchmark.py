@@ -44,7 +44,7 @@ from benchlib import example_store, write_json  # noqa: E402
 from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
     client_command,
-    server_address,
+    run_solver,
     server_command,
     write_points_ply,
 )
@@ -66,6 +66,20 @@ mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
 o3d.io.write_triangle_mesh(out, mesh)
 print("seconds", time.perf_counter() - began, "triangles", len(mesh.triangles))
 """ % SCALE
+
+
+# a client run by programs.run_solver, its output kept in LOG and its peak resident set (bytes,
+# the kernel's rusage) in LOG.peak: python -c CLIENT_WRAPPER LOG CLIENT ARGS...
+CLIENT_WRAPPER = """
+import os, subprocess, sys
+log = sys.argv[1]
+with open(log, "w") as out:
+    proc = subprocess.Popen(sys.argv[2:], stdout=out, stderr=subprocess.STDOUT)
+    _, status, usage = os.wait4(proc.pid, 0)
+with open(log + ".peak", "w") as fh:
+    fh.write(str(usage.ru_maxrss * 1024))
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
 
 
 def build_singles(names: list[str]) -> dict[str, str]:
@@ -99,7 +113,7 @@ def build_singles(names: list[str]) -> dict[str, str]:
     return paths
 
 
-def measured(cmd: list[str], env: dict, log_path: str | None = None) -> tuple[int, str]:
+def measured(cmd: list[str], env: dict) -> tuple[int, str]:
     """Runs ``cmd`` to its end: its peak resident set (bytes, from the kernel's rusage) and its
     output."""
     with tempfile.TemporaryFile("w+") as out:
@@ -140,36 +154,25 @@ def run_single(program: str, work: str, depth: int, env: dict) -> dict:
 
 
 def run_client(folder: str, work: str, depth: int, env: dict) -> dict:
-    """The server and one client of ``folder``'s build, one slab, serial: the wall from the
-    server's start to both processes' end, the client's peak and its per-step timers."""
+    """The server and one client of ``folder``'s build, one slab, serial (programs.run_solver):
+    the wall from the server's start to both processes' end, the client's peak and its
+    per-step timers (the client runs inside CLIENT_WRAPPER, which keeps both)."""
     out, tmp = os.path.join(work, "client.ply"), tempfile.mkdtemp(dir=work)
+    log = os.path.join(tmp, "client.log")
     pc = PoissonConfig()
     cmd = server_command(os.path.join(folder, "PoissonReconServer"),
                          os.path.join(work, "points.ply"), tmp, out, 1, depth=depth,
                          partition_depth=PARTITION_DEPTH, keep_separate=False,
                          samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
                          base_depth=pc.full_depth, linear_fit=False, scale=SCALE, serial=True)
-    began = time.perf_counter()
-    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env=env)
-    head = []
-    try:
-        while not head or server_address(head[-1]) is None:
-            line = server.stdout.readline()
-            if not line:
-                raise RuntimeError("the server stopped before listening: "
-                                   f"{''.join(head)[-2000:]}")
-            head.append(line)
-        host, port = server_address(head[-1])
-        client_peak, client_log = measured(client_command(
-            os.path.join(folder, "PoissonReconClient"), host, port, serial=True), env)
-        rest, _ = server.communicate(timeout=600)
-    finally:  # a client that failed leaves the server waiting
-        if server.poll() is None:
-            server.kill()
-    seconds = time.perf_counter() - began
-    if server.returncode != 0:
-        raise RuntimeError(f"the server failed: {(''.join(head) + rest)[-2000:]}")
+    client = os.path.join(folder, "PoissonReconClient")
+    seconds, _ = run_solver(cmd, lambda host, port: [
+        [sys.executable, "-c", CLIENT_WRAPPER, log,
+         *client_command(client, host, port, serial=True)]], env=env, timeout=600)
+    with open(log + ".peak") as fh:
+        client_peak = int(fh.read())
+    with open(log) as fh:
+        client_log = fh.read()
     faces = re.search(r"^element face (\d+)", open(out, "rb").read(4096).decode("latin-1"),
                       re.M)
     return {"seconds": seconds, "peak_mb": client_peak / 2**20, "triangles": int(faces[1]),
