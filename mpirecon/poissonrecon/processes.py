@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from ..errors import SolveFailed
 from ..parallel import stopping
-from ..parallel.collective import raise_if_any
+from ..parallel.collective import raise_if_any, wait_for_all
 from ..parallel.spawn import Spawned, spawn
 from ..surface.lattice import Lattice
 from .phases import (
@@ -54,6 +54,8 @@ STALL_ENV = "MPIRECON_SOLVER_STALL_SECONDS"  # the solver idle this long: stalle
 IDLE_SHARE = 0.1       # ... idle: all its processes together under this share of one core
 
 POLL_SECONDS = 0.25    # how often the ranks agree on the state of their processes
+
+NAP_SECONDS = 0.01     # between polls, how often a rank looks whether its processes ended
 
 SAY_SECONDS = 30       # how often rank 0 logs that the solve is still going
 
@@ -91,12 +93,16 @@ class _Child:
         return self.process.code
 
     def poll(self) -> int | None:
-        if self.process.code is None:
-            if self.process.poll() is None:
-                self._sample()
-            else:
-                self._reaped()
+        """Its exit status, or None while it runs (then sampled)."""
+        if not self.ended():
+            self._sample()
         return self.process.code
+
+    def ended(self) -> bool:
+        """Whether it has exited: reaped if so, not sampled (cheap enough to ask often)."""
+        if self.process.code is None and self.process.poll() is not None:
+            self._reaped()
+        return self.process.code is not None
 
     def kill(self, wait: bool = True) -> None:
         if self.poll() is None:
@@ -298,7 +304,20 @@ def _watch(comm, server, client, cannot, server_log, slabs, address, work, solve
                                   f"{disk_note(work)}: {'; '.join(failed)}")
             if all(s == "done" for s in states):
                 return
-            time.sleep(POLL_SECONDS)
+            _nap([server, client], POLL_SECONDS)
+            wait_for_all(comm)  # asleep: a rank whose nap ended early waits for the others
+
+
+def _nap(children, seconds: float) -> None:
+    """Sleep ``seconds``, or less: until each of this rank's solver processes has exited (the
+    solve's end, or a failure, is then agreed on at once, not up to a poll later)."""
+    children = [c for c in children if c is not None]
+    until = time.monotonic() + seconds
+    while not all(c.ended() for c in children):
+        left = until - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(NAP_SECONDS, left))
 
 
 def _finished(comm, server, client, mine, server_log, out, work, slabs) -> SolveRun:
