@@ -52,6 +52,11 @@ def largest_slab(r: dict) -> tuple[float, float, str]:
     return r["points"] * share, r["surface_cells"] * share, "mean x imbalance"
 
 
+# the solver patch levels whose clients hold the bytes of today's: level 9 changed the time of
+# a constraint pass (it gathers only where the coefficients reach), not the tree or its fields
+SAME_CLIENTS = {"8": ("8",), "9": ("8", "9")}
+
+
 def fit(args) -> dict:
     """The client model: a least-squares fit on every run's largest slab as measured (a fixed
     part, bytes per point and per surface cell), each run's client against the plan's model
@@ -66,11 +71,12 @@ def fit(args) -> dict:
     # the clients of today's solver: a client of another patch level holds other bytes a node
     # (level 8's 32-bit node indices: about a fifth less), so only the ranks' model, which
     # the solver does not touch, and the server's take every run
-    runs = [r for r in every if str(r.get("solver_patch_level")) == PATCH_LEVEL]
-    earlier = [r for r in every if str(r.get("solver_patch_level")) != PATCH_LEVEL]
+    runs = [r for r in every if str(r.get("solver_patch_level")) in SAME_CLIENTS[PATCH_LEVEL]]
+    earlier = [r for r in every if str(r.get("solver_patch_level"))
+               not in SAME_CLIENTS[PATCH_LEVEL]]
     if len(runs) < 5:
-        sys.exit(f"{len(runs)} runs of solver patch level {PATCH_LEVEL}, too few for the "
-                 "client's fit: run solve_scale_benchmark.py example and weak first")
+        sys.exit(f"{len(runs)} runs of solver patch levels {SAME_CLIENTS[PATCH_LEVEL]}, too few "
+                 "for the client's fit: run solve_scale_benchmark.py example and weak first")
     slabs = [largest_slab(r) for r in runs]
     y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
     a = np.array([[1.0, p, c] for p, c, _ in slabs])

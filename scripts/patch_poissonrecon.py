@@ -1,5 +1,5 @@
 # ruff: noqa: E501 - the C++ inserted into the solver keeps its own line lengths
-"""Eleven changes that mpirecon makes to PoissonRecon's source before building its distributed
+"""Twelve changes that mpirecon makes to PoissonRecon's source before building its distributed
 solver (scripts/build_poissonrecon.sh calls this on the unpacked source folder). Each is
 mpirecon's own code, in the place upstream's behaviour has to change; each is checked to apply
 exactly once, so a new upstream version fails the build loudly instead of building unchanged.
@@ -86,6 +86,19 @@ exactly once, so a new upstream version fails the build loudly instead of buildi
    padding (one slab, or every point inside it); that pass then adds nothing, and here it is
    skipped: the same constraints, to the bit (a sum that starts at +0 never becomes -0).
    MPIRECON_PADDED_PASSES=always runs them anyway, for the tests.
+12. Constraints gathered where the coefficients reach. A pass of FEM constraints
+   (FEMTree.System.inl, _addFEMConstraints) visits every node at every depth, gathers the
+   coefficients in its window (5 x 5 x 5 nodes, degree 1 against the degree-2 normals), and
+   gathers the coarser depths' coefficients again for every node. In a padded slab's second
+   pass the coefficients sit on the few percent of the nodes near its padding, and nearly
+   every gather finds nothing: 2.6-3.7 s of each 2-slab client's solve on the example block.
+   Here, where under one node in eight carries a coefficient, each carrier first marks the
+   nodes its window reaches (the gather's window turned around), and only those gather; for
+   the coarser depths, only the children of the nodes that a non-zero coarser coefficient
+   reaches. A node left out would have added no term, or +0 (a sum of zeros), so the
+   constraints are the same to the bit (MPIRECON_CONSTRAINT_GATHER=everywhere gathers at every
+   node, for the tests); the client's log says how many nodes gathered. A dense pass (the
+   interior's) runs as upstream's.
 
     python scripts/patch_poissonrecon.py PoissonRecon/Src
 """
@@ -98,12 +111,13 @@ import sys
 
 # written beside the programs (build/poissonrecon/MPIRECON_PATCH); mpirecon's
 # poissonrecon/programs.PATCH_LEVEL names the level it needs
-PATCH_LEVEL = "8"
+PATCH_LEVEL = "9"
 DESCRIPTION = ("threads from OMP_NUM_THREADS, open-file limit never lowered, port handshake, "
                "triangles, the server's memory independent of the slabs (load balance, coarse maps), "
                "an exact load balance in bounded memory, partition files bounded, "
                "slab files written by their clients, the load balance weighted by the slabs' "
-               "surface, 32-bit node indices, no padded passes without padding")
+               "surface, 32-bit node indices, no padded passes without padding, "
+               "constraints gathered where the coefficients reach")
 
 THREADS_OLD = "inline unsigned int ThreadPool::_NumThreads = std::thread::hardware_concurrency();"
 THREADS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): the threads the run gives the solver
@@ -396,6 +410,99 @@ PADDED_NEW = ("\t// mpirecon (scripts/patch_poissonrecon.py): a slab without pad
               "\tif( !_paddedSamples.size() && !( _mpireconPadded && !strcmp( _mpireconPadded , \"always\" ) ) )\n"
               "\t\tdelete _paddedNormalInfo , _paddedNormalInfo = NULL;\n"
               "\telse\n" + PADDED_OLD[PADDED_OLD.index("\t{"):])
+# the FEM constraints of a field of coefficients (FEMTree.System.inl, _addFEMConstraints: the
+# client's two passes, the server's coarse solve, ...): gathers only where a coefficient reaches
+# when few nodes carry one (MPIRECON_CONSTRAINT_GATHER=everywhere: at every node, as upstream)
+GATHER_HELPERS_OLD = ("template< unsigned int Dim , class Real >\n"
+                      "template< typename T , unsigned int ... FEMSigs , unsigned int ... CSigs , unsigned int ... FEMDegrees , unsigned int ... CDegrees , unsigned int CDim , class Coefficients >\n"
+                      "void FEMTree< Dim , Real >::_addFEMConstraints(")
+GATHER_HELPERS_NEW = """// mpirecon (scripts/patch_poissonrecon.py): _addFEMConstraints gathers only at the nodes that a
+// coefficient reaches where few nodes carry one (a slab's padding); MPIRECON_CONSTRAINT_GATHER=
+// everywhere gathers at every node, as upstream, for the tests
+inline bool _MpireconGatherWhereReached( void )
+{
+\tstatic const char *how = getenv( "MPIRECON_CONSTRAINT_GATHER" );
+\tstatic const bool where = !( how && !strcmp( how , "everywhere" ) );
+\treturn where;
+}
+// whether under one node in eight carries a coefficient (counting stops once that fails)
+template< typename Carries >
+inline bool _MpireconFewCarry( size_t nodes , Carries carries )
+{
+\tsize_t carried = 0;
+\tfor( size_t i=0 ; i<nodes ; i++ ) if( carries( i ) && ++carried*8>=nodes ) return false;
+\treturn true;
+}
+// a node (null: none there) marked as reached
+template< typename Node >
+inline void _MpireconMark( std::vector< std::atomic< unsigned char > > &reached , const Node *node )
+{
+\tif( !node ) return;
+\tlong long idx = (long long)node->nodeData.nodeIndex;
+\tif( idx>=0 && (size_t)idx<reached.size() ) reached[idx].store( 1 , std::memory_order_relaxed );
+}
+
+""" + GATHER_HELPERS_OLD
+GATHER_MARKED_OLD = "\tstd::atomic< bool > hasCoarserCoefficients = true;\n"
+GATHER_MARKED_NEW = GATHER_MARKED_OLD + """\t// mpirecon (scripts/patch_poissonrecon.py): where few nodes carry a coefficient, a node gathers
+\t// only if one in its window does, and scatters only if it carries one itself: any other adds
+\t// nothing, so the sums are the same, in the same order. A node is reached from each carrier
+\t// through the carrier's window turned around (the gather's right radii to its left)
+\tconst size_t _mpireconNodes = (size_t)_sNodesEnd( maxDepth );
+\tconst bool _mpireconSparse = _MpireconGatherWhereReached() && _MpireconFewCarry( _mpireconNodes , [&]( size_t i ){ return coefficients( _sNodes.treeNodes[i] )!=NULL; } );
+\tstd::vector< std::atomic< unsigned char > > _mpireconReached( _mpireconSparse ? _mpireconNodes : 0 );
+\tif( _mpireconSparse ) for( LocalDepth d=0 ; d<=maxDepth ; d++ )
+\t{
+\t\tstd::vector< ConstOneRingNeighborKey > keys( ThreadPool::NumThreads() );
+\t\tfor( size_t t=0 ; t<keys.size() ; t++ ) keys[t].set( _localToGlobal( d ) );
+\t\tThreadPool::ParallelFor( _sNodesBegin(d) , _sNodesEnd(d) , [&]( unsigned int thread , size_t i )
+\t\t{
+\t\t\tif( !coefficients( _sNodes.treeNodes[i] ) ) return;
+\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;
+\t\t\tkeys[thread].getNeighbors( RightFEMCOverlapRadii() , LeftFEMCOverlapRadii() , _sNodes.treeNodes[i] , neighbors );
+\t\t\tfor( unsigned int j=0 ; j<neighbors.neighbors.Size() ; j++ ) _MpireconMark( _mpireconReached , neighbors.neighbors().data[j] );
+\t\t\t_MpireconMark( _mpireconReached , _sNodes.treeNodes[i] );
+\t\t}
+\t\t);
+\t}
+\tif( _mpireconSparse )  // the log says where it gathered (mpirecon's tests read this line)
+\t{
+\t\tsize_t reached = 0;
+\t\tfor( size_t i=0 ; i<_mpireconNodes ; i++ ) reached += _mpireconReached[i].load( std::memory_order_relaxed );
+\t\tstd::cout << "mpirecon: FEM constraints gathered at " << reached << " of " << _mpireconNodes << " nodes" << std::endl;
+\t}
+"""
+GATHER_SKIPPED_OLD = "\t\t\tif( d<maxDepth ) constraints[i] += _constraints[i];\n"
+GATHER_SKIPPED_NEW = GATHER_SKIPPED_OLD + "\t\t\tif( _mpireconReached.size() && !_mpireconReached[i].load( std::memory_order_relaxed ) ) return;  // mpirecon\n"
+COARSER_MARKED_OLD = "\t\tfor( LocalDepth d=1 ; d<maxDepth ; d++ ) _upSample< D >( UIntPack< FEMSigs ... >() , F.tRestrictionProlongation() , d , ( ConstPointer(D) )_coefficients+_sNodesBegin(d-1) , _coefficients+_sNodesBegin(d) );\n"
+COARSER_MARKED_NEW = COARSER_MARKED_OLD + """\t\t// mpirecon (scripts/patch_poissonrecon.py): likewise, only the children of the nodes whose
+\t\t// window holds a non-zero coarser coefficient gather them; any other node's sum is of zeros
+\t\t// alone, +0, and adds +0 as before
+\t\tstd::vector< std::atomic< unsigned char > > _mpireconCoarser( _mpireconSparse ? _mpireconNodes : 0 );
+\t\tif( _mpireconSparse ) for( LocalDepth d=0 ; d<maxDepth ; d++ )
+\t\t{
+\t\t\tstd::vector< ConstOneRingNeighborKey > keys( ThreadPool::NumThreads() );
+\t\t\tfor( size_t t=0 ; t<keys.size() ; t++ ) keys[t].set( _localToGlobal( d ) );
+\t\t\tThreadPool::ParallelFor( _sNodesBegin(d) , _sNodesEnd(d) , [&]( unsigned int thread , size_t p )
+\t\t\t{
+\t\t\t\tif( _IsZero( _coefficients[p] ) ) return;
+\t\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;
+\t\t\t\tkeys[thread].getNeighbors( RightFEMCOverlapRadii() , LeftFEMCOverlapRadii() , _sNodes.treeNodes[p] , neighbors );
+\t\t\t\tfor( unsigned int j=0 ; j<neighbors.neighbors.Size() ; j++ )
+\t\t\t\t{
+\t\t\t\t\tconst FEMTreeNode *q = neighbors.neighbors().data[j];
+\t\t\t\t\tif( q && q->children ) for( int c=0 ; c<(1<<Dim) ; c++ ) _MpireconMark( _mpireconCoarser , q->children + c );
+\t\t\t\t}
+\t\t\t}
+\t\t\t);
+\t\t}
+"""
+COARSER_SKIPPED_OLD = ("\t\t\t\t\tFEMTreeNode* node = _sNodes.treeNodes[i];\n"
+                       "\t\t\t\t\tint start[Dim] , end[Dim];\n"
+                       "\t\t\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;\n"
+                       "\t\t\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > pNeighbors;\n")
+COARSER_SKIPPED_NEW = ("\t\t\t\t\tif( _mpireconCoarser.size() && !_mpireconCoarser[i].load( std::memory_order_relaxed ) ){ constraints[i] += T{} ; return; }  // mpirecon\n"
+                       + COARSER_SKIPPED_OLD)
 SLABS_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "poissonrecon",
                             "MpireconSlabFiles.inl")
 INCLUDES_OLD = "#include <boost/asio.hpp>\n"
@@ -434,6 +541,12 @@ def main(src: str) -> None:
     append(os.path.join(src, "Socket.inl"), HANDSHAKE)
     replace_once(os.path.join(src, "PoissonRecon.client.inl"), TRIANGLES_OLD, TRIANGLES_NEW)
     replace_once(os.path.join(src, "PoissonRecon.client.inl"), PADDED_OLD, PADDED_NEW)
+    system = os.path.join(src, "FEMTree.System.inl")
+    for old, new in ((GATHER_HELPERS_OLD, GATHER_HELPERS_NEW), (GATHER_MARKED_OLD, GATHER_MARKED_NEW),
+                     (GATHER_SKIPPED_OLD, GATHER_SKIPPED_NEW),
+                     (COARSER_MARKED_OLD, COARSER_MARKED_NEW),
+                     (COARSER_SKIPPED_OLD, COARSER_SKIPPED_NEW)):
+        replace_once(system, old, new)
     for program in ("PoissonReconClient.cpp", "PoissonReconServer.cpp"):
         replace_once(os.path.join(src, program), INDICES_OLD, INDICES_NEW)
     server = os.path.join(src, "PoissonRecon.server.inl")

@@ -16,6 +16,7 @@ import socket
 import subprocess
 import threading
 import time
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -28,7 +29,12 @@ from mpirecon.geometry.grid import Box
 from mpirecon.poissonrecon import processes
 from mpirecon.poissonrecon.cut import cut_boxes
 from mpirecon.poissonrecon.balance import SEARCH_ENV
-from mpirecon.poissonrecon.programs import FILES_ENV, PADDED_PASSES_ENV, SLAB_FILES_ENV
+from mpirecon.poissonrecon.programs import (
+    FILES_ENV,
+    GATHER_ENV,
+    PADDED_PASSES_ENV,
+    SLAB_FILES_ENV,
+)
 from mpirecon.poissonrecon.processes import solve
 from mpirecon.poissonrecon.programs import (
     POINT_DTYPE,
@@ -299,6 +305,27 @@ def test_the_servers_phases_are_read_from_its_log(clean):
                               "faces": run.slab_files["faces"]}
 
 
+class Solved(NamedTuple):
+    files: list[bytes]  # each slab file's bytes
+    server: str         # the server's log
+    client: str         # the client's log (one client, on this rank, solves every slab)
+    work: object        # the folder it ran in
+
+
+def solved_with(problem, tmp_path, monkeypatch, env: str, how: str, slabs: int) -> Solved:
+    """The problem solved on ``slabs`` slabs with the solver's variable ``env`` set to
+    ``how``, as the pipeline runs it (one rank, one thread), in a folder of its own."""
+    points, lattice, depth, _ = problem
+    work = tmp_path / f"{how}-{slabs}"
+    os.makedirs(work)
+    monkeypatch.setenv(env, how)
+    out = str(work / "mesh.ply")
+    solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
+          ReconstructionConfig(), 1, slabs, depth)
+    logs = [open(work / name).read() for name in ("server.log", "client-0.log")]
+    return Solved([open(slab_path(out, i), "rb").read() for i in range(slabs)], *logs, work)
+
+
 SLAB_FILES = re.compile(r"mpirecon: slab files written by (their clients|the server): (\d+) "
                         r"slabs, (\d+) vertices, (\d+) faces")
 
@@ -311,24 +338,13 @@ def test_each_client_writes_its_own_slabs_file(problem, clean, tmp_path, monkeyp
     averages them: the same files, byte for byte, as upstream's merge
     (MPIRECON_SLAB_FILES=upstream) writes, with shared vertices between slabs and with one
     slab alone; and no temporary polygon files."""
-    points, lattice, depth, _ = problem
-
-    def solved(how):
-        work = tmp_path / f"{how}-{slabs}"
-        os.makedirs(work)
-        monkeypatch.setenv(SLAB_FILES_ENV, how)
-        out = str(work / "mesh.ply")
-        solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
-              ReconstructionConfig(), 1, slabs, depth)
-        with open(work / "server.log") as fh:
-            said = SLAB_FILES.search(fh.read())
-        return [open(slab_path(out, i), "rb").read() for i in range(slabs)], said, work
-
-    mine, said, work = solved("clients")
-    theirs, upstream_said, _ = solved("upstream")
+    ours = solved_with(problem, tmp_path, monkeypatch, SLAB_FILES_ENV, "clients", slabs)
+    upstream = solved_with(problem, tmp_path, monkeypatch, SLAB_FILES_ENV, "upstream", slabs)
+    said, upstream_said = SLAB_FILES.search(ours.server), SLAB_FILES.search(upstream.server)
     assert said[1] == "their clients" and upstream_said[1] == "the server"
     assert said.groups()[1:] == upstream_said.groups()[1:] and int(said[2]) == slabs
-    assert mine == theirs
+    mine, work = ours.files, ours.work
+    assert mine == upstream.files
     headers = [read_slab_header(slab_path(str(work / "mesh.ply"), i)) for i in range(slabs)]
     assert sum(h.vertices for h in headers) == int(said[3])
     assert sum(h.faces for h in headers) == int(said[4]) > 1000
@@ -351,22 +367,11 @@ def test_a_slab_without_padding_skips_the_padded_passes_to_the_same_bytes(
     the client skips it there: the same slab files, byte for byte, as with the passes run
     anyway (MPIRECON_PADDED_PASSES=always); slabs that have padding still make it, one pass
     each."""
-    points, lattice, depth, _ = problem
-
-    def solved(how):
-        work = tmp_path / f"{how}-{slabs}"
-        os.makedirs(work)
-        monkeypatch.setenv(PADDED_PASSES_ENV, how)
-        out = str(work / "mesh.ply")
-        solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
-              ReconstructionConfig(), 1, slabs, depth)
-        with open(work / "client-0.log") as fh:
-            log = fh.read()
-        return [open(slab_path(out, i), "rb").read() for i in range(slabs)], log
-
-    skipped, log = solved("when-padded")
-    always, always_log = solved("always")
-    assert skipped == always
+    skipped = solved_with(problem, tmp_path, monkeypatch, PADDED_PASSES_ENV, "when-padded",
+                          slabs)
+    always = solved_with(problem, tmp_path, monkeypatch, PADDED_PASSES_ENV, "always", slabs)
+    log, always_log = skipped.client, always.client
+    assert skipped.files == always.files
     padded = [int(n) for n in _PADDED.findall(log)]
     assert len(padded) == slabs and always_log.count(PADDED_PASS) == slabs
     assert log.count(PADDED_PASS) == sum(n > 0 for n in padded)
@@ -374,6 +379,29 @@ def test_a_slab_without_padding_skips_the_padded_passes_to_the_same_bytes(
         assert padded == [0] and PADDED_PASS not in log
     else:  # every slab beside another reads its neighbours' points
         assert all(n > 0 for n in padded)
+
+
+_GATHERED = re.compile(r"^mpirecon: FEM constraints gathered at (\d+) of (\d+) nodes", re.M)
+
+
+@pytest.mark.parametrize("slabs", [2, SLABS])
+def test_constraints_gathered_where_coefficients_reach_are_the_bytes_of_every_node(
+        problem, tmp_path, monkeypatch, slabs):
+    """Upstream's FEM constraint pass gathers at every node of the tree; a padded slab's
+    second pass has coefficients on its padding's few nodes only. Patched (level 9) a pass
+    where under one node in eight carries one gathers only at the nodes they reach: the
+    same slab files, byte for byte, as gathering everywhere (MPIRECON_CONSTRAINT_GATHER=
+    everywhere), each padded slab's pass at a small share of its nodes, the interior's as
+    upstream."""
+    reached = solved_with(problem, tmp_path, monkeypatch, GATHER_ENV, "where-reached", slabs)
+    everywhere = solved_with(problem, tmp_path, monkeypatch, GATHER_ENV, "everywhere", slabs)
+    assert reached.files == everywhere.files
+    gathered = [(int(a), int(b)) for a, b in _GATHERED.findall(reached.client)]
+    padded = [int(n) for n in _PADDED.findall(reached.client)]
+    assert len(padded) == slabs and all(n > 0 for n in padded)
+    assert len(gathered) == slabs  # one sparse pass a slab: its padding's
+    assert all(0 < at < nodes / 4 for at, nodes in gathered), gathered
+    assert not _GATHERED.search(everywhere.client) and not _GATHERED.search(everywhere.server)
 
 
 # the synthetic survey's four slab files as solver patch level 7 wrote them (64-bit node
@@ -384,7 +412,8 @@ LEVEL_7_SLAB_FILES = "150088c8a4e59c8120e752da795b6134be4a4f1ea297d726f59bf6aea9
 def test_32_bit_node_indices_solve_to_the_bytes_of_64_bit_ones(clean):
     """Since patch level 8 the client and server index the octree's nodes with 32-bit
     integers, where upstream's BIG_DATA made them 64-bit: no arithmetic changes, so the slab
-    files are those level 7 wrote, to the byte."""
+    files are those level 7 wrote, to the byte (and so are level 9's, which gathers the
+    padded slabs' constraints only where their coefficients reach)."""
     digest = hashlib.sha256()
     for data in clean[2]:
         digest.update(data)

@@ -37,12 +37,15 @@ SLAB_FILES_ENV = "MPIRECON_SLAB_FILES"
 # "always": the client's padded passes also for a slab without padding, as upstream (patch level
 # 8 skips them there), for the tests
 PADDED_PASSES_ENV = "MPIRECON_PADDED_PASSES"
+# "everywhere": every FEM constraint pass gathers at every node, as upstream (patch level 9
+# gathers only where a coefficient reaches when few nodes carry one), for the tests
+GATHER_ENV = "MPIRECON_CONSTRAINT_GATHER"
 # scripts/build_poissonrecon.sh writes this file beside the programs it builds, with the
 # patch level of scripts/patch_poissonrecon.py: programs without it (an upstream build) take
 # any connection, size their threads by the node, lower their open-file limit, and have a
 # server that grows as slabs x 4^pDepth
 PATCH_STAMP = "MPIRECON_PATCH"
-PATCH_LEVEL = "8"
+PATCH_LEVEL = "9"
 # "none" in a build with OpenMP (as build_poissonrecon.sh makes it): one thread, in which the
 # solver's sums run in one order and every run gives the same mesh
 SERIAL_PARALLEL_TYPE = "2"
