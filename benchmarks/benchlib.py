@@ -1,5 +1,6 @@
-"""What the benchmark scripts share: running mpirecon under mpirun, the example store, a mesh
-compared with a reference near seam lines, and the printed table with its JSON."""
+"""What the benchmark scripts share: running mpirecon under mpirun, the example store and its
+points with mpirecon's normals, a mesh compared with a reference near seam lines, and the
+printed table with its JSON."""
 
 from __future__ import annotations
 
@@ -38,6 +39,24 @@ def example_store(folder: str) -> str:
     store = os.path.join(folder, "montpellier.h5")
     ingest(EXAMPLE_TILES, store)
     return store
+
+
+def oriented_points(store: str):
+    """Every point of a store, and mpirecon's normals for them (PCA over the default
+    neighbours, oriented to +z, on every core): (xyz, normals), as the solver benchmarks give
+    them to PoissonRecon."""
+    sys.path.insert(0, REPO)
+    from mpirecon.config import NormalsConfig
+    from mpirecon.geometry.grid import Box
+    from mpirecon.store.format import read_meta
+    from mpirecon.store.reader import StoreReader
+    from mpirecon.surface.normals import estimate_normals, orient_towards_direction
+
+    meta = read_meta(store)
+    with StoreReader(meta) as reader:
+        xyz = reader.read_box(Box(*meta.bbox_xy, True, True)).xyz
+    return xyz, orient_towards_direction(estimate_normals(xyz, NormalsConfig().k,
+                                                          workers=os.cpu_count() or 1))
 
 
 def mesh_distances(mesh, reference, cell: float, digits: int = 3) -> dict:

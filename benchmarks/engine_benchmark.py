@@ -9,7 +9,9 @@ process of its own, timed from reading the points to the written mesh, alternati
 - open3d: Open3D's create_from_point_cloud_poisson (PoissonRecon 12.00 inside);
 - client[NAME]: PoissonReconServer with one PoissonReconClient, one slab (how mpirecon runs the
   solver: poissonrecon/programs.py), from each --clients folder; the wall counts both
-  processes, the memory is the client's;
+  processes, the memory is the client's. With --slabs N the client solves N slabs one after
+  the other, as one rank does, each padded by its neighbours' points: what the slabs'
+  structure (their padding) costs against one solve;
 - single[NAME]: PoissonRecon 18.75's own one-process program, built by this script from the
   same source package, patched the same way (threads from OMP_NUM_THREADS) and compiled with
   the same flags (-O2, no profile): "int" as upstream builds it, "big" with BIG_DATA
@@ -21,8 +23,11 @@ PoissonRecon program's own per-step timers from its best run; writes JSON. The c
 digests say whether two builds solve to the same bytes.
 
     python benchmarks/engine_benchmark.py [--store S.h5] [--depth 10] [--repeats 3]
-        [--clients patched=build/poissonrecon,...] [--singles int,big,deep]
+        [--clients patched=build/poissonrecon,...] [--singles int,big,deep] [--slabs 1]
         [--json benchmarks/results/engine.json]
+
+benchmarks/results/engine.json is the one slab's series, engine_slabs.json that of --slabs 4
+--singles "" (the client against itself at two patch levels).
 """
 
 from __future__ import annotations
@@ -39,9 +44,9 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from benchlib import example_store, write_json  # noqa: E402
+from benchlib import example_store, oriented_points, write_json  # noqa: E402
 
-from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
+from mpirecon.config import PoissonConfig  # noqa: E402
 from mpirecon.poissonrecon.programs import (  # noqa: E402
     client_command,
     run_solver,
@@ -153,22 +158,24 @@ def run_single(program: str, work: str, depth: int, env: dict) -> dict:
             "digest": digest(out), "steps": steps(text)}
 
 
-def run_client(folder: str, work: str, depth: int, env: dict) -> dict:
-    """The server and one client of ``folder``'s build, one slab, serial (programs.run_solver):
-    the wall from the server's start to both processes' end, the client's peak and its
-    per-step timers (the client runs inside CLIENT_WRAPPER, which keeps both)."""
+def run_client(folder: str, work: str, depth: int, env: dict, slabs: int = 1) -> dict:
+    """The server and one client of ``folder``'s build, serial (programs.run_solver), the client
+    solving ``slabs`` slabs one after the other: the wall from the server's start to both
+    processes' end, the client's peak and its per-step timers, summed over its slabs (the
+    client runs inside CLIENT_WRAPPER, which keeps both)."""
     out, tmp = os.path.join(work, "client.ply"), tempfile.mkdtemp(dir=work)
     log = os.path.join(tmp, "client.log")
     pc = PoissonConfig()
     cmd = server_command(os.path.join(folder, "PoissonReconServer"),
-                         os.path.join(work, "points.ply"), tmp, out, 1, depth=depth,
+                         os.path.join(work, "points.ply"), tmp, out, slabs, depth=depth,
                          partition_depth=PARTITION_DEPTH, keep_separate=False,
                          samples_per_node=pc.samples_per_node, point_weight=pc.point_weight,
                          base_depth=pc.full_depth, linear_fit=False, scale=SCALE, serial=True)
     client = os.path.join(folder, "PoissonReconClient")
     seconds, _ = run_solver(cmd, lambda host, port: [
         [sys.executable, "-c", CLIENT_WRAPPER, log,
-         *client_command(client, host, port, serial=True)]], env=env, timeout=600)
+         *client_command(client, host, port, slabs=slabs, serial=True)]], env=env,
+        timeout=1200)
     with open(log + ".peak") as fh:
         client_peak = int(fh.read())
     with open(log) as fh:
@@ -207,16 +214,7 @@ def points_file(store: str | None, work: str) -> int:
     .npy files for Open3D, the same float32 values in both); returns the count."""
     import numpy as np
 
-    from mpirecon.geometry.grid import Box
-    from mpirecon.store.format import read_meta
-    from mpirecon.store.reader import StoreReader
-    from mpirecon.surface.normals import estimate_normals, orient_towards_direction
-
-    meta = read_meta(store or example_store(work))
-    with StoreReader(meta) as reader:
-        xyz = reader.read_box(Box(*meta.bbox_xy, True, True)).xyz
-    normals = orient_towards_direction(estimate_normals(xyz, NormalsConfig().k,
-                                                        workers=os.cpu_count() or 1))
+    xyz, normals = oriented_points(store or example_store(work))
     xyz = (xyz - xyz.min(axis=0)).astype(np.float32)  # as the solver sees them: float
     normals = normals.astype(np.float32)
     write_points_ply(os.path.join(work, "points.ply"), xyz, normals)
@@ -234,6 +232,8 @@ def main(argv=None):
                    help="NAME=FOLDER,...: builds of PoissonReconServer and PoissonReconClient")
     p.add_argument("--singles", default="int,big,deep",
                    help="flavours of the one-process program (empty: none)")
+    p.add_argument("--slabs", type=int, default=1,
+                   help="slabs the clients solve, one after the other (each padded)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     work = tempfile.mkdtemp(prefix="mpirecon-engine-")
@@ -246,7 +246,7 @@ def main(argv=None):
     for entry in args.clients.split(","):
         name, folder = entry.split("=", 1)
         engines[f"client[{name}]"] = lambda folder=folder: run_client(folder, work, args.depth,
-                                                                     env)
+                                                                     env, args.slabs)
     runs = {name: [] for name in engines}
     names = list(engines)
     for r in range(args.repeats):
@@ -256,14 +256,15 @@ def main(argv=None):
     best = {name: min(found, key=lambda run: run["seconds"]) for name, found in runs.items()}
     report(best, count, args)
     write_json(args.json, {"points": count, "depth": args.depth, "repeats": args.repeats,
-                           "threads": 1, "best": best,
+                           "threads": 1, "slabs": args.slabs, "best": best,
                            "seconds": {n: [round(r["seconds"], 2) for r in found]
                                        for n, found in runs.items()}})
 
 
 def report(best: dict, count: int, args) -> None:
     base = best["open3d"]["seconds"]
-    print(f"\n{count:,} points, depth {args.depth}, one thread, best of {args.repeats}")
+    print(f"\n{count:,} points, depth {args.depth}, one thread, the clients {args.slabs} "
+          f"slab(s), best of {args.repeats}")
     head = ["seconds", "x open3d", "peak MB", "triangles", "digest"]
     print(f"{'engine':<16}" + " ".join(f"{h:>10}" for h in head))
     for name, run in best.items():

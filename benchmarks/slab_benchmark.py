@@ -30,12 +30,13 @@ sys.path.insert(0, REPO)
 
 from benchlib import (  # noqa: E402
     example_store,
+    oriented_points,
     print_table,
     seam_comparison,
     write_json,
 )
 
-from mpirecon.config import NormalsConfig, PoissonConfig  # noqa: E402
+from mpirecon.config import PoissonConfig  # noqa: E402
 from mpirecon.errors import ConfigError  # noqa: E402
 from mpirecon.geometry.grid import Box  # noqa: E402
 from mpirecon.geometry.mesh import Mesh, drop_vertices  # noqa: E402
@@ -50,8 +51,6 @@ from mpirecon.poissonrecon.programs import (  # noqa: E402
 )
 from mpirecon.poissonrecon.slabmesh import cut_slabs, read_slab_header  # noqa: E402
 from mpirecon.poissonrecon.slabs import PARTITION_DEPTH  # noqa: E402
-from mpirecon.store.format import read_meta  # noqa: E402
-from mpirecon.store.reader import StoreReader  # noqa: E402
 
 SCALE = 1.1           # the server's default --scale: its cube is 1.1 times the largest extent
 
@@ -107,15 +106,8 @@ def main(argv=None):
         find_programs()
     except ConfigError as exc:
         sys.exit(str(exc))
-    from mpirecon.surface.normals import estimate_normals, orient_towards_direction
-
     work = tempfile.mkdtemp(prefix="mpirecon-slabs-")
-    store = args.store or example_store(work)
-    meta = read_meta(store)
-    with StoreReader(meta) as reader:
-        xyz = reader.read_box(Box(*meta.bbox_xy, True, True)).xyz
-    normals = orient_towards_direction(estimate_normals(xyz, NormalsConfig().k,
-                                                        workers=os.cpu_count() or 1))
+    xyz, normals = oriented_points(args.store or example_store(work))
     origin = xyz.min(axis=0)  # the server sees the points from their lowest corner
     points = os.path.join(work, "points.ply")
     write_points_ply(points, xyz - origin, normals)

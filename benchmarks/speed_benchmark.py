@@ -16,8 +16,9 @@ For each run: wall time (the launcher's, start-up included), the whole job's mem
 largest sum of the proportional set sizes, PSS, of every process of the run's tree: mpirun,
 the ranks, the solver's server and clients) and its largest process (the largest VmHWM), the
 time outside the solve (wall less the longest rank's "solve" span in the report's timeline),
-and the distance from every input point to the mesh (mpirecon evaluate: mean and 95th
-percentile). Prints the table and the ratios the issue asks for; writes JSON.
+stage by stage (outside_stages: each stage's longest rank, and the start-up and exit around
+the timeline), and the distance from every input point to the mesh (mpirecon evaluate: mean
+and 95th percentile). Prints the table and the ratios the issue asks for; writes JSON.
 
     python benchmarks/speed_benchmark.py [--repeats 3] [--blocks montpellier,autzen]
         [--json benchmarks/results/speed.json] [--other-programs DIR] [--runs single,default 2]
@@ -99,10 +100,25 @@ def command(name: str, tiles: list[str], store: str, mesh: str, report: str) -> 
             "reconstruct", *inputs, "-o", mesh, *RECONSTRUCT, *extra, "--report", report]
 
 
-def solve_seconds(report: str) -> float | None:
-    """The longest rank's time in the distributed solve, from the report's timeline."""
+def timeline(report: str) -> list[dict]:
+    """The rows of a report's timeline."""
     with open(report) as fh:
-        rows = json.load(fh).get("timeline", [])
+        return json.load(fh).get("timeline", [])
+
+
+def outside_stages(rows: list[dict], wall: float) -> dict[str, float]:
+    """The run's time outside the solve, stage by stage: each stage's seconds on its longest
+    rank (the timeline's ``rows``; the solver's own phases left out), and "start-up and exit",
+    the wall less the timeline's span (the launcher, Python and its imports, MPI's start, the
+    report's writing, the exit)."""
+    out = {name: round(most, 3) for name, (most, _) in stage_seconds(rows).items()
+           if name != "solve" and not name.startswith("solver:")}
+    out["start-up and exit"] = round(wall - max((r["end"] for r in rows), default=0.0), 3)
+    return out
+
+
+def solve_seconds(rows: list[dict]) -> float | None:
+    """The longest rank's time in the distributed solve, from the timeline's ``rows``."""
     most, _ = stage_seconds(rows).get("solve", (None, None))
     return most
 
@@ -141,8 +157,10 @@ def bench_block(block: str, repeats: int, folder: str, runs: list[str],
             if name == OTHER:
                 row["programs"] = other_programs
             if RUNS[name][0]:
-                solve = solve_seconds(report)
+                rows = timeline(report)
+                solve = solve_seconds(rows)
                 row["solve_s"] = None if solve is None else round(solve, 2)
+                row["outside_stages_s"] = outside_stages(rows, wall)
             print(f"  {block} {name} (repeat {repeat + 1}): {wall:.1f} s, "
                   f"{memory['job_peak_bytes'] / 1e6:.0f} MB", flush=True)
             if name not in best or wall < best[name]["wall_s"]:
@@ -209,6 +227,24 @@ def main(argv=None) -> None:
                       f"{r['accuracy']['p95']:.4f}"] for r in got["runs"]])
         for k, v in got["ratios"].items():
             print(f"  {k}: {v}")
+        print_stages(got["runs"])
+
+
+def print_stages(rows: list[dict]) -> None:
+    """The time outside the solve of the default runs, stage by stage (the longest rank's
+    seconds, and their share of the run's wall)."""
+    runs = [r for r in rows if r.get("outside_stages_s") and r["run"] in ("default 2",
+                                                                          "tiles 2")]
+    if not runs:
+        return
+    names = []
+    for r in runs:
+        names += [n for n in r["outside_stages_s"] if n not in names]
+    print("  outside the solve, stage by stage (s, share of the wall):")
+    print(f"  {'stage':<28}" + "".join(f"{r['run']:>14}" for r in runs))
+    for name in names:
+        cells = [(r["outside_stages_s"].get(name, 0.0), r["wall_s"]) for r in runs]
+        print(f"  {name[:28]:<28}" + "".join(f"{s:>8.2f} {s / wall:>4.0%}" for s, wall in cells))
 
 
 if __name__ == "__main__":
