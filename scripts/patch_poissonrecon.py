@@ -449,22 +449,31 @@ GATHER_MARKED_NEW = GATHER_MARKED_OLD + """\t// mpirecon (scripts/patch_poissonr
 \t// nothing, so the sums are the same, in the same order. A node is reached from each carrier
 \t// through the carrier's window turned around (the gather's right radii to its left)
 \tconst size_t _mpireconNodes = (size_t)_sNodesEnd( maxDepth );
-\tconst bool _mpireconSparse = _MpireconGatherWhereReached() && _MpireconFewCarry( _mpireconNodes , [&]( size_t i ){ return coefficients( _sNodes.treeNodes[i] )!=NULL; } );
-\tstd::vector< std::atomic< unsigned char > > _mpireconReached( _mpireconSparse ? _mpireconNodes : 0 );
-\tif( _mpireconSparse ) for( LocalDepth d=0 ; d<=maxDepth ; d++ )
+\tconst auto _mpireconCarries = [&]( size_t i ){ return coefficients( _sNodes.treeNodes[i] )!=NULL; };
+\tconst bool _mpireconSparse = _MpireconGatherWhereReached() && _MpireconFewCarry( _mpireconNodes , _mpireconCarries );
+\t// each node of depths 0 to last for which carries( i ): itself and every node of its window
+\t// turned around given to reach( node ), for the fine pass and the coarser one alike
+\tauto _mpireconReachFrom = [&]( LocalDepth last , auto carries , auto reach )
 \t{
-\t\tstd::vector< ConstOneRingNeighborKey > keys( ThreadPool::NumThreads() );
-\t\tfor( size_t t=0 ; t<keys.size() ; t++ ) keys[t].set( _localToGlobal( d ) );
-\t\tThreadPool::ParallelFor( _sNodesBegin(d) , _sNodesEnd(d) , [&]( unsigned int thread , size_t i )
+\t\tfor( LocalDepth d=0 ; d<=last ; d++ )
 \t\t{
-\t\t\tif( !coefficients( _sNodes.treeNodes[i] ) ) return;
-\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;
-\t\t\tkeys[thread].getNeighbors( RightFEMCOverlapRadii() , LeftFEMCOverlapRadii() , _sNodes.treeNodes[i] , neighbors );
-\t\t\tfor( unsigned int j=0 ; j<neighbors.neighbors.Size() ; j++ ) _MpireconMark( _mpireconReached , neighbors.neighbors().data[j] );
-\t\t\t_MpireconMark( _mpireconReached , _sNodes.treeNodes[i] );
+\t\t\tstd::vector< ConstOneRingNeighborKey > keys( ThreadPool::NumThreads() );
+\t\t\tfor( size_t t=0 ; t<keys.size() ; t++ ) keys[t].set( _localToGlobal( d ) );
+\t\t\tThreadPool::ParallelFor( _sNodesBegin(d) , _sNodesEnd(d) , [&]( unsigned int thread , size_t i )
+\t\t\t{
+\t\t\t\tif( !carries( i ) ) return;
+\t\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;
+\t\t\t\tkeys[thread].getNeighbors( RightFEMCOverlapRadii() , LeftFEMCOverlapRadii() , _sNodes.treeNodes[i] , neighbors );
+\t\t\t\tfor( unsigned int j=0 ; j<neighbors.neighbors.Size() ; j++ ) reach( neighbors.neighbors().data[j] );
+\t\t\t\treach( _sNodes.treeNodes[i] );
+\t\t\t}
+\t\t\t);
 \t\t}
-\t\t);
-\t}
+\t};
+\tstd::vector< std::atomic< unsigned char > > _mpireconReached( _mpireconSparse ? _mpireconNodes : 0 );
+\tif( _mpireconSparse )
+\t\t_mpireconReachFrom( maxDepth , _mpireconCarries ,
+\t\t\t[&]( const FEMTreeNode *node ){ _MpireconMark( _mpireconReached , node ); } );
 \tif( _mpireconSparse )  // the log says where it gathered (mpirecon's tests read this line)
 \t{
 \t\tsize_t reached = 0;
@@ -479,23 +488,9 @@ COARSER_MARKED_NEW = COARSER_MARKED_OLD + """\t\t// mpirecon (scripts/patch_pois
 \t\t// window holds a non-zero coarser coefficient gather them; any other node's sum is of zeros
 \t\t// alone, +0, and adds +0 as before
 \t\tstd::vector< std::atomic< unsigned char > > _mpireconCoarser( _mpireconSparse ? _mpireconNodes : 0 );
-\t\tif( _mpireconSparse ) for( LocalDepth d=0 ; d<maxDepth ; d++ )
-\t\t{
-\t\t\tstd::vector< ConstOneRingNeighborKey > keys( ThreadPool::NumThreads() );
-\t\t\tfor( size_t t=0 ; t<keys.size() ; t++ ) keys[t].set( _localToGlobal( d ) );
-\t\t\tThreadPool::ParallelFor( _sNodesBegin(d) , _sNodesEnd(d) , [&]( unsigned int thread , size_t p )
-\t\t\t{
-\t\t\t\tif( _IsZero( _coefficients[p] ) ) return;
-\t\t\t\ttypename FEMTreeNode::template ConstNeighbors< OverlapSizes > neighbors;
-\t\t\t\tkeys[thread].getNeighbors( RightFEMCOverlapRadii() , LeftFEMCOverlapRadii() , _sNodes.treeNodes[p] , neighbors );
-\t\t\t\tfor( unsigned int j=0 ; j<neighbors.neighbors.Size() ; j++ )
-\t\t\t\t{
-\t\t\t\t\tconst FEMTreeNode *q = neighbors.neighbors().data[j];
-\t\t\t\t\tif( q && q->children ) for( int c=0 ; c<(1<<Dim) ; c++ ) _MpireconMark( _mpireconCoarser , q->children + c );
-\t\t\t\t}
-\t\t\t}
-\t\t\t);
-\t\t}
+\t\tif( _mpireconSparse )
+\t\t\t_mpireconReachFrom( maxDepth-1 , [&]( size_t p ){ return !_IsZero( _coefficients[p] ); } ,
+\t\t\t\t[&]( const FEMTreeNode *q ){ if( q && q->children ) for( int c=0 ; c<(1<<Dim) ; c++ ) _MpireconMark( _mpireconCoarser , q->children + c ); } );
 """
 COARSER_SKIPPED_OLD = ("\t\t\t\t\tFEMTreeNode* node = _sNodes.treeNodes[i];\n"
                        "\t\t\t\t\tint start[Dim] , end[Dim];\n"
