@@ -12,7 +12,7 @@ trees, where the run logged them: `server_phases`). The fit takes the least wors
 error (fit_cost_model.minimax) over the runs of benchmarks/results: rehearsal.json (1,309 and 4
 slabs of a 4.2 km strip), solve_scale_size.json (the 50 M city), solve_scale_example.json
 (the example block, the latest measured run of each case: since 2026-12-25 solver patch
-level 8's, while the rehearsal and the city solved at level 7 or before). Runs with more ranks
+level 9's, while the rehearsal and the city solved at level 7 or before). Runs with more ranks
 than this machine's 2 cores are left out (oversubscribed: their time is the machine's).
 Threads: solve_scale_threads.json's one rank at 1 and at 2 threads, as Amdahl's serial fraction
 (the one measurement this 2-core machine allows: more threads are an extrapolation). Takes a

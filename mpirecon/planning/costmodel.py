@@ -126,13 +126,14 @@ DIST_CONSTANTS = (DIST_RSS_BASE, DIST_BYTES_PER_POINT, DIST_NORMALS_BYTES_PER_PO
 # trees it merges per boundary between slabs (the rehearsal's, at 2^11 and 1,309 slabs). The
 # ranks' own stages (read, normals, points file, cut, trim, write) per point of a rank, one
 # thread (the 50 M city's wall less its solve; their threads are not measured).
-# Fitted on 2026-12-25: every run within 25.1% (the rehearsal's 1,309 slabs +25%, the example
-# block's one slab at 0.2 m -25%); the rehearsal and the city solved at solver patch level 7 or
-# before, the example block at level 8; one client at 2 threads 1.415x one thread (39.2 s
-# against 27.7 s).
-CLIENT_SECONDS_PER_SLAB = 0.5903
-CLIENT_SECONDS_PER_PADDED_CELL = 49.28e-6
-CLIENT_SECONDS_PER_PADDED_POINT = 13.14e-6
+# Fitted on 2026-12-25: every run within 20.0% (the rehearsal's 1,309 slabs +20%, the example
+# block's one slab at 0.3 m -20%); the rehearsal and the city solved at solver patch level 7 or
+# before, the example block at level 9 (on a day this machine ran its one-slab solves up to
+# 0.79x the time of level 8's day: machine and level are mixed); one client at 2 threads
+# 1.415x one thread (39.2 s against 27.7 s).
+CLIENT_SECONDS_PER_SLAB = 0.5927
+CLIENT_SECONDS_PER_PADDED_CELL = 38.58e-6
+CLIENT_SECONDS_PER_PADDED_POINT = 14.57e-6
 CLIENT_SERIAL_FRACTION = 0.414
 SERVER_SECONDS_PER_COVERED_CELL = 100.6e-6
 SERVER_SECONDS_PER_BOUNDARY = 36.85e-3
