@@ -5,7 +5,8 @@ stranger on the server's port is refused, never waited for, and changes nothing;
 under the open-file limit the client used to set itself; the threads a client is given; the
 server's memory free of the slabs and its coarse maps one at a time; its load balance the same
 as upstream's; a build trained on its profile, and the points it trained on; a slab without
-padding spared the padded passes, and 32-bit node indices, both to the same bytes."""
+padding spared the padded passes, and 32-bit node indices, both to the same bytes; a rank's nap
+between its polls ends when its solver processes do."""
 
 import builtins
 import hashlib
@@ -632,3 +633,26 @@ def test_the_training_solves_run_as_mpirecon_runs_the_solver(tmp_path):
         meshes = sorted(p.name for p in (tmp_path / "ok" / run).glob("mesh.ply.*.ply"))
         assert meshes == ["mesh.ply.0.ply", "mesh.ply.1.ply"], (run, meshes)
     assert main([str(tmp_path / "no-programs"), str(tmp_path / "bad"), "--points", "2000"]) == 1
+
+
+class _EndsAfter:
+    """A stand-in for a solver process: it has exited once ``seconds`` have passed."""
+
+    def __init__(self, seconds: float):
+        self.at = time.monotonic() + seconds
+
+    def ended(self) -> bool:
+        return time.monotonic() >= self.at
+
+
+def test_between_polls_a_rank_naps_until_its_solver_processes_have_ended():
+    """The solve's end is seen within a nap (10 ms), not at the next poll; with a process
+    still running the nap lasts the poll's time; a rank without a server has None there."""
+    began = time.monotonic()
+    processes._nap([None, _EndsAfter(0.2), _EndsAfter(0.1)], 3.0)
+    took = time.monotonic() - began
+    assert 0.2 <= took < 1.0, took
+    began = time.monotonic()
+    processes._nap([_EndsAfter(60.0)], 0.3)
+    took = time.monotonic() - began
+    assert 0.3 <= took < 1.5, took
