@@ -71,12 +71,12 @@ def fit(args) -> dict:
     # the clients of today's solver: a client of another patch level holds other bytes a node
     # (level 8's 32-bit node indices: about a fifth less), so only the ranks' model, which
     # the solver does not touch, and the server's take every run
-    runs = [r for r in every if str(r.get("solver_patch_level")) in SAME_CLIENTS[PATCH_LEVEL]]
-    earlier = [r for r in every if str(r.get("solver_patch_level"))
-               not in SAME_CLIENTS[PATCH_LEVEL]]
+    levels = SAME_CLIENTS[PATCH_LEVEL]
+    runs = [r for r in every if str(r.get("solver_patch_level")) in levels]
+    earlier = [r for r in every if str(r.get("solver_patch_level")) not in levels]
     if len(runs) < 5:
-        sys.exit(f"{len(runs)} runs of solver patch levels {SAME_CLIENTS[PATCH_LEVEL]}, too few "
-                 "for the client's fit: run solve_scale_benchmark.py example and weak first")
+        sys.exit(f"{len(runs)} runs of solver patch levels {levels}, too few for the client's "
+                 "fit: run solve_scale_benchmark.py example and weak first")
     slabs = [largest_slab(r) for r in runs]
     y = np.array([max(r["client_peaks_mb"]) * MB for r in runs])
     a = np.array([[1.0, p, c] for p, c, _ in slabs])

@@ -83,14 +83,14 @@ def problem(tmp_path_factory):
     return points, lattice, depth, bbox
 
 
-def run_solve(problem, work, threads=1, weights=None):
+def run_solve(problem, work, threads=1, weights=None, slabs=SLABS):
     """processes.solve on one rank, as the pipeline runs it: the slab files' prefix and
     what the processes did (``weights``: the load balance's weights file, if any)."""
     points, lattice, depth, _ = problem
     os.makedirs(work, exist_ok=True)
     out = os.path.join(work, "mesh.ply")
     run = solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
-                ReconstructionConfig(), threads, SLABS, depth, weights=weights)
+                ReconstructionConfig(), threads, slabs, depth, weights=weights)
     return out, run
 
 
@@ -316,13 +316,10 @@ class Solved(NamedTuple):
 def solved_with(problem, tmp_path, monkeypatch, env: str, how: str, slabs: int) -> Solved:
     """The problem solved on ``slabs`` slabs with the solver's variable ``env`` set to
     ``how``, as the pipeline runs it (one rank, one thread), in a folder of its own."""
-    points, lattice, depth, _ = problem
     work = tmp_path / f"{how}-{slabs}"
     os.makedirs(work)
     monkeypatch.setenv(env, how)
-    out = str(work / "mesh.ply")
-    solve(MPI.COMM_SELF, find_programs(), points, out, str(work), lattice,
-          ReconstructionConfig(), 1, slabs, depth)
+    out, _ = run_solve(problem, work, slabs=slabs)
     logs = [open(work / name).read() for name in ("server.log", "client-0.log")]
     return Solved([open(slab_path(out, i), "rb").read() for i in range(slabs)], *logs, work)
 
