@@ -59,10 +59,10 @@ SECONDS_PER_CELL = 1.363e-4
 # largest slab with more surface than its points say (benchmarks/results/solve_scale_weak.json:
 # -9% at 8 copies two wide, -21% for slabs cut across a corridor; docs/performance.md, "Weak
 # scaling of memory"; the slabs follow the data's longer side to keep the cuts short).
-# Fitted on 2026-12-25 to the clients of solver patch level 8 alone (32-bit node indices: a
-# client 7-25% smaller than level 7's for the same slab): the example block at 0.15-0.4 m and
-# 1-40 slabs, and 1-16 copies of it; every client within 7.2%, 16.9% leaving each out; a
-# held-out 20 M-point run (slabs of up to 918,000 points) +12%.
+# Fitted on 2026-12-25 to the clients of solver patch levels 8 and 9 alone (32-bit node
+# indices: a client 7-25% smaller than level 7's for the same slab): the example block at
+# 0.15-0.4 m and 1-40 slabs, and 1-16 copies of it; every client within 7.2%, 17.1% leaving
+# each out; a held-out 20 M-point run (slabs of up to 918,000 points) +12%.
 CLIENT_BASE = 273.5e6             # bytes: a client with almost nothing to solve
 CLIENT_PER_POINT = 237.7          # bytes per point of the slab it holds
 CLIENT_PER_SURFACE_CELL = 731.7   # bytes per surface cell of that slab
